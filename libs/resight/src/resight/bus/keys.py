@@ -1,0 +1,124 @@
+"""The one module that builds resight's Zenoh keys.
+
+Keys say *where* a message belongs; the encoding says *what* it is. Every key lives under
+``resight/``. No other module may format a key string: import the builder from here.
+"""
+
+from __future__ import annotations
+
+import re
+
+ROOT = "resight"
+ALL = f"{ROOT}/**"
+
+_ID = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+class KeyError_(ValueError):
+    """An id that would make an invalid or ambiguous key."""
+
+
+def _id(kind: str, value: str) -> str:
+    if not _ID.match(value):
+        raise KeyError_(f"invalid {kind} {value!r}: use letters, digits, '_', '-', '.'")
+    return value
+
+
+# --- rover -------------------------------------------------------------------------------
+def rover_rgbd(rover_id: str) -> str:
+    return f"{ROOT}/rover/{_id('rover id', rover_id)}/rgbd"
+
+
+def rover_odom(rover_id: str) -> str:
+    return f"{ROOT}/rover/{_id('rover id', rover_id)}/odom"
+
+
+def rover_pose(rover_id: str) -> str:
+    return f"{ROOT}/rover/{_id('rover id', rover_id)}/pose"
+
+
+def rover_cmd(rover_id: str) -> str:
+    return f"{ROOT}/rover/{_id('rover id', rover_id)}/cmd"
+
+
+def rover_detection(rover_id: str) -> str:
+    return f"{ROOT}/rover/{_id('rover id', rover_id)}/detection"
+
+
+# --- drone -------------------------------------------------------------------------------
+def drone_state(drone_id: str) -> str:
+    return f"{ROOT}/drone/{_id('drone id', drone_id)}/state"
+
+
+def drone_video(drone_id: str) -> str:
+    return f"{ROOT}/drone/{_id('drone id', drone_id)}/video"
+
+
+def drone_cmd(drone_id: str) -> str:
+    return f"{ROOT}/drone/{_id('drone id', drone_id)}/cmd"
+
+
+def drone_ack(drone_id: str) -> str:
+    return f"{ROOT}/drone/{_id('drone id', drone_id)}/ack"
+
+
+def drone_link(drone_id: str) -> str:
+    return f"{ROOT}/drone/{_id('drone id', drone_id)}/link"
+
+
+def drone_pose(drone_id: str) -> str:
+    """The tracker's fused pose of a drone."""
+    return f"{ROOT}/drone/{_id('drone id', drone_id)}/pose"
+
+
+# --- renderer and map --------------------------------------------------------------------
+RENDER_VIEW = f"{ROOT}/render/view"
+MAP_KEYFRAME = f"{ROOT}/map/keyframe"
+MAP_QUERY = f"{ROOT}/map/query"
+MAP_STATS = f"{ROOT}/map/stats"
+MAP_CORRECTION = f"{ROOT}/map/correction"
+
+# --- mission -----------------------------------------------------------------------------
+MISSION_CMD = f"{ROOT}/mission/cmd"
+MISSION_STATUS = f"{ROOT}/mission/status"
+
+
+# --- services ----------------------------------------------------------------------------
+ALIVE_ALL = f"{ROOT}/alive/**"
+HEALTH_ALL = f"{ROOT}/health/**"
+
+
+def alive(service: str, instance: str) -> str:
+    return f"{ROOT}/alive/{_id('service', service)}/{_id('instance', instance)}"
+
+
+def health(service: str, instance: str) -> str:
+    return f"{ROOT}/health/{_id('service', service)}/{_id('instance', instance)}"
+
+
+def parse_alive(key: str) -> tuple[str, str]:
+    """(service, instance) of a liveliness key."""
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != ROOT or parts[1] != "alive":
+        raise KeyError_(f"not a liveliness key: {key!r}")
+    return parts[2], parts[3]
+
+
+# --- simulator truth (read only by evaluation and the dashboard's truth overlay) ----------
+SIM_TRUTH_ALL = f"{ROOT}/sim/truth/**"
+
+
+def sim_truth(kind: str, vehicle_id: str) -> str:
+    if kind not in ("rover", "drone"):
+        raise KeyError_(f"invalid truth kind {kind!r}: rover or drone")
+    return f"{ROOT}/sim/truth/{kind}/{_id('vehicle id', vehicle_id)}"
+
+
+def sim_control() -> str:
+    """Query key of the simulator's control (reset, place vehicles, time scale)."""
+    return f"{ROOT}/sim/control"
+
+
+def with_prefix(prefix: str, key: str) -> str:
+    """Re-root a key under a test prefix (``resight/...`` → ``{prefix}/resight/...``)."""
+    return f"{prefix.rstrip('/')}/{key}" if prefix else key

@@ -1,0 +1,130 @@
+"""Service runtime: liveliness token, 1 Hz health heartbeat, SIGINT/SIGTERM shutdown, logging.
+
+A service's ``__main__`` is a few lines::
+
+    def main() -> None:
+        settings = MySettings()                       # fail fast on bad values
+        run_service("tracker", lambda node: TrackerService(node, settings))
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+import psutil
+
+from resight import logs
+from resight.bus import keys
+from resight.bus.node import Node
+from resight.settings import BusSettings
+from resight.v1 import common_pb2, health_pb2
+
+log = logging.getLogger(__name__)
+
+
+class Service(Protocol):
+    def start(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class Heartbeat:
+    """Declares ``resight/alive/{service}/{instance}`` and publishes ServiceHealth at 1 Hz."""
+
+    def __init__(self, node: Node, service: str, instance: str, period_s: float = 1.0) -> None:
+        self.node, self.service, self.instance, self.period_s = node, service, instance, period_s
+        self.status = "ok"
+        self._t0 = time.monotonic()
+        self._proc = psutil.Process()
+        self._proc.cpu_percent(None)
+        self._pub = node.publisher(keys.health(service, instance), health_pb2.ServiceHealth)
+        self._token = node.liveliness_token(keys.alive(service, instance))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="heartbeat", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def snapshot(self) -> health_pb2.ServiceHealth:
+        now = time.monotonic()
+        rates = []
+        for c in self.node.counters():
+            c.sample_rate(now)
+            if c.key != self._pub.key:
+                rates.append(c.to_proto())
+        mem = self._proc.memory_info().rss / 1e6
+        return health_pb2.ServiceHealth(
+            header=common_pb2.Header(stamp_ns=time.time_ns()),
+            service=self.service,
+            instance=self.instance,
+            pid=os.getpid(),
+            host=socket.gethostname(),
+            uptime_s=now - self._t0,
+            cpu_pct=self._proc.cpu_percent(None),
+            rss_mb=mem,
+            rates=rates,
+            status=self.status,
+        )
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            try:
+                self._pub.put(self.snapshot())
+            except Exception as exc:  # the session is closing
+                log.debug("heartbeat put failed: %s", exc)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+
+def install_stop_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM (containers stop with SIGTERM)."""
+    stop = threading.Event()
+
+    def _handler(signum: int, _frame: object) -> None:
+        log.info("received %s, shutting down", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, _handler)
+    signal.signal(signal.SIGTERM, _handler)
+    return stop
+
+
+def run_service(
+    name: str,
+    factory: Callable[[Node], Service],
+    *,
+    bus: BusSettings | None = None,
+    instance: str | None = None,
+    stop: threading.Event | None = None,
+) -> None:
+    """Open the session, start the service with a heartbeat, wait for a stop signal, close."""
+    logs.configure(name)
+    bus = bus or BusSettings()
+    instance = instance or os.environ.get("RESIGHT_INSTANCE", "0")
+    stop = stop or install_stop_signals()
+    node = Node(bus)
+    service: Service | None = None
+    heartbeat: Heartbeat | None = None
+    try:
+        service = factory(node)
+        service.start()
+        heartbeat = Heartbeat(node, name, instance)
+        heartbeat.start()
+        log.info("%s/%s started (pid %d)", name, instance, os.getpid())
+        stop.wait()
+    finally:
+        if heartbeat is not None:
+            heartbeat.close()
+        if service is not None:
+            service.close()
+        node.close()
+        log.info("%s/%s stopped", name, instance)

@@ -1,0 +1,104 @@
+"""Settings shared by every process: the bus and the environment (dev / prod).
+
+Build settings in ``main()``, never at import time. Bad values fail at start with a message that
+names the setting.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Literal
+
+import zenoh
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/(\[[0-9a-fA-F:.]+\]|[^/:\[\]]+):(\d{1,5})(#.*)?$")
+
+
+def check_endpoint(text: str, setting: str) -> str:
+    m = _ENDPOINT.match(text.strip())
+    if not m or not 0 < int(m.group(3)) < 65536:
+        raise ValueError(
+            f"{setting}: unparsable Zenoh endpoint {text!r} (expected e.g. tcp/127.0.0.1:7447)"
+        )
+    return text.strip()
+
+
+def _split(value: object) -> object:
+    if isinstance(value, str):
+        text = value.strip()
+        if text.startswith("["):
+            return json.loads(text)
+        return [part.strip() for part in text.split(",") if part.strip()]
+    return value
+
+
+class BusSettings(BaseSettings):
+    """How a process joins the Zenoh bus. Environment: ``RESIGHT_BUS_*``."""
+
+    model_config = SettingsConfigDict(env_prefix="RESIGHT_BUS_", extra="ignore")
+
+    mode: Literal["router", "peer", "client"] = "client"
+    # Endpoints to connect to (comma separated in the environment).
+    connect: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER])
+    # Endpoints to listen on; empty for clients. Routers default to loopback only.
+    listen: list[str] = Field(default_factory=list)
+    shared_memory: bool = False
+    # JSON5 Zenoh config file applied first (the escape hatch for anything not modelled here).
+    config_file: Path | None = None
+    # Prefix all keys (used by tests to isolate runs on one router).
+    key_prefix: str = ""
+    # How long a client keeps trying to reach its router at start, seconds.
+    connect_timeout_s: float = 10.0
+
+    @field_validator("connect", "listen", mode="before")
+    @classmethod
+    def _parse_list(cls, value: object) -> object:
+        return _split(value)
+
+    @field_validator("connect", "listen")
+    @classmethod
+    def _check(cls, value: list[str], info: object) -> list[str]:
+        name = getattr(info, "field_name", "endpoint")
+        return [check_endpoint(v, f"RESIGHT_BUS_{str(name).upper()}") for v in value]
+
+    @field_validator("config_file")
+    @classmethod
+    def _exists(cls, value: Path | None) -> Path | None:
+        if value is not None and not value.is_file():
+            raise ValueError(f"RESIGHT_BUS_CONFIG_FILE: no such file {str(value)!r}")
+        return value
+
+    def zenoh_config(self) -> zenoh.Config:
+        """A ``zenoh.Config``: loopback by default, multicast scouting off."""
+        conf = zenoh.Config.from_file(str(self.config_file)) if self.config_file else zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        conf.insert_json5("connect/endpoints", json.dumps(self.connect))
+        listen = self.listen
+        if self.mode == "router" and not listen:
+            listen = [DEFAULT_ROUTER]
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("transport/shared_memory/enabled", json.dumps(self.shared_memory))
+        if self.mode == "client":
+            conf.insert_json5("connect/timeout_ms", json.dumps(int(self.connect_timeout_s * 1000)))
+            conf.insert_json5("connect/exit_on_failure", "true")
+        return conf
+
+    def key(self, key: str) -> str:
+        """Apply the key prefix (empty outside tests)."""
+        return f"{self.key_prefix.rstrip('/')}/{key}" if self.key_prefix else key
+
+
+class EnvSettings(BaseSettings):
+    """Deployment environment. ``RESIGHT_ENV=dev`` allows unsafe defaults (no dashboard token)."""
+
+    model_config = SettingsConfigDict(env_prefix="RESIGHT_", extra="ignore")
+
+    env: Literal["dev", "prod"] = "dev"
+    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
