@@ -114,6 +114,11 @@ def sim_truth(kind: str, vehicle_id: str) -> str:
     return f"{ROOT}/sim/truth/{kind}/{_id('vehicle id', vehicle_id)}"
 
 
+def sim_camera(rover_id: str) -> str:
+    """Raw RGB-D frames of the simulated rover camera (the simulator's stand-in for a USB camera)."""
+    return f"{ROOT}/sim/camera/{_id('rover id', rover_id)}"
+
+
 def sim_control() -> str:
     """Query key of the simulator's control (reset, place vehicles, time scale)."""
     return f"{ROOT}/sim/control"
