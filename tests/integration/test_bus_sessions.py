@@ -1,0 +1,106 @@
+"""Two real Zenoh client sessions through a router on a free loopback port."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+
+import pytest
+
+from resight.bus import FifoChannel, RequestError, codec, keys
+from resight.bus.node import Node
+from resight.testing.bus import wait_until
+from resight.v1 import common_pb2, drone_pb2, map_pb2
+
+
+def _state(i: int) -> drone_pb2.DroneState:
+    return drone_pb2.DroneState(
+        header=common_pb2.Header(stamp_ns=1000 + i, frame_id="drone/0/body"),
+        drone_id="0", yaw_rad=0.1 * i, height_m=1.5 + i, battery_pct=90 - i,
+    )
+
+
+def test_pub_sub_in_order_with_values(make_node: Callable[..., Node]) -> None:
+    a, b = make_node(), make_node()
+    got: list[drone_pb2.DroneState] = []
+    keys_seen: set[str] = set()
+    done = threading.Event()
+
+    def on_state(msg: drone_pb2.DroneState, key: str) -> None:
+        got.append(msg)
+        keys_seen.add(key)
+        if len(got) == 20:
+            done.set()
+
+    b.subscribe(keys.drone_state("0"), drone_pb2.DroneState, on_state, channel=FifoChannel(100))
+    pub = a.publisher(keys.drone_state("0"), drone_pb2.DroneState, sensor=False)
+    assert wait_until(lambda: _matched(a, b, pub), 5.0)
+    for i in range(20):
+        pub.put(_state(i))
+    assert done.wait(5.0), f"received {len(got)} of 20"
+    assert [m.header.stamp_ns for m in got] == [1000 + i for i in range(20)]
+    assert got[7].height_m == pytest.approx(8.5)
+    assert got[7].battery_pct == pytest.approx(83)
+    # keys reach the handler with the test prefix applied
+    assert keys_seen == {a.key(keys.drone_state("0"))}
+    assert keys_seen.pop().endswith("resight/drone/0/state")
+
+
+def _matched(a: Node, b: Node, pub: object) -> bool:
+    # A put before the subscription reaches the router is lost: wait for the publisher to match.
+    status = pub._pub.matching_status  # type: ignore[attr-defined]
+    return bool(status.matching)
+
+
+def test_query_reply_and_error_reply(make_node: Callable[..., Node]) -> None:
+    server, client = make_node(), make_node()
+
+    def answer(q: map_pb2.MapQuery, key: str) -> map_pb2.MapAnswer:
+        if q.kind == map_pb2.MapQuery.KIND_UNSPECIFIED:
+            raise ValueError("kind is unspecified")
+        return map_pb2.MapAnswer(count=q.max_points * 2, stats=map_pb2.MapStats(keyframes=7))
+
+    server.queryable(keys.MAP_QUERY, map_pb2.MapQuery, answer)
+    req = map_pb2.MapQuery(kind=map_pb2.MapQuery.KIND_STATS, max_points=21)
+    ans = _retry(lambda: client.request(keys.MAP_QUERY, req, map_pb2.MapAnswer, timeout_s=2.0))
+    assert ans.count == 42 and ans.stats.keyframes == 7
+    with pytest.raises(RequestError, match="kind is unspecified"):
+        client.request(keys.MAP_QUERY, map_pb2.MapQuery(), map_pb2.MapAnswer, timeout_s=2.0)
+    # a request of the wrong schema is refused by the queryable, naming both schemas
+    with pytest.raises(RequestError, match="schema mismatch: got resight.v1.MapStats, expected resight.v1.MapQuery"):
+        client.request(keys.MAP_QUERY, map_pb2.MapStats(), map_pb2.MapAnswer, timeout_s=2.0)
+
+
+def _retry(fn: Callable[[], map_pb2.MapAnswer], attempts: int = 20) -> map_pb2.MapAnswer:
+    for _ in range(attempts - 1):
+        try:
+            return fn()
+        except RequestError as exc:
+            if "no reply" not in str(exc):
+                raise
+    return fn()
+
+
+def test_wrong_schema_and_garbage_dropped_with_one_warning_each(
+    make_node: Callable[..., Node], caplog: pytest.LogCaptureFixture
+) -> None:
+    a, b = make_node(), make_node()
+    got: list[int] = []
+    ch = b.subscribe(keys.drone_state("1"), drone_pb2.DroneState,
+                     lambda m, k: got.append(m.header.stamp_ns), channel=FifoChannel(100))
+    raw_key = a.key(keys.drone_state("1"))
+    good = a.publisher(keys.drone_state("1"), drone_pb2.DroneState, sensor=False)
+    assert wait_until(lambda: _matched(a, b, good), 5.0)
+    wrong, wrong_enc = codec.encode(map_pb2.MapStats(keyframes=3))
+    with caplog.at_level(logging.WARNING, logger="resight.bus.node"):
+        for _ in range(3):
+            a.session.put(raw_key, wrong, encoding=wrong_enc)
+            a.session.put(raw_key, b"\xff\xff\xff garbage", encoding=codec.encoding_for(drone_pb2.DroneState))
+        good.put(_state(5))
+        assert wait_until(lambda: got == [1005], 5.0)
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len([w for w in warnings if "schema mismatch" in w]) == 1, warnings
+    assert len([w for w in warnings if "malformed" in w]) == 1, warnings
+    assert all(raw_key in w for w in warnings)
+    assert ch.accepted == 7
