@@ -7,7 +7,6 @@ import threading
 from collections.abc import Callable
 
 import pytest
-
 from resight.bus import FifoChannel, RequestError, codec, keys
 from resight.bus.node import Node
 from resight.testing.bus import wait_until
@@ -68,7 +67,8 @@ def test_query_reply_and_error_reply(make_node: Callable[..., Node]) -> None:
     with pytest.raises(RequestError, match="kind is unspecified"):
         client.request(keys.MAP_QUERY, map_pb2.MapQuery(), map_pb2.MapAnswer, timeout_s=2.0)
     # a request of the wrong schema is refused by the queryable, naming both schemas
-    with pytest.raises(RequestError, match="schema mismatch: got resight.v1.MapStats, expected resight.v1.MapQuery"):
+    mismatch = "schema mismatch: got resight.v1.MapStats, expected resight.v1.MapQuery"
+    with pytest.raises(RequestError, match=mismatch):
         client.request(keys.MAP_QUERY, map_pb2.MapStats(), map_pb2.MapAnswer, timeout_s=2.0)
 
 

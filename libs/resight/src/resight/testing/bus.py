@@ -68,7 +68,7 @@ def open_router(port: int | None = None, attempts: int = 5) -> Iterator[Router]:
         try:
             yield Router(session, p)
         finally:
-            session.close()
+            session.close()  # type: ignore[no-untyped-call]
         return
     raise RuntimeError(f"could not open a Zenoh router on a free port: {last}")
 
