@@ -127,3 +127,43 @@ def sim_control() -> str:
 def with_prefix(prefix: str, key: str) -> str:
     """Re-root a key under a test prefix (``resight/...`` → ``{prefix}/resight/...``)."""
     return f"{prefix.rstrip('/')}/{key}" if prefix else key
+
+
+# --- wildcards over vehicles (dashboard, recorder) -----------------------------------------
+_VEHICLE_TOPICS = {
+    "rover": ("rgbd", "odom", "pose", "cmd", "detection"),
+    "drone": ("state", "video", "cmd", "ack", "link", "pose"),
+}
+
+
+def vehicle_any(kind: str, topic: str) -> str:
+    """Key expression matching ``topic`` of every vehicle of ``kind`` (``resight/rover/*/rgbd``)."""
+    if kind not in _VEHICLE_TOPICS or topic not in _VEHICLE_TOPICS[kind]:
+        raise KeyError_(f"invalid vehicle topic {kind}/{topic}")
+    return f"{ROOT}/{kind}/*/{topic}"
+
+
+def parse_vehicle(key: str, prefix: str = "") -> tuple[str, str, str]:
+    """(kind, id, topic) of a vehicle key such as ``resight/drone/0/state`` (after ``prefix``)."""
+    if prefix:
+        head = prefix.rstrip("/") + "/"
+        if not key.startswith(head):
+            raise KeyError_(f"key {key!r} is not under prefix {prefix!r}")
+        key = key[len(head):]
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != ROOT or parts[1] not in _VEHICLE_TOPICS or not _ID.match(parts[2]):
+        raise KeyError_(f"not a vehicle key: {key!r}")
+    return parts[1], parts[2], parts[3]
+
+
+def parse_truth(key: str, prefix: str = "") -> tuple[str, str]:
+    """(kind, id) of a simulator truth key ``resight/sim/truth/{kind}/{id}`` (after ``prefix``)."""
+    if prefix:
+        head = prefix.rstrip("/") + "/"
+        if not key.startswith(head):
+            raise KeyError_(f"key {key!r} is not under prefix {prefix!r}")
+        key = key[len(head):]
+    parts = key.split("/")
+    if len(parts) != 5 or parts[:3] != [ROOT, "sim", "truth"] or parts[3] not in ("rover", "drone"):
+        raise KeyError_(f"not a truth key: {key!r}")
+    return parts[3], parts[4]
