@@ -167,3 +167,11 @@ def parse_truth(key: str, prefix: str = "") -> tuple[str, str]:
     if len(parts) != 5 or parts[:3] != [ROOT, "sim", "truth"] or parts[3] not in ("rover", "drone"):
         raise KeyError_(f"not a truth key: {key!r}")
     return parts[3], parts[4]
+
+
+# --- test support (resight.testing.echo_service) ------------------------------------------
+def echo(name: str, direction: str) -> str:
+    """Input (``direction="in"``) or output (``"out"``) key of the echo test service ``name``."""
+    if direction not in ("in", "out"):
+        raise KeyError_(f"invalid echo direction {direction!r}: in or out")
+    return f"{ROOT}/test/echo/{_id('echo name', name)}/{direction}"
