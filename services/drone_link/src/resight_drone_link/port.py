@@ -1,0 +1,376 @@
+"""The drone behind an interface: :class:`TelloPort` and its one implementation on djitellopy 2.5.0.
+
+djitellopy is used unmodified (its sockets, receiver threads and PyAV decoder), composed so that none
+of its known faults reaches the rest of the system:
+
+- **Replies matched by order only.** Every exchange drains the reply buffer first, sends once, and
+  accepts only a reply of the expected shape (``ok``/``error…`` for a control command, a parsable
+  number for a read); anything else (a stray ``ok`` from ``emergency``, a late answer to a timed-out
+  command, non-UTF-8 garbage) is counted as a bad reply and skipped. After a timeout the next exchange
+  waits a short grace period and drains again (resync).
+- **Slow moves re-sent after 7 s.** We never call ``send_control_command`` (which retries); a control
+  command is sent exactly once with a timeout sized to the motion. A move is never flown twice.
+- **Read helpers crash on real formats.** Reads go through our own parsers (``tello_text``).
+- **The state thread dies on one non-ASCII datagram.** A watcher notices when no thread runs
+  djitellopy's ``udp_state_receiver`` any more and starts it again (in a loop that restarts it after
+  every fault). Each received state dict is converted by our own parser; a bad one is counted and
+  skipped. State older than ``stale_after_s`` is reported stale.
+- **connect() waits 1 s for state.** We send ``command`` ourselves and wait as long as configured.
+- **Ints where floats are passed (TypeError).** We format the SDK text ourselves.
+- **Black placeholder frame / late first frames.** Frames are taken from djitellopy's queue, only with
+  the expected shape; a dead decoder thread is restarted.
+- **~21 s hang in __del__ while "flying".** ``close()`` clears djitellopy's flags before ``end()``.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from resight_drone_link import tello_text
+from resight_drone_link.tello_text import StateSample, TelloParseError
+
+log = logging.getLogger(__name__)
+
+EMULATOR_HOST = "127.0.0.1"
+EMULATOR_PORT = 9889
+STATE_RECEIVER_NAME = "udp_state_receiver"
+MIN_COMMAND_GAP_S = 0.1  # the Tello drops commands sent closer together
+
+
+@dataclass(frozen=True)
+class Reply:
+    """The end of one exchange: ``outcome`` is "ok", "error" (the drone's text) or "timeout"."""
+
+    outcome: str
+    text: str
+    sent: str
+    duration_s: float
+
+
+@dataclass
+class LinkStats:
+    bad_datagrams: int = 0
+    bad_replies: int = 0
+    state_restarts: int = 0
+    video_restarts: int = 0
+    last_error: str = ""
+
+
+class TelloPort(Protocol):
+    """One drone, SI units. Implementations never raise for what the drone says; they report it."""
+
+    drone_id: str
+
+    def connect(self, state_timeout_s: float = 5.0) -> Reply: ...
+
+    def control(self, text: str, timeout_s: float) -> Reply:
+        """Send one SDK control command once and wait up to ``timeout_s`` for ``ok``/``error``."""
+        ...
+
+    def send_no_reply(self, text: str) -> None:
+        """Send without waiting (``emergency``, ``rc``); any reply that comes is drained later."""
+        ...
+
+    def read(self, text: str, parse: Callable[[str], float], timeout_s: float = 3.0) -> float | None:
+        """A read command (``battery?``) parsed by ``parse``; None when no valid answer came."""
+        ...
+
+    def latest_state(self) -> tuple[StateSample, float] | None:
+        """The last good state sample and its receive time (``time.monotonic()``)."""
+        ...
+
+    def latest_frame(self) -> tuple[int, npt.NDArray[np.uint8]] | None:
+        """The newest decoded RGB frame (seq, H×W×3), or None before the first real frame."""
+        ...
+
+    def start_video(self) -> None: ...
+
+    def stats(self) -> LinkStats: ...
+
+    def close(self) -> None: ...
+
+
+def _numeric_host(host: str) -> str:
+    try:
+        ipaddress.IPv4Address(host)
+    except ValueError:
+        raise ValueError(
+            f"tello host {host!r} must be a numeric IPv4 address (replies are matched by source address)"
+        ) from None
+    return host
+
+
+class DjiTelloPort:
+    """:class:`TelloPort` on djitellopy 2.5.0; defaults to the emulator on 127.0.0.1:9889."""
+
+    def __init__(
+        self,
+        drone_id: str,
+        host: str = EMULATOR_HOST,
+        port: int = EMULATOR_PORT,
+        *,
+        video_port: int = 11111,
+        frame_shape: tuple[int, int] = (720, 960),
+        stale_after_s: float = 0.35,
+        quiet_library: bool = True,
+    ) -> None:
+        from djitellopy import Tello
+
+        self.drone_id = drone_id
+        self.host = _numeric_host(host)
+        self.port = int(port)
+        self.frame_shape = frame_shape
+        self.stale_after_s = stale_after_s
+        self._Tello = Tello
+        if quiet_library:
+            # djitellopy logs every command at INFO through its own stderr handler; route its
+            # warnings and errors through our logging instead.
+            Tello.LOGGER.removeHandler(Tello.HANDLER)
+            Tello.LOGGER.setLevel(logging.WARNING)
+        self._tello: Any = Tello(host=self.host, vs_udp=video_port)
+        self._tello.address = (self.host, self.port)
+        self._lock = threading.Lock()  # one exchange at a time
+        self._stats_lock = threading.Lock()
+        self._stats = LinkStats()
+        self._resync = False
+        self._last_send = 0.0
+        self._state: tuple[StateSample, float] | None = None
+        self._last_state_obj: object = None
+        self._frame: tuple[int, npt.NDArray[np.uint8]] | None = None
+        self._frame_seq = 0
+        self._video_wanted = False
+        self._closed = threading.Event()
+        self._watcher = threading.Thread(target=self._watch, name=f"tello-watch-{drone_id}", daemon=True)
+        self._watcher.start()
+
+    # -- bookkeeping ------------------------------------------------------------------------
+    def stats(self) -> LinkStats:
+        with self._stats_lock:
+            return LinkStats(**vars(self._stats))
+
+    def _count(self, what: str, error: str) -> None:
+        with self._stats_lock:
+            setattr(self._stats, what, getattr(self._stats, what) + 1)
+            self._stats.last_error = error
+
+    def _udp(self) -> dict[str, Any] | None:
+        drones = self._tello_module().drones
+        return drones.get(self.host) if drones is not None else None
+
+    def _tello_module(self) -> Any:
+        import djitellopy.tello as module
+
+        return module
+
+    # -- commands ---------------------------------------------------------------------------
+    def _drain(self, responses: list[bytes]) -> None:
+        while responses:
+            data = responses.pop(0)
+            self._count("bad_replies", f"unexpected reply drained: {data[:30]!r}")
+            log.warning("drone %s: drained an unexpected reply %r", self.drone_id, data[:30])
+
+    def _exchange(
+        self, text: str, timeout_s: float, accept: Callable[[str], bool]
+    ) -> tuple[str | None, float]:
+        udp = self._udp()
+        if udp is None:
+            raise RuntimeError(f"drone {self.drone_id}: link closed")
+        responses: list[bytes] = udp["responses"]
+        with self._lock:
+            if self._resync:
+                time.sleep(0.3)  # let a late answer to the timed-out command arrive, then drop it
+                self._resync = False
+            self._drain(responses)
+            gap = MIN_COMMAND_GAP_S - (time.monotonic() - self._last_send)
+            if gap > 0:
+                time.sleep(gap)
+            t0 = time.monotonic()
+            self._tello.send_command_without_return(text)
+            self._last_send = t0
+            deadline = t0 + timeout_s
+            while time.monotonic() < deadline and not self._closed.is_set():
+                if not responses:
+                    time.sleep(0.005)
+                    continue
+                data = responses.pop(0)
+                try:
+                    reply = tello_text.decode_reply(data)
+                except TelloParseError as exc:
+                    self._count("bad_replies", str(exc))
+                    log.warning("drone %s: skipped a garbage reply to %r: %s", self.drone_id, text, exc)
+                    continue
+                if accept(reply):
+                    return reply, time.monotonic() - t0
+                self._count("bad_replies", f"reply {reply[:30]!r} does not answer {text!r}")
+                log.warning(
+                    "drone %s: skipped reply %r (not an answer to %r)", self.drone_id, reply[:30], text
+                )
+            self._resync = True
+            return None, time.monotonic() - t0
+
+    def control(self, text: str, timeout_s: float) -> Reply:
+        reply, dt = self._exchange(text, timeout_s, lambda r: tello_text.is_ok(r) or tello_text.is_error(r))
+        if reply is None:
+            return Reply("timeout", f"no answer within {timeout_s:.1f} s", text, dt)
+        if tello_text.is_ok(reply):
+            if text == "takeoff":
+                self._tello.is_flying = True
+            elif text == "land":
+                self._tello.is_flying = False
+            return Reply("ok", reply, text, dt)
+        return Reply("error", reply, text, dt)
+
+    def send_no_reply(self, text: str) -> None:
+        with self._lock:
+            self._tello.send_command_without_return(text)
+            self._last_send = time.monotonic()
+        if text == "emergency":
+            self._tello.is_flying = False
+
+    def read(self, text: str, parse: Callable[[str], float], timeout_s: float = 3.0) -> float | None:
+        def ok(reply: str) -> bool:
+            try:
+                parse(reply)
+            except TelloParseError:
+                return False
+            return True
+
+        for _ in range(2):  # reads are idempotent: one retry is safe
+            reply, _dt = self._exchange(text, timeout_s, ok)
+            if reply is not None:
+                return parse(reply)
+        return None
+
+    def connect(self, state_timeout_s: float = 5.0) -> Reply:
+        reply = self.control("command", 3.0)
+        if reply.outcome != "ok":
+            return reply
+        deadline = time.monotonic() + state_timeout_s
+        while self.latest_state() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if self.latest_state() is None:
+            return Reply(
+                "timeout", f"no state datagram within {state_timeout_s:g} s", "command", reply.duration_s
+            )
+        return reply
+
+    # -- state ------------------------------------------------------------------------------
+    def latest_state(self) -> tuple[StateSample, float] | None:
+        return self._state
+
+    def _state_receiver_alive(self) -> bool:
+        return any(
+            t.is_alive() and t.name.endswith(f"({STATE_RECEIVER_NAME})") for t in threading.enumerate()
+        )
+
+    def _state_receiver_loop(self) -> None:
+        """djitellopy's state receiver, started again each time a bad datagram ends it."""
+        while not self._closed.is_set():
+            try:
+                self._Tello.udp_state_receiver()
+            except OSError as exc:  # port still held by the dying receiver: try again shortly
+                log.debug("state receiver bind failed: %s", exc)
+                time.sleep(0.05)
+                continue
+            self._count("bad_datagrams", "state receiver ended on a bad datagram")
+            self._count("state_restarts", "state receiver restarted")
+            log.warning(
+                "drone %s: djitellopy's state receiver stopped on a bad datagram; restarted", self.drone_id
+            )
+
+    def _watch(self) -> None:
+        restarter: threading.Thread | None = None
+        while not self._closed.wait(0.01):
+            udp = self._udp()
+            if udp is None:
+                continue
+            st = udp.get("state")
+            if st is not self._last_state_obj:
+                self._last_state_obj = st
+                if isinstance(st, dict):
+                    try:
+                        self._state = (tello_text.state_from_fields(st), time.monotonic())
+                    except TelloParseError as exc:
+                        self._count("bad_datagrams", str(exc))
+                        log.warning("drone %s: skipped a bad state datagram: %s", self.drone_id, exc)
+            if (restarter is None or not restarter.is_alive()) and not self._state_receiver_alive():
+                self._count("bad_datagrams", "state receiver died")
+                self._count("state_restarts", "state receiver restarted")
+                log.warning(
+                    "drone %s: djitellopy's state receiver died (bad datagram); restarting it", self.drone_id
+                )
+                restarter = threading.Thread(
+                    target=self._state_receiver_loop,
+                    name=f"resight-{self.drone_id} ({STATE_RECEIVER_NAME})",
+                    daemon=True,
+                )
+                restarter.start()
+            if self._video_wanted:
+                self._poll_video()
+
+    # -- video ------------------------------------------------------------------------------
+    def start_video(self) -> None:
+        """Start decoding (after a successful ``streamon``); frames appear in :meth:`latest_frame`."""
+        self._video_wanted = True
+        threading.Thread(target=self._open_video, name=f"tello-video-{self.drone_id}", daemon=True).start()
+
+    def _open_video(self) -> None:
+        try:
+            self._tello.get_frame_read(with_queue=True, max_queue_len=2)
+        except Exception as exc:  # djitellopy raises TelloException / av errors when no stream comes
+            self._count("video_restarts", f"video open failed: {exc}")
+            log.warning("drone %s: video stream did not open: %s", self.drone_id, exc)
+            self._tello.background_frame_read = None
+
+    def _poll_video(self) -> None:
+        bfr = self._tello.background_frame_read
+        if bfr is None:
+            return
+        worker = getattr(bfr, "worker", None)
+        if worker is not None and worker.ident is not None and not worker.is_alive():
+            self._count("video_restarts", "video decoder stopped")
+            log.warning("drone %s: video decoder stopped; reopening", self.drone_id)
+            self._tello.background_frame_read = None
+            threading.Thread(target=self._open_video, daemon=True).start()
+            return
+        frame = bfr.get_queued_frame()
+        if frame is None:
+            return
+        a = np.asarray(frame)
+        if a.dtype != np.uint8 or a.shape != (*self.frame_shape, 3):
+            return  # djitellopy's placeholder or a wrong-size frame
+        self._frame_seq += 1
+        self._frame = (self._frame_seq, a)
+
+    def latest_frame(self) -> tuple[int, npt.NDArray[np.uint8]] | None:
+        return self._frame
+
+    def stop_video(self) -> None:
+        self._video_wanted = False
+        bfr = self._tello.background_frame_read
+        if bfr is not None:
+            bfr.stop()
+        self._tello.background_frame_read = None
+        self._tello.stream_on = False
+
+    # -- shutdown ---------------------------------------------------------------------------
+    def close(self) -> None:
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        self._watcher.join(timeout=1.0)
+        # end() would land / streamoff through djitellopy's retrying path and hang ~21 s when no drone
+        # answers; the service lands explicitly before closing, so clear the flags first.
+        self._tello.is_flying = False
+        self._tello.stream_on = False
+        self.stop_video()
+        self._tello.end()

@@ -1,0 +1,364 @@
+"""drone_link on the bus: one :class:`DroneLink` per drone, each in its own key space.
+
+Per drone ``{id}``:
+- publishes ``DroneState`` at ``state_rate_hz`` on ``resight/drone/{id}/state`` (``stale`` set once no
+  datagram arrived for ``stale_after_s``), ``DroneLinkStatus`` on ``…/link`` (periodically and at once
+  when staleness changes), ``DroneVideoFrame`` (JPEG or rgb8) on ``…/video``;
+- answers ``DroneCommand`` queries on ``…/cmd`` with a ``DroneCommandAck`` when the command ended (also
+  published on ``…/ack``); ``emergency`` bypasses everything, other commands run one at a time;
+- reads the tracker's ``TrackedPose`` on ``…/pose`` for the geofence and ``MissionStatus`` as the
+  mission's heartbeat; lands the drone when the mission side is silent beyond ``mission_silence_s``;
+- keeps a hovering drone from the Tello's 15 s auto-land with a keep-alive every ``keepalive_period_s``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+
+import cv2
+import numpy as np
+from resight import geometry
+from resight.bus import keys
+from resight.bus.channels import FifoChannel
+from resight.bus.node import Node
+from resight.v1 import common_pb2, drone_pb2, mission_pb2, tracker_pb2
+
+from resight_drone_link import safety
+from resight_drone_link.port import DjiTelloPort, TelloPort
+from resight_drone_link.settings import DroneLinkSettings, DroneSpec
+
+log = logging.getLogger(__name__)
+
+Kind = drone_pb2.DroneCommand.Kind
+Outcome = drone_pb2.DroneCommandAck.Outcome
+
+PortFactory = Callable[[DroneSpec, DroneLinkSettings], TelloPort]
+
+
+def default_port(spec: DroneSpec, settings: DroneLinkSettings) -> TelloPort:
+    return DjiTelloPort(
+        spec.id, spec.host, spec.port, video_port=spec.video_port, stale_after_s=settings.stale_after_s
+    )
+
+
+class DroneLink:
+    """Safety, keep-alive, watchdog and publishing for one drone behind a :class:`TelloPort`."""
+
+    def __init__(self, node: Node, spec: DroneSpec, settings: DroneLinkSettings, port: TelloPort) -> None:
+        self.node, self.spec, self.settings, self.port = node, spec, settings, port
+        self.id = spec.id
+        self.limits = settings.limits()
+        self.flying = False
+        self._busy = threading.Lock()
+        self._busy_with = ""
+        self._in_motion = False
+        self._stop = threading.Event()
+        self._abort_hover = threading.Event()
+        self._last_mission_s = time.monotonic()
+        self._last_send_s = time.monotonic()
+        self._pose: tuple[tuple[float, float, float], float, float] | None = None  # position, yaw, t
+        self._was_stale: bool | None = None
+        self._threads: list[threading.Thread] = []
+        self.connected = False
+        self.intrinsics = geometry.intrinsics_from_hfov(960, 720, math.radians(settings.camera_hfov_deg))
+        self._state_pub = node.publisher(keys.drone_state(self.id), drone_pb2.DroneState)
+        self._link_pub = node.publisher(keys.drone_link(self.id), drone_pb2.DroneLinkStatus)
+        self._video_pub = node.publisher(keys.drone_video(self.id), drone_pb2.DroneVideoFrame)
+        self._ack_pub = node.publisher(keys.drone_ack(self.id), drone_pb2.DroneCommandAck, sensor=False)
+
+    # -- lifecycle --------------------------------------------------------------------------
+    def start(self) -> None:
+        reply = self.port.connect(self.settings.connect_state_timeout_s)
+        self.connected = reply.outcome == "ok"
+        if not self.connected:
+            log.warning(
+                "drone %s: connect: %s (%s); will report it on %s",
+                self.id,
+                reply.outcome,
+                reply.text,
+                keys.drone_link(self.id),
+            )
+        elif self.settings.video:
+            r = self.port.control("streamon", 5.0)
+            if r.outcome == "ok":
+                self.port.start_video()
+            else:
+                log.warning("drone %s: streamon: %s %s", self.id, r.outcome, r.text)
+        self.node.queryable(
+            keys.drone_cmd(self.id), drone_pb2.DroneCommand, self._on_command, capacity=16, workers=3
+        )
+        self.node.subscribe(keys.drone_pose(self.id), tracker_pb2.TrackedPose, self._on_pose)
+        self.node.subscribe(
+            keys.MISSION_STATUS, mission_pb2.MissionStatus, self._on_mission, channel=FifoChannel(8)
+        )
+        for name, target in (
+            ("state", self._state_loop),
+            ("guard", self._guard_loop),
+            ("video", self._video_loop),
+        ):
+            t = threading.Thread(target=target, name=f"drone-{self.id}-{name}", daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._abort_hover.set()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        if self.flying:
+            log.warning("drone %s: closing while flying; landing", self.id)
+            self._send(safety.Plan("land", self.limits.land_timeout_s))
+        self.port.close()
+
+    # -- inputs -----------------------------------------------------------------------------
+    def _on_pose(self, msg: tracker_pb2.TrackedPose, _key: str) -> None:
+        p = msg.position_m
+        if all(math.isfinite(v) for v in (p.x, p.y, p.z, msg.yaw_rad)) and not msg.lost:
+            self._pose = ((p.x, p.y, p.z), msg.yaw_rad, time.monotonic())
+
+    def _on_mission(self, _msg: mission_pb2.MissionStatus, _key: str) -> None:
+        self._last_mission_s = time.monotonic()
+
+    def context(self) -> safety.Context:
+        now = time.monotonic()
+        st = self.port.latest_state()
+        stale = st is None or now - st[1] > self.settings.stale_after_s
+        pose = self._pose
+        return safety.Context(
+            flying=self.flying,
+            battery_pct=None if st is None or stale else st[0].battery_pct,
+            state_stale=stale,
+            position_m=pose[0] if pose else None,
+            yaw_rad=pose[1] if pose else None,
+            pose_age_s=now - pose[2] if pose else math.inf,
+        )
+
+    # -- commands ---------------------------------------------------------------------------
+    def _ack(
+        self,
+        cmd: drone_pb2.DroneCommand,
+        outcome: int,
+        error: str = "",
+        sent: str = "",
+        duration_s: float = 0.0,
+    ) -> drone_pb2.DroneCommandAck:
+        ack = drone_pb2.DroneCommandAck(
+            header=common_pb2.Header(stamp_ns=time.time_ns(), frame_id=f"drone/{self.id}/body"),
+            drone_id=self.id,
+            request_id=cmd.request_id,
+            kind=cmd.kind,
+            outcome=outcome,  # type: ignore[arg-type]
+            error=error,
+            sent=sent,
+            duration_s=duration_s,
+        )
+        self._ack_pub.put(ack)
+        return ack
+
+    def _send(self, plan: safety.Plan) -> tuple[int, str, float]:
+        """Send a planned SDK command; (outcome, error text, duration)."""
+        assert plan.text is not None
+        self._in_motion = True
+        try:
+            reply = self.port.control(plan.text, plan.timeout_s)
+        finally:
+            self._in_motion = False
+            self._last_send_s = time.monotonic()
+        if reply.outcome == "ok":
+            if plan.text == "takeoff":
+                self.flying = True
+            elif plan.text == "land":
+                self.flying = False
+            return Outcome.OUTCOME_OK, "", reply.duration_s
+        if reply.outcome == "timeout":
+            return Outcome.OUTCOME_TIMEOUT, f"'{plan.text}': {reply.text}", reply.duration_s
+        return Outcome.OUTCOME_FAILED, f"'{plan.text}': drone answered {reply.text!r}", reply.duration_s
+
+    def _on_command(self, cmd: drone_pb2.DroneCommand, _key: str) -> drone_pb2.DroneCommandAck:
+        self._last_mission_s = time.monotonic()
+        if cmd.drone_id and cmd.drone_id != self.id:
+            return self._ack(
+                cmd, Outcome.OUTCOME_REJECTED, f"command for drone {cmd.drone_id!r} sent to {self.id!r}"
+            )
+        if cmd.kind == Kind.KIND_EMERGENCY:
+            self._abort_hover.set()
+            self.port.send_no_reply("emergency")
+            self.flying = False
+            log.warning("drone %s: EMERGENCY (motors off) requested by %r", self.id, cmd.operator or "?")
+            return self._ack(cmd, Outcome.OUTCOME_OK, sent="emergency")
+        if not self._busy.acquire(blocking=False):
+            return self._ack(
+                cmd,
+                Outcome.OUTCOME_REJECTED,
+                f"busy: {self._busy_with} still running (one command at a time; emergency always goes)",
+            )
+        try:
+            self._busy_with = Kind.Name(cmd.kind)
+            try:
+                plan = safety.plan(cmd, self.context(), self.limits)
+            except safety.Rejected as exc:
+                return self._ack(cmd, Outcome.OUTCOME_REJECTED, str(exc))
+            if plan.text is None:  # hover: stay, the guard thread keeps the drone from auto-landing
+                self._abort_hover.clear()
+                t0 = time.monotonic()
+                aborted = self._abort_hover.wait(plan.hover_s)
+                dt = time.monotonic() - t0
+                if aborted:
+                    return self._ack(cmd, Outcome.OUTCOME_FAILED, "hover interrupted", duration_s=dt)
+                return self._ack(cmd, Outcome.OUTCOME_OK, duration_s=dt)
+            outcome, error, dt = self._send(plan)
+            if outcome == Outcome.OUTCOME_OK and plan.text == "streamon":
+                self.port.start_video()
+            return self._ack(cmd, outcome, error, sent=plan.text, duration_s=dt)
+        finally:
+            self._busy_with = ""
+            self._busy.release()
+
+    # -- periodic ---------------------------------------------------------------------------
+    def state_message(self) -> drone_pb2.DroneState:
+        now = time.monotonic()
+        st = self.port.latest_state()
+        stats = self.port.stats()
+        msg = drone_pb2.DroneState(drone_id=self.id, flying=self.flying, bad_datagrams=stats.bad_datagrams)
+        msg.header.frame_id = f"drone/{self.id}/body"
+        msg.header.stamp_ns = time.time_ns()
+        if st is None:
+            msg.stale = True
+            msg.tof_m = msg.height_m = msg.baro_m = msg.temperature_c = math.nan
+            msg.flight_time_s = msg.battery_pct = math.nan
+            return msg
+        s, t = st
+        msg.header.stamp_ns = time.time_ns() - int((now - t) * 1e9)  # time of the datagram
+        msg.stale = now - t > self.settings.stale_after_s
+        msg.pitch_rad, msg.roll_rad, msg.yaw_rad = s.pitch_rad, s.roll_rad, s.yaw_rad
+        msg.velocity_mps.CopyFrom(geometry.vec3(s.velocity_mps))
+        msg.acceleration_mps2.CopyFrom(geometry.vec3(s.acceleration_mps2))
+        msg.tof_m, msg.height_m, msg.battery_pct = s.tof_m, s.height_m, s.battery_pct
+        msg.baro_m, msg.flight_time_s, msg.temperature_c = s.baro_m, s.flight_time_s, s.temperature_c
+        return msg
+
+    def link_message(self) -> drone_pb2.DroneLinkStatus:
+        st = self.port.latest_state()
+        stats = self.port.stats()
+        age = math.inf if st is None else time.monotonic() - st[1]
+        return drone_pb2.DroneLinkStatus(
+            header=common_pb2.Header(stamp_ns=time.time_ns(), frame_id=f"drone/{self.id}/body"),
+            drone_id=self.id,
+            connected=self.connected,
+            state_stale=age > self.settings.stale_after_s,
+            state_age_s=age if math.isfinite(age) else -1.0,
+            bad_datagrams=stats.bad_datagrams,
+            bad_replies=stats.bad_replies,
+            last_error=stats.last_error,
+            flying=self.flying,
+        )
+
+    def _state_loop(self) -> None:
+        period = 1.0 / self.settings.state_rate_hz
+        link_every = max(1, round(self.settings.state_rate_hz / self.settings.link_status_rate_hz))
+        n = 0
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            msg = self.state_message()
+            self._state_pub.put(msg)
+            if msg.stale != self._was_stale or n % link_every == 0:
+                if msg.stale and self._was_stale is False:
+                    log.warning(
+                        "drone %s: state stale (no datagram for > %.2f s)",
+                        self.id,
+                        self.settings.stale_after_s,
+                    )
+                self._was_stale = msg.stale
+                self._link_pub.put(self.link_message())
+            n += 1
+            next_t += period
+            self._stop.wait(max(0.0, next_t - time.monotonic()))
+
+    def _guard_loop(self) -> None:
+        """Keep-alive while flying idle, and the mission-silence watchdog."""
+        while not self._stop.wait(0.1):
+            if not self.flying:
+                continue
+            now = time.monotonic()
+            if (
+                self.settings.mission_watchdog
+                and now - self._last_mission_s > self.settings.mission_silence_s
+            ):
+                log.warning(
+                    "drone %s: no command or mission status for %.1f s; landing",
+                    self.id,
+                    now - self._last_mission_s,
+                )
+                self._abort_hover.set()
+                with self._busy:
+                    self._busy_with = "watchdog landing"
+                    outcome, error, _dt = self._send(safety.Plan("land", self.limits.land_timeout_s))
+                    self._busy_with = ""
+                if outcome != Outcome.OUTCOME_OK:
+                    log.error("drone %s: watchdog landing failed: %s", self.id, error)
+                self._last_mission_s = time.monotonic()
+                continue
+            if not self._in_motion and now - self._last_send_s > self.settings.keepalive_period_s:
+                reply = self.port.control(self.settings.keepalive_command, 3.0)
+                self._last_send_s = time.monotonic()
+                if reply.outcome != "ok":
+                    log.warning(
+                        "drone %s: keep-alive %r: %s %s",
+                        self.id,
+                        self.settings.keepalive_command,
+                        reply.outcome,
+                        reply.text,
+                    )
+
+    def _video_loop(self) -> None:
+        last_seq = 0
+        while not self._stop.wait(0.005):
+            fr = self.port.latest_frame()
+            if fr is None or fr[0] == last_seq:
+                continue
+            last_seq, rgb = fr
+            self._video_pub.put(self.video_message(last_seq, rgb))
+
+    def video_message(self, seq: int, rgb: np.ndarray) -> drone_pb2.DroneVideoFrame:
+        msg = drone_pb2.DroneVideoFrame(drone_id=self.id, seq=seq)
+        msg.header.stamp_ns = time.time_ns()
+        msg.header.frame_id = f"drone/{self.id}/camera"
+        h, w = rgb.shape[:2]
+        intr = geometry.intrinsics_from_hfov(w, h, math.radians(self.settings.camera_hfov_deg))
+        msg.intrinsics.CopyFrom(intr)
+        if self.settings.video_encoding == "jpeg":
+            ok, buf = cv2.imencode(
+                ".jpg",
+                cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                [cv2.IMWRITE_JPEG_QUALITY, self.settings.jpeg_quality],
+            )
+            if not ok:
+                raise ValueError("JPEG encoding failed")
+            msg.image.CopyFrom(common_pb2.Image(width=w, height=h, encoding="jpeg", data=buf.tobytes()))
+        else:
+            msg.image.CopyFrom(geometry.image_msg(rgb, "rgb8"))
+        return msg
+
+
+class DroneLinkService:
+    """Every configured drone, each through its own port and key space."""
+
+    def __init__(
+        self, node: Node, settings: DroneLinkSettings, port_factory: PortFactory = default_port
+    ) -> None:
+        self.node, self.settings, self.port_factory = node, settings, port_factory
+        self.links: dict[str, DroneLink] = {}
+
+    def start(self) -> None:
+        for spec in self.settings.drones:
+            link = DroneLink(self.node, spec, self.settings, self.port_factory(spec, self.settings))
+            link.start()
+            self.links[spec.id] = link
+
+    def close(self) -> None:
+        for link in self.links.values():
+            link.close()

@@ -1,0 +1,115 @@
+"""Settings of ``python -m resight_drone_link`` (environment ``RESIGHT_DRONE_LINK_*``)."""
+
+from __future__ import annotations
+
+import ipaddress
+import math
+
+from pydantic import BaseModel, Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+from resight.bus import keys
+
+from resight_drone_link.port import EMULATOR_HOST, EMULATOR_PORT
+from resight_drone_link.safety import Limits
+
+
+class DroneSpec(BaseModel):
+    """One drone: its id (key space ``resight/drone/{id}/…``) and where its SDK port is."""
+
+    id: str = "0"
+    host: str = EMULATOR_HOST
+    port: int = EMULATOR_PORT
+    video_port: int = 11111
+
+    @field_validator("id")
+    @classmethod
+    def _id(cls, v: str) -> str:
+        keys.drone_state(v)  # raises naming a bad id
+        return v
+
+    @field_validator("host")
+    @classmethod
+    def _host(cls, v: str) -> str:
+        try:
+            ipaddress.IPv4Address(v)
+        except ValueError:
+            raise ValueError(f"drone host {v!r} must be a numeric IPv4 address") from None
+        return v
+
+    @field_validator("port", "video_port")
+    @classmethod
+    def _port(cls, v: int) -> int:
+        if not 0 < v < 65536:
+            raise ValueError(f"port {v} outside 1..65535")
+        return v
+
+
+class DroneLinkSettings(BaseSettings):
+    """``RESIGHT_DRONE_LINK_DRONES='[{"id":"0","host":"127.0.0.1","port":9889}]'`` etc."""
+
+    model_config = SettingsConfigDict(env_prefix="RESIGHT_DRONE_LINK_", extra="ignore")
+
+    drones: list[DroneSpec] = Field(default_factory=lambda: [DroneSpec()])
+    state_rate_hz: float = 10.0
+    stale_after_s: float = 0.35  # state older than this is reported stale (within 0.5 s)
+    link_status_rate_hz: float = 2.0
+    connect_state_timeout_s: float = 5.0
+    keepalive_period_s: float = 5.0  # the Tello lands by itself after 15 s without a command
+    keepalive_command: str = "command"
+    mission_silence_s: float = 10.0  # land when neither a command nor MissionStatus came for this long
+    mission_watchdog: bool = True
+    video: bool = True
+    video_encoding: str = "jpeg"  # "jpeg" or "rgb8"
+    jpeg_quality: int = 85
+    camera_hfov_deg: float = 82.6  # intrinsics attached to each frame (rectified pinhole)
+    # limits (see safety.Limits)
+    max_move_m: float = 3.0
+    max_speed_mps: float = 1.0
+    max_hover_s: float = 60.0
+    min_takeoff_battery_pct: float = 20.0
+    geofence: bool = True
+    fence_min_m: tuple[float, float, float] = (-1.0, -3.0, 0.2)
+    fence_max_m: tuple[float, float, float] = (6.0, 3.0, 2.4)
+    pose_max_age_s: float = 1.0
+    nominal_speed_mps: float = 0.3
+
+    @field_validator("video_encoding")
+    @classmethod
+    def _enc(cls, v: str) -> str:
+        if v not in ("jpeg", "rgb8"):
+            raise ValueError(f"RESIGHT_DRONE_LINK_VIDEO_ENCODING must be jpeg or rgb8, got {v!r}")
+        return v
+
+    @model_validator(mode="after")
+    def _check(self) -> DroneLinkSettings:
+        ids = [d.id for d in self.drones]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"RESIGHT_DRONE_LINK_DRONES has duplicate ids: {ids}")
+        hosts = [d.host for d in self.drones]
+        if len(set(hosts)) != len(hosts):
+            raise ValueError(
+                "RESIGHT_DRONE_LINK_DRONES: each drone needs its own host address "
+                "(djitellopy matches replies by source address)"
+            )
+        for name in ("state_rate_hz", "stale_after_s", "keepalive_period_s", "mission_silence_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"RESIGHT_DRONE_LINK_{name.upper()} must be > 0, got {v}")
+        if self.keepalive_period_s >= 15.0:
+            raise ValueError("RESIGHT_DRONE_LINK_KEEPALIVE_PERIOD_S must be < 15 s (the Tello's auto-land)")
+        if any(lo >= hi for lo, hi in zip(self.fence_min_m, self.fence_max_m, strict=True)):
+            raise ValueError("RESIGHT_DRONE_LINK_FENCE_MIN_M must be below FENCE_MAX_M on every axis")
+        return self
+
+    def limits(self) -> Limits:
+        return Limits(
+            max_move_m=self.max_move_m,
+            max_speed_mps=self.max_speed_mps,
+            max_hover_s=self.max_hover_s,
+            min_takeoff_battery_pct=self.min_takeoff_battery_pct,
+            fence_min_m=self.fence_min_m,
+            fence_max_m=self.fence_max_m,
+            geofence=self.geofence,
+            pose_max_age_s=self.pose_max_age_s,
+            nominal_speed_mps=self.nominal_speed_mps,
+        )
