@@ -16,7 +16,10 @@ from resight.v1 import common_pb2, drone_pb2, map_pb2
 def _state(i: int) -> drone_pb2.DroneState:
     return drone_pb2.DroneState(
         header=common_pb2.Header(stamp_ns=1000 + i, frame_id="drone/0/body"),
-        drone_id="0", yaw_rad=0.1 * i, height_m=1.5 + i, battery_pct=90 - i,
+        drone_id="0",
+        yaw_rad=0.1 * i,
+        height_m=1.5 + i,
+        battery_pct=90 - i,
     )
 
 
@@ -87,8 +90,12 @@ def test_wrong_schema_and_garbage_dropped_with_one_warning_each(
 ) -> None:
     a, b = make_node(), make_node()
     got: list[int] = []
-    ch = b.subscribe(keys.drone_state("1"), drone_pb2.DroneState,
-                     lambda m, k: got.append(m.header.stamp_ns), channel=FifoChannel(100))
+    ch = b.subscribe(
+        keys.drone_state("1"),
+        drone_pb2.DroneState,
+        lambda m, k: got.append(m.header.stamp_ns),
+        channel=FifoChannel(100),
+    )
     raw_key = a.key(keys.drone_state("1"))
     good = a.publisher(keys.drone_state("1"), drone_pb2.DroneState, sensor=False)
     assert wait_until(lambda: _matched(a, b, good), 5.0)

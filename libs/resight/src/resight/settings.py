@@ -9,15 +9,17 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import zenoh
 from pydantic import Field, field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
-_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/(\[[0-9a-fA-F:.]+\]|[^/:\[\]]+):(\d{1,5})(#.*)?$")
+_ENDPOINT = re.compile(
+    r"^(tcp|udp|tls|quic|ws|unixsock-stream)/(\[[0-9a-fA-F:.]+\]|[^/:\[\]]+):(\d{1,5})(#.*)?$"
+)
 
 
 def check_endpoint(text: str, setting: str) -> str:
@@ -45,9 +47,10 @@ class BusSettings(BaseSettings):
 
     mode: Literal["router", "peer", "client"] = "client"
     # Endpoints to connect to (comma separated in the environment).
-    connect: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER])
+    # NoDecode: the env value is a comma-separated list (or JSON list), parsed by _parse_list.
+    connect: Annotated[list[str], NoDecode] = Field(default_factory=lambda: [DEFAULT_ROUTER])
     # Endpoints to listen on; empty for clients. Routers default to loopback only.
-    listen: list[str] = Field(default_factory=list)
+    listen: Annotated[list[str], NoDecode] = Field(default_factory=list)
     shared_memory: bool = False
     # JSON5 Zenoh config file applied first (the escape hatch for anything not modelled here).
     config_file: Path | None = None
@@ -78,11 +81,15 @@ class BusSettings(BaseSettings):
         """A ``zenoh.Config``: loopback by default, multicast scouting off."""
         conf = zenoh.Config.from_file(str(self.config_file)) if self.config_file else zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
-        conf.insert_json5("connect/endpoints", json.dumps(self.connect))
-        listen = self.listen
-        if self.mode == "router" and not listen:
-            listen = [DEFAULT_ROUTER]
-        conf.insert_json5("listen/endpoints", json.dumps(listen))
+        # With a config file, its endpoints stand unless a setting names them explicitly.
+        from_file = self.config_file is not None
+        if not from_file or "connect" in self.model_fields_set:
+            conf.insert_json5("connect/endpoints", json.dumps(self.connect))
+        if not from_file or "listen" in self.model_fields_set:
+            listen = self.listen
+            if self.mode == "router" and not listen:
+                listen = [DEFAULT_ROUTER]
+            conf.insert_json5("listen/endpoints", json.dumps(listen))
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("transport/shared_memory/enabled", json.dumps(self.shared_memory))
         if self.mode == "client":

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 @dataclass(frozen=True)
 class ServiceSpec:
     name: str
-    module: str                     # started as ``python -m <module>``
+    module: str  # started as ``python -m <module>``
     env: dict[str, str] = field(default_factory=dict)
 
     def available(self) -> bool:

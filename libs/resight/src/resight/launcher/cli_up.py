@@ -1,0 +1,306 @@
+"""``resight up [--profile sim|rover|ground] [--detach] [--only a,b] [--listen EP]``.
+
+Foreground: runs the router and the profile's services until Ctrl-C or SIGTERM, then stops them all
+within 5 s. ``--detach``: starts the same thing in the background, writes ``launcher.pid`` and
+``launcher.log`` in the run directory and returns; ``resight down`` stops it.
+
+Settings (environment): ``RESIGHT_BUS_LISTEN`` (router endpoints, default ``tcp/127.0.0.1:7447``),
+``RESIGHT_BUS_CONFIG_FILE`` (JSON5 Zenoh config for the router, e.g. ``deploy/zenoh/rover.json5``),
+``RESIGHT_RUN_DIR`` (default ``~/.cache/resight/run``), ``RESIGHT_DATA_DIR`` (default
+``~/.local/share/resight``), ``RESIGHT_INSTANCE`` (default ``0``), ``RESIGHT_DASHBOARD_PORT``
+(default 8765).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+from pydantic import ValidationError
+
+from resight import logs, paths
+from resight.launcher.profiles import PROFILES, SERVICES, ServiceSpec, profile_services
+from resight.launcher.supervisor import Launcher
+from resight.runtime import install_stop_signals
+from resight.settings import DEFAULT_ROUTER, BusSettings, check_endpoint
+
+log = logging.getLogger(__name__)
+
+PID_FILE = "launcher.pid"
+LOG_FILE = "launcher.log"
+DEFAULT_DASHBOARD_PORT = 8765
+
+
+class SetupError(Exception):
+    """Bad settings: the message names the setting."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--profile",
+        default=os.environ.get("RESIGHT_PROFILE", "sim"),
+        help=f"which services to run: {', '.join(PROFILES)} (env RESIGHT_PROFILE; default sim)",
+    )
+    parser.add_argument("--only", default="", help="comma-separated subset of the profile's services")
+    parser.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        help="router endpoint to listen on (repeatable; env RESIGHT_BUS_LISTEN; default tcp/127.0.0.1:7447)",
+    )
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        help="another router to connect to (repeatable; multi-machine set-ups)",
+    )
+    parser.add_argument(
+        "--add",
+        action="append",
+        default=[],
+        metavar="NAME=MODULE",
+        help="also run `python -m MODULE` as service NAME (repeatable; --only may name it)",
+    )
+    parser.add_argument(
+        "--detach", action="store_true", help="run in the background (stop with resight down)"
+    )
+    parser.add_argument("--pid-file", default=None, help=argparse.SUPPRESS)
+
+
+def dashboard_port() -> int:
+    text = os.environ.get("RESIGHT_DASHBOARD_PORT", str(DEFAULT_DASHBOARD_PORT))
+    try:
+        port = int(text)
+    except ValueError:
+        raise SetupError(f"RESIGHT_DASHBOARD_PORT: not a port number: {text!r}") from None
+    if not 0 < port < 65536:
+        raise SetupError(f"RESIGHT_DASHBOARD_PORT: out of range: {port}")
+    return port
+
+
+def dashboard_line(specs: list[ServiceSpec], port: int) -> str | None:
+    """The line telling the operator where the dashboard is, when the dashboard is started."""
+    if any(s.name == "dashboard" for s in specs):
+        return f"dashboard: http://127.0.0.1:{port}/"
+    return None
+
+
+def parse_added(items: list[str]) -> list[ServiceSpec]:
+    """``NAME=MODULE`` items of ``--add`` as service specs."""
+    specs = []
+    for item in items:
+        name, sep, module = item.partition("=")
+        name, module = name.strip(), module.strip()
+        if not sep or not name or not module or not all(p.isidentifier() for p in module.split(".")):
+            raise SetupError(
+                f"--add: expected NAME=MODULE (e.g. echo=resight.testing.echo_service), got {item!r}"
+            )
+        if name in SERVICES:
+            raise SetupError(f"--add: {name!r} is already a known service")
+        specs.append(ServiceSpec(name, module))
+    return specs
+
+
+def select_services(profile: str, only: str, added: list[ServiceSpec] | None = None) -> list[ServiceSpec]:
+    try:
+        specs = profile_services(profile) + list(added or [])
+    except ValueError as exc:
+        raise SetupError(f"--profile / RESIGHT_PROFILE: {exc}") from None
+    if only:
+        wanted = [w.strip() for w in only.split(",") if w.strip()]
+        extra = {s.name for s in added or []}
+        unknown = [w for w in wanted if w not in SERVICES and w not in extra]
+        if unknown:
+            raise SetupError(
+                f"--only: unknown service(s) {', '.join(unknown)} (known: {', '.join(SERVICES)})"
+            )
+        outside = [w for w in wanted if w not in PROFILES[profile] and w not in extra]
+        if outside:
+            raise SetupError(f"--only: {', '.join(outside)} not in profile {profile!r}")
+        specs = [s for s in specs if s.name in wanted]
+    return specs
+
+
+def router_settings(listen: list[str] | None, connect: list[str] | None) -> BusSettings:
+    """The launcher's router settings: flags first, then RESIGHT_BUS_* from the environment."""
+    try:
+        base = BusSettings()
+    except ValidationError as exc:
+        raise SetupError(_validation_text(exc)) from None
+    kwargs: dict[str, object] = {
+        "mode": "router",
+        "config_file": base.config_file,
+        "shared_memory": base.shared_memory,
+        "key_prefix": base.key_prefix,
+    }
+    try:
+        if listen:
+            kwargs["listen"] = [check_endpoint(e, "--listen") for e in listen]
+        elif "listen" in base.model_fields_set and base.listen:
+            kwargs["listen"] = base.listen
+        elif base.config_file is None:
+            kwargs["listen"] = [DEFAULT_ROUTER]
+        if connect:
+            kwargs["connect"] = [check_endpoint(e, "--connect") for e in connect]
+        elif base.config_file is None:
+            kwargs["connect"] = []
+    except ValueError as exc:
+        raise SetupError(str(exc)) from None
+    return BusSettings(**kwargs)  # type: ignore[arg-type]
+
+
+def _validation_text(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        msg = str(err.get("msg", ""))
+        loc = ".".join(str(x) for x in err.get("loc", ()))
+        parts.append(
+            msg.removeprefix("Value error, ") if "RESIGHT_" in msg else f"RESIGHT_BUS_{loc.upper()}: {msg}"
+        )
+    return "; ".join(parts)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        specs = select_services(args.profile, args.only, parse_added(args.add))
+        bus = router_settings(args.listen, args.connect)
+        port = dashboard_port()
+    except SetupError as exc:
+        _err(f"resight up: {exc}")
+        return 2
+    if args.detach:
+        return _detach(args)
+    logs.configure("launcher")
+    available = [s for s in specs if s.available()]
+    missing = [s.name for s in specs if s not in available]
+    if missing:
+        log.info("not installed yet, skipped: %s", ", ".join(missing))
+    if not available:
+        log.warning("profile %s has no installed service yet; running the router alone", args.profile)
+    stop = install_stop_signals()
+    launcher = Launcher(
+        available,
+        bus,
+        run_dir=paths.run_dir(),
+        data_dir=paths.data_dir(),
+        instance=os.environ.get("RESIGHT_INSTANCE", "0"),
+    )
+    try:
+        launcher.start()
+    except RuntimeError as exc:
+        _err(f"resight up: {exc}")
+        launcher.stop()
+        return 2
+    pid_file = Path(args.pid_file) if args.pid_file else None
+    if pid_file is not None:
+        _write_pid_file(pid_file, args.profile, bus)
+    launcher.emit(f"router: {launcher.router_endpoint}")
+    line = dashboard_line(available, port)
+    if line is not None:
+        launcher.emit(line)
+    try:
+        launcher.wait(stop)
+    finally:
+        launcher.stop()
+        if pid_file is not None:
+            pid_file.unlink(missing_ok=True)
+    return 0
+
+
+def _write_pid_file(path: Path, profile: str, bus: BusSettings) -> None:
+    me = psutil.Process()
+    info = {"pid": me.pid, "create_time": me.create_time(), "profile": profile, "listen": bus.listen}
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(info))
+    tmp.replace(path)
+
+
+def _detach(args: argparse.Namespace) -> int:
+    run_dir = paths.run_dir()
+    pid_file, log_file = run_dir / PID_FILE, run_dir / LOG_FILE
+    existing = read_pid_file(pid_file)
+    if existing is not None:
+        _err(f"resight up: a stack is already running (pid {existing['pid']}); stop it with resight down")
+        return 1
+    argv = [
+        sys.executable,
+        "-m",
+        "resight.launcher.cli_up",
+        "--profile",
+        args.profile,
+        "--pid-file",
+        str(pid_file),
+    ]
+    if args.only:
+        argv += ["--only", args.only]
+    for item in args.add:
+        argv += ["--add", item]
+    for ep in args.listen or []:
+        argv += ["--listen", ep]
+    for ep in args.connect or []:
+        argv += ["--connect", ep]
+    with open(log_file, "ab") as out:
+        proc = subprocess.Popen(
+            argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+        )
+    deadline = time.monotonic() + 15.0
+    while time.monotonic() < deadline:
+        if read_pid_file(pid_file) is not None:
+            _out(
+                f"resight: stack started in the background (pid {proc.pid}); log {log_file}; "
+                f"stop with: resight down"
+            )
+            return 0
+        if proc.poll() is not None:
+            _err(f"resight up: the background launcher exited with code {proc.returncode}; see {log_file}")
+            return 1
+        time.sleep(0.05)
+    _err(f"resight up: the background launcher did not come up within 15 s; see {log_file}")
+    return 1
+
+
+def read_pid_file(path: Path) -> dict[str, object] | None:
+    """The pid file's content if it names a running launcher; removes a stale one."""
+    try:
+        info = json.loads(path.read_text())
+        pid, created = int(info["pid"]), float(info["create_time"])
+    except FileNotFoundError:
+        return None
+    except (ValueError, KeyError, TypeError, json.JSONDecodeError):
+        log.warning("ignoring an unreadable pid file %s", path)
+        path.unlink(missing_ok=True)
+        return None
+    try:
+        if abs(psutil.Process(pid).create_time() - created) < 1.0:
+            return dict(info)
+    except psutil.Error:
+        pass
+    path.unlink(missing_ok=True)  # stale: that launcher is gone (or the pid was reused)
+    return None
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(prog="resight up")
+    add_arguments(parser)
+    return run(parser.parse_args())
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+def _out(text: str) -> None:
+    sys.stdout.write(text + "\n")
+    sys.stdout.flush()
+
+
+def _err(text: str) -> None:
+    sys.stderr.write(text + "\n")
+    sys.stderr.flush()

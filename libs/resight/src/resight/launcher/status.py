@@ -1,0 +1,129 @@
+"""Who is alive on the bus: liveliness tokens plus the services' 1 Hz ServiceHealth heartbeats."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+
+from resight.bus import codec, keys
+from resight.bus.node import Node
+from resight.v1 import health_pb2
+
+
+@dataclass
+class ServiceStatus:
+    service: str
+    instance: str
+    alive: bool = False
+    health: health_pb2.ServiceHealth | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        h = self.health
+        return {
+            "service": self.service,
+            "instance": self.instance,
+            "alive": self.alive,
+            "pid": h.pid if h else None,
+            "host": h.host if h else None,
+            "uptime_s": round(h.uptime_s, 3) if h else None,
+            "cpu_pct": round(h.cpu_pct, 2) if h else None,
+            "rss_mb": round(h.rss_mb, 2) if h else None,
+            "status": h.status if h else None,
+            "rates": [
+                {
+                    "key": r.key,
+                    "outgoing": r.outgoing,
+                    "rate_hz": round(r.rate_hz, 3),
+                    "count": r.count,
+                    "bytes": r.bytes,
+                    "dropped": r.dropped,
+                    "rejected": r.rejected,
+                }
+                for r in (h.rates if h else [])
+            ],
+        }
+
+
+@dataclass
+class StackStatus:
+    router: str
+    routers_reachable: int
+    services: list[ServiceStatus] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "router": self.router,
+            "routers_reachable": self.routers_reachable,
+            "services": [s.to_json() for s in self.services],
+        }
+
+
+def collect(node: Node, wait_s: float = 1.5) -> StackStatus:
+    """Liveliness get on ``resight/alive/**`` and the heartbeats heard within ``wait_s`` seconds."""
+    found: dict[tuple[str, str], ServiceStatus] = {}
+    lock = threading.Lock()
+    prefix = node.key("")
+
+    def entry(service: str, instance: str) -> ServiceStatus:
+        with lock:
+            return found.setdefault((service, instance), ServiceStatus(service, instance))
+
+    def on_health(sample: zenoh.Sample) -> None:
+        try:
+            h = codec.decode(sample.payload.to_bytes(), sample.encoding, health_pb2.ServiceHealth)
+        except codec.DecodeError:
+            return
+        e = entry(h.service, h.instance)
+        with lock:
+            e.health = h
+
+    sub = node.session.declare_subscriber(node.key(keys.HEALTH_ALL), on_health)
+    t0 = time.monotonic()
+    try:
+        for reply in node.session.liveliness().get(node.key(keys.ALIVE_ALL), timeout=min(wait_s, 5.0)):
+            if reply.ok is None:
+                continue
+            key = str(reply.ok.key_expr)
+            if prefix and key.startswith(prefix):
+                key = key[len(prefix) :]
+            try:
+                service, instance = keys.parse_alive(key)
+            except keys.KeyError_:
+                continue
+            entry(service, instance).alive = True
+        remaining = wait_s - (time.monotonic() - t0)
+        if remaining > 0:
+            time.sleep(remaining)
+    finally:
+        sub.undeclare()  # type: ignore[no-untyped-call]
+    routers = list(node.session.info.routers_zid())
+    endpoint = ", ".join(node.settings.connect)
+    with lock:
+        services = sorted(found.values(), key=lambda s: (s.service, s.instance))
+    return StackStatus(router=endpoint, routers_reachable=len(routers), services=services)
+
+
+def format_table(status: StackStatus) -> str:
+    lines = [f"router {status.router} ({status.routers_reachable} reachable)"]
+    header = (
+        f"{'service':<16} {'inst':<5} {'alive':<6} {'pid':>7} {'up_s':>8} {'cpu%':>6} {'rss_mb':>7}  rates"
+    )
+    lines.append(header)
+    for s in status.services:
+        j = s.to_json()
+        rates = ", ".join(
+            f"{'>' if r['outgoing'] else '<'}{r['key']} {r['rate_hz']:.1f} Hz" for r in j["rates"]
+        )
+        lines.append(
+            f"{s.service:<16} {s.instance:<5} {'yes' if s.alive else 'no':<6} {_n(j['pid']):>7} "
+            f"{_n(j['uptime_s'], '.1f'):>8} {_n(j['cpu_pct'], '.1f'):>6} {_n(j['rss_mb'], '.0f'):>7}  {rates}"
+        )
+    return "\n".join(lines)
+
+
+def _n(value: object, fmt: str = "") -> str:
+    return "-" if value is None else format(value, fmt)

@@ -1,0 +1,340 @@
+"""Run a router-mode Zenoh session and supervise one OS process per service.
+
+Each child is ``sys.executable -m <module>`` in its own process group (so a terminal's Ctrl-C reaches
+only the launcher, and stopping a child also stops whatever it spawned), with its stdout and stderr
+merged and every line prefixed ``[name] ``. A child that exits while the stack is up is restarted
+after a back-off: 0.25 s first, doubling up to 10 s, reset once it has stayed up for 30 s.
+:meth:`Launcher.stop` sends SIGTERM to every child's process group, SIGKILL after 4 s, and then
+kills any descendant that escaped its group, so nothing is left behind.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+import psutil
+import zenoh
+
+from resight.bus.node import Node
+from resight.launcher.profiles import ServiceSpec
+from resight.runtime import Heartbeat
+from resight.settings import BusSettings
+
+log = logging.getLogger(__name__)
+
+_PR_SET_PDEATHSIG = 1
+
+
+@dataclass(frozen=True)
+class RestartPolicy:
+    first_s: float = 0.25
+    max_s: float = 10.0
+    reset_after_s: float = 30.0
+
+    def next_delay(self, previous_s: float | None, uptime_s: float) -> float:
+        """Delay before the next restart, given the previous delay and how long the child ran."""
+        if previous_s is None or uptime_s >= self.reset_after_s:
+            return self.first_s
+        return min(previous_s * 2.0, self.max_s)
+
+
+def client_endpoint(listen: str) -> str:
+    """The endpoint a local child should connect to for a router listening on ``listen``."""
+    proto, _, rest = listen.partition("/")
+    host, _, port = rest.rpartition(":")
+    port = port.split("#", 1)[0]
+    if host in ("0.0.0.0", "[::]", ""):
+        host = "127.0.0.1"
+    return f"{proto}/{host}:{port}"
+
+
+def _pdeathsig_setter() -> Callable[[], None] | None:
+    """A preexec function asking Linux to SIGTERM the child if the launcher dies (resolved up front:
+    nothing is imported or looked up between fork and exec)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+    def set_pdeathsig() -> None:
+        prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+    return set_pdeathsig
+
+
+@dataclass
+class Child:
+    spec: ServiceSpec
+    proc: subprocess.Popen[bytes] | None = None
+    started_at: float = 0.0
+    restarts: int = 0
+    delay_s: float | None = None
+    restart_at: float | None = None
+    last_exit: int | None = None
+    reader: threading.Thread | None = None
+    history: list[int] = field(default_factory=list)  # pids, oldest first
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc is not None and self.proc.poll() is None else None
+
+
+class Launcher:
+    """``start()`` opens the router and the children; ``wait(stop)`` supervises until ``stop`` is set;
+    ``stop()`` takes everything down. Also a context manager."""
+
+    def __init__(
+        self,
+        specs: Sequence[ServiceSpec],
+        bus: BusSettings,
+        *,
+        run_dir: Path,
+        data_dir: Path,
+        instance: str = "0",
+        out: IO[str] | None = None,
+        extra_env: Mapping[str, str] | None = None,
+        restart: RestartPolicy | None = None,
+        term_timeout_s: float = 4.0,
+        poll_s: float = 0.05,
+    ) -> None:
+        if bus.mode != "router":
+            raise ValueError(f"the launcher's session must be mode=router, got {bus.mode!r}")
+        names = [s.name for s in specs]
+        if len(set(names)) != len(names):
+            raise ValueError(f"duplicate service names in {names}")
+        self.bus = bus
+        listen = json.loads(bus.zenoh_config().get_json("listen/endpoints") or "[]")
+        if isinstance(listen, dict):  # per-mode form {router: [...], peer: [...]}
+            listen = listen.get("router", [])
+        if not listen:
+            raise ValueError("the launcher's router has no listen endpoint (RESIGHT_BUS_LISTEN)")
+        self.listen = str(listen[0])
+        self.router_endpoint = client_endpoint(self.listen)
+        self.run_dir, self.data_dir = run_dir, data_dir
+        self.instance = instance
+        self.out = out if out is not None else sys.stdout
+        self.extra_env = dict(extra_env or {})
+        self.restart = restart or RestartPolicy()
+        self.term_timeout_s = term_timeout_s
+        self.poll_s = poll_s
+        self.children: dict[str, Child] = {s.name: Child(s) for s in specs}
+        self.session: zenoh.Session | None = None
+        self.node: Node | None = None
+        self._out_lock = threading.Lock()
+        self._lock = threading.Lock()
+        self._stopping = threading.Event()
+        self._supervisor: threading.Thread | None = None
+        self._preexec = _pdeathsig_setter()
+        self._heartbeat: Heartbeat | None = None
+
+    # -- output -------------------------------------------------------------------------------
+    def emit(self, line: str) -> None:
+        with self._out_lock:
+            try:
+                self.out.write(line if line.endswith("\n") else line + "\n")
+                self.out.flush()
+            except (ValueError, OSError):  # output closed (detached log rotated, pipe gone)
+                pass
+
+    def _pump(self, name: str, stream: IO[bytes]) -> None:
+        prefix = f"[{name}] "
+        for raw in iter(stream.readline, b""):
+            self.emit(prefix + raw.decode("utf-8", "replace").rstrip("\n"))
+        stream.close()
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def start(self) -> None:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.session = zenoh.open(self.bus.zenoh_config())
+        except zenoh.ZError as exc:
+            raise RuntimeError(
+                f"cannot open the router on {self.listen} (RESIGHT_BUS_LISTEN): {exc}"
+            ) from exc
+        self.node = Node(self.bus, session=self.session)
+        self._heartbeat = Heartbeat(self.node, "launcher", self.instance)
+        self._heartbeat.start()
+        log.info("router listening on %s", self.listen)
+        for child in self.children.values():
+            self._spawn(child)
+        self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
+        self._supervisor.start()
+
+    def child_env(self, spec: ServiceSpec) -> dict[str, str]:
+        env = dict(os.environ)
+        env.update(self.extra_env)
+        env.update(spec.env)
+        env.update(
+            {
+                "RESIGHT_BUS_MODE": "client",
+                "RESIGHT_BUS_CONNECT": self.router_endpoint,
+                "RESIGHT_BUS_LISTEN": "",
+                "RESIGHT_RUN_DIR": str(self.run_dir),
+                "RESIGHT_DATA_DIR": str(self.data_dir),
+                "RESIGHT_SERVICE_NAME": spec.name,
+                "RESIGHT_INSTANCE": env.get("RESIGHT_INSTANCE_" + spec.name.upper(), self.instance),
+                "PYTHONUNBUFFERED": "1",
+            }
+        )
+        # A config file is the router's business; children only need the endpoint.
+        env.pop("RESIGHT_BUS_CONFIG_FILE", None)
+        return env
+
+    def _spawn(self, child: Child) -> None:
+        spec = child.spec
+        proc = subprocess.Popen(
+            [sys.executable, "-m", spec.module],
+            env=self.child_env(spec),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            preexec_fn=self._preexec,
+        )
+        assert proc.stdout is not None
+        child.proc, child.started_at, child.restart_at = proc, time.monotonic(), None
+        child.history.append(proc.pid)
+        child.reader = threading.Thread(
+            target=self._pump, args=(spec.name, proc.stdout), name=f"out:{spec.name}", daemon=True
+        )
+        child.reader.start()
+        log.info("started %s (pid %d)", spec.name, proc.pid)
+
+    def _supervise(self) -> None:
+        while not self._stopping.wait(self.poll_s):
+            now = time.monotonic()
+            with self._lock:
+                if self._stopping.is_set():
+                    return
+                for child in self.children.values():
+                    self._check(child, now)
+
+    def _check(self, child: Child, now: float) -> None:
+        proc = child.proc
+        if proc is not None and child.restart_at is None:
+            code = proc.poll()
+            if code is None:
+                return
+            uptime = now - child.started_at
+            child.last_exit = code
+            child.delay_s = self.restart.next_delay(child.delay_s, uptime)
+            child.restart_at = now + child.delay_s
+            self._reap_group(proc.pid)
+            log.warning(
+                "%s exited with %s after %.1f s; restarting in %.2f s",
+                child.spec.name,
+                _describe_exit(code),
+                uptime,
+                child.delay_s,
+            )
+        if child.restart_at is not None and now >= child.restart_at:
+            child.restarts += 1
+            self._spawn(child)
+
+    def _reap_group(self, pgid: int) -> None:
+        """Kill what a dead child left behind in its process group."""
+        try:
+            os.killpg(pgid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    def wait(self, stop: threading.Event) -> None:
+        """Supervise until ``stop`` is set (by a signal handler), then stop everything."""
+        stop.wait()
+        self.stop()
+
+    def stop(self) -> None:
+        """SIGTERM every child's group, SIGKILL after ``term_timeout_s``, close the router."""
+        with self._lock:
+            if self._stopping.is_set():
+                return
+            self._stopping.set()
+        if self._supervisor is not None:
+            self._supervisor.join(timeout=2.0)
+        procs = [c.proc for c in self.children.values() if c.proc is not None]
+        descendants = _descendants([p.pid for p in procs])
+        for p in procs:
+            if p.poll() is None:
+                _signal_group(p.pid, signal.SIGTERM)
+        deadline = time.monotonic() + self.term_timeout_s
+        for p in procs:
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("pid %d ignored SIGTERM for %.0f s; killing it", p.pid, self.term_timeout_s)
+        for p in procs:
+            _signal_group(p.pid, signal.SIGKILL)  # also whatever is left in the group
+            if p.poll() is None:
+                p.kill()
+            try:
+                p.wait(timeout=1.0)
+            except subprocess.TimeoutExpired:
+                log.error("pid %d survived SIGKILL", p.pid)
+        for d in descendants:  # escaped their group (setsid): kill them too
+            try:
+                if d.is_running():
+                    d.kill()
+            except psutil.Error:
+                pass
+        for c in self.children.values():
+            if c.reader is not None:
+                c.reader.join(timeout=1.0)
+        if self._heartbeat is not None:
+            self._heartbeat.close()
+        if self.node is not None:
+            self.node.close()
+        if self.session is not None:
+            self.session.close()  # type: ignore[no-untyped-call]
+            self.session = None
+        log.info("stack stopped")
+
+    def pids(self) -> dict[str, int | None]:
+        return {name: c.pid for name, c in self.children.items()}
+
+    def __enter__(self) -> Launcher:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def _describe_exit(code: int) -> str:
+    if code < 0:
+        try:
+            return f"signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"signal {-code}"
+    return f"code {code}"
+
+
+def _signal_group(pgid: int, sig: signal.Signals) -> None:
+    try:
+        os.killpg(pgid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def _descendants(pids: Sequence[int]) -> list[psutil.Process]:
+    out: list[psutil.Process] = []
+    for pid in pids:
+        try:
+            out.extend(psutil.Process(pid).children(recursive=True))
+        except psutil.Error:
+            continue
+    return out

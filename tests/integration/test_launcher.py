@@ -1,0 +1,325 @@
+"""The launcher with the real echo service as its children: restart after kill -9, clean stop on
+Ctrl-C, detach + down, the dashboard line, bad settings, and garbage on a key."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import psutil
+import pytest
+from resight.bus import FifoChannel, codec, keys
+from resight.bus.node import Node
+from resight.cli import main as resight_main
+from resight.launcher.profiles import ServiceSpec
+from resight.launcher.status import collect
+from resight.launcher.supervisor import Launcher, RestartPolicy, client_endpoint
+from resight.testing.bus import (
+    client_settings,
+    endpoint,
+    free_port,
+    router_settings,
+    unique_prefix,
+    wait_until,
+)
+from resight.v1 import common_pb2, drone_pb2, map_pb2
+
+ECHO = "resight.testing.echo_service"
+RESIGHT = [str(Path(sys.executable).parent / "resight")]
+
+
+def _alive_pids(node: Node) -> dict[str, int]:
+    """service -> pid of every service that has a liveliness token AND a heartbeat."""
+    st = collect(node, wait_s=1.2)  # heartbeats come at 1 Hz
+    return {s.service: s.health.pid for s in st.services if s.alive and s.health is not None}
+
+
+def _liveliness(node: Node) -> set[str]:
+    return {s.service for s in collect(node, wait_s=0.0).services if s.alive}
+
+
+@pytest.fixture
+def stack(tmp_path: Path) -> Iterator[tuple[Launcher, Node, io.StringIO]]:
+    port = free_port()
+    prefix = unique_prefix("launcher")
+    out = io.StringIO()
+    specs = [
+        ServiceSpec("echo_a", ECHO, env={"RESIGHT_BUS_KEY_PREFIX": prefix}),
+        ServiceSpec("echo_b", ECHO, env={"RESIGHT_BUS_KEY_PREFIX": prefix}),
+    ]
+    bus = router_settings(port).model_copy(update={"key_prefix": prefix})
+    launcher = Launcher(
+        specs, bus, run_dir=tmp_path / "run", data_dir=tmp_path / "data", out=out, restart=RestartPolicy()
+    )
+    launcher.start()
+    node = Node(client_settings(endpoint(port), prefix))
+    try:
+        assert wait_until(lambda: {"echo_a", "echo_b"} <= _liveliness(node), 15.0), out.getvalue()
+        yield launcher, node, out
+    finally:
+        node.close()
+        launcher.stop()
+
+
+def test_kill_9_child_is_back_within_2_s(stack: tuple[Launcher, Node, io.StringIO]) -> None:
+    launcher, node, out = stack
+    old = launcher.pids()["echo_a"]
+    assert old is not None
+    other = launcher.pids()["echo_b"]
+    os.kill(old, signal.SIGKILL)
+    t0 = time.monotonic()
+    # back = a new process with its liveliness token declared again
+    assert wait_until(
+        lambda: launcher.pids()["echo_a"] not in (None, old) and "echo_a" in _liveliness(node), 5.0
+    )
+    back_s = time.monotonic() - t0
+    assert back_s < 2.0, f"echo_a came back after {back_s:.2f} s"
+    assert launcher.pids()["echo_b"] == other  # the sibling was left alone
+    assert "echo_a exited" not in out.getvalue()  # launcher logs go to its log, not the child stream
+    assert "[echo_a]" in out.getvalue() and "[echo_b]" in out.getvalue()
+
+
+def test_prefixed_output_and_republish(stack: tuple[Launcher, Node, io.StringIO]) -> None:
+    launcher, node, out = stack
+    lines = out.getvalue().splitlines()
+    started = [ln for ln in lines if "started (pid" in ln]
+    assert any(ln.startswith("[echo_a] ") and "echo_a/0 started" in ln for ln in started), lines
+    assert any(ln.startswith("[echo_b] ") and "echo_b/0 started" in ln for ln in started), lines
+
+
+def test_garbage_on_a_key_one_warning_service_alive(stack: tuple[Launcher, Node, io.StringIO]) -> None:
+    launcher, node, out = stack
+    got: list[drone_pb2.DroneState] = []
+    node.subscribe(
+        keys.echo("echo_a", "out"), drone_pb2.DroneState, lambda m, k: got.append(m), channel=FifoChannel(100)
+    )
+    pub = node.publisher(keys.echo("echo_a", "in"), drone_pb2.DroneState, sensor=False)
+    in_key = node.key(keys.echo("echo_a", "in"))
+
+    def ping(i: int) -> None:
+        pub.put(drone_pb2.DroneState(header=common_pb2.Header(stamp_ns=i), drone_id="0", height_m=0.5 * i))
+
+    # wait until the echo path works end to end
+    assert wait_until(lambda: (ping(1), bool(got))[1], 10.0)
+    wrong, wrong_enc = codec.encode(map_pb2.MapStats(keyframes=9))
+    for _ in range(5):
+        node.session.put(
+            in_key, b"\x0a\xff\xff\xff\xff not protobuf", encoding=codec.encoding_for(drone_pb2.DroneState)
+        )
+        time.sleep(0.01)
+    for _ in range(3):
+        node.session.put(in_key, wrong, encoding=wrong_enc)
+        time.sleep(0.01)
+    got.clear()
+    ping(77)
+    assert wait_until(lambda: any(m.header.stamp_ns == 77 for m in got), 5.0)
+    echoed = next(m for m in got if m.header.stamp_ns == 77)
+    assert echoed.height_m == pytest.approx(38.5)
+    time.sleep(0.2)
+    lines = [ln for ln in out.getvalue().splitlines() if ln.startswith("[echo_a]") and " WARNING " in ln]
+    assert len([ln for ln in lines if "malformed" in ln]) == 1, lines
+    assert len([ln for ln in lines if "schema mismatch" in ln]) == 1, lines
+    assert all(in_key in ln for ln in lines), lines
+    assert launcher.pids()["echo_a"] is not None
+
+
+def test_restart_policy_backoff() -> None:
+    p = RestartPolicy()
+    delays = []
+    d: float | None = None
+    for _ in range(8):
+        d = p.next_delay(d, uptime_s=1.0)
+        delays.append(d)
+    assert delays == [0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 10.0, 10.0]
+    assert p.next_delay(10.0, uptime_s=31.0) == 0.25  # reset after 30 s up
+
+
+def test_client_endpoint_of_wildcard_listen() -> None:
+    assert client_endpoint("tcp/0.0.0.0:7447") == "tcp/127.0.0.1:7447"
+    assert client_endpoint("tcp/127.0.0.1:9000") == "tcp/127.0.0.1:9000"
+
+
+def _tree(pid: int) -> list[int]:
+    try:
+        return [pid] + [c.pid for c in psutil.Process(pid).children(recursive=True)]
+    except psutil.NoSuchProcess:
+        return []
+
+
+def _running(pid: int) -> bool:
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+def _up_cmd(port: int, *extra: str) -> list[str]:
+    return [
+        *RESIGHT,
+        "up",
+        "--listen",
+        endpoint(port),
+        "--add",
+        f"echo_a={ECHO}",
+        "--add",
+        f"echo_b={ECHO}",
+        "--only",
+        "echo_a,echo_b",
+        *extra,
+    ]
+
+
+def _env(tmp_path: Path, prefix: str) -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(
+        {
+            "RESIGHT_RUN_DIR": str(tmp_path / "run"),
+            "RESIGHT_DATA_DIR": str(tmp_path / "data"),
+            "RESIGHT_BUS_KEY_PREFIX": prefix,
+            "RESIGHT_ECHO_SPAWN_SLEEP_S": "60",
+        }
+    )
+    return env
+
+
+@pytest.mark.slow
+def test_ctrl_c_leaves_no_process(tmp_path: Path) -> None:
+    port, prefix = free_port(), unique_prefix("ctrlc")
+    proc = subprocess.Popen(
+        _up_cmd(port), env=_env(tmp_path, prefix), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)  # type: ignore[union-attr]
+    reader.start()
+    node = Node(client_settings(endpoint(port), prefix))
+    try:
+        assert wait_until(lambda: {"echo_a", "echo_b", "launcher"} <= set(_alive_pids(node)), 20.0), lines
+        # launcher + 2 children + 2 sleep grandchildren
+        assert wait_until(lambda: len(_tree(proc.pid)) >= 5, 5.0), _tree(proc.pid)
+        pids = _tree(proc.pid)
+        names = {psutil.Process(p).name() for p in pids}
+        assert "sleep" in names
+    finally:
+        node.close()
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    code = proc.wait(timeout=8.0)
+    took = time.monotonic() - t0
+    reader.join(timeout=2.0)
+    assert code == 0, lines
+    assert took < 5.0, f"stop took {took:.2f} s"
+    left = [p for p in pids if _running(p)]
+    assert left == [], f"left behind: {left}"
+    assert any(ln.startswith("[echo_a] ") for ln in lines)
+    assert any(ln.startswith(f"router: tcp/127.0.0.1:{port}") for ln in lines)
+
+
+@pytest.mark.slow
+def test_detach_status_down(tmp_path: Path) -> None:
+    port, prefix = free_port(), unique_prefix("detach")
+    env = _env(tmp_path, prefix)
+    env["RESIGHT_ECHO_SPAWN_SLEEP_S"] = "0"
+    up = subprocess.run(_up_cmd(port, "--detach"), env=env, capture_output=True, text=True, timeout=30)
+    assert up.returncode == 0, up.stderr
+    pid_file = tmp_path / "run" / "launcher.pid"
+    info = json.loads(pid_file.read_text())
+    pids = _tree(int(info["pid"]))
+    try:
+        deadline = time.monotonic() + 20.0
+        services: list[str] = []
+        while time.monotonic() < deadline:
+            st = subprocess.run(
+                [*RESIGHT, "status", "--json", "--connect", endpoint(port), "--wait", "1.2"],
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=30,
+            )
+            doc = json.loads(st.stdout)  # exactly one JSON object
+            services = sorted(s["service"] for s in doc["services"] if s["alive"])
+            if services == ["echo_a", "echo_b", "launcher"] and all(s["pid"] for s in doc["services"]):
+                break
+        assert services == ["echo_a", "echo_b", "launcher"], st.stdout
+        echo = next(s for s in doc["services"] if s["service"] == "echo_a")
+        assert echo["pid"] in _tree(int(info["pid"]))
+        assert {r["key"] for r in echo["rates"]} == {
+            f"{prefix}/{keys.echo('echo_a', 'in')}",
+            f"{prefix}/{keys.echo('echo_a', 'out')}",
+        }
+        pids = _tree(int(info["pid"]))
+        assert len(pids) >= 3
+    finally:
+        down = subprocess.run(
+            [*RESIGHT, "down", "--json"], env=env, capture_output=True, text=True, timeout=30
+        )
+    result = json.loads(down.stdout)
+    assert down.returncode == 0 and result["stopped"] is True and result["pid"] == info["pid"], down.stdout
+    assert result["seconds"] < 6.0
+    assert not pid_file.exists()
+    assert [
+        p for p in pids if psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE
+    ] == []
+    log_text = (tmp_path / "run" / "launcher.log").read_text()
+    assert "[echo_b] " in log_text
+    again = subprocess.run([*RESIGHT, "down", "--json"], env=env, capture_output=True, text=True, timeout=30)
+    assert again.returncode == 1 and json.loads(again.stdout)["stopped"] is False
+
+
+def test_status_with_nothing_there_exits_1(capsys: pytest.CaptureFixture[str]) -> None:
+    port = free_port()  # nobody listens there
+    code = resight_main(["status", "--json", "--connect", endpoint(port), "--wait", "0.2"])
+    doc = json.loads(capsys.readouterr().out)
+    assert code == 1
+    assert doc["services"] == [] and "no router answering" in doc["error"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "env", "names"),
+    [
+        (["up", "--profile", "moon"], {}, ["--profile / RESIGHT_PROFILE", "unknown profile 'moon'"]),
+        (["up", "--listen", "tcp/127.0.0.1"], {}, ["--listen", "unparsable Zenoh endpoint"]),
+        (["up", "--connect", "127.0.0.1:7447"], {}, ["--connect", "unparsable Zenoh endpoint"]),
+        (["up"], {"RESIGHT_BUS_LISTEN": "tcp/localhost:99999"}, ["RESIGHT_BUS_LISTEN"]),
+        (["up", "--only", "warp_drive"], {}, ["--only", "warp_drive"]),
+        (["up", "--add", "nonsense"], {}, ["--add", "NAME=MODULE"]),
+        (["up"], {"RESIGHT_DASHBOARD_PORT": "http"}, ["RESIGHT_DASHBOARD_PORT"]),
+        (["status", "--connect", "tcp/:7447"], {}, ["unparsable Zenoh endpoint"]),
+    ],
+)
+def test_bad_settings_name_the_setting(
+    argv: list[str],
+    env: dict[str, str],
+    names: list[str],
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    code = resight_main(argv)
+    err = capsys.readouterr().err
+    assert code == 2, err
+    for name in names:
+        assert name in err, err
+
+
+def test_dashboard_line_printed_when_in_profile(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`dashboard: http://127.0.0.1:<RESIGHT_DASHBOARD_PORT>/` appears only when the dashboard runs."""
+    from resight.launcher import cli_up
+
+    dash_port = free_port()
+    monkeypatch.setenv("RESIGHT_DASHBOARD_PORT", str(dash_port))
+    monkeypatch.setenv("RESIGHT_RUN_DIR", str(tmp_path))
+    assert cli_up.dashboard_port() == dash_port
+    specs = cli_up.select_services("ground", "", [])
+    assert [s.name for s in specs] == ["map_store", "renderer", "dashboard"]
+    assert cli_up.dashboard_line(specs, dash_port) == f"dashboard: http://127.0.0.1:{dash_port}/"
+    rover = cli_up.select_services("rover", "", [])
+    assert cli_up.dashboard_line(rover, dash_port) is None
