@@ -1,0 +1,335 @@
+"""The drone's visual odometry (paper IV.C, Fig. 13, eq. 3). Pure: images and arrays in, poses out.
+
+- Long-term features: ``goodFeaturesToTrack`` at the hand-over, tracked for the whole flight.
+- Short-term features: FAST, re-detected whenever the tracked set thins out.
+- Pyramidal Lucas–Kanade flow with a forward–backward check. The initial guess of every track is the
+  commanded motion's predicted track (Fig. 7): a feature with a 3-D point is projected through the
+  predicted pose; one without is moved by the predicted rotation's homography ``K R Kᵀ⁻¹`` (a rotation
+  needs no 3-D, paper III.B).
+- Pose from the rover's 3-D points by minimising the reprojection error (eq. 3): ``solvePnPRansac``
+  seeded with the predicted pose, then ``solvePnPRefineLM`` on the inliers. The 3-D points come from the
+  pre-flight hand-over (the rendered view at the seat: depth / point ids) and, for re-detected short-term
+  features, from a depth provider (the renderer at the current estimate) when there is one.
+- When too few features have a 3-D point (e.g. after a 90° turn into a part of the room the rover never
+  saw), the rotation is still measured from 2-D tracks under the pure-rotation model (Kabsch on bearing
+  vectors) and the position is left to the filter.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+from resight import geometry
+
+F64 = npt.NDArray[np.float64]
+F32 = npt.NDArray[np.float32]
+U8 = npt.NDArray[np.uint8]
+
+DepthProvider = Callable[[F64], npt.NDArray[np.float32] | None]
+"""T_world_camera → depth image (m, 0 or NaN = unknown) at the VO's working resolution."""
+
+
+@dataclass(frozen=True)
+class VoParams:
+    scale: float = 0.5  # work on a downscaled image (speed); intrinsics scaled with it
+    max_long: int = 250
+    long_quality: float = 0.01
+    long_min_dist_px: int = 8
+    fast_threshold: int = 20
+    max_short: int = 250
+    redetect_below: int = 160
+    lk_win_px: int = 21
+    lk_levels: int = 3
+    fb_max_px: float = 1.0
+    min_pnp: int = 10
+    ransac_px: float = 2.0
+    min_rotation_tracks: int = 12
+    max_jump_m: float = 0.5  # a PnP pose this far from the prediction is refused
+
+
+@dataclass(frozen=True)
+class VoResult:
+    T_world_camera: F64 | None  # None when VO is lost
+    rotation_only: bool
+    n_tracked: int
+    n_inliers: int
+    rms_px: float
+    sigma_m: float  # position standard deviation estimated from the residual
+
+
+def to_gray(image: npt.NDArray[np.uint8]) -> U8:
+    if image.ndim == 2:
+        return image
+    return np.asarray(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), dtype=np.uint8)
+
+
+def backproject(pts: F32, depth: npt.NDArray[np.float32], K: F64, T_world_camera: F64) -> F64:
+    """World points of pixels ``pts`` (N×2) with depth lookup; NaN rows where the depth is unknown."""
+    h, w = depth.shape
+    u = np.clip(np.round(pts[:, 0]).astype(int), 0, w - 1)
+    v = np.clip(np.round(pts[:, 1]).astype(int), 0, h - 1)
+    z = depth[v, u].astype(np.float64)
+    z[~np.isfinite(z) | (z <= 0)] = np.nan
+    x = (pts[:, 0] - K[0, 2]) / K[0, 0] * z
+    y = (pts[:, 1] - K[1, 2]) / K[1, 1] * z
+    Xc = np.stack([x, y, z], axis=1)
+    return np.asarray(Xc @ T_world_camera[:3, :3].T + T_world_camera[:3, 3], dtype=np.float64)
+
+
+def project(X_world: F64, K: F64, T_world_camera: F64) -> tuple[F64, F64]:
+    """Pixels (N×2) and camera depth (N) of world points."""
+    T_cw = geometry.inv_T(T_world_camera)
+    Xc = X_world @ T_cw[:3, :3].T + T_cw[:3, 3]
+    z = Xc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = np.stack([K[0, 0] * Xc[:, 0] / z + K[0, 2], K[1, 1] * Xc[:, 1] / z + K[1, 2]], axis=1)
+    return uv, z
+
+
+def _kabsch(a: F64, b: F64) -> F64:
+    """Rotation R minimising Σ |b − R a|² (rows are vectors)."""
+    H = a.T @ b
+    U, _s, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    D = np.diag([1.0, 1.0, d])
+    return np.asarray(Vt.T @ D @ U.T, dtype=np.float64)
+
+
+def rotation_from_bearings(
+    b1: F64, b2: F64, rng: np.random.Generator, iters: int = 60, thr_rad: float = 0.004
+) -> tuple[F64 | None, npt.NDArray[np.bool_]]:
+    """R with b2 ≈ R b1 (unit bearings, N×3), RANSAC over 2-point samples then a Kabsch refit."""
+    n = len(b1)
+    best = np.zeros(n, dtype=bool)
+    if n < 3:
+        return None, best
+    for _ in range(iters):
+        idx = rng.choice(n, 2, replace=False)
+        R = _kabsch(b1[idx], b2[idx])
+        err = np.linalg.norm(b2 - b1 @ R.T, axis=1)
+        inl = err < thr_rad
+        if inl.sum() > best.sum():
+            best = inl
+    if best.sum() < 3:
+        return None, best
+    return _kabsch(b1[best], b2[best]), best
+
+
+class DroneVO:
+    """Tracks features frame to frame and estimates ``T_world_camera`` from the rover's 3-D points."""
+
+    def __init__(self, K_full: F64, params: VoParams | None = None, seed: int = 0) -> None:
+        self.params = params or VoParams()
+        s = self.params.scale
+        self.K = K_full.copy()
+        self.K[0, :] *= s
+        self.K[1, :] *= s
+        self.K[0, 2] = (K_full[0, 2] + 0.5) * s - 0.5
+        self.K[1, 2] = (K_full[1, 2] + 0.5) * s - 0.5
+        self.rng = np.random.default_rng(seed)
+        self.prev: U8 | None = None
+        self.pts: F32 = np.zeros((0, 2), np.float32)
+        self.X: F64 = np.zeros((0, 3))
+        self.long: npt.NDArray[np.bool_] = np.zeros(0, bool)
+        self.T_world_camera: F64 | None = None
+        self._fast: Any = cv2.FastFeatureDetector_create(threshold=self.params.fast_threshold)  # type: ignore[attr-defined]
+
+    def _prep(self, image: npt.NDArray[np.uint8]) -> U8:
+        g = to_gray(image)
+        s = self.params.scale
+        if s != 1.0:
+            small = cv2.resize(
+                g, (round(g.shape[1] * s), round(g.shape[0] * s)), interpolation=cv2.INTER_AREA
+            )
+            return np.asarray(small, dtype=np.uint8)
+        return np.asarray(g, dtype=np.uint8)
+
+    def _scaled_depth(
+        self, depth: npt.NDArray[np.float32], shape: tuple[int, ...]
+    ) -> npt.NDArray[np.float32]:
+        if depth.shape == shape[:2]:
+            return depth
+        d = np.where(np.isfinite(depth), depth, 0).astype(np.float32)
+        return np.asarray(cv2.resize(d, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST), np.float32)
+
+    def _detect(self, gray: U8, kind: str, exclude: F32, limit: int) -> F32:
+        mask = np.full(gray.shape, 255, np.uint8)
+        r = max(3, self.params.long_min_dist_px)
+        for x, y in exclude:
+            cv2.circle(mask, (int(x), int(y)), r, 0, -1)
+        if kind == "long":
+            c = cv2.goodFeaturesToTrack(
+                gray,
+                maxCorners=limit,
+                qualityLevel=self.params.long_quality,
+                minDistance=self.params.long_min_dist_px,
+                mask=mask,
+            )
+            return np.zeros((0, 2), np.float32) if c is None else c.reshape(-1, 2).astype(np.float32)
+        kps = self._fast.detect(gray, mask)
+        kps = sorted(kps, key=lambda k: -k.response)
+        out: list[tuple[float, float]] = []
+        taken = np.zeros(gray.shape, bool)
+        for k in kps:
+            x, y = int(k.pt[0]), int(k.pt[1])
+            if taken[y, x]:
+                continue
+            taken[max(0, y - r) : y + r, max(0, x - r) : x + r] = True
+            out.append(k.pt)
+            if len(out) >= limit:
+                break
+        return np.asarray(out, np.float32).reshape(-1, 2)
+
+    def start(
+        self, image: npt.NDArray[np.uint8], T_world_camera: F64, depth_m: npt.NDArray[np.float32]
+    ) -> int:
+        """Hand-over: features of the first drone image get their 3-D points from the rendered depth
+        of the rover's map at the seat pose. Returns how many features have a 3-D point."""
+        g = self._prep(image)
+        d = self._scaled_depth(depth_m, g.shape)
+        long = self._detect(g, "long", np.zeros((0, 2), np.float32), self.params.max_long)
+        short = self._detect(g, "short", long, self.params.max_short)
+        self.pts = np.vstack([long, short]).astype(np.float32)
+        self.long = np.r_[np.ones(len(long), bool), np.zeros(len(short), bool)]
+        self.X = backproject(self.pts, d, self.K, T_world_camera)
+        self.prev = g
+        self.T_world_camera = T_world_camera.copy()
+        return int(np.isfinite(self.X[:, 0]).sum())
+
+    def step(
+        self,
+        image: npt.NDArray[np.uint8],
+        T_world_camera_pred: F64,
+        depth_provider: DepthProvider | None = None,
+    ) -> VoResult:
+        """Track into ``image``; ``T_world_camera_pred`` is the pose the commanded motion predicts."""
+        p = self.params
+        g = self._prep(image)
+        if self.prev is None or self.T_world_camera is None:
+            raise RuntimeError("DroneVO.step before start()")
+        h, w = g.shape
+        n = len(self.pts)
+        if n == 0:
+            self.prev = g
+            return VoResult(None, False, 0, 0, math.nan, math.inf)
+        # Fig. 7: predicted tracks as the initial guess
+        guess = self.pts.astype(np.float64).copy()
+        has3d = np.isfinite(self.X[:, 0])
+        if has3d.any():
+            uv, z = project(self.X[has3d], self.K, T_world_camera_pred)
+            ok = (z > 0.05) & np.isfinite(uv).all(axis=1)
+            sel = np.flatnonzero(has3d)[ok]
+            guess[sel] = uv[ok]
+        R_rel = (geometry.inv_T(T_world_camera_pred) @ self.T_world_camera)[:3, :3]  # prev cam → pred cam
+        Hrot = self.K @ R_rel @ np.linalg.inv(self.K)
+        if (~has3d).any():
+            q = np.c_[self.pts[~has3d], np.ones((~has3d).sum())] @ Hrot.T
+            guess[~has3d] = q[:, :2] / q[:, 2:3]
+        guess = np.clip(guess, -w, 2 * w).astype(np.float32)
+        lk = dict(
+            winSize=(p.lk_win_px, p.lk_win_px),
+            maxLevel=p.lk_levels,
+            criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+        )
+        nxt, st, _err = cv2.calcOpticalFlowPyrLK(  # type: ignore[call-overload]
+            self.prev,
+            g,
+            self.pts.reshape(-1, 1, 2),
+            guess.reshape(-1, 1, 2).copy(),
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            **lk,
+        )
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(  # type: ignore[call-overload]
+            g, self.prev, nxt, self.pts.reshape(-1, 1, 2).copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk
+        )
+        nxt = nxt.reshape(-1, 2)
+        fb = np.linalg.norm(back.reshape(-1, 2) - self.pts, axis=1)
+        good = (st.ravel() == 1) & (st2.ravel() == 1) & (fb < p.fb_max_px)
+        good &= (nxt[:, 0] >= 0) & (nxt[:, 0] < w) & (nxt[:, 1] >= 0) & (nxt[:, 1] < h)
+        prev_pts = self.pts[good]
+        self.pts, self.X, self.long = nxt[good].astype(np.float32), self.X[good], self.long[good]
+        has3d = np.isfinite(self.X[:, 0])
+        T_est: F64 | None = None
+        rotation_only = False
+        n_inl, rms, sigma = 0, math.nan, math.inf
+        if has3d.sum() >= p.min_pnp:
+            T_est, n_inl, rms, inl = self._pnp(self.X[has3d], self.pts[has3d], T_world_camera_pred)
+            if T_est is not None:
+                # drop 3-D outliers so they do not come back
+                bad = np.flatnonzero(has3d)[~inl]
+                self.X[bad] = np.nan
+                depth = np.linalg.norm(self.X[has3d][inl] - T_est[:3, 3], axis=1)
+                zmed = float(np.median(depth)) if len(depth) else 1.0
+                sigma = max(0.01, rms / self.K[0, 0] * zmed / math.sqrt(max(1, n_inl)) * 8.0)
+        if T_est is None and len(self.pts) >= p.min_rotation_tracks:
+            Kinv = np.linalg.inv(self.K)
+            b1 = np.c_[prev_pts, np.ones(len(prev_pts))] @ Kinv.T
+            b2 = np.c_[self.pts, np.ones(len(self.pts))] @ Kinv.T
+            b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
+            b2 /= np.linalg.norm(b2, axis=1, keepdims=True)
+            R, inl = rotation_from_bearings(b1, b2, self.rng)
+            if R is not None:
+                # b2 = R b1: R maps previous camera coordinates to current ones
+                T_est = self.T_world_camera.copy()
+                T_est[:3, :3] = self.T_world_camera[:3, :3] @ R.T
+                T_est[:3, 3] = T_world_camera_pred[:3, 3]
+                rotation_only, n_inl = True, int(inl.sum())
+        self.prev = g
+        if T_est is not None:
+            self.T_world_camera = T_est
+        else:
+            self.T_world_camera = T_world_camera_pred.copy()
+        if len(self.pts) < p.redetect_below:
+            self._replenish(g, depth_provider)
+        return VoResult(T_est, rotation_only, len(self.pts), n_inl, rms, sigma)
+
+    def _pnp(self, X: F64, uv: F32, T_pred: F64) -> tuple[F64 | None, int, float, npt.NDArray[np.bool_]]:
+        p = self.params
+        T_cw = geometry.inv_T(T_pred)
+        rvec0, _ = cv2.Rodrigues(T_cw[:3, :3])
+        tvec0 = T_cw[:3, 3].reshape(3, 1).copy()
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+            X.astype(np.float64),
+            uv.astype(np.float64),
+            self.K,
+            None,
+            rvec0.copy(),
+            tvec0.copy(),
+            useExtrinsicGuess=True,
+            iterationsCount=60,
+            reprojectionError=p.ransac_px,
+            confidence=0.99,
+            flags=cv2.SOLVEPNP_ITERATIVE,
+        )
+        mask = np.zeros(len(X), bool)
+        if not ok or inliers is None or len(inliers) < p.min_pnp:
+            return None, 0, math.nan, mask
+        mask[inliers.ravel()] = True
+        rvec, tvec = cv2.solvePnPRefineLM(X[mask], uv[mask].astype(np.float64), self.K, None, rvec, tvec)
+        R, _ = cv2.Rodrigues(rvec)
+        T_cw_est = geometry.make_T(np.asarray(R, dtype=np.float64), np.asarray(tvec).ravel())
+        T = geometry.inv_T(T_cw_est)
+        if np.linalg.norm(T[:3, 3] - T_pred[:3, 3]) > p.max_jump_m:
+            return None, 0, math.nan, np.zeros(len(X), bool)
+        proj, _ = project(X[mask], self.K, T)
+        rms = float(np.sqrt(np.mean(np.sum((proj - uv[mask]) ** 2, axis=1))))
+        return T, int(mask.sum()), rms, mask
+
+    def _replenish(self, g: U8, depth_provider: DepthProvider | None) -> None:
+        new = self._detect(g, "short", self.pts, self.params.max_short)
+        if len(new) == 0 or self.T_world_camera is None:
+            return
+        X_new = np.full((len(new), 3), np.nan)
+        if depth_provider is not None:
+            d = depth_provider(self.T_world_camera)
+            if d is not None:
+                X_new = backproject(new, self._scaled_depth(d, g.shape), self.K, self.T_world_camera)
+        self.pts = np.vstack([self.pts, new]).astype(np.float32)
+        self.X = np.vstack([self.X, X_new])
+        self.long = np.r_[self.long, np.zeros(len(new), bool)]

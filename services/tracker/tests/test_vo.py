@@ -1,0 +1,90 @@
+"""VO on exact synthetic projections with known motion (analytic textured planes)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from resight import geometry
+from resight_tracker.synthetic import PlaneScene
+from resight_tracker.vo import DroneVO, project, rotation_from_bearings
+
+W, H = 960, 720
+K = geometry.K_of(geometry.intrinsics_from_hfov(W, H, math.radians(82.6)))
+
+
+def fly(scene: PlaneScene, poses: list[np.ndarray], pred_noise: float, seed: int) -> tuple[DroneVO, list]:
+    rng = np.random.default_rng(seed)
+    vo = DroneVO(K, seed=seed)
+    T0 = geometry.camera_from_body(poses[0])
+    img, depth = scene.render(T0, K, W, H)
+    n3d = vo.start(img, T0, depth)
+    assert n3d > 150
+    out = []
+    for Tb in poses[1:]:
+        Tc = geometry.camera_from_body(Tb)
+        img, _ = scene.render(Tc, K, W, H)
+        # the commanded motion's prediction, off by a few cm / a degree (locomotion-model error)
+        Tpred = Tc.copy()
+        Tpred[:3, 3] += rng.normal(0, pred_noise, 3)
+        Tpred[:3, :3] = geometry.rot_z(rng.normal(0, 0.01)) @ Tpred[:3, :3]
+        out.append((Tc, vo.step(img, Tpred)))
+    return vo, out
+
+
+@pytest.mark.parametrize(
+    ("name", "delta"),
+    [
+        ("forward", (0.8, 0.0, 0.0, 0.0)),
+        ("left", (0.0, 0.6, 0.0, 0.0)),
+        ("up", (0.0, 0.0, 0.4, 0.0)),
+        ("yaw", (0.0, 0.0, 0.0, math.radians(20))),
+    ],
+)
+def test_vo_recovers_known_motion(name: str, delta: tuple[float, float, float, float]) -> None:
+    scene = PlaneScene(seed=3)
+    steps = 12
+    poses = [
+        geometry.body_pose(
+            delta[0] * i / steps, delta[1] * i / steps, 1.0 + delta[2] * i / steps, delta[3] * i / steps
+        )
+        for i in range(steps + 1)
+    ]
+    _vo, out = fly(scene, poses, pred_noise=0.03, seed=1)
+    Tc, res = out[-1]
+    assert res.T_world_camera is not None and not res.rotation_only
+    err = np.linalg.norm(res.T_world_camera[:3, 3] - Tc[:3, 3])
+    assert err < 0.02, f"{name}: position error {err:.3f} m"
+    Tb_est = res.T_world_camera @ geometry.inv_T(geometry.camera_from_body(np.eye(4)))
+    dyaw = geometry.wrap_angle(geometry.yaw_of(Tb_est) - delta[3])
+    assert abs(dyaw) < math.radians(0.5)
+    assert res.n_inliers > 50 and res.rms_px < 1.0
+
+
+def test_pure_rotation_from_bearings() -> None:
+    rng = np.random.default_rng(7)
+    b1 = rng.normal(size=(80, 3))
+    b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
+    R = geometry.rpy_to_R(0.02, -0.01, 0.3)
+    b2 = b1 @ R.T
+    b2[:10] = rng.normal(size=(10, 3))  # outliers
+    b2 /= np.linalg.norm(b2, axis=1, keepdims=True)
+    R_est, inl = rotation_from_bearings(b1, b2, rng)
+    assert R_est is not None
+    assert np.allclose(R_est, R, atol=1e-6)
+    assert inl[10:].all() and not inl[:10].any()
+
+
+def test_projection_roundtrip() -> None:
+    T = geometry.camera_from_body(geometry.body_pose(0.2, -0.1, 1.1, 0.3))
+    X = np.array([[3.0, 0.2, 1.0], [3.0, -0.5, 0.4]])
+    uv, z = project(X, K, T)
+    assert (z > 0).all()
+    from resight_tracker.vo import backproject
+
+    depth = np.zeros((H, W), np.float32)
+    for (u, v), zz in zip(uv, z, strict=True):
+        depth[int(round(v)), int(round(u))] = zz
+    Xb = backproject(np.round(uv).astype(np.float32), depth, K, T)
+    assert np.allclose(Xb, X, atol=0.01)
