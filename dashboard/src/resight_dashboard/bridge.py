@@ -1,0 +1,755 @@
+"""The dashboard's side of the bus: subscriptions, the latest state, the render and map loops.
+
+Every handler runs on a Node worker thread (never on Zenoh's own threads, except the liveliness
+callback, which only updates a dict). Handlers turn messages into page items (JSON text or a
+binary image / map frame), encode JPEGs at most ``image_max_hz`` per stream, and ``Hub.post``
+them. Nothing here blocks the event loop.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import struct
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+from google.protobuf import json_format
+from google.protobuf.message import Message
+from resight import geometry
+from resight.bus import keys
+from resight.bus.channels import RingChannel
+from resight.bus.node import Node, RequestError
+from resight.v1 import (
+    common_pb2,
+    drone_pb2,
+    health_pb2,
+    map_pb2,
+    mission_pb2,
+    render_pb2,
+    rover_pb2,
+    sim_pb2,
+    tracker_pb2,
+)
+
+from resight_dashboard import imaging
+from resight_dashboard.hub import Hub, Item
+from resight_dashboard.settings import DashboardSettings
+
+log = logging.getLogger(__name__)
+
+DECK_SIZE_M = 0.30
+MAX_SERVICES = 128
+
+
+def frame_bytes(header: dict[str, Any], payload: bytes) -> bytes:
+    """Binary page frame: 4-byte big-endian header length, UTF-8 JSON header, payload."""
+    head = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
+    return struct.pack(">I", len(head)) + head + payload
+
+
+def parse_frame(data: bytes) -> tuple[dict[str, Any], bytes]:
+    """Inverse of :func:`frame_bytes` (used by tests and tools)."""
+    if len(data) < 4:
+        raise ValueError(f"frame of {len(data)} bytes has no header length")
+    (n,) = struct.unpack(">I", data[:4])
+    if 4 + n > len(data):
+        raise ValueError(f"frame header length {n} exceeds the frame ({len(data)} bytes)")
+    header = json.loads(data[4 : 4 + n])
+    if not isinstance(header, dict):
+        raise ValueError("frame header is not a JSON object")
+    return header, data[4 + n :]
+
+
+def finite(v: float, digits: int = 4) -> float | None:
+    return round(v, digits) if math.isfinite(v) else None
+
+
+def to_dict(msg: Message) -> dict[str, Any]:
+    d = json_format.MessageToDict(
+        msg,
+        preserving_proto_field_name=True,
+        always_print_fields_with_no_presence=True,
+        unquote_int64_if_possible=True,
+    )
+    return d
+
+
+def json_item(topic: str, data: dict[str, Any]) -> Item:
+    return Item(
+        topic, text=json.dumps({"topic": topic, "data": data}, separators=(",", ":"), allow_nan=False)
+    )
+
+
+@dataclass
+class Trajectory:
+    """Bounded x-y history of one vehicle; a point is kept when it moved ``spacing_m``."""
+
+    maxlen: int
+    spacing_m: float
+    points: deque[tuple[float, float]] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.points = deque(maxlen=self.maxlen)
+
+    def add(self, x: float, y: float) -> bool:
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return False
+        if self.points:
+            px, py = self.points[-1]
+            if math.hypot(x - px, y - py) < self.spacing_m:
+                return False
+        self.points.append((round(x, 3), round(y, 3)))
+        return True
+
+
+@dataclass
+class StreamSeen:
+    key: str
+    count: int = 0
+    last_t: float = 0.0
+
+
+@dataclass
+class ServiceRow:
+    service: str
+    instance: str
+    alive: bool = False
+    health: health_pb2.ServiceHealth | None = None
+    health_t: float = 0.0
+    alive_changed_t: float = field(default_factory=time.monotonic)
+
+
+class RateGate:
+    """At most ``hz`` passes per second per name."""
+
+    def __init__(self, hz: float) -> None:
+        self.period = 1.0 / hz
+        self._last: dict[str, float] = {}
+
+    def ready(self, name: str, now: float) -> bool:
+        if now - self._last.get(name, -1e9) < self.period:
+            return False
+        self._last[name] = now
+        return True
+
+
+class Bridge:
+    """Subscribes to every stream the page shows and keeps the latest of each."""
+
+    def __init__(self, node: Node, settings: DashboardSettings, hub: Hub) -> None:
+        self.node, self.settings, self.hub = node, settings, hub
+        self.prefix = node.settings.key_prefix
+        self._lock = threading.Lock()
+        self._ids: dict[str, set[str]] = {"drone": set(settings.drones), "rover": set(settings.rovers)}
+        self._warned_cap: set[str] = set()
+        self._streams: dict[str, StreamSeen] = {}
+        self._images: dict[str, tuple[dict[str, Any], bytes]] = {}
+        self._telemetry: dict[str, dict[str, Any]] = {}
+        self._traj: dict[str, Trajectory] = {}
+        self._traj_dirty = False
+        self._services: dict[tuple[str, str], ServiceRow] = {}
+        self._intrinsics: dict[str, common_pb2.CameraIntrinsics] = {}
+        self._tracked: dict[str, tracker_pb2.TrackedPose] = {}
+        self._map_version: int | None = None
+        self._map_fetched_version: int | None = None
+        self._map_bounds: tuple[list[float], list[float]] | None = None
+        self._gate = RateGate(settings.image_max_hz)
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._liveliness_sub: Any = None
+        self._meta_version = 0
+
+    # -- vehicles -----------------------------------------------------------------------------
+    def known(self, kind: str, vehicle_id: str) -> bool:
+        with self._lock:
+            return vehicle_id in self._ids.get(kind, set())
+
+    def vehicles(self) -> dict[str, list[str]]:
+        with self._lock:
+            return {"drones": sorted(self._ids["drone"]), "rovers": sorted(self._ids["rover"])}
+
+    def _register(self, kind: str, vehicle_id: str) -> bool:
+        """True when the vehicle is (now) known; False when the cap refuses it."""
+        warn = added = False
+        with self._lock:
+            ids = self._ids[kind]
+            if vehicle_id in ids:
+                return True
+            if len(ids) >= self.settings.max_vehicles:
+                name = f"{kind}/{vehicle_id}"
+                warn = name not in self._warned_cap and len(self._warned_cap) < 64
+                self._warned_cap.add(name) if warn else None
+            else:
+                ids.add(vehicle_id)
+                self._meta_version += 1
+                added = True
+        if warn:
+            log.warning(
+                "ignoring %s %s: already tracking %d (RESIGHT_DASHBOARD_MAX_VEHICLES)",
+                kind,
+                vehicle_id,
+                self.settings.max_vehicles,
+            )
+        if added:
+            log.info("dashboard: new %s %s seen on the bus", kind, vehicle_id)
+            self.hub.post(json_item("meta", self.meta()))
+        return added
+
+    def bus_key(self, key: str) -> str:
+        return self.node.key(key)
+
+    def meta(self) -> dict[str, Any]:
+        """What the page needs to lay itself out: vehicles and the bus key behind every panel."""
+        v = self.vehicles()
+        panels: dict[str, str] = {
+            "map": self.bus_key(keys.MAP_QUERY),
+            "map/stats": self.bus_key(keys.MAP_STATS),
+            "mission/status": self.bus_key(keys.MISSION_STATUS),
+            "services": self.bus_key(keys.ALIVE_ALL),
+        }
+        for r in v["rovers"]:
+            panels[f"rover/{r}/color"] = self.bus_key(keys.rover_rgbd(r))
+            panels[f"rover/{r}/depth"] = self.bus_key(keys.rover_rgbd(r))
+            panels[f"rover/{r}/pose"] = self.bus_key(keys.rover_pose(r))
+            panels[f"rover/{r}/odom"] = self.bus_key(keys.rover_odom(r))
+            panels[f"rover/{r}/detection"] = self.bus_key(keys.rover_detection(r))
+        for d in v["drones"]:
+            panels[f"drone/{d}/video"] = self.bus_key(keys.drone_video(d))
+            panels[f"drone/{d}/render"] = self.bus_key(keys.RENDER_VIEW)
+            panels[f"drone/{d}/state"] = self.bus_key(keys.drone_state(d))
+            panels[f"drone/{d}/pose"] = self.bus_key(keys.drone_pose(d))
+            panels[f"drone/{d}/link"] = self.bus_key(keys.drone_link(d))
+        return {**v, "panels": panels, "deck_size_m": DECK_SIZE_M, "depth_max_m": self.settings.depth_max_m}
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def start(self) -> None:
+        n = self.node
+        n.subscribe(
+            keys.vehicle_any("rover", "rgbd"), rover_pb2.RgbdFrame, self._on_rgbd, channel=RingChannel(2)
+        )
+        n.subscribe(
+            keys.vehicle_any("drone", "video"),
+            drone_pb2.DroneVideoFrame,
+            self._on_video,
+            channel=RingChannel(2),
+        )
+        telemetry: list[tuple[str, type[Message], Callable[[Any, str], None]]] = [
+            (keys.vehicle_any("drone", "state"), drone_pb2.DroneState, self._on_drone_state),
+            (keys.vehicle_any("drone", "pose"), tracker_pb2.TrackedPose, self._on_tracked),
+            (keys.vehicle_any("drone", "link"), drone_pb2.DroneLinkStatus, self._on_vehicle_json),
+            (keys.vehicle_any("rover", "pose"), rover_pb2.RoverPose, self._on_rover_pose),
+            (keys.vehicle_any("rover", "odom"), rover_pb2.WheelOdometry, self._on_odom),
+            (keys.vehicle_any("rover", "detection"), tracker_pb2.DroneDetection, self._on_vehicle_json),
+            (keys.SIM_TRUTH_ALL, sim_pb2.TruthPose, self._on_truth),
+            (keys.MAP_STATS, map_pb2.MapStats, self._on_map_stats),
+            (keys.MISSION_STATUS, mission_pb2.MissionStatus, self._on_mission),
+            (keys.HEALTH_ALL, health_pb2.ServiceHealth, self._on_health),
+        ]
+        for key, msg_type, handler in telemetry:
+            n.subscribe(key, msg_type, handler, channel=RingChannel(32))
+        self._liveliness_sub = n.session.liveliness().declare_subscriber(
+            n.key(keys.ALIVE_ALL), self._on_alive, history=True
+        )
+        self.hub.post(json_item("meta", self.meta()))
+        for name, target in (
+            ("dash-tick", self._tick_loop),
+            ("dash-render", self._render_loop),
+            ("dash-map", self._map_loop),
+        ):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=3.0)
+        if self._liveliness_sub is not None:
+            try:
+                self._liveliness_sub.undeclare()
+            except zenoh.ZError as exc:
+                log.debug("liveliness undeclare failed: %s", exc)
+            self._liveliness_sub = None
+
+    # -- bookkeeping --------------------------------------------------------------------------
+    def _seen(self, panel: str, key: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            s = self._streams.get(panel)
+            if s is None:
+                if len(self._streams) >= 4 * MAX_SERVICES:
+                    return
+                s = self._streams[panel] = StreamSeen(key)
+            s.count += 1
+            s.last_t = now
+
+    def streams(self) -> list[dict[str, Any]]:
+        now = time.monotonic()
+        with self._lock:
+            return [
+                {"panel": p, "key": s.key, "count": s.count, "age_s": round(now - s.last_t, 3)}
+                for p, s in sorted(self._streams.items())
+            ]
+
+    def _vehicle(self, key: str) -> tuple[str, str, str] | None:
+        try:
+            kind, vid, topic = keys.parse_vehicle(key, self.prefix)
+        except keys.KeyError_ as exc:
+            self.node.warn_once(key, f"unexpected key: {exc}")
+            return None
+        if not self._register(kind, vid):
+            return None
+        return kind, vid, topic
+
+    def _post_json(self, topic: str, data: dict[str, Any], key: str) -> None:
+        with self._lock:
+            self._telemetry[topic] = data
+        self._seen(topic, key)
+        self.hub.post(json_item(topic, data))
+
+    def telemetry(self) -> dict[str, dict[str, Any]]:
+        with self._lock:
+            return dict(self._telemetry)
+
+    def latest_image(self, stream: str) -> tuple[dict[str, Any], bytes] | None:
+        with self._lock:
+            return self._images.get(stream)
+
+    def _want_image(self, stream: str) -> bool:
+        """Encode when a browser watches (at most image_max_hz) or, unwatched, once a second."""
+        now = time.monotonic()
+        if self.hub.n_clients == 0:
+            with self._lock:
+                have = stream in self._images
+            if have:
+                return self._gate.ready(stream + "#idle", now) and self._gate.ready(stream, now)
+        return self._gate.ready(stream, now)
+
+    def _post_image(self, stream: str, rgb: np.ndarray[Any, Any], header: dict[str, Any]) -> None:
+        small = imaging.downscale(rgb, self.settings.image_max_side_px)
+        jpeg = imaging.jpeg_rgb(small, self.settings.jpeg_quality)
+        self._post_jpeg(stream, jpeg, {**header, "width": int(small.shape[1]), "height": int(small.shape[0])})
+
+    def _post_jpeg(self, stream: str, jpeg: bytes, header: dict[str, Any]) -> None:
+        head = {"type": "image", "stream": stream, "mime": "image/jpeg", **header}
+        with self._lock:
+            self._images[stream] = (head, jpeg)
+        self.hub.post(Item(stream, data=frame_bytes(head, jpeg)))
+
+    def _trajectory(self, name: str, x: float, y: float) -> None:
+        with self._lock:
+            t = self._traj.get(name)
+            if t is None:
+                t = self._traj[name] = Trajectory(
+                    self.settings.trajectory_points, self.settings.trajectory_spacing_m
+                )
+            if t.add(x, y):
+                self._traj_dirty = True
+
+    def trajectories(self) -> dict[str, list[tuple[float, float]]]:
+        with self._lock:
+            return {k: list(t.points) for k, t in self._traj.items()}
+
+    # -- handlers (Node worker threads) ---------------------------------------------------------
+    def _on_rgbd(self, msg: rover_pb2.RgbdFrame, key: str) -> None:
+        v = self._vehicle(key)
+        if v is None:
+            return
+        _, rid, _ = v
+        self._seen(f"rover/{rid}/rgbd", key)
+        base = {"seq": msg.seq, "stamp_ns": msg.header.stamp_ns, "key": key}
+        try:
+            if msg.color.data and self._want_image(f"rover/{rid}/color"):
+                rgb = np.asarray(geometry.image_array(msg.color))
+                if msg.color.encoding == "bgr8":
+                    rgb = rgb[:, :, ::-1]
+                self._post_image(f"rover/{rid}/color", np.ascontiguousarray(rgb), base)
+                self._seen(f"rover/{rid}/color", key)
+            if msg.depth.data and self._want_image(f"rover/{rid}/depth"):
+                depth = np.asarray(geometry.image_array(msg.depth))
+                depth_m = imaging.depth_to_m(depth, msg.depth.encoding, msg.depth_scale)
+                h, w = depth_m.shape[:2]
+                nw, nh = imaging.fit_size(w, h, self.settings.image_max_side_px)
+                if (nw, nh) != (w, h):
+                    import cv2
+
+                    depth_m = cv2.resize(depth_m, (nw, nh), interpolation=cv2.INTER_NEAREST)
+                rgb_d = imaging.colorize_depth(depth_m, self.settings.depth_max_m)
+                valid = depth_m[np.isfinite(depth_m) & (depth_m > 0)]
+                extra = {
+                    "valid_ratio": round(float(valid.size) / max(1, depth_m.size), 4),
+                    "median_m": finite(float(np.median(valid))) if valid.size else None,
+                }
+                self._post_image(f"rover/{rid}/depth", rgb_d, {**base, **extra})
+                self._seen(f"rover/{rid}/depth", key)
+        except ValueError as exc:
+            self.node.warn_once(key, f"bad image: {exc}")
+
+    def _on_video(self, msg: drone_pb2.DroneVideoFrame, key: str) -> None:
+        v = self._vehicle(key)
+        if v is None:
+            return
+        _, did, _ = v
+        if msg.intrinsics.width > 0:
+            with self._lock:
+                self._intrinsics[did] = msg.intrinsics
+        stream = f"drone/{did}/video"
+        self._seen(stream, key)
+        if not msg.image.data or not self._want_image(stream):
+            return
+        base = {"seq": msg.seq, "stamp_ns": msg.header.stamp_ns, "key": key}
+        try:
+            if (
+                msg.image.encoding == "jpeg"
+                and max(msg.image.width, msg.image.height) <= self.settings.image_max_side_px
+            ):
+                self._post_jpeg(
+                    stream,
+                    bytes(msg.image.data),
+                    {**base, "width": msg.image.width, "height": msg.image.height},
+                )
+                return
+            rgb = np.asarray(geometry.image_array(msg.image))
+            if msg.image.encoding == "bgr8":
+                rgb = np.ascontiguousarray(rgb[:, :, ::-1])
+            self._post_image(stream, rgb, base)
+        except ValueError as exc:
+            self.node.warn_once(key, f"bad image: {exc}")
+
+    def _on_vehicle_json(self, msg: Message, key: str) -> None:
+        v = self._vehicle(key)
+        if v is None:
+            return
+        kind, vid, topic = v
+        self._post_json(f"{kind}/{vid}/{topic}", to_dict(msg), key)
+
+    def _on_drone_state(self, msg: drone_pb2.DroneState, key: str) -> None:
+        self._on_vehicle_json(msg, key)
+
+    def _on_tracked(self, msg: tracker_pb2.TrackedPose, key: str) -> None:
+        v = self._vehicle(key)
+        if v is None:
+            return
+        _, did, _ = v
+        d = to_dict(msg)
+        cov = list(msg.covariance)
+        if len(cov) == 9:
+            try:
+                a, b, ang = imaging.ellipse_2d([[cov[0], cov[1]], [cov[3], cov[4]]])
+                d["ellipse_95"] = {"a_m": finite(a, 5), "b_m": finite(b, 5), "angle_rad": finite(ang, 5)}
+            except ValueError as exc:
+                self.node.warn_once(key, f"bad covariance: {exc}")
+        with self._lock:
+            self._tracked[did] = msg
+        p = msg.position_m
+        self._trajectory(f"drone/{did}/estimate", p.x, p.y)
+        self._post_json(f"drone/{did}/pose", d, key)
+
+    def _on_rover_pose(self, msg: rover_pb2.RoverPose, key: str) -> None:
+        v = self._vehicle(key)
+        if v is None:
+            return
+        _, rid, _ = v
+        d = to_dict(msg)
+        try:
+            T = geometry.pose_to_T(msg.T_world_base)
+            d["x_m"], d["y_m"], d["yaw_rad"] = finite(T[0, 3]), finite(T[1, 3]), finite(geometry.yaw_of(T))
+            self._trajectory(f"rover/{rid}/estimate", float(T[0, 3]), float(T[1, 3]))
+        except ValueError as exc:
+            self.node.warn_once(key, f"bad pose: {exc}")
+        self._post_json(f"rover/{rid}/pose", d, key)
+
+    def _on_odom(self, msg: rover_pb2.WheelOdometry, key: str) -> None:
+        v = self._vehicle(key)
+        if v is None:
+            return
+        _, rid, _ = v
+        d = to_dict(msg)
+        try:
+            T = geometry.pose_to_T(msg.T_world_base)
+            d["x_m"], d["y_m"], d["yaw_rad"] = finite(T[0, 3]), finite(T[1, 3]), finite(geometry.yaw_of(T))
+            self._trajectory(f"rover/{rid}/odom", float(T[0, 3]), float(T[1, 3]))
+        except ValueError as exc:
+            self.node.warn_once(key, f"bad pose: {exc}")
+        self._post_json(f"rover/{rid}/odom", d, key)
+
+    def _on_truth(self, msg: sim_pb2.TruthPose, key: str) -> None:
+        try:
+            kind, vid = keys.parse_truth(key, self.prefix)
+            T = geometry.pose_to_T(msg.T_world_body)
+        except ValueError as exc:
+            self.node.warn_once(key, f"bad truth: {exc}")
+            return
+        if not self._register(kind, vid):
+            return
+        d = {
+            "vehicle_id": vid,
+            "kind": kind,
+            "x_m": finite(T[0, 3]),
+            "y_m": finite(T[1, 3]),
+            "z_m": finite(T[2, 3]),
+            "yaw_rad": finite(geometry.yaw_of(T)),
+            "flying": msg.flying,
+            "stamp_ns": msg.header.stamp_ns,
+        }
+        self._trajectory(f"{kind}/{vid}/truth", float(T[0, 3]), float(T[1, 3]))
+        self._post_json(f"truth/{kind}/{vid}", d, key)
+
+    def _on_map_stats(self, msg: map_pb2.MapStats, key: str) -> None:
+        with self._lock:
+            self._map_version = int(msg.map_version)
+            if msg.HasField("min_corner_m") and msg.HasField("max_corner_m"):
+                lo, hi = msg.min_corner_m, msg.max_corner_m
+                self._map_bounds = ([lo.x, lo.y, lo.z], [hi.x, hi.y, hi.z])
+        self._post_json("map/stats", to_dict(msg), key)
+
+    def _on_mission(self, msg: mission_pb2.MissionStatus, key: str) -> None:
+        self._post_json("mission/status", to_dict(msg), key)
+
+    def _on_health(self, msg: health_pb2.ServiceHealth, key: str) -> None:
+        name = (msg.service, msg.instance)
+        with self._lock:
+            row = self._services.get(name)
+            if row is None:
+                if len(self._services) >= MAX_SERVICES:
+                    return
+                row = self._services[name] = ServiceRow(msg.service, msg.instance)
+            row.health, row.health_t = msg, time.monotonic()
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        if self.prefix:
+            head = self.prefix.rstrip("/") + "/"
+            key = key[len(head) :] if key.startswith(head) else key
+        try:
+            service, instance = keys.parse_alive(key)
+        except keys.KeyError_ as exc:
+            self.node.warn_once(key, f"unexpected liveliness key: {exc}")
+            return
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            row = self._services.get((service, instance))
+            if row is None:
+                if len(self._services) >= MAX_SERVICES:
+                    return
+                row = self._services[(service, instance)] = ServiceRow(service, instance)
+            if row.alive != alive:
+                row.alive, row.alive_changed_t = alive, time.monotonic()
+
+    def services(self) -> list[dict[str, Any]]:
+        now = time.monotonic()
+        out = []
+        with self._lock:
+            rows = sorted(self._services.values(), key=lambda r: (r.service, r.instance))
+            for r in rows:
+                h = r.health
+                item: dict[str, Any] = {
+                    "service": r.service,
+                    "instance": r.instance,
+                    "alive": r.alive,
+                    "since_s": round(now - r.alive_changed_t, 1),
+                }
+                if h is not None:
+                    item.update(
+                        {
+                            "status": h.status,
+                            "health_age_s": round(now - r.health_t, 2),
+                            "pid": h.pid,
+                            "host": h.host,
+                            "uptime_s": finite(h.uptime_s, 1),
+                            "cpu_pct": finite(h.cpu_pct, 1),
+                            "rss_mb": finite(h.rss_mb, 1),
+                            "rates": [
+                                {
+                                    "key": t.key,
+                                    "outgoing": t.outgoing,
+                                    "rate_hz": finite(t.rate_hz, 2),
+                                    "count": t.count,
+                                    "dropped": t.dropped,
+                                    "rejected": t.rejected,
+                                }
+                                for t in h.rates
+                            ],
+                        }
+                    )
+                out.append(item)
+        return out
+
+    # -- loops --------------------------------------------------------------------------------
+    def _tick_loop(self) -> None:
+        last_meta = -1
+        while not self._stop.wait(1.0):
+            try:
+                self.hub.post(json_item("services", {"services": self.services()}))
+                self.hub.post(json_item("streams", {"streams": self.streams()}))
+                with self._lock:
+                    dirty, self._traj_dirty = self._traj_dirty, False
+                    mv = self._meta_version
+                if dirty:
+                    self.hub.post(json_item("trajectories", {"trajectories": self.trajectories()}))
+                if mv != last_meta:
+                    self.hub.post(json_item("meta", self.meta()))
+                    last_meta = mv
+            except Exception:
+                log.exception("dashboard tick failed; continuing")
+
+    def _render_loop(self) -> None:
+        if self.settings.render_hz <= 0:
+            return
+        period = 1.0 / self.settings.render_hz
+        while not self._stop.wait(period):
+            if self.hub.n_clients == 0:
+                continue
+            with self._lock:
+                jobs = [(d, self._tracked[d], self._intrinsics.get(d)) for d in sorted(self._tracked)]
+            for did, pose, intr in jobs:
+                try:
+                    self._render_one(did, pose, intr)
+                except Exception:
+                    log.exception("render view for drone %s failed; continuing", did)
+
+    def render_request(
+        self, pose: tracker_pb2.TrackedPose, intr: common_pb2.CameraIntrinsics
+    ) -> render_pb2.RenderRequest:
+        """The renderer request for the view from a drone's tracked pose with its camera's intrinsics."""
+        try:
+            T_body = geometry.pose_to_T(pose.T_world_body)
+        except ValueError:
+            p = pose.position_m
+            T_body = geometry.body_pose(p.x, p.y, p.z, pose.yaw_rad)
+        T_cam = geometry.camera_from_body(T_body)
+        w, h, fx, fy, cx, cy = imaging.scaled_intrinsics(
+            intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy, self.settings.render_width_px
+        )
+        return render_pb2.RenderRequest(
+            header=common_pb2.Header(stamp_ns=time.time_ns(), frame_id="world"),
+            T_world_camera=[geometry.T_to_pose(T_cam)],
+            intrinsics=geometry.intrinsics(w, h, fx, fy, cx, cy),
+            want_color=True,
+            want_depth=False,
+        )
+
+    def _render_one(
+        self, did: str, pose: tracker_pb2.TrackedPose, intr: common_pb2.CameraIntrinsics | None
+    ) -> None:
+        topic = f"drone/{did}/render_status"
+        key = self.bus_key(keys.RENDER_VIEW)
+        if intr is None:
+            self._post_json(
+                topic,
+                {"ok": False, "error": f"waiting for intrinsics on {self.bus_key(keys.drone_video(did))}"},
+                key,
+            )
+            return
+        req = self.render_request(pose, intr)
+        try:
+            resp = self.node.request(
+                keys.RENDER_VIEW, req, render_pb2.RenderResponse, timeout_s=self.settings.query_timeout_s
+            )
+        except RequestError as exc:
+            self._post_json(topic, {"ok": False, "error": str(exc)}, key)
+            return
+        if resp.error or not resp.views or not resp.views[0].color.data:
+            self._post_json(
+                topic, {"ok": False, "error": resp.error or "renderer returned no colour view"}, key
+            )
+            return
+        view = resp.views[0]
+        rgb = np.asarray(geometry.image_array(view.color))
+        self._post_image(
+            f"drone/{did}/render",
+            rgb,
+            {
+                "stamp_ns": pose.header.stamp_ns,
+                "key": key,
+                "render_ms": finite(resp.render_ms, 2),
+                "map_version": resp.map_version,
+                "valid_ratio": finite(view.valid_ratio, 3),
+            },
+        )
+        self._post_json(
+            topic, {"ok": True, "render_ms": finite(resp.render_ms, 2), "map_version": resp.map_version}, key
+        )
+
+    def _map_loop(self) -> None:
+        next_t = 0.0
+        while not self._stop.wait(0.2):
+            now = time.monotonic()
+            if now < next_t or self.hub.n_clients == 0:
+                continue
+            with self._lock:
+                version, fetched = self._map_version, self._map_fetched_version
+            # Fetch when the map changed, or every 10 periods when no stats arrive.
+            if fetched is not None and version == fetched:
+                next_t = now + self.settings.map_period_s
+                continue
+            try:
+                self.fetch_map()
+            except Exception:
+                log.exception("map fetch failed; continuing")
+            next_t = now + (
+                self.settings.map_period_s if version is not None else 5 * self.settings.map_period_s
+            )
+
+    def fetch_map(self) -> int:
+        """Ask the map store for the points of the whole map; post the top-down view; its size."""
+        with self._lock:
+            bounds, version = self._map_bounds, self._map_version
+        lo, hi = bounds if bounds is not None else ([-1e3, -1e3, -1e3], [1e3, 1e3, 1e3])
+        q = map_pb2.MapQuery(
+            kind=map_pb2.MapQuery.KIND_REGION,
+            min_corner_m=geometry.vec3(lo),
+            max_corner_m=geometry.vec3(hi),
+            max_points=self.settings.map_max_points,
+            header=common_pb2.Header(stamp_ns=time.time_ns(), frame_id="world"),
+        )
+        key = self.bus_key(keys.MAP_QUERY)
+        try:
+            ans = self.node.request(
+                keys.MAP_QUERY, q, map_pb2.MapAnswer, timeout_s=self.settings.query_timeout_s
+            )
+        except RequestError as exc:
+            self._post_json("map/status", {"ok": False, "error": str(exc)}, key)
+            return 0
+        if ans.error:
+            self._post_json("map/status", {"ok": False, "error": ans.error}, key)
+            return 0
+        pts = np.frombuffer(ans.points_xyz_f32, dtype="<f4")
+        if pts.size % 3:
+            self._post_json(
+                "map/status",
+                {"ok": False, "error": f"points_xyz_f32 has {pts.size} floats, not a multiple of 3"},
+                key,
+            )
+            return 0
+        pts = pts.reshape(-1, 3)
+        cols_raw = np.frombuffer(ans.colors_rgb8, dtype=np.uint8)
+        cols = cols_raw.reshape(-1, 3) if cols_raw.size == pts.size else None
+        xy, rgb = imaging.top_down(pts, cols, self.settings.map_cell_m)
+        mv = int(ans.stats.map_version) if ans.HasField("stats") else (version or 0)
+        with self._lock:
+            self._map_fetched_version = mv if version is None else version
+        head = {
+            "type": "map",
+            "count": int(len(xy)),
+            "source_points": int(len(pts)),
+            "map_version": mv,
+            "key": key,
+        }
+        payload = xy.astype("<f4").tobytes() + rgb.tobytes()
+        self.hub.post(Item("map", data=frame_bytes(head, payload)))
+        self._seen("map", key)
+        self._post_json(
+            "map/status",
+            {"ok": True, "count": int(len(xy)), "source_points": int(len(pts)), "map_version": mv},
+            key,
+        )
+        return int(len(xy))

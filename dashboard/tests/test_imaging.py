@@ -1,0 +1,103 @@
+"""The pure helpers, against closed forms or a second computation."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+from resight_dashboard import imaging
+
+
+def test_colorize_depth_matches_turbo_lut_and_blacks_out_holes() -> None:
+    depth = np.array([[0.0, 1.5, 3.0], [np.nan, 6.0, 60.0]], np.float32)
+    rgb = imaging.colorize_depth(depth, max_m=6.0)
+    lut = cv2.cvtColor(cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(1, -1), cv2.COLORMAP_TURBO),
+                       cv2.COLOR_BGR2RGB)[0]
+    assert rgb[0, 0].tolist() == [0, 0, 0]          # no measurement
+    assert rgb[1, 0].tolist() == [0, 0, 0]          # NaN
+    assert rgb[0, 1].tolist() == lut[round(1.5 / 6.0 * 255)].tolist()
+    assert rgb[0, 2].tolist() == lut[round(3.0 / 6.0 * 255)].tolist()
+    assert rgb[1, 1].tolist() == lut[255].tolist()  # at the range end
+    assert rgb[1, 2].tolist() == lut[255].tolist()  # beyond it saturates
+
+
+def test_depth_to_m_scales_16uc1_and_refuses_bad_scale() -> None:
+    d = np.array([[0, 1000, 2500]], np.uint16)
+    assert imaging.depth_to_m(d, "16UC1", 1000.0).tolist() == [[0.0, 1.0, 2.5]]
+    assert imaging.depth_to_m(d, "16UC1", 5000.0)[0, 2] == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="depth_scale"):
+        imaging.depth_to_m(d, "16UC1", 0.0)
+    with pytest.raises(ValueError, match="unsupported depth encoding"):
+        imaging.depth_to_m(d, "mono8", 1000.0)
+
+
+def test_jpeg_round_trip_keeps_colours() -> None:
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    rgb[:, :32] = (220, 30, 40)
+    rgb[:, 32:] = (20, 200, 90)
+    back = cv2.cvtColor(cv2.imdecode(np.frombuffer(imaging.jpeg_rgb(rgb, 90), np.uint8), cv2.IMREAD_COLOR),
+                        cv2.COLOR_BGR2RGB)
+    assert back.shape == rgb.shape
+    assert np.abs(back[:, 4:28].astype(int) - (220, 30, 40)).mean() < 6
+    assert np.abs(back[:, 36:60].astype(int) - (20, 200, 90)).mean() < 6
+    with pytest.raises(ValueError, match="uint8"):
+        imaging.jpeg_rgb(np.zeros((4, 4, 3), np.float32))
+
+
+def test_fit_size_and_downscale_never_upscale() -> None:
+    assert imaging.fit_size(960, 720, 640) == (640, 480)
+    assert imaging.fit_size(320, 240, 640) == (320, 240)
+    assert imaging.downscale(np.zeros((720, 960, 3), np.uint8), 480).shape == (360, 480, 3)
+    with pytest.raises(ValueError):
+        imaging.fit_size(0, 10, 64)
+
+
+def test_top_down_keeps_the_highest_point_of_each_cell() -> None:
+    rng = np.random.default_rng(7)
+    pts = np.array([
+        [0.01, 0.01, 0.2], [0.02, 0.015, 1.4], [0.005, 0.02, 0.9],   # one 5 cm cell: z = 1.4 wins
+        [0.51, 0.51, 0.1],                                         # another cell
+        [np.nan, 0.0, 0.0],                                        # dropped
+    ], np.float32)
+    cols = np.array([[1, 1, 1], [2, 2, 2], [3, 3, 3], [4, 4, 4], [5, 5, 5]], np.uint8)
+    xy, rgb = imaging.top_down(pts, cols, cell_m=0.05)
+    got = sorted(zip(map(tuple, np.round(xy.astype(np.float64), 3).tolist()), rgb[:, 0].tolist(), strict=True))
+    assert got == [((0.02, 0.015), 2), ((0.51, 0.51), 4)]
+    # Random cloud: one output per occupied cell, and each is the max-z point of its cell.
+    cloud = rng.uniform(-1, 1, (5000, 3)).astype(np.float32)
+    xy2, _ = imaging.top_down(cloud, None, cell_m=0.25)
+    cells = {tuple(c) for c in np.floor(cloud[:, :2] / np.float32(0.25)).astype(int).tolist()}
+    assert len(xy2) == len(cells)
+    for x, y in xy2[:50]:
+        c = np.floor(np.array([x, y], np.float32) / np.float32(0.25)).astype(int)
+        same = np.all(np.floor(cloud[:, :2] / np.float32(0.25)).astype(int) == c, axis=1)
+        best = cloud[same][np.argmax(cloud[same, 2])]
+        assert (best[0], best[1]) == (x, y)
+
+
+def test_ellipse_of_a_rotated_covariance() -> None:
+    a, b, theta = 0.30, 0.10, math.radians(30)
+    R = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+    C = R @ np.diag([a**2, b**2]) @ R.T
+    major, minor, ang = imaging.ellipse_2d(C, n_sigma=1.0)
+    assert major == pytest.approx(a, rel=1e-9)
+    assert minor == pytest.approx(b, rel=1e-9)
+    assert ang == pytest.approx(theta, abs=1e-9)
+    # 95 % scale: sqrt(chi2_2(0.95)) = 2.4477
+    assert imaging.ellipse_2d(C)[0] == pytest.approx(a * 2.4477, rel=1e-4)
+    # The major axis of a -60 degree ellipse is reported in (-90, 90].
+    R2 = np.array([[math.cos(-1.047), -math.sin(-1.047)], [math.sin(-1.047), math.cos(-1.047)]])
+    assert imaging.ellipse_2d(R2 @ np.diag([4.0, 1.0]) @ R2.T)[2] == pytest.approx(-1.047, abs=1e-9)
+    with pytest.raises(ValueError, match="positive semi-definite"):
+        imaging.ellipse_2d([[1.0, 0.0], [0.0, -1.0]])
+
+
+def test_scaled_intrinsics_half_size() -> None:
+    w, h, fx, fy, cx, cy = imaging.scaled_intrinsics(960, 720, 920.0, 921.0, 479.5, 359.5, 480)
+    assert (w, h) == (480, 360)
+    assert (fx, fy) == (460.0, 460.5)
+    # The image centre stays the image centre.
+    assert (cx, cy) == (239.5, 179.5)
+    assert imaging.scaled_intrinsics(320, 240, 300, 300, 160, 120, 480)[:2] == (320, 240)
