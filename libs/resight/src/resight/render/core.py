@@ -1,0 +1,167 @@
+"""Rendering a :class:`PointMap` from a pose: colour, depth and per-pixel surfel index."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+from resight.geometry import check_intrinsics
+from resight.render import _splat
+from resight.render.pointmap import F64, PointMap, _check_pose, world_to_camera
+from resight.v1 import common_pb2
+
+ALL = frozenset({"color", "depth", "ids"})
+
+
+@dataclass
+class View:
+    """One rendered view.
+
+    ``color``: H x W x 3 uint8 rgb (black where nothing was rendered); ``depth_m``: H x W float32
+    metres along the optical axis (z), 0 = nothing; ``point_ids``: H x W int32 row index into the
+    map's arrays (``map.points[i]``, ``map.ids[i]``), -1 = nothing; ``valid_ratio``: fraction of
+    pixels with depth; ``map_version``: the map version it was rendered from.
+    """
+
+    color: npt.NDArray[np.uint8]
+    depth_m: npt.NDArray[np.float32]
+    point_ids: npt.NDArray[np.int32]
+    valid_ratio: float
+    T_world_camera: F64
+    map_version: int
+
+
+def render(
+    pmap: PointMap,
+    T_world_camera: F64,
+    intr: common_pb2.CameraIntrinsics,
+    *,
+    want: frozenset[str] | set[str] = ALL,
+    near_m: float = 0.05,
+    max_depth_m: float = 20.0,
+    max_splat_px: float = 12.0,
+    dilate_px: float = 0.6,
+    hole_fill: int = 2,
+) -> View:
+    """Render ``pmap`` seen by a pinhole camera at ``T_world_camera`` (OpenCV camera, camera→world).
+
+    Occlusion-correct (per-pixel z-test against each surfel's plane); each surfel is drawn as a
+    disc of its radius projected at its depth (at most ``max_splat_px`` pixels), then holes whose
+    (2·hole_fill+1)² neighbourhood is at least 60 % covered take the nearest neighbour's surfel
+    (``hole_fill=0`` turns that off). ``want`` picks outputs: "color", "depth", "ids" (depth and
+    ids are always computed; leaving out "color" skips the colour image, which is then all zeros).
+    Raises ValueError on absurd intrinsics or a non-rigid pose.
+    """
+    check_intrinsics(intr)
+    T = np.asarray(T_world_camera, dtype=np.float64)
+    _check_pose(T)
+    unknown = set(want) - ALL
+    if unknown:
+        raise ValueError(f"unknown render outputs {sorted(unknown)} (choose from {sorted(ALL)})")
+    if not (0 < near_m < max_depth_m):
+        raise ValueError(f"need 0 < near_m < max_depth_m (got {near_m}, {max_depth_m})")
+    h, w = int(intr.height), int(intr.width)
+    R, t = world_to_camera(T)
+    n = len(pmap)
+    nchunks = max(1, numba.get_num_threads()) if n >= 4096 else 1
+    zbufs = np.zeros((nchunks, h, w), np.float32)  # inverse depth, 0 = empty
+    ibufs = np.full((nchunks, h, w), -1, np.int32)
+    depth = np.empty((h, w), np.float32)
+    ids = np.empty((h, w), np.int32)
+    want_color = "color" in want
+    color = np.empty((h, w, 3), np.uint8) if want_color else np.zeros((h, w, 3), np.uint8)
+    fx, fy, cx, cy = float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy)
+    if n:
+        _splat._splat(
+            pmap.points,
+            pmap.normals,
+            pmap.radii,
+            R,
+            t,
+            fx,
+            fy,
+            cx,
+            cy,
+            near_m,
+            max_depth_m,
+            max_splat_px,
+            dilate_px,
+            zbufs,
+            ibufs,
+        )
+        if nchunks > 1:
+            _splat._merge(zbufs, ibufs)
+    min_nbh = int(np.ceil(0.6 * (2 * hole_fill + 1) ** 2))
+    valid = _splat._fill(
+        pmap.points,
+        pmap.normals,
+        pmap.radii,
+        pmap.colors,
+        R,
+        t,
+        fx,
+        fy,
+        cx,
+        cy,
+        zbufs[0],
+        ibufs[0],
+        hole_fill,
+        min_nbh,
+        depth,
+        ids,
+        color,
+        want_color,
+    )
+    return View(
+        color=color,
+        depth_m=depth,
+        point_ids=ids,
+        valid_ratio=valid / float(h * w),
+        T_world_camera=T,
+        map_version=pmap.version,
+    )
+
+
+def render_batch(
+    pmap: PointMap,
+    poses: Sequence[F64] | npt.NDArray[np.float64],
+    intr: common_pb2.CameraIntrinsics,
+    **kwargs: object,
+) -> list[View]:
+    """:func:`render` for many candidate poses (same map, same intrinsics, same options)."""
+    return [render(pmap, T, intr, **kwargs) for T in poses]  # type: ignore[arg-type]
+
+
+def warmup() -> None:
+    """Compile (or load from the on-disk cache) the numba kernels with a tiny render."""
+    from resight.geometry import intrinsics
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-1, 1, (64, 3)).astype(np.float32)
+    pts[:, 2] += 3.0
+    m = PointMap.from_arrays(
+        pts, np.full((64, 3), 128), np.tile([0.0, 0.0, -1.0], (64, 1)), np.full(64, 0.02)
+    )
+    render(m, np.eye(4), intrinsics(32, 24, 30.0, 30.0, 15.5, 11.5))
+
+
+def lift(
+    view: View, intr: common_pb2.CameraIntrinsics, uv: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
+    """World 3-D points behind (sub-)pixels ``uv`` (N, 2) of a rendered view, and which have depth.
+
+    The ray through the exact sub-pixel position is scaled by the rendered depth of the pixel it
+    falls in (nearest pixel), so a feature found in a rendered image carries its 3-D point.
+    """
+    q = np.asarray(uv, np.float64).reshape(-1, 2)
+    ui = np.clip(np.rint(q[:, 0]).astype(np.int64), 0, intr.width - 1)
+    vi = np.clip(np.rint(q[:, 1]).astype(np.int64), 0, intr.height - 1)
+    z = view.depth_m[vi, ui].astype(np.float64)
+    ok = z > 0
+    pc = np.stack([(q[:, 0] - intr.cx) / intr.fx * z, (q[:, 1] - intr.cy) / intr.fy * z, z], axis=1)
+    T = view.T_world_camera
+    return pc @ T[:3, :3].T + T[:3, 3], ok

@@ -1,0 +1,347 @@
+"""The coloured surfel map the renderer draws: voxel-fused points with normals, colour, radius, id.
+
+Each voxel (``voxel_m`` on a side) holds at most one surfel: the weighted mean of every depth
+sample that fell into it (position, normal, colour), its radius (the larger of the voxel's
+half-diagonal in a plane and the pixel footprint of the sample) and a stable int64 id that never
+changes once assigned (ids count up from 0 in integration order, so rebuilding a map from the
+same keyframes in the same order yields the same ids).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from resight.geometry import check_intrinsics, inv_T
+from resight.v1 import common_pb2
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+U8 = npt.NDArray[np.uint8]
+I64 = npt.NDArray[np.int64]
+
+_OFF = 1 << 20  # voxel index offset: ±2^20 voxels per axis
+_MAX_WEIGHT = 64.0  # cap on a surfel's accumulated weight, so later observations still move it
+
+
+def _voxel_keys(p: F32, voxel_m: float) -> I64:
+    idx = np.floor(p / voxel_m).astype(np.int64) + _OFF
+    if idx.size and (idx.min() < 0 or idx.max() >= 2 * _OFF):
+        raise ValueError(f"points outside the map's addressable range (±{_OFF * voxel_m:.0f} m)")
+    keys: I64 = (idx[:, 0] << 42) | (idx[:, 1] << 21) | idx[:, 2]
+    return keys
+
+
+def check_depth(
+    depth_m: npt.NDArray[np.generic], intr: common_pb2.CameraIntrinsics, what: str = "depth"
+) -> F32:
+    """``depth_m`` as float32 metres, or ValueError naming what is wrong with it."""
+    d = np.asarray(depth_m)
+    if d.ndim != 2:
+        raise ValueError(f"{what} must be a single-channel H x W image, got shape {d.shape}")
+    if d.shape != (intr.height, intr.width):
+        raise ValueError(
+            f"{what} is {d.shape[1]}x{d.shape[0]} but the intrinsics say {intr.width}x{intr.height}"
+        )
+    if d.dtype.kind != "f":
+        raise ValueError(f"{what} must be float metres (got dtype {d.dtype}); scale 16-bit depth first")
+    return d.astype(np.float32, copy=False)
+
+
+def backproject(
+    depth_m: F32, intr: common_pb2.CameraIntrinsics, *, max_depth_m: float = 8.0, edge_jump: float = 0.05
+) -> tuple[F32, F32, npt.NDArray[np.bool_]]:
+    """Camera-frame points, normals (facing the camera) and the mask of pixels kept.
+
+    Pixels without depth, beyond ``max_depth_m`` or on a depth discontinuity (a neighbour's depth
+    differs by more than ``edge_jump`` · z, the "flying pixels" of real sensors) are dropped.
+    """
+    h, w = depth_m.shape
+    z = depth_m
+    us = (np.arange(w, dtype=np.float32) - np.float32(intr.cx)) / np.float32(intr.fx)
+    vs = (np.arange(h, dtype=np.float32) - np.float32(intr.cy)) / np.float32(intr.fy)
+    P = np.empty((h, w, 3), np.float32)
+    P[..., 0] = us[None, :] * z
+    P[..., 1] = vs[:, None] * z
+    P[..., 2] = z
+    valid = (z > 0) & (z < max_depth_m) & np.isfinite(z)
+    # central differences for normals; a pixel needs its four neighbours valid and continuous
+    ok = np.zeros_like(valid)
+    zc = z[1:-1, 1:-1]
+    lim = edge_jump * zc
+    cont = (
+        valid[1:-1, 1:-1]
+        & valid[1:-1, :-2]
+        & valid[1:-1, 2:]
+        & valid[:-2, 1:-1]
+        & valid[2:, 1:-1]
+        & (np.abs(z[1:-1, :-2] - zc) < lim)
+        & (np.abs(z[1:-1, 2:] - zc) < lim)
+        & (np.abs(z[:-2, 1:-1] - zc) < lim)
+        & (np.abs(z[2:, 1:-1] - zc) < lim)
+    )
+    ok[1:-1, 1:-1] = cont
+    dx = P[1:-1, 2:] - P[1:-1, :-2]
+    dy = P[2:, 1:-1] - P[:-2, 1:-1]
+    n = np.zeros_like(P)
+    n[1:-1, 1:-1] = np.cross(dx, dy)
+    pts = P[ok]
+    nrm = n[ok]
+    norm = np.linalg.norm(nrm, axis=1)
+    good = norm > 1e-12
+    pts, nrm, norm = pts[good], nrm[good], norm[good]
+    nrm /= norm[:, None]
+    flip = np.einsum("ij,ij->i", nrm, pts) > 0
+    nrm[flip] *= -1.0
+    mask = ok.copy()
+    mask[ok] = good
+    return pts, nrm, mask
+
+
+@dataclass
+class PointMap:
+    """A surfel map. Arrays are parallel (row i of each is surfel i); ``version`` counts changes.
+
+    ``point_ids`` in a rendered :class:`~resight.render.View` are row indices into these arrays
+    (valid for the ``version`` the view was rendered from): ``map.points[view.point_ids[v, u]]``
+    is the 3-D world point behind pixel (u, v), ``map.ids[...]`` its stable id.
+    """
+
+    voxel_m: float = 0.01
+    points: F32 = field(default_factory=lambda: np.zeros((0, 3), np.float32))  # world, metres
+    colors: U8 = field(default_factory=lambda: np.zeros((0, 3), np.uint8))  # rgb
+    normals: F32 = field(default_factory=lambda: np.zeros((0, 3), np.float32))  # unit, world
+    radii: F32 = field(default_factory=lambda: np.zeros((0,), np.float32))  # metres
+    ids: I64 = field(default_factory=lambda: np.zeros((0,), np.int64))  # stable ids
+    weights: F32 = field(default_factory=lambda: np.zeros((0,), np.float32))
+    version: int = 0
+    next_id: int = 0
+    _keys_sorted: I64 = field(default_factory=lambda: np.zeros((0,), np.int64), repr=False)
+    _order: I64 = field(default_factory=lambda: np.zeros((0,), np.int64), repr=False)
+
+    def __post_init__(self) -> None:
+        if not (0.001 <= self.voxel_m <= 1.0):
+            raise ValueError(f"voxel_m {self.voxel_m} outside 0.001..1 m")
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+    # -- construction ---------------------------------------------------------------------------
+    @classmethod
+    def from_rgbd(
+        cls,
+        rgb: U8,
+        depth_m: F32,
+        intr: common_pb2.CameraIntrinsics,
+        T_world_camera: F64,
+        *,
+        voxel_m: float = 0.01,
+        max_depth_m: float = 8.0,
+    ) -> PointMap:
+        m = cls(voxel_m=voxel_m)
+        m.integrate(rgb, depth_m, intr, T_world_camera, max_depth_m=max_depth_m)
+        return m
+
+    @classmethod
+    def from_arrays(
+        cls,
+        points: npt.ArrayLike,
+        colors: npt.ArrayLike,
+        normals: npt.ArrayLike,
+        radii: npt.ArrayLike,
+        ids: npt.ArrayLike | None = None,
+        *,
+        voxel_m: float = 0.01,
+        version: int = 1,
+    ) -> PointMap:
+        """A map of given surfels (e.g. received from the map store). Validates shapes."""
+        p = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
+        n = p.shape[0]
+        c = np.ascontiguousarray(colors, dtype=np.uint8).reshape(-1, 3)
+        nr = np.ascontiguousarray(normals, dtype=np.float32).reshape(-1, 3)
+        r = np.ascontiguousarray(radii, dtype=np.float32).reshape(-1)
+        i = (
+            np.arange(n, dtype=np.int64)
+            if ids is None
+            else np.ascontiguousarray(ids, dtype=np.int64).reshape(-1)
+        )
+        for name, a in (("colors", c), ("normals", nr), ("radii", r), ("ids", i)):
+            if a.shape[0] != n:
+                raise ValueError(f"{name} has {a.shape[0]} rows but points has {n}")
+        if not np.isfinite(p).all():
+            raise ValueError("points contain non-finite values")
+        m = cls(
+            voxel_m=voxel_m,
+            points=p,
+            colors=c,
+            normals=nr,
+            radii=r,
+            ids=i,
+            weights=np.ones(n, np.float32),
+            version=version,
+            next_id=int(i.max()) + 1 if n else 0,
+        )
+        m._reindex()
+        return m
+
+    def copy(self) -> PointMap:
+        m = PointMap.from_arrays(
+            self.points.copy(),
+            self.colors.copy(),
+            self.normals.copy(),
+            self.radii.copy(),
+            self.ids.copy(),
+            voxel_m=self.voxel_m,
+            version=self.version,
+        )
+        m.weights = self.weights.copy()
+        m.next_id = self.next_id
+        return m
+
+    def _reindex(self) -> None:
+        keys = _voxel_keys(self.points, self.voxel_m)
+        self._order = np.argsort(keys, kind="stable").astype(np.int64)
+        self._keys_sorted = keys[self._order]
+
+    # -- fusion ---------------------------------------------------------------------------------
+    def integrate(
+        self,
+        rgb: U8,
+        depth_m: F32,
+        intr: common_pb2.CameraIntrinsics,
+        T_world_camera: F64,
+        *,
+        max_depth_m: float = 8.0,
+        weight: float = 1.0,
+        color_only_weight: float | None = None,
+    ) -> int:
+        """Fuse one RGB-D frame; returns how many new surfels it created.
+
+        ``weight`` scales this frame's samples against what the map holds. ``color_only_weight``
+        (drone scenes whose depth was rendered from the map) updates the colour of surfels that
+        already exist with that weight but leaves their geometry alone.
+        """
+        check_intrinsics(intr)
+        d = check_depth(depth_m, intr)
+        c = np.asarray(rgb)
+        if c.shape != (intr.height, intr.width, 3) or c.dtype != np.uint8:
+            raise ValueError(
+                f"colour image must be {intr.width}x{intr.height} rgb8 uint8, got {c.shape} {c.dtype}"
+            )
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        _check_pose(T)
+        pc, nc, mask = backproject(d, intr, max_depth_m=max_depth_m)
+        if pc.shape[0] == 0:
+            return 0
+        R, t = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
+        pw = pc @ R.T + t
+        nw = nc @ R.T
+        cols = c[mask].astype(np.float32)
+        z = pc[:, 2]
+        cos = np.clip(-np.einsum("ij,ij->i", nc, pc) / np.linalg.norm(pc, axis=1), 0.3, 1.0)
+        foot = 0.75 * z / float(min(intr.fx, intr.fy)) / cos
+        rad = np.maximum(foot, 0.75 * self.voxel_m).astype(np.float32)
+        return self._fuse(pw, nw, cols, rad, weight, color_only_weight)
+
+    def _fuse(
+        self, pw: F32, nw: F32, cols: F32, rad: F32, weight: float, color_only_weight: float | None
+    ) -> int:
+        keys = _voxel_keys(pw, self.voxel_m)
+        uniq, inv, cnt = np.unique(keys, return_inverse=True, return_counts=True)
+        cnt_f = cnt.astype(np.float64)
+
+        def mean(a: npt.NDArray[np.floating]) -> F64:
+            cols_ = [
+                np.bincount(inv, weights=a[:, k], minlength=uniq.size) / cnt_f for k in range(a.shape[1])
+            ]
+            return np.stack(cols_, axis=1)
+
+        p_new, n_new, c_new = mean(pw), mean(nw), mean(cols)
+        r_new = np.bincount(inv, weights=rad, minlength=uniq.size) / cnt_f
+        w_new = np.minimum(cnt_f * weight, _MAX_WEIGHT)
+
+        pos = np.searchsorted(self._keys_sorted, uniq)
+        pos_c = np.minimum(pos, max(self._keys_sorted.size - 1, 0))
+        found = (
+            (self._keys_sorted.size > 0) & (self._keys_sorted[pos_c] == uniq)
+            if self._keys_sorted.size
+            else np.zeros(uniq.size, bool)
+        )
+        if np.any(found):
+            idx = self._order[pos_c[found]]
+            wo = self.weights[idx].astype(np.float64)[:, None]
+            if color_only_weight is not None:
+                wc = np.full_like(wo, color_only_weight)
+                self.colors[idx] = np.clip(
+                    np.rint((self.colors[idx] * wo + c_new[found] * wc) / (wo + wc)), 0, 255
+                ).astype(np.uint8)
+            else:
+                wn = w_new[found][:, None]
+                tot = wo + wn
+                self.points[idx] = ((self.points[idx] * wo + p_new[found] * wn) / tot).astype(np.float32)
+                nn = self.normals[idx] * wo + n_new[found] * wn
+                nn /= np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-9)
+                self.normals[idx] = nn.astype(np.float32)
+                self.colors[idx] = np.clip(
+                    np.rint((self.colors[idx] * wo + c_new[found] * wn) / tot), 0, 255
+                ).astype(np.uint8)
+                self.radii[idx] = np.minimum(self.radii[idx], r_new[found].astype(np.float32))
+                self.weights[idx] = np.minimum(tot[:, 0], _MAX_WEIGHT).astype(np.float32)
+        new = ~found
+        n_add = int(new.sum())
+        if n_add:
+            base = len(self)
+            nn = n_new[new]
+            nn /= np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-9)
+            self.points = np.concatenate([self.points, p_new[new].astype(np.float32)])
+            self.normals = np.concatenate([self.normals, nn.astype(np.float32)])
+            self.colors = np.concatenate([self.colors, np.clip(np.rint(c_new[new]), 0, 255).astype(np.uint8)])
+            self.radii = np.concatenate([self.radii, r_new[new].astype(np.float32)])
+            self.weights = np.concatenate([self.weights, w_new[new].astype(np.float32)])
+            self.ids = np.concatenate(
+                [self.ids, np.arange(self.next_id, self.next_id + n_add, dtype=np.int64)]
+            )
+            self.next_id += n_add
+            # uniq is sorted, so the new keys insert in order
+            ins = pos[new]
+            self._keys_sorted = np.insert(self._keys_sorted, ins, uniq[new])
+            self._order = np.insert(self._order, ins, np.arange(base, base + n_add, dtype=np.int64))
+        self.version += 1
+        return n_add
+
+    # -- queries --------------------------------------------------------------------------------
+    def bounds(self) -> tuple[F64, F64]:
+        """(min corner, max corner) in metres; zeros for an empty map."""
+        if len(self) == 0:
+            return np.zeros(3), np.zeros(3)
+        return self.points.min(axis=0).astype(np.float64), self.points.max(axis=0).astype(np.float64)
+
+    def region(self, lo: npt.ArrayLike, hi: npt.ArrayLike) -> npt.NDArray[np.intp]:
+        """Row indices of surfels inside the axis-aligned box [lo, hi]."""
+        a = np.asarray(lo, np.float32).reshape(3)
+        b = np.asarray(hi, np.float32).reshape(3)
+        return np.flatnonzero(np.all((self.points >= a) & (self.points <= b), axis=1))
+
+
+def _check_pose(T: F64) -> None:
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise ValueError(f"pose must be a finite 4x4 matrix, got shape {T.shape}")
+    R = T[:3, :3]
+    if abs(np.linalg.det(R) - 1.0) > 1e-3 or np.abs(R @ R.T - np.eye(3)).max() > 1e-3:
+        raise ValueError("pose rotation is not orthonormal (singular or scaled pose)")
+    if np.abs(T[3] - np.array([0.0, 0.0, 0.0, 1.0])).max() > 1e-9:
+        raise ValueError("pose last row must be [0, 0, 0, 1]")
+
+
+def world_to_camera(T_world_camera: F64) -> tuple[F64, F64]:
+    """(R, t) mapping world points into the camera: X_c = R X_w + t."""
+    T = inv_T(np.asarray(T_world_camera, dtype=np.float64))
+    return np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
+
+
+def focal_footprint_m(z_m: float, intr: common_pb2.CameraIntrinsics) -> float:
+    """Size of one pixel at depth z, metres."""
+    return z_m / math.sqrt(intr.fx * intr.fy)
