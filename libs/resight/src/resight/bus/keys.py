@@ -175,3 +175,9 @@ def echo(name: str, direction: str) -> str:
     if direction not in ("in", "out"):
         raise KeyError_(f"invalid echo direction {direction!r}: in or out")
     return f"{ROOT}/test/echo/{_id('echo name', name)}/{direction}"
+
+
+def drone_cmd_sent(drone_id: str) -> str:
+    """Each DroneCommand drone_link accepted, published the moment it goes to the drone (the tracker's
+    locomotion model starts from it)."""
+    return f"{ROOT}/drone/{_id('drone id', drone_id)}/cmd_sent"
