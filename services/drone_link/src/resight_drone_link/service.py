@@ -69,6 +69,7 @@ class DroneLink:
         self._link_pub = node.publisher(keys.drone_link(self.id), drone_pb2.DroneLinkStatus)
         self._video_pub = node.publisher(keys.drone_video(self.id), drone_pb2.DroneVideoFrame)
         self._ack_pub = node.publisher(keys.drone_ack(self.id), drone_pb2.DroneCommandAck, sensor=False)
+        self._sent_pub = node.publisher(keys.drone_cmd_sent(self.id), drone_pb2.DroneCommand, sensor=False)
 
     # -- lifecycle --------------------------------------------------------------------------
     def start(self) -> None:
@@ -210,6 +211,10 @@ class DroneLink:
                 if aborted:
                     return self._ack(cmd, Outcome.OUTCOME_FAILED, "hover interrupted", duration_s=dt)
                 return self._ack(cmd, Outcome.OUTCOME_OK, duration_s=dt)
+            sent = drone_pb2.DroneCommand()
+            sent.CopyFrom(cmd)
+            sent.header.stamp_ns = time.time_ns()
+            self._sent_pub.put(sent)
             outcome, error, dt = self._send(plan)
             if outcome == Outcome.OUTCOME_OK and plan.text == "streamon":
                 self.port.start_video()

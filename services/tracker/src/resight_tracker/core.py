@@ -1,0 +1,181 @@
+"""One drone's tracker: the locomotion model, VO and the filter put together. Pure (no bus, no I/O);
+the service and the lock-step evaluation drive the same object.
+
+Per drone frame: the locomotion model advances the commanded motion (III.A: accelerate, cruise,
+decelerate along the command, yaw from the rotation command) → filter prediction; the predicted pose
+seeds the VO's feature tracks (Fig. 7) and PnP; the VO pose is the measurement (eq. 2–3); a rover
+detection, when there is one, updates the same filter (eq. 5). Yaw comes from VO (III.B).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+from resight import geometry
+
+from resight_tracker.fusion import DroneFilter, FusionParams
+from resight_tracker.vo import DepthProvider, DroneVO, VoParams, VoResult
+
+F64 = npt.NDArray[np.float64]
+
+
+@dataclass
+class Motion:
+    """A commanded motion in the body frame at its start: displacement (m) and yaw change (rad)."""
+
+    displacement_body_m: F64
+    yaw_rad: float
+    duration_s: float
+    t0_s: float
+    yaw0_rad: float
+
+    def progress(self, t_s: float) -> float:
+        """Fraction done at ``t_s``: smooth accelerate / cruise / decelerate (0 → 1)."""
+        if self.duration_s <= 0:
+            return 1.0
+        s = min(1.0, max(0.0, (t_s - self.t0_s) / self.duration_s))
+        return 0.5 - 0.5 * math.cos(math.pi * s)
+
+    def world_displacement(self, frac: float) -> F64:
+        c, s = math.cos(self.yaw0_rad), math.sin(self.yaw0_rad)
+        d = self.displacement_body_m * frac
+        return np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], d[2]])
+
+
+@dataclass
+class Estimate:
+    t_s: float
+    position_m: F64
+    yaw_rad: float
+    covariance: F64
+    yaw_var: float
+    vo: VoResult | None
+    vo_used: bool
+    rover_used: bool
+    lost: bool
+    T_world_body: F64 = field(default_factory=lambda: np.eye(4))
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    nominal_speed_mps: float = 0.5
+    nominal_rate_radps: float = math.radians(45.0)
+    motion_overhead_s: float = 1.0
+    fusion: FusionParams = field(default_factory=FusionParams)
+    vo: VoParams = field(default_factory=VoParams)
+
+
+class DroneTracker:
+    """Tracks one drone from its first (seated) frame on."""
+
+    def __init__(
+        self,
+        K_drone: F64,
+        t_body_camera_m: npt.ArrayLike = (0.0, 0.0, 0.0),
+        params: TrackerParams | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.params = params or TrackerParams()
+        self.T_body_camera = geometry.make_T(geometry.R_BODY_CAMERA, t_body_camera_m)
+        self.T_camera_body = geometry.inv_T(self.T_body_camera)
+        self.vo = DroneVO(K_drone, self.params.vo, seed=seed)
+        self.filter: DroneFilter | None = None
+        self.motion: Motion | None = None
+        self._motion_frac = 0.0
+        self.t_s = 0.0
+        self.pitch_rad = 0.0
+        self.roll_rad = 0.0
+        self.depth_provider: DepthProvider | None = None
+
+    # -- set-up ---------------------------------------------------------------------------------
+    def handover(
+        self, t_s: float, image: npt.NDArray[np.uint8], T_world_body: F64, depth_m: npt.NDArray[np.float32]
+    ) -> int:
+        """Pre-flight: the seat pose and the rendered depth of the rover's map at the drone camera."""
+        T_wc = T_world_body @ self.T_body_camera
+        n3d = self.vo.start(image, T_wc, depth_m)
+        self.filter = DroneFilter(T_world_body[:3, 3], geometry.yaw_of(T_world_body), self.params.fusion)
+        self.t_s = t_s
+        return n3d
+
+    def command(
+        self,
+        t_s: float,
+        displacement_body_m: npt.ArrayLike,
+        yaw_rad: float = 0.0,
+        duration_s: float | None = None,
+    ) -> None:
+        """A new commanded motion starts at ``t_s`` (take-off = up, moves, rotations)."""
+        f = self._f()
+        d = np.asarray(displacement_body_m, dtype=np.float64).reshape(3)
+        if duration_s is None:
+            p = self.params
+            duration_s = p.motion_overhead_s + max(
+                float(np.linalg.norm(d)) / p.nominal_speed_mps, abs(yaw_rad) / p.nominal_rate_radps
+            )
+        self.motion = Motion(d, yaw_rad, duration_s, t_s, f.yaw)
+        self._motion_frac = 0.0
+
+    def set_attitude(self, roll_rad: float, pitch_rad: float) -> None:
+        """Roll and pitch from the drone's ARS (DroneState), used for the predicted camera pose."""
+        self.roll_rad, self.pitch_rad = roll_rad, pitch_rad
+
+    def _f(self) -> DroneFilter:
+        if self.filter is None:
+            raise RuntimeError("DroneTracker used before handover()")
+        return self.filter
+
+    # -- per frame --------------------------------------------------------------------------------
+    def predicted_T_world_body(self) -> F64:
+        f = self._f()
+        p = f.position
+        return geometry.body_pose(float(p[0]), float(p[1]), float(p[2]), f.yaw, self.pitch_rad, self.roll_rad)
+
+    def _predict(self, t_s: float) -> None:
+        f = self._f()
+        dt = t_s - self.t_s
+        if dt <= 0:
+            return
+        u = np.zeros(3)
+        dyaw = 0.0
+        if self.motion is not None:
+            frac = self.motion.progress(t_s)
+            u = self.motion.world_displacement(frac) - self.motion.world_displacement(self._motion_frac)
+            dyaw = self.motion.yaw_rad * (frac - self._motion_frac)
+            self._motion_frac = frac
+            if frac >= 1.0:
+                self.motion = None
+        f.predict(dt, u, dyaw)
+        self.t_s = t_s
+
+    def on_drone_frame(self, t_s: float, image: npt.NDArray[np.uint8]) -> Estimate:
+        f = self._f()
+        self._predict(t_s)
+        T_pred_wc = self.predicted_T_world_body() @ self.T_body_camera
+        res = self.vo.step(image, T_pred_wc, self.depth_provider)
+        vo_used = False
+        if res.T_world_camera is not None:
+            T_wb = res.T_world_camera @ self.T_camera_body
+            if res.rotation_only:
+                f.update_vo(None, geometry.yaw_of(T_wb))
+            else:
+                vo_used = f.update_vo(T_wb[:3, 3], geometry.yaw_of(T_wb), res.sigma_m)
+        else:
+            f.update_vo(None)
+        return self._estimate(res, vo_used, False)
+
+    def on_rover_detection(self, t_s: float, position_world_m: npt.ArrayLike, depth_m: float) -> Estimate:
+        f = self._f()
+        self._predict(t_s)
+        used = f.update_rover(position_world_m, depth_m)
+        return self._estimate(None, False, used)
+
+    def _estimate(self, res: VoResult | None, vo_used: bool, rover_used: bool) -> Estimate:
+        f = self._f()
+        T = self.predicted_T_world_body()
+        return Estimate(
+            self.t_s, f.position, f.yaw, f.position_cov, f.yaw_var, res, vo_used, rover_used, f.lost, T
+        )

@@ -1,0 +1,138 @@
+"""The drone seen by the rover (paper III.B, Fig. 8, eq. 5). Pure: RGB-D frames in, a box and a 3-D
+position out.
+
+A classical detector, no weights: three cues are combined, as the paper combines object detection,
+the difference image and moving-object detection.
+
+1. **Difference image** against a background model of the rover's view (a running average that only
+   learns where nothing moved; the first frames, with the drone still on the deck behind the camera,
+   seed it). Depth differences count too: a body in front of the background is nearer.
+2. **Moving-object detection**: the difference to the previous frame, dilated, so a moving drone
+   lights up even where the background model is stale.
+3. **Object model**: each candidate blob is scored by how drone-like it is — a bright, low-saturation
+   body (the Tello's white shell) whose pixel size matches a 10 × 9 × 4 cm body at the blob's depth.
+
+The position is eq. (5): x̄ = N_rover · Depth_rover, with N = K⁻¹ (u, v, 1) the ray of the box centre on
+the normalised plane and Depth the *smallest valid depth inside the box* (most of the box is not the
+drone, Fig. 8), pushed back by half the body's depth to reach its centre.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+F64 = npt.NDArray[np.float64]
+U8 = npt.NDArray[np.uint8]
+F32 = npt.NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class DetectParams:
+    body_size_m: float = 0.098  # the drone's largest dimension
+    body_half_depth_m: float = 0.045  # front surface → body centre, along the ray
+    diff_threshold: float = 22.0  # grey levels
+    depth_diff_m: float = 0.15  # nearer than the background by this much
+    motion_threshold: float = 18.0
+    background_rate: float = 0.05  # running-average learning rate where nothing moved
+    min_area_px: int = 12
+    size_tolerance: float = 2.5  # accepted ratio between seen and expected pixel size
+    min_score: float = 0.35
+    min_depth_m: float = 0.15
+    max_depth_m: float = 6.0
+
+
+@dataclass(frozen=True)
+class Detection:
+    box: tuple[float, float, float, float]  # u_min, v_min, u_max, v_max (pixels)
+    depth_m: float  # smallest valid depth inside the box
+    position_camera_m: F64
+    position_world_m: F64
+    score: float
+
+
+def _valid(depth: F32, p: DetectParams) -> npt.NDArray[np.bool_]:
+    return np.isfinite(depth) & (depth > p.min_depth_m) & (depth < p.max_depth_m)
+
+
+class DroneDetector:
+    """Stateful over a stream of rover frames (background and previous frame)."""
+
+    def __init__(self, K: F64, params: DetectParams | None = None) -> None:
+        self.K = K
+        self.params = params or DetectParams()
+        self.bg: F32 | None = None
+        self.bg_depth: F32 | None = None
+        self.prev: F32 | None = None
+
+    def learn_background(self, rgb: U8, depth_m: F32) -> None:
+        """Seed / refresh the background with a frame known not to contain the flying drone."""
+        g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        d = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
+        if self.bg is None or self.bg_depth is None:
+            self.bg, self.bg_depth = g, d
+        else:
+            self.bg = 0.5 * self.bg + 0.5 * g
+            self.bg_depth = np.where(d > 0, d, self.bg_depth).astype(np.float32)
+        self.prev = g
+
+    def detect(self, rgb: U8, depth_m: F32, T_world_camera: F64) -> Detection | None:
+        p = self.params
+        g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        depth = np.asarray(depth_m, dtype=np.float32)
+        valid = _valid(depth, p)
+        if self.bg is None or self.bg_depth is None or self.prev is None:
+            self.learn_background(rgb, depth)
+            return None
+        # 1. difference image (colour and depth)
+        diff = np.abs(g - self.bg) > p.diff_threshold
+        nearer = valid & (self.bg_depth > 0) & (depth < self.bg_depth - p.depth_diff_m)
+        # 2. moving-object detection
+        moving = np.abs(g - self.prev) > p.motion_threshold
+        moving = cv2.dilate(moving.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        cand = (diff | nearer) & (moving | nearer | diff)
+        cand_u8 = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        cand_u8 = cv2.dilate(cand_u8, np.ones((3, 3), np.uint8))
+        n, labels, stats, _centroids = cv2.connectedComponentsWithStats(cand_u8, connectivity=8)
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+        best: Detection | None = None
+        f = float(self.K[0, 0])
+        for i in range(1, n):
+            x, y, w, h, area = (int(v) for v in stats[i])
+            if area < p.min_area_px:
+                continue
+            box_valid = valid[y : y + h, x : x + w] & (labels[y : y + h, x : x + w] == i)
+            if not box_valid.any():
+                continue
+            dmin = float(depth[y : y + h, x : x + w][box_valid].min())  # eq. 5: smallest depth
+            expected_px = f * p.body_size_m / dmin
+            size_px = max(w, h)
+            ratio = size_px / expected_px
+            if not 1.0 / p.size_tolerance <= ratio <= p.size_tolerance:
+                continue
+            blob = labels[y : y + h, x : x + w] == i
+            sat = hsv[y : y + h, x : x + w, 1][blob].astype(np.float32) / 255.0
+            val = hsv[y : y + h, x : x + w, 2][blob].astype(np.float32) / 255.0
+            white = float(np.mean((val > 0.6) & (sat < 0.25)))
+            size_score = math.exp(-abs(math.log(ratio)))
+            mov = float(np.mean(moving[y : y + h, x : x + w][blob]))
+            score = 0.45 * white + 0.35 * size_score + 0.2 * mov
+            if score < p.min_score or (best is not None and score <= best.score):
+                continue
+            uc, vc = x + (w - 1) / 2.0, y + (h - 1) / 2.0
+            N = np.array([(uc - self.K[0, 2]) / self.K[0, 0], (vc - self.K[1, 2]) / self.K[1, 1], 1.0])
+            Xc = N * dmin  # eq. 5: x̄ = N · Depth
+            Xc = Xc + Xc / np.linalg.norm(Xc) * p.body_half_depth_m  # front surface → centre
+            Xw = T_world_camera[:3, :3] @ Xc + T_world_camera[:3, 3]
+            best = Detection((float(x), float(y), float(x + w - 1), float(y + h - 1)), dmin, Xc, Xw, score)
+        # background learns where nothing moved and nothing was detected
+        learn = ~(moving | diff)
+        self.bg = np.where(learn, (1 - p.background_rate) * self.bg + p.background_rate * g, self.bg).astype(
+            np.float32
+        )
+        self.prev = g
+        return best
