@@ -220,11 +220,7 @@ class TrackerService:
         for d, track in self.drones.items():
             self.node.subscribe(keys.drone_video(d), drone_pb2.DroneVideoFrame, track.on_video)
             self.node.subscribe(keys.drone_state(d), drone_pb2.DroneState, track.on_state)
-            self.node.subscribe(
-                keys.drone_cmd_sent(d),
-                drone_pb2.DroneCommand,
-                lambda m, _k, t=track: t.on_cmd_sent(m, self.rover),
-            )
+            self.node.subscribe(keys.drone_cmd_sent(d), drone_pb2.DroneCommand, self._cmd_handler(track))
         self.node.subscribe(keys.rover_rgbd(self.settings.rover_id), rover_pb2.RgbdFrame, self._on_rgbd)
 
     def _cmd_handler(self, track: DroneTrack) -> Callable[[drone_pb2.DroneCommand, str], None]:
