@@ -196,9 +196,12 @@ class MapQuery(_message.Message):
     MIN_CORNER_M_FIELD_NUMBER: _builtins.int
     MAX_CORNER_M_FIELD_NUMBER: _builtins.int
     MAX_POINTS_FIELD_NUMBER: _builtins.int
+    WANT_SURFELS_FIELD_NUMBER: _builtins.int
     kind: Global___MapQuery.Kind.ValueType
     max_points: _builtins.int
     """0 = no limit"""
+    want_surfels: _builtins.bool
+    """also return normals and radii (the renderer's map sync)"""
     @_builtins.property
     def header(self) -> _common_pb2.Header: ...
     @_builtins.property
@@ -219,10 +222,11 @@ class MapQuery(_message.Message):
         min_corner_m: _common_pb2.Vec3 | None = ...,
         max_corner_m: _common_pb2.Vec3 | None = ...,
         max_points: _builtins.int = ...,
+        want_surfels: _builtins.bool = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["T_world_camera", b"T_world_camera", "header", b"header", "intrinsics", b"intrinsics", "max_corner_m", b"max_corner_m", "min_corner_m", b"min_corner_m"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["T_world_camera", b"T_world_camera", "header", b"header", "intrinsics", b"intrinsics", "kind", b"kind", "max_corner_m", b"max_corner_m", "max_points", b"max_points", "min_corner_m", b"min_corner_m"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["T_world_camera", b"T_world_camera", "header", b"header", "intrinsics", b"intrinsics", "kind", b"kind", "max_corner_m", b"max_corner_m", "max_points", b"max_points", "min_corner_m", b"min_corner_m", "want_surfels", b"want_surfels"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
@@ -239,11 +243,14 @@ class MapStats(_message.Message):
     MAP_VERSION_FIELD_NUMBER: _builtins.int
     MIN_CORNER_M_FIELD_NUMBER: _builtins.int
     MAX_CORNER_M_FIELD_NUMBER: _builtins.int
+    VOXEL_M_FIELD_NUMBER: _builtins.int
     keyframes: _builtins.int
     rover_keyframes: _builtins.int
     drone_keyframes: _builtins.int
     points: _builtins.int
     map_version: _builtins.int
+    voxel_m: _builtins.float
+    """edge of the map's fusion voxel, metres"""
     @_builtins.property
     def min_corner_m(self) -> _common_pb2.Vec3: ...
     @_builtins.property
@@ -258,10 +265,11 @@ class MapStats(_message.Message):
         map_version: _builtins.int = ...,
         min_corner_m: _common_pb2.Vec3 | None = ...,
         max_corner_m: _common_pb2.Vec3 | None = ...,
+        voxel_m: _builtins.float = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["max_corner_m", b"max_corner_m", "min_corner_m", b"min_corner_m"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["drone_keyframes", b"drone_keyframes", "keyframes", b"keyframes", "map_version", b"map_version", "max_corner_m", b"max_corner_m", "min_corner_m", b"min_corner_m", "points", b"points", "rover_keyframes", b"rover_keyframes"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["drone_keyframes", b"drone_keyframes", "keyframes", b"keyframes", "map_version", b"map_version", "max_corner_m", b"max_corner_m", "min_corner_m", b"min_corner_m", "points", b"points", "rover_keyframes", b"rover_keyframes", "voxel_m", b"voxel_m"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
@@ -278,6 +286,8 @@ class MapAnswer(_message.Message):
     COUNT_FIELD_NUMBER: _builtins.int
     STATS_FIELD_NUMBER: _builtins.int
     ERROR_FIELD_NUMBER: _builtins.int
+    NORMALS_F32_FIELD_NUMBER: _builtins.int
+    RADII_F32_FIELD_NUMBER: _builtins.int
     points_xyz_f32: _builtins.bytes
     """N x 3 little-endian float32, world frame, metres"""
     colors_rgb8: _builtins.bytes
@@ -286,6 +296,10 @@ class MapAnswer(_message.Message):
     """N little-endian int64"""
     count: _builtins.int
     error: _builtins.str
+    normals_f32: _builtins.bytes
+    """N x 3 little-endian float32 unit normals (world), when asked"""
+    radii_f32: _builtins.bytes
+    """N little-endian float32 surfel radii, metres, when asked"""
     @_builtins.property
     def header(self) -> _common_pb2.Header: ...
     @_builtins.property
@@ -300,10 +314,12 @@ class MapAnswer(_message.Message):
         count: _builtins.int = ...,
         stats: Global___MapStats | None = ...,
         error: _builtins.str = ...,
+        normals_f32: _builtins.bytes = ...,
+        radii_f32: _builtins.bytes = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["header", b"header", "stats", b"stats"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["colors_rgb8", b"colors_rgb8", "count", b"count", "error", b"error", "header", b"header", "point_ids_i64", b"point_ids_i64", "points_xyz_f32", b"points_xyz_f32", "stats", b"stats"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["colors_rgb8", b"colors_rgb8", "count", b"count", "error", b"error", "header", b"header", "normals_f32", b"normals_f32", "point_ids_i64", b"point_ids_i64", "points_xyz_f32", b"points_xyz_f32", "radii_f32", b"radii_f32", "stats", b"stats"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
