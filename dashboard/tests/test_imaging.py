@@ -13,10 +13,12 @@ from resight_dashboard import imaging
 def test_colorize_depth_matches_turbo_lut_and_blacks_out_holes() -> None:
     depth = np.array([[0.0, 1.5, 3.0], [np.nan, 6.0, 60.0]], np.float32)
     rgb = imaging.colorize_depth(depth, max_m=6.0)
-    lut = cv2.cvtColor(cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(1, -1), cv2.COLORMAP_TURBO),
-                       cv2.COLOR_BGR2RGB)[0]
-    assert rgb[0, 0].tolist() == [0, 0, 0]          # no measurement
-    assert rgb[1, 0].tolist() == [0, 0, 0]          # NaN
+    lut = cv2.cvtColor(
+        cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(1, -1), cv2.COLORMAP_TURBO),
+        cv2.COLOR_BGR2RGB,
+    )[0]
+    assert rgb[0, 0].tolist() == [0, 0, 0]  # no measurement
+    assert rgb[1, 0].tolist() == [0, 0, 0]  # NaN
     assert rgb[0, 1].tolist() == lut[round(1.5 / 6.0 * 255)].tolist()
     assert rgb[0, 2].tolist() == lut[round(3.0 / 6.0 * 255)].tolist()
     assert rgb[1, 1].tolist() == lut[255].tolist()  # at the range end
@@ -37,8 +39,9 @@ def test_jpeg_round_trip_keeps_colours() -> None:
     rgb = np.zeros((48, 64, 3), np.uint8)
     rgb[:, :32] = (220, 30, 40)
     rgb[:, 32:] = (20, 200, 90)
-    back = cv2.cvtColor(cv2.imdecode(np.frombuffer(imaging.jpeg_rgb(rgb, 90), np.uint8), cv2.IMREAD_COLOR),
-                        cv2.COLOR_BGR2RGB)
+    back = cv2.cvtColor(
+        cv2.imdecode(np.frombuffer(imaging.jpeg_rgb(rgb, 90), np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB
+    )
     assert back.shape == rgb.shape
     assert np.abs(back[:, 4:28].astype(int) - (220, 30, 40)).mean() < 6
     assert np.abs(back[:, 36:60].astype(int) - (20, 200, 90)).mean() < 6
@@ -56,14 +59,21 @@ def test_fit_size_and_downscale_never_upscale() -> None:
 
 def test_top_down_keeps_the_highest_point_of_each_cell() -> None:
     rng = np.random.default_rng(7)
-    pts = np.array([
-        [0.01, 0.01, 0.2], [0.02, 0.015, 1.4], [0.005, 0.02, 0.9],   # one 5 cm cell: z = 1.4 wins
-        [0.51, 0.51, 0.1],                                         # another cell
-        [np.nan, 0.0, 0.0],                                        # dropped
-    ], np.float32)
+    pts = np.array(
+        [
+            [0.01, 0.01, 0.2],
+            [0.02, 0.015, 1.4],
+            [0.005, 0.02, 0.9],  # one 5 cm cell: z = 1.4 wins
+            [0.51, 0.51, 0.1],  # another cell
+            [np.nan, 0.0, 0.0],  # dropped
+        ],
+        np.float32,
+    )
     cols = np.array([[1, 1, 1], [2, 2, 2], [3, 3, 3], [4, 4, 4], [5, 5, 5]], np.uint8)
     xy, rgb = imaging.top_down(pts, cols, cell_m=0.05)
-    got = sorted(zip(map(tuple, np.round(xy.astype(np.float64), 3).tolist()), rgb[:, 0].tolist(), strict=True))
+    got = sorted(
+        zip(map(tuple, np.round(xy.astype(np.float64), 3).tolist()), rgb[:, 0].tolist(), strict=True)
+    )
     assert got == [((0.02, 0.015), 2), ((0.51, 0.51), 4)]
     # Random cloud: one output per occupied cell, and each is the max-z point of its cell.
     cloud = rng.uniform(-1, 1, (5000, 3)).astype(np.float32)

@@ -277,11 +277,11 @@ async def _control(
     except RequestError as exc:
         elapsed = time.monotonic() - t0
         text = str(exc)
-        if text.startswith("no reply"):
-            if elapsed < 0.9 * timeout_s:
-                code, detail = 503, f"no service answers on {bus_key} (is it running?)"
-            else:
-                code, detail = 504, f"no reply on {bus_key} within {timeout_s:g} s"
+        timed_out = elapsed >= 0.9 * timeout_s or text.split(";")[0].strip() == "Timeout"
+        if timed_out:
+            code, detail = 504, f"no reply on {bus_key} within {timeout_s:g} s"
+        elif text.startswith("no reply"):
+            code, detail = 503, f"no service answers on {bus_key} (is it running?)"
         else:
             code, detail = 503, f"the service on {bus_key} answered with an error: {text}"
         dash.record(operator, peer, action, target, f"{code}: {detail}")
