@@ -95,7 +95,7 @@ class Publisher(Generic[M]):
         self._counter.add(len(data))
 
     def undeclare(self) -> None:
-        self._pub.undeclare()
+        self._pub.undeclare()  # type: ignore[no-untyped-call]
 
 
 class Node:
@@ -234,7 +234,7 @@ class Node:
                 try:
                     self._answer(query, key_expr, request_type, handler, counter)
                 finally:
-                    query.drop()
+                    query.drop()  # type: ignore[no-untyped-call]
 
         q = self.session.declare_queryable(key_expr, on_query)
         self._entities.append(q)
@@ -319,7 +319,7 @@ class Node:
             if t is not threading.current_thread():
                 t.join(timeout=1.0)
         if self._owns_session:
-            self.session.close()
+            self.session.close()  # type: ignore[no-untyped-call]
 
     def __enter__(self) -> Node:
         return self

@@ -1,0 +1,234 @@
+"""``resight bench bus [--json] [--seconds S]``: the bus library against raw zenoh, same run.
+
+A router and two client sessions on a free loopback port, all in this process. Each path sends
+640 × 480 × 3 frames twice: at 30 Hz for latency (p50 / p99 from publish to the subscriber's
+handler) and as fast as the publisher can for throughput (frames that reach the handler per second).
+
+- library: ``RgbdFrame`` (colour image) through ``Node.publisher(..., sensor=True).put`` and
+  ``Node.subscribe`` (ring channel, worker thread, schema-checked decode);
+- raw: ``bytes`` of the same size through ``session.put`` / ``declare_subscriber`` with the same
+  congestion control and priority.
+
+Prints one JSON object: ``{"library": {"p50_ms", "p99_ms", "max_fps", ...}, "raw": {...},
+"overhead_ratio"}`` with overhead_ratio = library max_fps / raw max_fps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import struct
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from resight import logs
+from resight.bus import keys
+from resight.bus.channels import RingChannel
+from resight.bus.node import Node
+from resight.testing.bus import client_settings, open_router, unique_prefix
+from resight.v1 import common_pb2, rover_pb2
+
+log = logging.getLogger(__name__)
+
+WIDTH, HEIGHT = 640, 480
+_STAMP = struct.Struct("<q")
+
+
+@dataclass
+class Sink:
+    """What a subscriber saw: latencies (ns) and a count, from the handler's thread."""
+
+    latencies_ns: list[int] = field(default_factory=list)
+    count: int = 0
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def add(self, sent_ns: int) -> None:
+        now = time.monotonic_ns()
+        with self.lock:
+            self.latencies_ns.append(now - sent_ns)
+            self.count += 1
+
+    def reset(self) -> None:
+        with self.lock:
+            self.latencies_ns.clear()
+            self.count = 0
+
+
+def _frame(color: bytes) -> rover_pb2.RgbdFrame:
+    return rover_pb2.RgbdFrame(
+        header=common_pb2.Header(frame_id="rover/bench/camera"),
+        rover_id="bench",
+        color=common_pb2.Image(width=WIDTH, height=HEIGHT, encoding="rgb8", step=WIDTH * 3, data=color),
+    )
+
+
+def _paced(send: Callable[[int], None], hz: float, seconds: float) -> int:
+    period = 1.0 / hz
+    n = int(seconds * hz)
+    t0 = time.monotonic()
+    for i in range(n):
+        due = t0 + i * period
+        delay = due - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        send(i)
+    return n
+
+
+def _flood(send: Callable[[int], None], seconds: float) -> tuple[int, float]:
+    i = 0
+    t0 = time.monotonic()
+    end = t0 + seconds
+    while time.monotonic() < end:
+        send(i)
+        i += 1
+    return i, time.monotonic() - t0
+
+
+def _settle(sink: Sink, before: int, timeout_s: float = 1.0) -> None:
+    """Wait until the subscriber stops receiving (the tail of a flood)."""
+    deadline = time.monotonic() + timeout_s
+    last = -1
+    while time.monotonic() < deadline:
+        with sink.lock:
+            c = sink.count
+        if c == last and c >= before:
+            return
+        last = c
+        time.sleep(0.05)
+
+
+def _stats(lat_ns: list[int]) -> dict[str, float]:
+    if not lat_ns:
+        return {"p50_ms": float("nan"), "p99_ms": float("nan"), "max_ms": float("nan")}
+    a = np.asarray(lat_ns, dtype=np.float64) / 1e6
+    return {
+        "p50_ms": round(float(np.percentile(a, 50)), 3),
+        "p99_ms": round(float(np.percentile(a, 99)), 3),
+        "max_ms": round(float(a.max()), 3),
+    }
+
+
+def _measure(send: Callable[[int], None], sink: Sink, seconds: float, hz: float) -> dict[str, Any]:
+    # warm-up: let the routes settle and the first allocations happen
+    _paced(send, hz, 0.3)
+    time.sleep(0.1)
+    sink.reset()
+    sent = _paced(send, hz, seconds)
+    time.sleep(0.2)
+    with sink.lock:
+        lat = list(sink.latencies_ns)
+    out: dict[str, Any] = {**_stats(lat), "sent_30hz": sent, "received_30hz": len(lat)}
+    sink.reset()
+    flood_sent, flood_s = _flood(send, seconds)
+    with sink.lock:
+        received = sink.count
+    _settle(sink, received)
+    out["max_fps"] = round(received / flood_s, 1)
+    out["sent_fps"] = round(flood_sent / flood_s, 1)
+    return out
+
+
+def run_bench(seconds: float = 2.0, hz: float = 30.0, shared_memory: bool = False) -> dict[str, Any]:
+    rng = np.random.default_rng(0)
+    color = rng.integers(0, 256, WIDTH * HEIGHT * 3, dtype=np.uint8).tobytes()
+    frame_bytes = len(_frame(color).SerializeToString())
+    with open_router() as router:
+        prefix = unique_prefix("bench")
+        settings = client_settings(router.endpoint, prefix, shared_memory=shared_memory)
+        pub_node, sub_node = Node(settings), Node(settings)
+        try:
+            # --- library path --------------------------------------------------------------
+            lib_sink = Sink()
+            key = keys.rover_rgbd("bench")
+            sub_node.subscribe(
+                key, rover_pb2.RgbdFrame, lambda m, k: lib_sink.add(m.header.stamp_ns), channel=RingChannel(1)
+            )
+            publisher = pub_node.publisher(key, rover_pb2.RgbdFrame, sensor=True)
+            msg = _frame(color)
+
+            def lib_send(_i: int) -> None:
+                msg.header.stamp_ns = time.monotonic_ns()
+                publisher.put(msg)
+
+            _wait_match(publisher._pub)
+            library = _measure(lib_send, lib_sink, seconds, hz)
+
+            # --- raw path ------------------------------------------------------------------
+            raw_sink = Sink()
+            raw_key = pub_node.key(keys.rover_rgbd("bench_raw"))
+
+            def on_raw(sample: zenoh.Sample) -> None:
+                data = sample.payload.to_bytes()
+                raw_sink.add(_STAMP.unpack_from(data)[0])
+
+            raw_sub = sub_node.session.declare_subscriber(raw_key, on_raw)
+            raw_pub = pub_node.session.declare_publisher(
+                raw_key, congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA
+            )
+            payload = bytearray(frame_bytes)
+
+            def raw_send(_i: int) -> None:
+                _STAMP.pack_into(payload, 0, time.monotonic_ns())
+                raw_pub.put(bytes(payload))
+
+            _wait_match(raw_pub)
+            raw = _measure(raw_send, raw_sink, seconds, hz)
+            raw_pub.undeclare()  # type: ignore[no-untyped-call]
+            raw_sub.undeclare()  # type: ignore[no-untyped-call]
+        finally:
+            pub_node.close()
+            sub_node.close()
+    ratio = library["max_fps"] / raw["max_fps"] if raw["max_fps"] else float("nan")
+    return {
+        "library": library,
+        "raw": raw,
+        "overhead_ratio": round(ratio, 3),
+        "frame_bytes": frame_bytes,
+        "seconds_per_phase": seconds,
+        "rate_hz": hz,
+        "shared_memory": shared_memory,
+        "targets": {"overhead_ratio_min": 0.9, "p99_ms_max_at_30hz": 10.0},
+    }
+
+
+def _wait_match(pub: Any, timeout_s: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pub.matching_status.matching:
+            return
+        time.sleep(0.01)
+    raise RuntimeError("bench: the subscriber never matched the publisher")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--seconds", type=float, default=2.0, help="seconds per phase (default 2)")
+    parser.add_argument("--hz", type=float, default=30.0, help="rate of the latency phase (default 30)")
+    parser.add_argument("--shm", action="store_true", help="enable Zenoh shared memory (off by default)")
+
+
+def run(args: argparse.Namespace) -> int:
+    logs.configure(None, "WARNING")
+    if args.seconds <= 0 or args.hz <= 0:
+        sys.stderr.write("resight bench bus: --seconds and --hz must be > 0\n")
+        return 2
+    result = run_bench(args.seconds, args.hz, args.shm)
+    if args.json:
+        sys.stdout.write(json.dumps(result) + "\n")
+    else:
+        for path in ("library", "raw"):
+            r = result[path]
+            sys.stdout.write(
+                f"{path:<8} p50 {r['p50_ms']:.2f} ms  p99 {r['p99_ms']:.2f} ms  max {r['max_fps']:.0f} fps\n"
+            )
+        sys.stdout.write(f"overhead_ratio {result['overhead_ratio']:.3f} (library / raw max_fps)\n")
+    return 0
