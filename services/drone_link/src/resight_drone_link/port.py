@@ -28,6 +28,7 @@ import ipaddress
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -148,6 +149,8 @@ class DjiTelloPort:
         self._frame: tuple[int, npt.NDArray[np.uint8]] | None = None
         self._frame_seq = 0
         self._video_wanted = False
+        # every SDK text this port put on the socket, newest last (tests check "nothing was sent")
+        self.sent: deque[str] = deque(maxlen=256)
         self._closed = threading.Event()
         self._watcher = threading.Thread(target=self._watch, name=f"tello-watch-{drone_id}", daemon=True)
         self._watcher.start()
@@ -195,6 +198,7 @@ class DjiTelloPort:
                 time.sleep(gap)
             t0 = time.monotonic()
             self._tello.send_command_without_return(text)
+            self.sent.append(text)
             self._last_send = t0
             deadline = t0 + timeout_s
             while time.monotonic() < deadline and not self._closed.is_set():
@@ -232,6 +236,7 @@ class DjiTelloPort:
     def send_no_reply(self, text: str) -> None:
         with self._lock:
             self._tello.send_command_without_return(text)
+            self.sent.append(text)
             self._last_send = time.monotonic()
         if text == "emergency":
             self._tello.is_flying = False

@@ -1,0 +1,42 @@
+"""djitellopy through drone_link against the simulator's Tello emulator, in its own network namespace
+(``unshare -rn``): nothing can reach 192.168.10.1 or leave loopback, and djitellopy's fixed ports are
+this namespace's alone."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).parent
+
+
+def _netns_ok() -> bool:
+    if shutil.which("unshare") is None:
+        return False
+    r = subprocess.run(["unshare", "-rn", "sh", "-c", "ip link set lo up"], capture_output=True)
+    return r.returncode == 0
+
+
+@pytest.mark.slow
+@pytest.mark.netns
+def test_flight_through_drone_link_in_netns() -> None:
+    if importlib.util.find_spec("resight_sim.cli") is None:
+        pytest.skip("the simulator's Tello emulator (resight_sim.cli) is not installed yet")
+    if not _netns_ok():
+        pytest.skip("unshare -rn (user + network namespaces) is not available here")
+    env = dict(os.environ, RESIGHT_NETNS="1")
+    inner = f"exec {sys.executable} -m pytest -q -x -p no:cacheprovider {HERE / 'netns_flight.py'}"
+    r = subprocess.run(
+        ["unshare", "-rn", "sh", "-c", f"ip link set lo up; {inner}"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=280,
+    )
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
