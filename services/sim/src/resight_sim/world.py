@@ -1,0 +1,455 @@
+"""The truth renderer: a textured room ray cast with Open3D's ``RaycastingScene``.
+
+This is the simulator's ground truth and never resight's own renderer. The static room (walls,
+floor, ceiling, furniture, clutter, poster) is one scene built once; each dynamic body (a rover,
+a drone) is its own small scene in its body frame, intersected by transforming the rays into the
+body frame (rigid, so hit distances are unchanged), and only for the rays that pass through the
+body's bounding sphere. Colour comes from the hit triangle's texture through the barycentric
+coordinates Open3D returns, looked up with vectorised numpy; shading is Lambertian under one
+directional light plus ambient.
+
+Frames: world z up, origin at the rover's start; cameras OpenCV (x right, y down, z forward);
+``T_world_camera`` maps camera coordinates to world.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import open3d as o3d
+from resight.geometry import K_of, check_intrinsics, inv_T, rot_z
+from resight.v1 import common_pb2
+
+from resight_sim import bodies, kernels, textures
+from resight_sim.meshing import Quad, TextureFn, TriangleTable, box_quads, build_table
+from resight_sim.scene import ObjectSpec, SceneSpec, load_scene
+
+log = logging.getLogger(__name__)
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+U8 = npt.NDArray[np.uint8]
+
+AMBIENT = 0.55
+DIFFUSE = 0.45
+
+
+@dataclass(frozen=True)
+class Poster:
+    """The poster rectangle: corners seen from the front (top-left, top-right, bottom-right,
+    bottom-left), in world coordinates; ``normal`` points into the room."""
+
+    text: str
+    corners_m: F64
+    center_m: F64
+    normal: F64
+    size_m: tuple[float, float]
+
+    def sample_points(self, nu: int = 12, nv: int = 7) -> F64:
+        """A grid of points on the poster (inset 5 %), (nu*nv, 3), slightly in front of it."""
+        tl, tr, _, bl = self.corners_m
+        a = np.linspace(0.05, 0.95, nu)
+        b = np.linspace(0.05, 0.95, nv)
+        A, B = np.meshgrid(a, b)
+        pts = tl[None, :] + A.reshape(-1, 1) * (tr - tl)[None, :] + B.reshape(-1, 1) * (bl - tl)[None, :]
+        out: F64 = pts + self.normal * 0.002
+        return out
+
+
+@dataclass
+class _Body:
+    name: str
+    scene: o3d.t.geometry.RaycastingScene
+    tri_offset: int
+    n_tris: int
+    normals_body: F64
+    lo: F32  # body-frame bounding box (with a 1 mm margin)
+    hi: F32
+    T_world_body: F64 | None = None
+
+
+def _tensor(a: npt.NDArray[np.generic]) -> o3d.core.Tensor:
+    return o3d.core.Tensor(np.ascontiguousarray(a))
+
+
+class World:
+    """Static room + dynamic bodies; ``render`` and ``cast_rays`` are the truth sensors."""
+
+    def __init__(self, spec: SceneSpec, seed: int = 0) -> None:
+        self.spec = spec
+        self.seed = seed
+        self.bounds_m: tuple[tuple[float, float, float], tuple[float, float, float]] = (
+            spec.room_min_m,
+            spec.room_max_m,
+        )
+        light = np.asarray(spec.light_dir, np.float64)
+        self._light = light / np.linalg.norm(light)
+        self._rng = np.random.default_rng(seed)
+        quads, self.poster = self._room_quads(spec)
+        self._static_quads = quads
+        table = build_table(quads)
+        self._static_tris = len(table.triangles)
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(_tensor(table.vertices), _tensor(table.triangles))
+        self._tables: list[TriangleTable] = [table]
+        self._shade = self._shade_of(table.normals)
+        self._bodies: dict[str, _Body] = {}
+        self._dir_cache: dict[tuple[int, int, float, float, float, float], F32] = {}
+        self._concat()
+        log.debug("world: %d static triangles, %.1f M texels", self._static_tris, len(table.texels) / 1e6)
+
+    # --- construction -------------------------------------------------------------------
+    @classmethod
+    def load(cls, scene: Path | None = None, seed: int = 0) -> World:
+        """Build the world of a scene file (None = the default room) with a seed for textures/clutter."""
+        return cls(load_scene(scene), seed)
+
+    def _shade_of(self, normals: F64) -> F32:
+        out: F32 = (AMBIENT + DIFFUSE * np.abs(normals @ self._light)).astype(np.float32)
+        return out
+
+    def _tex(self, style: str) -> TextureFn:
+        rng = self._rng
+        return lambda h, w: textures.make(style, rng, h, w)
+
+    def _room_quads(self, spec: SceneSpec) -> tuple[list[Quad], Poster | None]:
+        (x0, y0, z0), (x1, y1, z1) = spec.room_min_m, spec.room_max_m
+        t = spec.texel_m
+        q: list[Quad] = []
+
+        def quad(
+            p0: tuple[float, float, float],
+            eu: tuple[float, float, float],
+            ev: tuple[float, float, float],
+            style: str,
+            texel: float,
+            label: str,
+        ) -> None:
+            a, b = np.asarray(eu, np.float64), np.asarray(ev, np.float64)
+            w = max(2, math.ceil(np.linalg.norm(a) / texel))
+            h = max(2, math.ceil(np.linalg.norm(b) / texel))
+            q.append(Quad(np.asarray(p0, np.float64), a, b, textures.make(style, self._rng, h, w), label))
+
+        # Walls: texture rows run downwards (ev points down), so text reads upright from inside.
+        quad((x0, y0, z1), (0, y1 - y0, 0), (0, 0, z0 - z1), spec.wall_textures["x_min"], t, "wall x_min")
+        quad((x1, y1, z1), (0, y0 - y1, 0), (0, 0, z0 - z1), spec.wall_textures["x_max"], t, "wall x_max")
+        quad((x1, y0, z1), (x0 - x1, 0, 0), (0, 0, z0 - z1), spec.wall_textures["y_min"], t, "wall y_min")
+        quad((x0, y1, z1), (x1 - x0, 0, 0), (0, 0, z0 - z1), spec.wall_textures["y_max"], t, "wall y_max")
+        quad((x0, y0, z0), (x1 - x0, 0, 0), (0, y1 - y0, 0), spec.floor_texture, t, "floor")
+        quad((x0, y0, z1), (x1 - x0, 0, 0), (0, y1 - y0, 0), spec.ceiling_texture, 3 * t, "ceiling")
+
+        placed: list[ObjectSpec] = list(spec.objects)
+        placed += self._clutter(spec)
+        for o in placed:
+            q += self._object_quads(o, t)
+        poster = None
+        if spec.poster is not None:
+            poster, pq = self._poster(spec)
+            q.append(pq)
+        return q, poster
+
+    def _clutter(self, spec: SceneSpec) -> list[ObjectSpec]:
+        c = spec.clutter
+        (x0, y0, _), (x1, y1, _) = spec.room_min_m, spec.room_max_m
+        taken = [
+            (o.center_m[0], o.center_m[1], 0.5 * math.hypot(o.size_m[0], o.size_m[1])) for o in spec.objects
+        ]
+        out: list[ObjectSpec] = []
+        styles = ("wood", "metal", "fabric", "carpet", "bricks", "plaster")
+        tries = 0
+        while len(out) < c.count and tries < 200 * max(1, c.count):
+            tries += 1
+            s = self._rng.uniform(c.min_size_m, c.max_size_m, 3)
+            r = 0.5 * math.hypot(s[0], s[1])
+            x = self._rng.uniform(x0 + r + 0.02, x1 - r - 0.02)
+            y = self._rng.uniform(y0 + r + 0.02, y1 - r - 0.02)
+            if any(bx0 - r <= x <= bx1 + r and by0 - r <= y <= by1 + r for bx0, by0, bx1, by1 in c.keep_out):
+                continue
+            if any(math.hypot(x - tx, y - ty) < r + tr + 0.05 for tx, ty, tr in taken):
+                continue
+            taken.append((x, y, r))
+            out.append(
+                ObjectSpec(
+                    name=f"clutter{len(out)}",
+                    kind="box",
+                    center_m=(x, y),
+                    size_m=(float(s[0]), float(s[1]), float(s[2])),
+                    yaw_rad=float(self._rng.uniform(-math.pi, math.pi)),
+                    texture=styles[int(self._rng.integers(0, len(styles)))],
+                )
+            )
+        return out
+
+    def _object_quads(self, o: ObjectSpec, t: float) -> list[Quad]:
+        R = rot_z(o.yaw_rad)
+        sx, sy, sz = o.size_m
+        cx, cy = o.center_m
+        tex = self._tex(o.texture)
+        if o.kind == "box":
+            return box_quads((cx, cy, o.z_m + sz / 2), o.size_m, R, tex, t, o.z_m > 0, o.name)
+        top = 0.04
+        q = box_quads((cx, cy, o.z_m + sz - top / 2), (sx, sy, top), R, tex, t, True, o.name)
+        leg = 0.05
+        for ux in (-1, 1):
+            for uy in (-1, 1):
+                off = R @ np.array([ux * (sx / 2 - leg), uy * (sy / 2 - leg), 0.0])
+                q += box_quads(
+                    (cx + off[0], cy + off[1], o.z_m + (sz - top) / 2),
+                    (leg, leg, sz - top),
+                    R,
+                    tex,
+                    t,
+                    False,
+                    o.name,
+                )
+        return q
+
+    def _poster(self, spec: SceneSpec) -> tuple[Poster, Quad]:
+        p = spec.poster
+        assert p is not None
+        (x0, y0, _), (x1, y1, _) = spec.room_min_m, spec.room_max_m
+        w, h = p.size_m
+        eps = 0.003
+        normal, base = {
+            "x_max": ((-1.0, 0.0, 0.0), (x1 - eps, p.along_m, p.height_m)),
+            "x_min": ((1.0, 0.0, 0.0), (x0 + eps, p.along_m, p.height_m)),
+            "y_max": ((0.0, -1.0, 0.0), (p.along_m, y1 - eps, p.height_m)),
+            "y_min": ((0.0, 1.0, 0.0), (p.along_m, y0 + eps, p.height_m)),
+        }[p.wall]
+        # the viewer faces -normal; its right is forward x up
+        right = np.cross(-np.asarray(normal), np.array([0.0, 0.0, 1.0]))
+        c = np.asarray(base, np.float64)
+        down = np.array([0.0, 0.0, -1.0])
+        tl = c - right * w / 2 - down * h / 2
+        corners = np.stack([tl, tl + right * w, tl + right * w + down * h, tl + down * h])
+        tw = max(64, math.ceil(w / 0.003))
+        th = max(32, math.ceil(h / 0.003))
+        quad = Quad(tl.copy(), right * w, down * h, textures.poster(p.text, th, tw), "poster")
+        return Poster(p.text, corners, c, np.asarray(normal, np.float64), (w, h)), quad
+
+    # --- dynamic bodies ---------------------------------------------------------------
+    def add_body(self, name: str, quads: list[Quad]) -> None:
+        """Register a dynamic body (its quads in its body frame); hidden until ``set_body_pose``."""
+        if name in self._bodies:
+            raise ValueError(f"body {name!r} already exists")
+        base = sum(len(tb.texels) for tb in self._tables)
+        table = build_table(quads, texel_base=base)
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(_tensor(table.vertices), _tensor(table.triangles))
+        offset = sum(len(tb.triangles) for tb in self._tables)
+        self._tables.append(table)
+        lo = (table.vertices.min(axis=0) - 1e-3).astype(np.float32)
+        hi = (table.vertices.max(axis=0) + 1e-3).astype(np.float32)
+        self._bodies[name] = _Body(name, scene, offset, len(table.triangles), table.normals, lo, hi)
+        self._shade = np.concatenate([self._shade, self._shade_of(table.normals)])
+        self._concat()
+
+    def _ensure_body(self, name: str) -> _Body:
+        if name not in self._bodies:
+            kind = name.split("/", 1)[0]
+            rng = np.random.default_rng([self.seed, len(self._bodies) + 1])
+            if kind == "rover":
+                self.add_body(name, bodies.rover_quads(rng, self.spec.texel_m))
+            elif kind == "drone":
+                self.add_body(name, bodies.drone_quads(rng, self.spec.texel_m))
+            else:
+                raise ValueError(f"unknown body {name!r}: expected 'rover/<id>' or 'drone/<id>'")
+        return self._bodies[name]
+
+    def set_body_pose(self, name: str, T_world_body: F64 | None) -> None:
+        """Place a dynamic body ("rover/0", "drone/0", ...; created on first use); None hides it."""
+        b = self._ensure_body(name)
+        if T_world_body is None:
+            b.T_world_body = None
+            return
+        T = np.asarray(T_world_body, np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError(f"pose of {name!r} must be a finite 4x4 matrix")
+        b.T_world_body = T.copy()
+        self._shade[b.tri_offset : b.tri_offset + b.n_tris] = self._shade_of(b.normals_body @ T[:3, :3].T)
+
+    def body_names(self) -> list[str]:
+        return list(self._bodies)
+
+    def _concat(self) -> None:
+        ts = self._tables
+        self._tex_offset = np.concatenate([t.tex_offset for t in ts])
+        self._tex_w = np.concatenate([t.tex_w for t in ts])
+        self._tex_h = np.concatenate([t.tex_h for t in ts])
+        # (T, 6): a0x, a0y, dux, duy, dvx, dvy
+        self._affine = np.concatenate([np.concatenate([t.a0, t.du, t.dv], axis=1) for t in ts]).astype(
+            np.float32
+        )
+        self._texels = np.concatenate([t.texels for t in ts])
+
+    # --- ray casting ------------------------------------------------------------------
+    def _cast(
+        self, origins: F32, dirs: F32, exclude: tuple[str, ...] = ()
+    ) -> tuple[F32, npt.NDArray[np.int64], F32, npt.NDArray[np.int16]]:
+        """Nearest hit over the static room and the visible bodies.
+
+        Returns (t, triangle id or -1, barycentric uv, body index or -1)."""
+        origins = np.ascontiguousarray(origins, dtype=np.float32)
+        dirs = np.ascontiguousarray(dirs, dtype=np.float32)
+        rays = np.concatenate([origins, dirs], axis=1)
+        out = self._scene.cast_rays(_tensor(rays))
+        t: F32 = out["t_hit"].numpy()
+        pid = out["primitive_ids"].numpy().astype(np.int64)
+        uv: F32 = out["primitive_uvs"].numpy()
+        which = np.full(len(t), -1, np.int16)
+        mask = np.empty(len(t), np.bool_)
+        for k, b in enumerate(self._bodies.values()):
+            if b.T_world_body is None or b.name in exclude:
+                continue
+            T = b.T_world_body
+            R = np.ascontiguousarray(T[:3, :3], dtype=np.float32)
+            tb = np.ascontiguousarray(T[:3, 3], dtype=np.float32)
+            # exact culling: only rays entering the body's box before they hit the room
+            kernels.rays_hitting_box(origins, dirs, R, tb, b.lo, b.hi, t, mask)
+            idx = np.flatnonzero(mask)
+            if len(idx) == 0:
+                continue
+            o_b = (origins[idx] - tb) @ R  # R^T (o - t) for row vectors
+            d_b = dirs[idx] @ R
+            ob = b.scene.cast_rays(_tensor(np.concatenate([o_b, d_b], axis=1).astype(np.float32)))
+            t_b = ob["t_hit"].numpy()
+            closer = t_b < t[idx]
+            if not np.any(closer):
+                continue
+            s = idx[closer]
+            t[s] = t_b[closer]
+            pid[s] = ob["primitive_ids"].numpy().astype(np.int64)[closer] + b.tri_offset
+            uv[s] = ob["primitive_uvs"].numpy()[closer]
+            which[s] = k
+        pid[~np.isfinite(t)] = -1
+        return t, pid, uv, which
+
+    def cast_rays(
+        self, origins: npt.ArrayLike, directions: npt.ArrayLike, exclude: tuple[str, ...] = ()
+    ) -> F64:
+        """Distance (m) along each unit direction to the first surface; inf = no hit."""
+        d, _ = self.cast_rays_bodies(origins, directions, exclude)
+        return d
+
+    def cast_rays_bodies(
+        self, origins: npt.ArrayLike, directions: npt.ArrayLike, exclude: tuple[str, ...] = ()
+    ) -> tuple[F64, list[str]]:
+        """Like ``cast_rays`` plus, per ray, the name of the body hit ("" = the static room or nothing)."""
+        o = np.asarray(origins, np.float32).reshape(-1, 3)
+        d = np.asarray(directions, np.float32).reshape(-1, 3)
+        if len(o) != len(d):
+            raise ValueError(f"{len(o)} origins but {len(d)} directions")
+        t, _, _, which = self._cast(o, d, exclude)
+        names = list(self._bodies)
+        return t.astype(np.float64), [names[k] if k >= 0 else "" for k in which]
+
+    def _dirs(self, intr: common_pb2.CameraIntrinsics) -> F32:
+        key = (intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
+        d = self._dir_cache.get(key)
+        if d is None:
+            check_intrinsics(intr)
+            u, v = np.meshgrid(
+                np.arange(intr.width, dtype=np.float32), np.arange(intr.height, dtype=np.float32)
+            )
+            d = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1)
+            d = np.ascontiguousarray(d.reshape(-1, 3), dtype=np.float32)
+            if len(self._dir_cache) > 8:
+                self._dir_cache.clear()
+            self._dir_cache[key] = d
+        return d
+
+    def render(
+        self, T_world_camera: F64, intr: common_pb2.CameraIntrinsics, exclude: tuple[str, ...] = ()
+    ) -> tuple[U8, F32]:
+        """Noise-free colour (H x W x 3 uint8) and z-depth (H x W float32 metres, 0 = no hit)."""
+        T = np.asarray(T_world_camera, np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError("T_world_camera must be a finite 4x4 matrix")
+        dirs_c = self._dirs(intr)
+        dirs = dirs_c @ T[:3, :3].T.astype(np.float32)  # ray directions in world, z_cam component 1
+        origins = np.broadcast_to(T[:3, 3].astype(np.float32), dirs.shape)
+        t, pid, uv, _ = self._cast(np.ascontiguousarray(origins), dirs, exclude)
+        h, w = intr.height, intr.width
+        rgb = np.empty((h * w, 3), np.uint8)
+        depth = np.empty(h * w, np.float32)
+        kernels.colorize(
+            t,
+            pid,
+            uv,
+            self._affine,
+            self._tex_w,
+            self._tex_h,
+            self._tex_offset,
+            self._texels,
+            self._shade,
+            rgb,
+            depth,
+        )
+        return rgb.reshape(h, w, 3), depth.reshape(h, w)
+
+    # --- helpers for tests, benchmarks and evaluation ---------------------------------
+    def visible_fraction(
+        self,
+        points_m: npt.ArrayLike,
+        T_world_camera: F64,
+        intr: common_pb2.CameraIntrinsics,
+        tol_m: float = 0.02,
+    ) -> float:
+        """Fraction of world points inside the image and not occluded from the camera."""
+        P = np.asarray(points_m, np.float64).reshape(-1, 3)
+        Tcw = inv_T(np.asarray(T_world_camera, np.float64))
+        pc = P @ Tcw[:3, :3].T + Tcw[:3, 3]
+        K = K_of(intr)
+        front = pc[:, 2] > 1e-3
+        uv = (pc @ K.T)[:, :2] / np.maximum(pc[:, 2:3], 1e-9)
+        inside = (
+            front
+            & (uv[:, 0] >= 0)
+            & (uv[:, 0] <= intr.width - 1)
+            & (uv[:, 1] >= 0)
+            & (uv[:, 1] <= intr.height - 1)
+        )
+        if not np.any(inside):
+            return 0.0
+        o = np.asarray(T_world_camera, np.float64)[:3, 3]
+        vec = P[inside] - o
+        dist = np.linalg.norm(vec, axis=1)
+        hit = self.cast_rays(np.broadcast_to(o, vec.shape), vec / dist[:, None])
+        return float(np.count_nonzero(hit >= dist - tol_m)) / len(P)
+
+    def mesh(self, cell_m: float = 0.05) -> o3d.geometry.TriangleMesh:
+        """The static world as a vertex-coloured triangle mesh (every quad subdivided into cells of
+        at most ``cell_m``, vertex colours sampled from the textures, shading baked in)."""
+        verts: list[F64] = []
+        cols: list[F64] = []
+        tris: list[npt.NDArray[np.int64]] = []
+        n0 = 0
+        for q in self._static_quads:
+            nu = max(1, math.ceil(np.linalg.norm(q.eu) / cell_m))
+            nv = max(1, math.ceil(np.linalg.norm(q.ev) / cell_m))
+            a, b = np.meshgrid(np.linspace(0, 1, nu + 1), np.linspace(0, 1, nv + 1))
+            pts = q.p0 + a.reshape(-1, 1) * q.eu + b.reshape(-1, 1) * q.ev
+            th, tw = q.texture.shape[:2]
+            xi = np.clip((a.reshape(-1) * tw).astype(int), 0, tw - 1)
+            yi = np.clip((b.reshape(-1) * th).astype(int), 0, th - 1)
+            n = np.cross(q.eu, q.ev)
+            n = n / max(np.linalg.norm(n), 1e-12)
+            shade = AMBIENT + DIFFUSE * abs(float(n @ self._light))
+            cols.append(q.texture[yi, xi].astype(np.float64) / 255.0 * shade)
+            verts.append(pts)
+            idx = np.arange((nu + 1) * (nv + 1)).reshape(nv + 1, nu + 1) + n0
+            c00, c01, c10, c11 = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
+            tris.append(np.stack([c00, c01, c11], -1).reshape(-1, 3))
+            tris.append(np.stack([c00, c11, c10], -1).reshape(-1, 3))
+            n0 += (nu + 1) * (nv + 1)
+        m = o3d.geometry.TriangleMesh()
+        m.vertices = o3d.utility.Vector3dVector(np.concatenate(verts))
+        m.vertex_colors = o3d.utility.Vector3dVector(np.clip(np.concatenate(cols), 0, 1))
+        m.triangles = o3d.utility.Vector3iVector(np.concatenate(tris).astype(np.int32))
+        m.compute_vertex_normals()
+        return m
