@@ -1,0 +1,196 @@
+"""The map store's core: keyframes in, a surfel map out (no I/O).
+
+Rover keyframes (RGB-D) are fused directly. A drone keyframe is a monocular image with its
+estimated pose: its depth is rendered from the map at that pose (with a wider hole fill, so
+gaps between the rover's surfels get geometry too); colour then updates the surfels it lands on
+with ``drone_color_weight`` (the drone's higher, closer view replaces the rover's colour) and the
+pixels where the map had no surfel but the fill found a surface become new surfels — what the
+rover never saw (paper Fig. 14).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from resight.geometry import check_intrinsics, image_array, pose_to_T
+from resight.render import PointMap, render
+from resight.render.pointmap import _check_pose
+from resight.v1 import common_pb2, map_pb2
+
+F64 = npt.NDArray[np.float64]
+
+
+@dataclass
+class Decoded:
+    keyframe_id: str
+    source: int
+    rgb: npt.NDArray[np.uint8]
+    depth_m: npt.NDArray[np.float32] | None
+    intr: common_pb2.CameraIntrinsics
+    T_world_camera: F64
+
+
+def decode_keyframe(kf: map_pb2.MapKeyframe) -> Decoded:
+    """Arrays of a keyframe, or ValueError naming the bad field."""
+    if not kf.keyframe_id:
+        raise ValueError("keyframe_id is empty")
+    if not kf.HasField("intrinsics"):
+        raise ValueError("intrinsics missing")
+    try:
+        check_intrinsics(kf.intrinsics)
+    except ValueError as exc:
+        raise ValueError(f"intrinsics: {exc}") from None
+    if not kf.HasField("T_world_camera"):
+        raise ValueError("T_world_camera missing")
+    try:
+        T = pose_to_T(kf.T_world_camera)
+        _check_pose(T)
+    except ValueError as exc:
+        raise ValueError(f"T_world_camera: {exc}") from None
+    w, h = kf.intrinsics.width, kf.intrinsics.height
+    if kf.color.encoding not in ("rgb8", "jpeg", "png"):
+        raise ValueError(f"color encoding {kf.color.encoding!r}: use rgb8, jpeg or png")
+    try:
+        rgb = np.asarray(image_array(kf.color))
+    except ValueError as exc:
+        raise ValueError(f"color: {exc}") from None
+    if rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
+        raise ValueError(f"color is {rgb.shape} {rgb.dtype}, intrinsics say {w}x{h} rgb8")
+    depth = None
+    if kf.depth.data:
+        if kf.depth.encoding not in ("16UC1", "png"):
+            raise ValueError(f"depth encoding {kf.depth.encoding!r}: use 16UC1 (or 16-bit png)")
+        try:
+            raw = np.asarray(image_array(kf.depth))
+        except ValueError as exc:
+            raise ValueError(f"depth: {exc}") from None
+        if raw.dtype != np.uint16 or raw.shape != (h, w):
+            raise ValueError(f"depth is {raw.shape} {raw.dtype}, intrinsics say {w}x{h} 16-bit")
+        if not (kf.depth_scale > 0 and np.isfinite(kf.depth_scale)):
+            raise ValueError(f"depth_scale must be positive, got {kf.depth_scale}")
+        depth = (raw.astype(np.float32) / np.float32(kf.depth_scale)).astype(np.float32)
+    elif kf.source != map_pb2.MapKeyframe.SOURCE_DRONE:
+        raise ValueError("a rover keyframe needs depth (only drone scenes may come without)")
+    return Decoded(kf.keyframe_id, int(kf.source), rgb, depth, kf.intrinsics, T)
+
+
+class MapBuilder:
+    """Holds the surfel map and fuses decoded keyframes into it."""
+
+    def __init__(
+        self,
+        voxel_m: float = 0.01,
+        max_depth_m: float = 6.0,
+        drone_color_weight: float = 64.0,
+        drone_fill_px: int = 4,
+    ) -> None:
+        self.voxel_m = voxel_m
+        self.max_depth_m = max_depth_m
+        self.drone_color_weight = drone_color_weight
+        self.drone_fill_px = drone_fill_px
+        self.map = PointMap(voxel_m=voxel_m)
+        self.rover_keyframes = 0
+        self.drone_keyframes = 0
+        self.integrated: set[str] = set()
+
+    def reset(self) -> None:
+        # the version keeps counting up across rebuilds, so a copy can tell that the map changed
+        self.map = PointMap(voxel_m=self.voxel_m, version=self.map.version + 1)
+        self.rover_keyframes = self.drone_keyframes = 0
+        self.integrated = set()
+
+    def add(self, d: Decoded) -> int:
+        """Fuse one keyframe (once: a keyframe id already fused is skipped); returns new surfels."""
+        if d.keyframe_id in self.integrated:
+            return 0
+        self.integrated.add(d.keyframe_id)
+        if d.depth_m is not None:
+            self.rover_keyframes += d.source != map_pb2.MapKeyframe.SOURCE_DRONE
+            self.drone_keyframes += d.source == map_pb2.MapKeyframe.SOURCE_DRONE
+            return self.map.integrate(
+                d.rgb, d.depth_m, d.intr, d.T_world_camera, max_depth_m=self.max_depth_m
+            )
+        self.drone_keyframes += 1
+        if len(self.map) == 0:
+            return 0
+        v = render(self.map, d.T_world_camera, d.intr, want={"depth", "ids"}, hole_fill=self.drone_fill_px)
+        # colour the surfels the drone sees (their geometry untouched); pixels where the wider fill
+        # found a surface but no surfel was drawn become new surfels with the drone's colour
+        return self.map.integrate(
+            d.rgb,
+            v.depth_m,
+            d.intr,
+            d.T_world_camera,
+            max_depth_m=self.max_depth_m,
+            color_only_weight=self.drone_color_weight,
+        )
+
+    def stats(self) -> map_pb2.MapStats:
+        lo, hi = self.map.bounds()
+        return map_pb2.MapStats(
+            keyframes=self.rover_keyframes + self.drone_keyframes,
+            rover_keyframes=self.rover_keyframes,
+            drone_keyframes=self.drone_keyframes,
+            points=len(self.map),
+            map_version=self.map.version,
+            min_corner_m=common_pb2.Vec3(x=lo[0], y=lo[1], z=lo[2]),
+            max_corner_m=common_pb2.Vec3(x=hi[0], y=hi[1], z=hi[2]),
+            voxel_m=self.voxel_m,
+        )
+
+    def answer(self, q: map_pb2.MapQuery) -> map_pb2.MapAnswer:
+        """Answer a MapQuery; ValueError names a bad query."""
+        m = self.map
+        if q.kind == map_pb2.MapQuery.KIND_STATS:
+            return map_pb2.MapAnswer(stats=self.stats())
+        if q.kind == map_pb2.MapQuery.KIND_VISIBLE_POINTS:
+            check_intrinsics(q.intrinsics)
+            T = pose_to_T(q.T_world_camera)
+            _check_pose(T)
+            v = render(m, T, q.intrinsics, want={"depth", "ids"}, hole_fill=0)
+            idx: npt.NDArray[np.int64] = np.unique(v.point_ids[v.point_ids >= 0]).astype(np.int64)
+        elif q.kind == map_pb2.MapQuery.KIND_REGION:
+            lo = np.array([q.min_corner_m.x, q.min_corner_m.y, q.min_corner_m.z])
+            hi = np.array([q.max_corner_m.x, q.max_corner_m.y, q.max_corner_m.z])
+            if not (np.isfinite(lo).all() and np.isfinite(hi).all()) or np.any(lo > hi):
+                raise ValueError(f"region corners must be finite with min <= max (got {lo}, {hi})")
+            idx = m.region(lo, hi).astype(np.int64)
+        else:
+            raise ValueError(f"unknown query kind {q.kind}")
+        if q.max_points and idx.size > q.max_points:
+            idx = idx[np.linspace(0, idx.size - 1, q.max_points).astype(np.int64)]
+        ans = map_pb2.MapAnswer(
+            points_xyz_f32=m.points[idx].astype("<f4").tobytes(),
+            colors_rgb8=m.colors[idx].tobytes(),
+            point_ids_i64=m.ids[idx].astype("<i8").tobytes(),
+            count=int(idx.size),
+            stats=self.stats(),
+        )
+        if q.want_surfels:
+            ans.normals_f32 = m.normals[idx].astype("<f4").tobytes()
+            ans.radii_f32 = m.radii[idx].astype("<f4").tobytes()
+        return ans
+
+
+def map_from_answer(ans: map_pb2.MapAnswer) -> PointMap:
+    """The PointMap carried by a MapAnswer with surfels (``want_surfels``); ValueError if incomplete."""
+    n = ans.count
+    if (
+        len(ans.points_xyz_f32) != 12 * n
+        or len(ans.normals_f32) != 12 * n
+        or len(ans.radii_f32) != 4 * n
+        or len(ans.colors_rgb8) != 3 * n
+    ):
+        raise ValueError(f"map answer with {n} points has inconsistent arrays (ask with want_surfels)")
+    ids = np.frombuffer(ans.point_ids_i64, "<i8") if len(ans.point_ids_i64) == 8 * n else None
+    return PointMap.from_arrays(
+        np.frombuffer(ans.points_xyz_f32, "<f4").reshape(-1, 3),
+        np.frombuffer(ans.colors_rgb8, np.uint8).reshape(-1, 3),
+        np.frombuffer(ans.normals_f32, "<f4").reshape(-1, 3),
+        np.frombuffer(ans.radii_f32, "<f4"),
+        ids,
+        voxel_m=ans.stats.voxel_m or 0.01,
+        version=int(ans.stats.map_version),
+    )

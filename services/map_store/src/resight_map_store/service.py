@@ -1,0 +1,177 @@
+"""The map store on the bus.
+
+- queryable ``keys.MAP_KEYFRAME`` (MapKeyframe → KeyframeAck): validated, committed to SQLite
+  (WAL, synchronous=FULL), then acknowledged; fused into the map afterwards on the integrator
+  thread. Re-sending an id is acknowledged without storing it twice.
+- subscriber ``keys.MAP_CORRECTION`` (PoseCorrection): rewrites the poses in one transaction and
+  re-integrates the map from the stored keyframes with their corrected poses.
+- queryable ``keys.MAP_QUERY`` (MapQuery → MapAnswer): visible points, region, stats.
+- publisher ``keys.MAP_STATS`` (MapStats): every ``stats_period_s`` and after each change.
+On start the map is rebuilt from the database.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+
+from resight.bus import keys
+from resight.bus.channels import FifoChannel
+from resight.bus.node import Node
+from resight.geometry import pose_to_T
+from resight.v1 import common_pb2, map_pb2
+
+from resight_map_store.db import KeyframeDb
+from resight_map_store.mapping import MapBuilder, decode_keyframe
+from resight_map_store.settings import MapStoreSettings
+
+log = logging.getLogger(__name__)
+
+_REBUILD = "rebuild"
+
+
+class MapStoreService:
+    def __init__(self, node: Node, settings: MapStoreSettings) -> None:
+        self.node = node
+        self.settings = settings
+        self.db = KeyframeDb(settings.db_path())
+        self.builder = MapBuilder(settings.voxel_m, settings.max_depth_m, settings.drone_color_weight)
+        self._map_lock = threading.RLock()
+        self._work: queue.Queue[object] = queue.Queue()
+        self._stop = threading.Event()
+        self._changed = threading.Event()
+        self._threads: list[threading.Thread] = []
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def start(self) -> None:
+        log.info("map store database %s holds %d keyframes", self.db.path, self.db.count())
+        self._work.put(_REBUILD)
+        self._stats_pub = self.node.publisher(keys.MAP_STATS, map_pb2.MapStats, sensor=False)
+        self.node.queryable(keys.MAP_KEYFRAME, map_pb2.MapKeyframe, self._on_keyframe, capacity=256)
+        self.node.queryable(keys.MAP_QUERY, map_pb2.MapQuery, self._on_query)
+        self.node.subscribe(
+            keys.MAP_CORRECTION, map_pb2.PoseCorrection, self._on_correction, channel=FifoChannel(256)
+        )
+        for name, fn in (("integrator", self._integrate_loop), ("stats", self._stats_loop)):
+            t = threading.Thread(target=fn, name=f"map_store:{name}", daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._work.put(None)
+        for t in self._threads:
+            t.join(timeout=5.0)
+        self.db.close()
+
+    # -- handlers -------------------------------------------------------------------------------
+    def _on_keyframe(self, kf: map_pb2.MapKeyframe, _key: str) -> map_pb2.KeyframeAck:
+        ack = map_pb2.KeyframeAck(
+            header=common_pb2.Header(stamp_ns=time.time_ns()), keyframe_id=kf.keyframe_id
+        )
+        try:
+            decoded = decode_keyframe(kf)
+        except ValueError as exc:
+            ack.error = f"keyframe {kf.keyframe_id!r} refused: {exc}"
+            log.warning("%s", ack.error)
+            return ack
+        new = self.db.insert(kf)  # committed (fsynced) when this returns
+        ack.stored = True
+        if new:
+            self._work.put(decoded)
+        ack.map_version = self.builder.map.version
+        return ack
+
+    def _on_correction(self, msg: map_pb2.PoseCorrection, _key: str) -> None:
+        if len(msg.keyframe_ids) != len(msg.T_world_camera):
+            log.warning(
+                "pose correction from %s has %d ids but %d poses; ignored",
+                msg.vehicle_id,
+                len(msg.keyframe_ids),
+                len(msg.T_world_camera),
+            )
+            return
+        poses: dict[str, common_pb2.Pose] = {}
+        for kid, pose in zip(msg.keyframe_ids, msg.T_world_camera, strict=True):
+            try:
+                pose_to_T(pose)
+            except ValueError as exc:
+                log.warning("pose correction for keyframe %s ignored: %s", kid, exc)
+                continue
+            poses[kid] = pose
+        found = self.db.update_poses(poses)
+        missing = set(poses) - set(found)
+        if missing:
+            log.warning(
+                "pose correction names %d unknown keyframes (e.g. %s)", len(missing), sorted(missing)[0]
+            )
+        if found:
+            self._work.put(_REBUILD)
+
+    def _on_query(self, q: map_pb2.MapQuery, _key: str) -> map_pb2.MapAnswer:
+        with self._map_lock:
+            ans = self.builder.answer(q)
+        ans.header.stamp_ns = time.time_ns()
+        return ans
+
+    # -- workers --------------------------------------------------------------------------------
+    def _rebuild(self) -> None:
+        t0 = time.monotonic()
+        with self._map_lock:
+            self.builder.reset()
+            n = 0
+            for kf in self.db.iter_keyframes():
+                try:
+                    self.builder.add(decode_keyframe(kf))
+                    n += 1
+                except ValueError as exc:  # stored before a validation rule changed
+                    log.warning("stored keyframe %s skipped in rebuild: %s", kf.keyframe_id, exc)
+        log.info(
+            "map rebuilt from %d keyframes: %d surfels in %.1f s",
+            n,
+            len(self.builder.map),
+            time.monotonic() - t0,
+        )
+
+    def _integrate_loop(self) -> None:
+        while not self._stop.is_set():
+            item = self._work.get()
+            if item is None:
+                return
+            rebuild = item == _REBUILD
+            # collapse a burst: one rebuild covers every queued keyframe
+            pending = [item]
+            while True:
+                try:
+                    nxt = self._work.get_nowait()
+                except queue.Empty:
+                    break
+                if nxt is None:
+                    self._stop.set()
+                    break
+                rebuild = rebuild or nxt == _REBUILD
+                pending.append(nxt)
+            if rebuild:
+                self._rebuild()
+            else:
+                with self._map_lock:
+                    for d in pending:
+                        self.builder.add(d)  # type: ignore[arg-type]
+            self._changed.set()
+
+    def stats(self) -> map_pb2.MapStats:
+        with self._map_lock:
+            return self.builder.stats()
+
+    def _stats_loop(self) -> None:
+        while not self._stop.is_set():
+            self._changed.wait(self.settings.stats_period_s)
+            self._changed.clear()
+            if self._stop.is_set():
+                return
+            try:
+                self._stats_pub.put(self.stats())
+            except Exception as exc:  # the session is closing
+                log.debug("stats put failed: %s", exc)
