@@ -175,6 +175,7 @@ class Dash:
     bridge: Bridge | None = None
     audit: deque[AuditEntry] = field(default_factory=lambda: deque(maxlen=200))
     started_t: float = field(default_factory=time.monotonic)
+    lifespans: int = 0
 
     def known(self, kind: str, vehicle_id: str) -> bool:
         if self.bridge is not None:
@@ -352,13 +353,25 @@ def create_app(
     bus_settings = node.settings if node is not None else BusSettings()
     rec_dir = recordings_dir or (paths.data_dir() / "recordings")
     dash = Dash(
-        settings=settings, token=token, hub=Hub(None), recordings=Recordings(rec_dir, bus_settings), node=node
+        settings=settings,
+        token=token,
+        hub=Hub(None),
+        recordings=Recordings(rec_dir, bus_settings, enabled=settings.recorder),
+        node=node,
     )
     if node is not None:
         dash.bridge = Bridge(node, settings, dash.hub)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # Re-entrant: test tools may run the lifespan of an app that is already running.
+        dash.lifespans += 1
+        if dash.lifespans > 1:
+            try:
+                yield
+            finally:
+                dash.lifespans -= 1
+            return
         dash.hub.attach(asyncio.get_running_loop())
         if dash.node is None:
             dash.node = await asyncio.to_thread(Node, bus_settings)
@@ -369,6 +382,7 @@ def create_app(
         try:
             yield
         finally:
+            dash.lifespans -= 1
             await asyncio.to_thread(dash.bridge.close)
             await asyncio.to_thread(dash.recordings.close)
             if dash.owns_node and dash.node is not None:

@@ -59,7 +59,10 @@ def bus_env(bus: BusSettings) -> dict[str, str]:
 class Recordings:
     """One recording at a time, run as a child process; files live in ``directory``."""
 
-    def __init__(self, directory: Path, bus: BusSettings, stop_timeout_s: float = 10.0) -> None:
+    def __init__(
+        self, directory: Path, bus: BusSettings, stop_timeout_s: float = 10.0, enabled: bool = True
+    ) -> None:
+        self.enabled = enabled
         self.directory = directory
         self.bus = bus
         self.stop_timeout_s = stop_timeout_s
@@ -91,7 +94,7 @@ class Recordings:
             self._reap()
             a = self._active
             return {
-                "installed": recorder_installed(),
+                "installed": self.enabled and recorder_installed(),
                 "recording": a is not None,
                 "name": a.name if a else None,
                 "elapsed_s": round(time.monotonic() - a.started_t, 1) if a else None,
@@ -109,6 +112,8 @@ class Recordings:
         return tail
 
     def start(self, name: str | None) -> dict[str, object]:
+        if not self.enabled:
+            raise RecorderError(503, "recording is disabled (RESIGHT_DASHBOARD_RECORDER=false)")
         if not recorder_installed():
             raise RecorderError(503, f"recorder not installed ({RECORDER_MODULE} is missing)")
         stem = name or time.strftime("rec-%Y%m%d-%H%M%S")

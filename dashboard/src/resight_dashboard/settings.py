@@ -62,6 +62,8 @@ class DashboardSettings(BaseSettings):
     # Rover drive limits accepted by the API (the rover driver enforces its own too).
     max_linear_mps: float = Field(default=0.5, gt=0.0, le=5.0)
     max_angular_radps: float = Field(default=1.5, gt=0.0, le=10.0)
+    # Allow starting recordings (runs `resight record` as a child process).
+    recorder: bool = True
     # WebSocket keep-alive: a client that does not answer pings within this is dropped, seconds.
     ws_ping_s: float = Field(default=10.0, gt=0.0, le=600.0)
 
