@@ -3,7 +3,16 @@
 from __future__ import annotations
 
 import math
+import os
+import re
+import signal
+import subprocess
+import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from resight import geometry
@@ -76,3 +85,61 @@ def video_frame(seq: int, drone_id: str = "0", w: int = 480, h: int = 360) -> dr
         intrinsics=geometry.intrinsics_from_hfov(w, h, math.radians(82.6)),
         image=geometry.image_msg(rgb, "rgb8"),
     )
+
+
+@dataclass
+class RunningDashboard:
+    proc: subprocess.Popen[bytes]
+    url: str
+    log_path: Path
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+
+_URL = re.compile(rb"dashboard: (http://[^/\s]+/)")
+
+
+@contextmanager
+def run_dashboard(env: dict[str, str], workdir: Path, timeout_s: float = 30.0) -> Iterator[RunningDashboard]:
+    """``python -m resight_dashboard`` as a child process (port 0 → a free port, read from its log).
+
+    ``env`` adds to the current environment (bus endpoint, key prefix, token, ...). The process is
+    stopped with SIGTERM (then SIGKILL) when the block ends.
+    """
+    log_path = workdir / "dashboard.log"
+    full = {
+        **os.environ,
+        "RESIGHT_DASHBOARD_PORT": "0",
+        "RESIGHT_DATA_DIR": str(workdir / "data"),
+        "RESIGHT_RUN_DIR": str(workdir / "run"),
+        **env,
+    }
+    with open(log_path, "wb") as logf:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "resight_dashboard"], stdout=logf, stderr=logf, env=full
+        )
+    try:
+        deadline = time.monotonic() + timeout_s
+        url = None
+        while url is None:
+            m = _URL.search(log_path.read_bytes())
+            if m:
+                url = m.group(1).decode()
+                break
+            if proc.poll() is not None:
+                raise RuntimeError(f"dashboard exited with {proc.returncode}: {log_path.read_text()[-2000:]}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(
+                    f"dashboard did not log its URL in {timeout_s:g} s: {log_path.read_text()[-2000:]}"
+                )
+            time.sleep(0.05)
+        yield RunningDashboard(proc, url, log_path)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
