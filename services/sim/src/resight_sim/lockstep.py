@@ -126,30 +126,30 @@ class Simulation:
         return rgb, depth, T
 
     # --- drones -------------------------------------------------------------------------------
-    def drone(self, drone_id: str) -> DroneModel:
+    def drone(self, drone_id: str | int) -> DroneModel:
         try:
-            return self._drones[drone_id]
+            return self._drones[str(drone_id)]
         except KeyError:
             raise KeyError(f"no drone {drone_id!r} (drones: {', '.join(self.drone_ids) or 'none'})") from None
 
-    def drone_image(self, drone_id: str) -> U8:
+    def drone_image(self, drone_id: str | int) -> U8:
         """The drone's forward camera, 720 x 960 x 3 RGB (Tello field of view)."""
         d = self.drone(drone_id)
         rgb, _ = self.world.render(d.T_world_camera, self.drone_intrinsics, exclude=(d.name,))
         return rgb
 
-    def drone_send(self, drone_id: str, text: str) -> str | None:
+    def drone_send(self, drone_id: str | int, text: str) -> str | None:
         """A Tello SDK command: the immediate reply (reads, errors), or None while a manoeuvre
         runs (then ``drone_reply``) and for commands the firmware never answers."""
         return self.drone(drone_id).send(text)
 
-    def drone_reply(self, drone_id: str) -> str | None:
+    def drone_reply(self, drone_id: str | int) -> str | None:
         """``ok`` once a manoeuvre has ended (returned once, then cleared)."""
         return self.drone(drone_id).pop_reply()
 
     def drone_run(
         self,
-        drone_id: str,
+        drone_id: str | int,
         text: str,
         dt_s: float = 1 / 30,
         on_step: Callable[[Simulation], None] | None = None,
@@ -172,7 +172,7 @@ class Simulation:
                 return r
         raise TimeoutError(f"drone {drone_id}: no reply to {text!r} within {timeout_s} simulated s")
 
-    def drone_state_string(self, drone_id: str) -> str:
+    def drone_state_string(self, drone_id: str | int) -> str:
         return self.drone(drone_id).state_string()
 
     # --- truth --------------------------------------------------------------------------------

@@ -1,0 +1,65 @@
+"""``resight sim run`` (the sim service in the foreground) and ``resight sim tello`` (one emulated
+Tello, standalone, for testing a Tello client without a drone)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+from resight import logs
+from resight.runtime import install_stop_signals, run_service
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="what", required=True)
+    sub.add_parser("run", help="run the simulator service in the foreground (settings: RESIGHT_SIM_*)")
+    t = sub.add_parser("tello", help="one emulated Tello on loopback UDP")
+    t.add_argument("--host", default="127.0.0.1", help="loopback address to listen on")
+    t.add_argument("--port", type=int, default=9889, help="UDP command port (djitellopy binds 8889 itself)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--time-scale", type=float, default=1.0)
+    t.add_argument("--video-fps", type=int, default=30)
+    t.add_argument("--render-hz", type=float, default=15.0, help="fresh camera renders per second")
+    t.add_argument("--seated", action="store_true", help="start on the rover's deck (default: on the floor)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.what == "run":
+        from resight_sim.service import SimService
+        from resight_sim.settings import SimSettings
+
+        settings = SimSettings()
+        run_service("sim", lambda node: SimService(node, settings))
+        return 0
+    return _tello(args)
+
+
+def _tello(args: argparse.Namespace) -> int:
+    from resight_sim.lockstep import SimConfig, Simulation
+    from resight_sim.realtime import RealtimeRunner
+    from resight_sim.tello.emulator import TelloEmulator, check_loopback
+
+    logs.configure("sim-tello")
+    try:
+        check_loopback(args.host)
+    except ValueError as exc:
+        log.error("%s", exc)
+        return 2
+    sim = Simulation(SimConfig(seed=args.seed, drones=1))
+    if not args.seated:
+        sim.drone("0").place(1.0, 0.0, 0.0, 0.0)  # in front of the rover, on the floor
+        sim.step(1e-3)
+    runner = RealtimeRunner(sim, args.time_scale)
+    emu = TelloEmulator(runner, "0", args.host, args.port, video_fps=args.video_fps, render_hz=args.render_hz)
+    stop = install_stop_signals()
+    runner.start()
+    emu.start()
+    log.info("emulated Tello ready on udp %s:%d", args.host, emu.port)
+    try:
+        stop.wait()
+    finally:
+        emu.close()
+        runner.close()
+    return 0

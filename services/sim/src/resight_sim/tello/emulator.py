@@ -1,0 +1,175 @@
+"""Tello SDK 2.0 emulator on loopback UDP, backed by a drone of a (real-time) Simulation.
+
+- Commands: UDP text to ``host:port`` (default 127.0.0.1:9889 — djitellopy binds 8889 itself);
+  replies go back to the sender. Motion replies (``ok``) are sent when the manoeuvre ends.
+- State: after ``command``, the state string at ``state_hz`` to the client's port 8890 (or the
+  port set with ``port <state> <video>``), sent from the emulator's own address so a client
+  with several drones can tell them apart.
+- Video: after ``streamon``, H.264 (Annex B) access units cut into 1460-byte datagrams to the
+  client's port 11111. Frames are rendered at ``render_hz`` and encoded at ``video_fps``; when
+  ``render_hz`` < ``video_fps`` the last rendered frame is encoded again (a documented cost
+  saving, see the README).
+- One emulator per drone and loopback address (127.0.0.1, 127.0.0.2, ...).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import socket
+import threading
+import time
+
+from resight_sim.realtime import RealtimeRunner
+from resight_sim.tello.video import H264Encoder, datagrams
+
+log = logging.getLogger(__name__)
+
+STATE_PORT = 8890
+VIDEO_PORT = 11111
+
+
+def check_loopback(host: str) -> str:
+    try:
+        ip = ipaddress.ip_address(host)
+    except ValueError:
+        raise ValueError(f"emulator host must be a numeric loopback address, got {host!r}") from None
+    if not ip.is_loopback:
+        raise ValueError(f"emulator host {host} is not a loopback address (127.0.0.0/8)")
+    return host
+
+
+class TelloEmulator:
+    def __init__(
+        self,
+        runner: RealtimeRunner,
+        drone_id: str,
+        host: str = "127.0.0.1",
+        port: int = 9889,
+        state_hz: float = 10.0,
+        video_fps: int = 30,
+        render_hz: float = 30.0,
+    ) -> None:
+        self.runner = runner
+        self.drone_id = drone_id
+        self.host = check_loopback(host)
+        self.state_hz = state_hz
+        self.video_fps = video_fps
+        self.render_hz = min(render_hz, float(video_fps))
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.port = self.sock.getsockname()[1]
+        self.sock.settimeout(0.01)
+        self._client: tuple[str, int] | None = None  # where replies go (last sender)
+        self._client_ip: str | None = None
+        self._state_port = STATE_PORT
+        self._video_port = VIDEO_PORT
+        self._streaming = False
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self.frames_sent = 0
+        self.bad_datagrams = 0
+
+    def start(self) -> None:
+        for name, fn in (
+            ("tello-cmd", self._serve),
+            ("tello-state", self._state_loop),
+            ("tello-video", self._video_loop),
+        ):
+            t = threading.Thread(target=fn, name=f"{name}-{self.drone_id}", daemon=True)
+            t.start()
+            self._threads.append(t)
+        log.info("Tello emulator for drone %s on udp %s:%d", self.drone_id, self.host, self.port)
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=3.0)
+        self.sock.close()
+
+    # --- commands ---------------------------------------------------------------------------
+    def _send(self, data: bytes, addr: tuple[str, int]) -> None:
+        try:
+            self.sock.sendto(data, addr)
+        except OSError as exc:
+            log.debug("send to %s failed: %s", addr, exc)
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            self._deliver_motion_reply()
+            try:
+                data, addr = self.sock.recvfrom(2048)
+            except TimeoutError:
+                continue
+            except OSError:
+                if self._stop.is_set():
+                    return
+                continue
+            if not ipaddress.ip_address(addr[0]).is_loopback:
+                continue
+            try:
+                text = data.decode("utf-8")
+            except UnicodeDecodeError:
+                self.bad_datagrams += 1
+                self._send(b"error", addr)
+                continue
+            self._client, self._client_ip = addr, addr[0]
+            words = text.strip().split()
+            with self.runner.lock:
+                reply = self.runner.sim.drone_send(self.drone_id, text)
+            if words and words[0] == "streamon" and reply == "ok":
+                self._streaming = True
+            elif words and words[0] == "streamoff" and reply == "ok":
+                self._streaming = False
+            elif words and words[0] == "port" and reply == "ok":
+                self._state_port, self._video_port = int(words[1]), int(words[2])
+            if reply is not None:
+                self._send(reply.encode("utf-8"), addr)
+
+    def _deliver_motion_reply(self) -> None:
+        with self.runner.lock:
+            reply = self.runner.sim.drone_reply(self.drone_id)
+        if reply is not None and self._client is not None:
+            self._send(reply.encode("utf-8"), self._client)
+
+    # --- state ------------------------------------------------------------------------------
+    def _state_loop(self) -> None:
+        period = 1.0 / self.state_hz
+        while not self._stop.wait(period):
+            ip = self._client_ip
+            with self.runner.lock:
+                sdk = self.runner.sim.drone(self.drone_id).sdk_mode
+                text = self.runner.sim.drone_state_string(self.drone_id) if sdk and ip else None
+            if text is not None and ip is not None:
+                self._send(text.encode("ascii"), (ip, self._state_port))
+
+    # --- video ------------------------------------------------------------------------------
+    def _video_loop(self) -> None:
+        encoder: H264Encoder | None = None
+        frame = None
+        period = 1.0 / self.video_fps
+        render_every = max(1, round(self.video_fps / self.render_hz))
+        n = 0
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            if not self._streaming or self._client_ip is None:
+                encoder, frame, n = None, None, 0
+                self._stop.wait(0.05)
+                next_t = time.monotonic()
+                continue
+            if encoder is None:
+                encoder = H264Encoder(fps=self.video_fps, gop=self.video_fps)
+            if frame is None or n % render_every == 0:
+                with self.runner.lock:
+                    frame = self.runner.sim.drone_image(self.drone_id)
+            au = encoder.encode(frame)
+            n += 1
+            addr = (self._client_ip, self._video_port)
+            for dg in datagrams(au):
+                self._send(dg, addr)
+            self.frames_sent += 1
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay < -0.5:
+                next_t = time.monotonic()  # fell behind: do not burst
+            self._stop.wait(max(0.0, delay))
