@@ -4,11 +4,13 @@ Foreground: runs the router and the profile's services until Ctrl-C or SIGTERM, 
 within 5 s. ``--detach``: starts the same thing in the background, writes ``launcher.pid`` and
 ``launcher.log`` in the run directory and returns; ``resight down`` stops it.
 
-Settings (environment): ``RESIGHT_BUS_LISTEN`` (router endpoints, default ``tcp/127.0.0.1:7447``),
-``RESIGHT_BUS_CONFIG_FILE`` (JSON5 Zenoh config for the router, e.g. ``deploy/zenoh/rover.json5``),
+Settings (environment): ``RESIGHT_ROUTER_LISTEN`` or ``RESIGHT_BUS_LISTEN`` (router endpoints, default
+``tcp/127.0.0.1:7447``), ``RESIGHT_ROUTER_CONFIG_FILE`` (JSON5 Zenoh config for the router, e.g.
+``deploy/zenoh/rover.json5``; children never see it),
 ``RESIGHT_RUN_DIR`` (default ``~/.cache/resight/run``), ``RESIGHT_DATA_DIR`` (default
 ``~/.local/share/resight``), ``RESIGHT_INSTANCE`` (default ``0``), ``RESIGHT_DASHBOARD_PORT``
-(default 8765).
+(default 8765), ``RESIGHT_ROUTER_CONNECT`` (other routers to connect to, default none),
+``RESIGHT_PROFILE`` (default ``sim``).
 """
 
 from __future__ import annotations
@@ -50,6 +52,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--only", default="", help="comma-separated subset of the profile's services")
     parser.add_argument(
+        "--router-only",
+        action="store_true",
+        help="run the router alone (services started elsewhere, e.g. systemd)",
+    )
+    parser.add_argument(
         "--listen",
         action="append",
         default=None,
@@ -59,7 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--connect",
         action="append",
         default=None,
-        help="another router to connect to (repeatable; multi-machine set-ups)",
+        help="another router to connect to (repeatable; env RESIGHT_ROUTER_CONNECT, comma separated; "
+        "multi-machine set-ups, e.g. a ground station connecting to the rover)",
     )
     parser.add_argument(
         "--add",
@@ -128,28 +136,52 @@ def select_services(profile: str, only: str, added: list[ServiceSpec] | None = N
     return specs
 
 
+def _env_list(name: str) -> list[str]:
+    return [e.strip() for e in os.environ.get(name, "").split(",") if e.strip()]
+
+
 def router_settings(listen: list[str] | None, connect: list[str] | None) -> BusSettings:
-    """The launcher's router settings: flags first, then RESIGHT_BUS_* from the environment."""
+    """The launcher's router settings.
+
+    Router-only variables come first so that one environment file can serve the router and the
+    services of a machine: listen = ``--listen`` > ``RESIGHT_ROUTER_LISTEN`` > ``RESIGHT_BUS_LISTEN``
+    > the config file's > ``tcp/127.0.0.1:7447``; connect = ``--connect`` > ``RESIGHT_ROUTER_CONNECT``
+    > the config file's > none; config file = ``RESIGHT_ROUTER_CONFIG_FILE`` > ``RESIGHT_BUS_CONFIG_FILE``.
+    """
     try:
         base = BusSettings()
     except ValidationError as exc:
         raise SetupError(_validation_text(exc)) from None
+    config_file = base.config_file
+    router_file = os.environ.get("RESIGHT_ROUTER_CONFIG_FILE", "").strip()
+    if router_file:
+        config_file = Path(router_file)
+        if not config_file.is_file():
+            raise SetupError(f"RESIGHT_ROUTER_CONFIG_FILE: no such file {router_file!r}")
     kwargs: dict[str, object] = {
         "mode": "router",
-        "config_file": base.config_file,
+        "config_file": config_file,
         "shared_memory": base.shared_memory,
         "key_prefix": base.key_prefix,
     }
     try:
         if listen:
             kwargs["listen"] = [check_endpoint(e, "--listen") for e in listen]
+        elif _env_list("RESIGHT_ROUTER_LISTEN"):
+            kwargs["listen"] = [
+                check_endpoint(e, "RESIGHT_ROUTER_LISTEN") for e in _env_list("RESIGHT_ROUTER_LISTEN")
+            ]
         elif "listen" in base.model_fields_set and base.listen:
             kwargs["listen"] = base.listen
-        elif base.config_file is None:
+        elif config_file is None:
             kwargs["listen"] = [DEFAULT_ROUTER]
         if connect:
             kwargs["connect"] = [check_endpoint(e, "--connect") for e in connect]
-        elif base.config_file is None:
+        elif _env_list("RESIGHT_ROUTER_CONNECT"):
+            kwargs["connect"] = [
+                check_endpoint(e, "RESIGHT_ROUTER_CONNECT") for e in _env_list("RESIGHT_ROUTER_CONNECT")
+            ]
+        elif config_file is None:
             kwargs["connect"] = []
     except ValueError as exc:
         raise SetupError(str(exc)) from None
@@ -170,6 +202,8 @@ def _validation_text(exc: ValidationError) -> str:
 def run(args: argparse.Namespace) -> int:
     try:
         specs = select_services(args.profile, args.only, parse_added(args.add))
+        if args.router_only:
+            specs = []
         bus = router_settings(args.listen, args.connect)
         port = dashboard_port()
     except SetupError as exc:
@@ -182,7 +216,7 @@ def run(args: argparse.Namespace) -> int:
     missing = [s.name for s in specs if s not in available]
     if missing:
         log.info("not installed yet, skipped: %s", ", ".join(missing))
-    if not available:
+    if not available and not args.router_only:
         log.warning("profile %s has no installed service yet; running the router alone", args.profile)
     stop = install_stop_signals()
     launcher = Launcher(
@@ -240,6 +274,8 @@ def _detach(args: argparse.Namespace) -> int:
     ]
     if args.only:
         argv += ["--only", args.only]
+    if args.router_only:
+        argv += ["--router-only"]
     for item in args.add:
         argv += ["--add", item]
     for ep in args.listen or []:
