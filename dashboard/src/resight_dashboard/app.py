@@ -109,6 +109,7 @@ class RecordingFile(BaseModel):
 
 
 class RecorderStatus(BaseModel):
+    enabled: bool
     installed: bool
     recording: bool
     name: str | None
@@ -538,9 +539,9 @@ def create_app(
         files = await asyncio.to_thread(dash.recordings.list)
         return RecordingList(
             directory=str(dash.recordings.directory),
-            status=RecorderStatus(**st),  # type: ignore[arg-type]
+            status=RecorderStatus(**st),
             recordings=[RecordingFile(**f) for f in files],
-        )  # type: ignore[arg-type]
+        )
 
     @app.get(
         "/api/recordings/{name}",
@@ -624,11 +625,13 @@ def create_app(
             rid,
         )
 
-    def _drone_cmd(kind: int, drone_id: str, operator: str) -> tuple[str, drone_pb2.DroneCommand]:
+    def _drone_cmd(
+        kind: drone_pb2.DroneCommand.Kind.ValueType, drone_id: str, operator: str
+    ) -> tuple[str, drone_pb2.DroneCommand]:
         rid = uuid.uuid4().hex
         return rid, drone_pb2.DroneCommand(
             header=_header(), drone_id=drone_id, request_id=rid, kind=kind, operator=operator
-        )  # type: ignore[arg-type]
+        )
 
     @app.post(
         "/api/drones/{drone_id}/land",

@@ -376,12 +376,7 @@ class Bridge:
             if msg.depth.data and self._want_image(f"rover/{rid}/depth"):
                 depth = np.asarray(geometry.image_array(msg.depth))
                 depth_m = imaging.depth_to_m(depth, msg.depth.encoding, msg.depth_scale)
-                h, w = depth_m.shape[:2]
-                nw, nh = imaging.fit_size(w, h, self.settings.image_max_side_px)
-                if (nw, nh) != (w, h):
-                    import cv2
-
-                    depth_m = cv2.resize(depth_m, (nw, nh), interpolation=cv2.INTER_NEAREST)
+                depth_m = imaging.downscale_depth(depth_m, self.settings.image_max_side_px)
                 rgb_d = imaging.colorize_depth(depth_m, self.settings.depth_max_m)
                 valid = depth_m[np.isfinite(depth_m) & (depth_m > 0)]
                 extra = {

@@ -6,6 +6,7 @@ No I/O and no bus: arrays in, arrays or bytes out.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import cv2
 import numpy as np
@@ -27,12 +28,22 @@ def fit_size(width: int, height: int, max_side: int) -> tuple[int, int]:
     return max(1, round(width * s)), max(1, round(height * s))
 
 
-def downscale(img: npt.NDArray[np.generic], max_side: int) -> npt.NDArray[np.generic]:
+def downscale(img: npt.NDArray[Any], max_side: int) -> npt.NDArray[Any]:
+    """Area-averaged downscale of an image so its longest side is at most ``max_side``."""
     h, w = img.shape[:2]
     nw, nh = fit_size(w, h, max_side)
     if (nw, nh) == (w, h):
         return img
     return np.asarray(cv2.resize(img, (nw, nh), interpolation=cv2.INTER_AREA))
+
+
+def downscale_depth(depth_m: F32, max_side: int) -> F32:
+    """Nearest-neighbour downscale of a depth map (averaging would invent depths at holes and edges)."""
+    h, w = depth_m.shape[:2]
+    nw, nh = fit_size(w, h, max_side)
+    if (nw, nh) == (w, h):
+        return depth_m
+    return np.asarray(cv2.resize(depth_m, (nw, nh), interpolation=cv2.INTER_NEAREST), dtype=np.float32)
 
 
 def jpeg_rgb(rgb: npt.NDArray[np.generic], quality: int = 75) -> bytes:

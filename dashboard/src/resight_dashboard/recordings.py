@@ -63,6 +63,7 @@ class Recordings:
         self, directory: Path, bus: BusSettings, stop_timeout_s: float = 10.0, enabled: bool = True
     ) -> None:
         self.enabled = enabled
+        self.ready_timeout_s = 10.0
         self.directory = directory
         self.bus = bus
         self.stop_timeout_s = stop_timeout_s
@@ -94,7 +95,8 @@ class Recordings:
             self._reap()
             a = self._active
             return {
-                "installed": self.enabled and recorder_installed(),
+                "enabled": self.enabled,
+                "installed": recorder_installed(),
                 "recording": a is not None,
                 "name": a.name if a else None,
                 "elapsed_s": round(time.monotonic() - a.started_t, 1) if a else None,
@@ -160,6 +162,11 @@ class Recordings:
                     raise RecorderError(503, f"the recorder had already exited: {tail}")
                 raise RecorderError(409, "not recording")
             self._active = None
+        # A recorder interrupted while it is still importing writes nothing: wait until it has
+        # opened its file (it handles SIGINT from then on), at most a few seconds.
+        deadline = time.monotonic() + self.ready_timeout_s
+        while not a.path.exists() and a.proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
         a.proc.send_signal(signal.SIGINT)
         try:
             code = a.proc.wait(timeout=self.stop_timeout_s)

@@ -464,7 +464,7 @@ async function refreshRecordings() {
     const r = await fetch("/api/recordings");
     const data = await r.json();
     const st = data.status;
-    $("#rec-status").textContent = !st.installed ? "recorder not installed"
+    $("#rec-status").textContent = !st.enabled ? "recording disabled" : !st.installed ? "recorder not installed"
       : st.recording ? `recording ${st.name} (${fmt(st.elapsed_s, 0)} s, ${(st.bytes / 1e6).toFixed(1)} MB)` : "idle";
     $("#recordings").innerHTML = data.recordings.map((f) =>
       `<li><a href="/api/recordings/${encodeURIComponent(f.name)}">${esc(f.name)}</a> ${(f.bytes / 1e6).toFixed(1)} MB` +
