@@ -17,6 +17,7 @@ import numpy.typing as npt
 from resight.geometry import check_intrinsics, image_array, pose_to_T
 from resight.render import PointMap, render
 from resight.render.pointmap import _check_pose
+from resight.render.wire import map_answer
 from resight.v1 import common_pb2, map_pb2
 
 F64 = npt.NDArray[np.float64]
@@ -161,36 +162,4 @@ class MapBuilder:
             raise ValueError(f"unknown query kind {q.kind}")
         if q.max_points and idx.size > q.max_points:
             idx = idx[np.linspace(0, idx.size - 1, q.max_points).astype(np.int64)]
-        ans = map_pb2.MapAnswer(
-            points_xyz_f32=m.points[idx].astype("<f4").tobytes(),
-            colors_rgb8=m.colors[idx].tobytes(),
-            point_ids_i64=m.ids[idx].astype("<i8").tobytes(),
-            count=int(idx.size),
-            stats=self.stats(),
-        )
-        if q.want_surfels:
-            ans.normals_f32 = m.normals[idx].astype("<f4").tobytes()
-            ans.radii_f32 = m.radii[idx].astype("<f4").tobytes()
-        return ans
-
-
-def map_from_answer(ans: map_pb2.MapAnswer) -> PointMap:
-    """The PointMap carried by a MapAnswer with surfels (``want_surfels``); ValueError if incomplete."""
-    n = ans.count
-    if (
-        len(ans.points_xyz_f32) != 12 * n
-        or len(ans.normals_f32) != 12 * n
-        or len(ans.radii_f32) != 4 * n
-        or len(ans.colors_rgb8) != 3 * n
-    ):
-        raise ValueError(f"map answer with {n} points has inconsistent arrays (ask with want_surfels)")
-    ids = np.frombuffer(ans.point_ids_i64, "<i8") if len(ans.point_ids_i64) == 8 * n else None
-    return PointMap.from_arrays(
-        np.frombuffer(ans.points_xyz_f32, "<f4").reshape(-1, 3),
-        np.frombuffer(ans.colors_rgb8, np.uint8).reshape(-1, 3),
-        np.frombuffer(ans.normals_f32, "<f4").reshape(-1, 3),
-        np.frombuffer(ans.radii_f32, "<f4"),
-        ids,
-        voxel_m=ans.stats.voxel_m or 0.01,
-        version=int(ans.stats.map_version),
-    )
+        return map_answer(m, idx, self.stats(), q.want_surfels)

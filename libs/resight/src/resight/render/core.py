@@ -24,7 +24,8 @@ class View:
     ``color``: H x W x 3 uint8 rgb (black where nothing was rendered); ``depth_m``: H x W float32
     metres along the optical axis (z), 0 = nothing; ``point_ids``: H x W int32 row index into the
     map's arrays (``map.points[i]``, ``map.ids[i]``), -1 = nothing; ``valid_ratio``: fraction of
-    pixels with depth; ``map_version``: the map version it was rendered from.
+    pixels with depth; ``map_version``: the map version it was rendered from; ``source``: "local"
+    or "remote" (see :mod:`resight.render.client`).
     """
 
     color: npt.NDArray[np.uint8]
@@ -33,6 +34,7 @@ class View:
     valid_ratio: float
     T_world_camera: F64
     map_version: int
+    source: str = "local"  # "local" (this process) or "remote" (the renderer service)
 
 
 def render(
@@ -67,6 +69,10 @@ def render(
     h, w = int(intr.height), int(intr.width)
     R, t = world_to_camera(T)
     n = len(pmap)
+    if n and not (
+        pmap.points.flags.writeable and pmap.normals.flags.writeable and pmap.radii.flags.writeable
+    ):
+        raise ValueError("map arrays must be writable (build maps with PointMap.from_arrays, which copies)")
     nchunks = max(1, numba.get_num_threads()) if n >= 4096 else 1
     zbufs = np.zeros((nchunks, h, w), np.float32)  # inverse depth, 0 = empty
     ibufs = np.full((nchunks, h, w), -1, np.int32)

@@ -158,15 +158,16 @@ class PointMap:
         version: int = 1,
     ) -> PointMap:
         """A map of given surfels (e.g. received from the map store). Validates shapes."""
-        p = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
+        # own writable copies: read-only buffers (np.frombuffer) would make numba compile again
+        p = np.array(points, dtype=np.float32, copy=True, order="C").reshape(-1, 3)
         n = p.shape[0]
-        c = np.ascontiguousarray(colors, dtype=np.uint8).reshape(-1, 3)
-        nr = np.ascontiguousarray(normals, dtype=np.float32).reshape(-1, 3)
-        r = np.ascontiguousarray(radii, dtype=np.float32).reshape(-1)
+        c = np.array(colors, dtype=np.uint8, copy=True, order="C").reshape(-1, 3)
+        nr = np.array(normals, dtype=np.float32, copy=True, order="C").reshape(-1, 3)
+        r = np.array(radii, dtype=np.float32, copy=True, order="C").reshape(-1)
         i = (
             np.arange(n, dtype=np.int64)
             if ids is None
-            else np.ascontiguousarray(ids, dtype=np.int64).reshape(-1)
+            else np.array(ids, dtype=np.int64, copy=True).reshape(-1)
         )
         for name, a in (("colors", c), ("normals", nr), ("radii", r), ("ids", i)):
             if a.shape[0] != n:
