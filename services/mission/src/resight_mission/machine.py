@@ -1,0 +1,466 @@
+"""The mission state machine (paper III.C, Fig. 9 and 12): pure, step-driven, no I/O.
+
+    IDLE → PREFLIGHT → TAKEOFF → LEAVE_ROVER → EXPLORE → CAPTURE → RETURN → APPROACH
+         → OVER_DECK → DESCEND → LANDING → LANDED
+
+Every call to :meth:`MissionMachine.step` takes one :class:`Observation` (what the drone, the
+tracker and the rover know now) and returns the :class:`Action` s to carry out (drone commands,
+pre-flight, scene capture, rover drive). Each transition is recorded with its reason. The same
+object runs in the lock-step evaluation and in the live ``mission`` service.
+
+Failsafes: tracking lost → hover and re-acquire (land in place when it does not come back);
+battery low → return; drone link silent → land; operator abort → hover or land as asked;
+emergency → motors off.
+
+Landing: the drone comes back to an approach point in front of the rover, where the rover's
+camera sees it (its fused pose then carries the rover's observation, eq. 5), flies back over the
+deck, recognises "above the deck" from the ToF jump (the range falls by the deck's height), and
+descends in steps that also correct the horizontal error (a Tello ``go`` needs one axis ≥ 20 cm:
+the descent supplies it, so centimetre corrections ride along), then lands.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from resight.geometry import wrap_angle
+from resight.v1 import drone_pb2
+
+F64 = npt.NDArray[np.float64]
+Kind = drone_pb2.DroneCommand.Kind
+
+
+class State(enum.StrEnum):
+    IDLE = "IDLE"
+    PREFLIGHT = "PREFLIGHT"
+    TAKEOFF = "TAKEOFF"
+    LEAVE_ROVER = "LEAVE_ROVER"
+    EXPLORE = "EXPLORE"
+    CAPTURE = "CAPTURE"
+    RETURN = "RETURN"
+    APPROACH = "APPROACH"
+    OVER_DECK = "OVER_DECK"
+    DESCEND = "DESCEND"
+    LANDING = "LANDING"
+    LANDED = "LANDED"
+    HOVER_REACQUIRE = "HOVER_REACQUIRE"
+    HOVERING = "HOVERING"          # operator's abort-and-hover: holds until told to land
+    ABORTED = "ABORTED"            # emergency stop
+    FAILED = "FAILED"              # refused or could not continue; the drone is on the ground
+
+
+TERMINAL = frozenset({State.LANDED, State.ABORTED, State.FAILED})
+FLYING_STATES = frozenset(
+    {State.LEAVE_ROVER, State.EXPLORE, State.CAPTURE, State.RETURN, State.APPROACH, State.OVER_DECK,
+     State.DESCEND, State.HOVER_REACQUIRE, State.HOVERING}
+)
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """A place to fly to, world frame (metres); ``yaw_rad`` None keeps the current heading."""
+
+    x_m: float
+    y_m: float
+    z_m: float
+    yaw_rad: float | None = None
+    capture: bool = False          # take the scene here (paper Fig. 14)
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    # Explore: up and over the tall cabinet of the default room to see the poster behind it.
+    explore: tuple[Waypoint, ...] = (
+        Waypoint(1.2, 0.0, 2.3, 0.0),
+        Waypoint(3.9, 0.0, 2.3, 0.0),
+        Waypoint(3.9, 0.0, 1.6, 0.0, capture=True),
+    )
+    # Way back, flown before the approach (over the cabinet again).
+    return_path: tuple[Waypoint, ...] = (
+        Waypoint(3.9, 0.0, 2.3, None),
+        Waypoint(1.2, 0.0, 2.3, None),
+    )
+    leave_forward_m: float = 0.6            # from the deck to clear floor
+    approach_forward_m: float = 0.9          # approach point in front of the deck, in the rover's view
+    approach_height_m: float = 0.75          # above the deck
+    over_deck_height_m: float = 0.75         # above the deck when flying back over it
+    land_height_m: float = 0.40              # above the deck: land from here
+    land_tolerance_m: float = 0.02           # horizontal error accepted for the final land
+    max_descend_step_m: float = 0.35
+    waypoint_tolerance_m: float = 0.20
+    yaw_tolerance_rad: float = math.radians(4.0)
+    cruise_speed_mps: float = 0.5
+    settle_s: float = 1.2                    # wait after each motion for the estimate to settle
+    approach_settle_s: float = 2.5           # hover in front of the rover so its observation is fused
+    deck_tof_jump_m: float = 0.12            # ToF change that means "deck below" vs "floor below"
+    battery_return_pct: float = 25.0
+    battery_min_takeoff_pct: float = 30.0
+    link_silence_s: float = 2.0
+    reacquire_timeout_s: float = 8.0
+    max_corrections: int = 4
+    max_sigma_m: float = 0.08                # fused position σ needed to leave the approach point
+    explore_enabled: bool = True
+
+
+@dataclass
+class Observation:
+    t_s: float
+    flying: bool
+    tof_m: float
+    battery_pct: float
+    link_ok: bool                            # drone state fresh
+    position_m: F64 | None                   # fused drone pose, world
+    yaw_rad: float
+    sigma_m: float                           # sqrt of the largest position variance
+    tracking_lost: bool
+    deck_m: F64                              # deck centre (top surface), world, from the rover's pose
+    deck_yaw_rad: float                      # rover heading
+    command_busy: bool                       # a drone command is in flight
+    last_outcome: str | None = None          # "ok" or an error text of the command just finished
+    rover_sees_drone: bool = False
+    map_points: int = 0
+    preflight_ok: bool | None = None         # result of the pre-flight action, once done
+    preflight_reason: str = ""
+    scene_sent: bool | None = None           # result of the capture action, once done
+
+
+@dataclass(frozen=True)
+class Action:
+    kind: str                                # "drone" | "preflight" | "capture" | "rover"
+    command: drone_pb2.DroneCommand | None = None
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Transition:
+    t_s: float
+    from_state: State
+    to_state: State
+    reason: str
+
+
+@dataclass
+class MissionMachine:
+    config: MissionConfig = field(default_factory=MissionConfig)
+    drone_id: str = "0"
+    state: State = State.IDLE
+    history: list[Transition] = field(default_factory=list)
+    _waiting: bool = False                   # a command of ours is in flight
+    _ready_at_s: float = 0.0                 # settle until
+    _plan: list[Waypoint] = field(default_factory=list)
+    _tof_deck_m: float | None = None
+    _corrections: int = 0
+    _lost_since_s: float | None = None
+    _resume: State | None = None
+    _request: str | None = None
+    _seq: int = 0
+    _action_pending: bool = False            # pre-flight / capture in progress
+    _entered_s: float = 0.0
+
+    # -- operator -------------------------------------------------------------------------------
+    def request(self, kind: int, obs: Observation | None = None) -> tuple[bool, str]:
+        """An operator's mission command; returns (accepted, reason when refused)."""
+        MC = _mission_kinds()
+        if kind == MC["START"]:
+            if self.state not in (State.IDLE, State.LANDED, State.FAILED):
+                return False, f"mission already running (state {self.state})"
+            if obs is not None:
+                why = self.refusal(obs)
+                if why:
+                    return False, why
+            self._request = "start"
+            return True, ""
+        if self.state in TERMINAL or self.state == State.IDLE:
+            if kind == MC["EMERGENCY"]:
+                self._request = "emergency"
+                return True, ""
+            return False, f"no mission in flight (state {self.state})"
+        self._request = {MC["ABORT_HOVER"]: "hover", MC["ABORT_LAND"]: "land", MC["LAND_NOW"]: "land",
+                         MC["EMERGENCY"]: "emergency"}.get(kind)
+        if self._request is None:
+            return False, f"unknown mission command kind {kind}"
+        return True, ""
+
+    def refusal(self, obs: Observation) -> str:
+        """Why a mission cannot start now ("" when it can)."""
+        c = self.config
+        if obs.map_points <= 0:
+            return "no map yet: the rover has not reconstructed anything"
+        if not obs.link_ok:
+            return "drone link silent: no fresh drone state"
+        if obs.flying:
+            return "drone is flying, not on the deck"
+        if not math.isfinite(obs.tof_m) or obs.tof_m > c.deck_tof_jump_m:
+            return f"drone not on the deck (ToF {obs.tof_m:.2f} m)"
+        if obs.battery_pct < c.battery_min_takeoff_pct:
+            return f"battery too low for a mission: {obs.battery_pct:.0f} % < {c.battery_min_takeoff_pct:.0f} %"
+        return ""
+
+    # -- helpers ----------------------------------------------------------------------------------
+    def _go_to(self, state: State, obs: Observation, reason: str) -> None:
+        self.history.append(Transition(obs.t_s, self.state, state, reason))
+        self.state = state
+        self._entered_s = obs.t_s
+
+    def _cmd(self, kind: int, **fields: object) -> Action:
+        self._seq += 1
+        cmd = drone_pb2.DroneCommand(drone_id=self.drone_id, request_id=f"mission-{self._seq}", kind=kind,
+                                     operator="mission")
+        for name, value in fields.items():
+            if name == "target_m":
+                t = np.asarray(value, dtype=np.float64)
+                cmd.target_m.x, cmd.target_m.y, cmd.target_m.z = float(t[0]), float(t[1]), float(t[2])
+            else:
+                setattr(cmd, name, value)
+        self._waiting = kind not in (Kind.KIND_EMERGENCY,)
+        return Action("drone", cmd, reason=str(fields.get("reason", "")))
+
+    def _go_body(self, d_world: F64, yaw_rad: float, reason: str) -> Action | None:
+        """A ``go`` for a world displacement, or None when it is too small for the SDK."""
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        body = np.array([c * d_world[0] + s * d_world[1], -s * d_world[0] + c * d_world[1], d_world[2]])
+        body = np.clip(body, -5.0, 5.0)
+        if np.all(np.abs(body) < 0.205):
+            return None
+        return self._cmd(Kind.KIND_GO, target_m=body, speed_mps=self.config.cruise_speed_mps)
+
+    def _fly_to(self, wp: Waypoint, obs: Observation) -> tuple[Action | None, bool]:
+        """One command towards a waypoint; (None, True) once there."""
+        assert obs.position_m is not None
+        c = self.config
+        if wp.yaw_rad is not None:
+            dyaw = wrap_angle(wp.yaw_rad - obs.yaw_rad)
+            if abs(dyaw) > c.yaw_tolerance_rad:
+                return self._cmd(Kind.KIND_ROTATE, angle_rad=float(np.clip(dyaw, -math.pi, math.pi))), False
+        d = np.array([wp.x_m, wp.y_m, wp.z_m]) - obs.position_m
+        if float(np.linalg.norm(d)) < c.waypoint_tolerance_m:
+            return None, True
+        act = self._go_body(d, obs.yaw_rad, "waypoint")
+        return act, act is None
+
+    def _deck_frame(self, obs: Observation, forward_m: float, height_m: float) -> F64:
+        c, s = math.cos(obs.deck_yaw_rad), math.sin(obs.deck_yaw_rad)
+        return obs.deck_m + np.array([c * forward_m, s * forward_m, height_m])
+
+    # -- the step -----------------------------------------------------------------------------------
+    def step(self, obs: Observation) -> list[Action]:
+        """Advance on one observation; returns what to do now."""
+        acts: list[Action] = []
+        c = self.config
+        if self._waiting and not obs.command_busy:
+            self._waiting = False
+            self._ready_at_s = obs.t_s + (c.settle_s if obs.last_outcome == "ok" else 0.3)
+            if obs.last_outcome not in (None, "ok") and self.state not in TERMINAL:
+                self._on_command_error(obs, obs.last_outcome)
+        req, self._request = self._request, None
+        if req is not None:
+            acts += self._operator(req, obs)
+            if acts:
+                return acts
+        if self.state in TERMINAL or self.state in (State.IDLE, State.HOVERING):
+            return acts
+        if self.state in FLYING_STATES:
+            fail = self._failsafes(obs)
+            if fail is not None:
+                return fail
+        if self._waiting or self._action_pending and self.state not in (State.PREFLIGHT, State.CAPTURE):
+            return acts
+        if obs.t_s < self._ready_at_s:
+            return acts
+        handler = getattr(self, f"_s_{self.state.value.lower()}")
+        out: list[Action] = handler(obs)
+        return out
+
+    def _operator(self, req: str, obs: Observation) -> list[Action]:
+        if req == "start":
+            self.history.clear()
+            self._plan, self._corrections, self._tof_deck_m = [], 0, None
+            self._go_to(State.PREFLIGHT, obs, "operator started the mission")
+            self._action_pending = True
+            return [Action("preflight", reason="render the map at the seat, SIFT, pose-offset search")]
+        if req == "emergency":
+            self._go_to(State.ABORTED, obs, "operator emergency stop: motors off")
+            self._waiting = False
+            return [self._cmd(Kind.KIND_EMERGENCY)]
+        if req == "hover":
+            self._go_to(State.HOVERING, obs, "operator abort: hover in place")
+            return [self._cmd(Kind.KIND_HOVER, duration_s=2.0)] if obs.flying and not obs.command_busy else []
+        if req == "land":
+            if not obs.flying:
+                self._go_to(State.FAILED, obs, "operator abort: already on the ground")
+                return []
+            self._go_to(State.LANDING, obs, "operator abort: land in place")
+            return [self._cmd(Kind.KIND_LAND)]
+        return []
+
+    def _failsafes(self, obs: Observation) -> list[Action] | None:
+        c = self.config
+        if not obs.link_ok:
+            self._go_to(State.LANDING, obs, f"drone link silent for more than {c.link_silence_s:g} s: land")
+            return [self._cmd(Kind.KIND_LAND)]
+        if obs.tracking_lost or obs.position_m is None:
+            if self.state != State.HOVER_REACQUIRE:
+                self._resume = self.state
+                self._lost_since_s = obs.t_s
+                self._go_to(State.HOVER_REACQUIRE, obs, "tracking lost: hover and re-acquire")
+                return [] if obs.command_busy else [self._cmd(Kind.KIND_HOVER, duration_s=1.0)]
+            assert self._lost_since_s is not None
+            if obs.t_s - self._lost_since_s > c.reacquire_timeout_s:
+                self._go_to(State.LANDING, obs,
+                            f"tracking not re-acquired within {c.reacquire_timeout_s:g} s: land in place")
+                return [self._cmd(Kind.KIND_LAND)]
+            return [] if (obs.command_busy or self._waiting) else [self._cmd(Kind.KIND_HOVER, duration_s=1.0)]
+        if self.state == State.HOVER_REACQUIRE:
+            resume = self._resume or State.RETURN
+            self._go_to(resume, obs, "tracking re-acquired")
+            self._plan = self._plan if resume in (State.EXPLORE, State.RETURN) else []
+        if obs.battery_pct < c.battery_return_pct and self.state in (State.EXPLORE, State.CAPTURE):
+            self._go_to(State.RETURN, obs, f"battery low ({obs.battery_pct:.0f} % < {c.battery_return_pct:.0f} %)")
+            self._plan = list(c.return_path)
+        return None
+
+    def _on_command_error(self, obs: Observation, error: str) -> None:
+        if self.state == State.TAKEOFF:
+            self._go_to(State.FAILED, obs, f"take-off failed: {error}")
+        elif self.state == State.LANDING:
+            self._go_to(State.FAILED, obs, f"land failed: {error}")
+        # a refused move (geofence, range) is re-planned on the next step
+
+    # -- states ---------------------------------------------------------------------------------------
+    def _s_preflight(self, obs: Observation) -> list[Action]:
+        if obs.preflight_ok is None:
+            return []
+        self._action_pending = False
+        if not obs.preflight_ok:
+            self._go_to(State.FAILED, obs, f"pre-flight failed: {obs.preflight_reason}")
+            return []
+        self._tof_deck_m = obs.tof_m
+        self._go_to(State.TAKEOFF, obs, f"pre-flight: {obs.preflight_reason}")
+        return [self._cmd(Kind.KIND_TAKEOFF)]
+
+    def _s_takeoff(self, obs: Observation) -> list[Action]:
+        if not obs.flying:
+            return []
+        self._tof_deck_m = obs.tof_m
+        self._go_to(State.LEAVE_ROVER, obs, f"airborne, ToF over the deck {obs.tof_m:.2f} m")
+        return [self._cmd(Kind.KIND_MOVE, direction=drone_pb2.DroneCommand.DIRECTION_FORWARD,
+                          distance_m=self.config.leave_forward_m)]
+
+    def _s_leave_rover(self, obs: Observation) -> list[Action]:
+        c = self.config
+        assert self._tof_deck_m is not None
+        if obs.tof_m - self._tof_deck_m < c.deck_tof_jump_m:
+            if obs.t_s - self._entered_s > 30.0:
+                self._go_to(State.LANDING, obs, "ToF never showed the floor within 30 s: land")
+                return [self._cmd(Kind.KIND_LAND)]
+            return [self._cmd(Kind.KIND_MOVE, direction=drone_pb2.DroneCommand.DIRECTION_FORWARD, distance_m=0.2)]
+        reason = f"left the rover: ToF {self._tof_deck_m:.2f} → {obs.tof_m:.2f} m (floor below)"
+        if c.explore_enabled and c.explore:
+            self._go_to(State.EXPLORE, obs, reason)
+            self._plan = list(c.explore)
+        else:
+            self._go_to(State.APPROACH, obs, reason + "; exploration off")
+        return []
+
+    def _follow(self, obs: Observation, done: State, reason: str) -> list[Action]:
+        while self._plan:
+            wp = self._plan[0]
+            act, arrived = self._fly_to(wp, obs)
+            if not arrived:
+                return [act] if act is not None else []
+            self._plan.pop(0)
+            if wp.capture and self.state == State.EXPLORE:
+                self._go_to(State.CAPTURE, obs, f"at ({wp.x_m:.1f}, {wp.y_m:.1f}, {wp.z_m:.1f}): take the scene")
+                self._action_pending = True
+                return [Action("capture", reason="drone image + fused pose → map store")]
+        self._go_to(done, obs, reason)
+        return []
+
+    def _s_explore(self, obs: Observation) -> list[Action]:
+        return self._follow(obs, State.RETURN, "exploration done")
+
+    def _s_capture(self, obs: Observation) -> list[Action]:
+        if obs.scene_sent is None:
+            return []
+        self._action_pending = False
+        self._go_to(State.EXPLORE if self._plan else State.RETURN, obs,
+                    "scene sent to the map store" if obs.scene_sent else "scene not stored; going on")
+        if self.state == State.RETURN:
+            self._plan = list(self.config.return_path)
+        return []
+
+    def _s_return(self, obs: Observation) -> list[Action]:
+        return self._follow(obs, State.APPROACH, "path flown: head for the rover")
+
+    def _s_approach(self, obs: Observation) -> list[Action]:
+        c = self.config
+        assert obs.position_m is not None
+        target = self._deck_frame(obs, c.approach_forward_m, c.approach_height_m)
+        act, arrived = self._fly_to(Waypoint(*target, yaw_rad=obs.deck_yaw_rad), obs)
+        if not arrived:
+            return [act] if act is not None else []
+        if obs.t_s - self._entered_s < c.approach_settle_s or obs.sigma_m > c.max_sigma_m:
+            return [self._cmd(Kind.KIND_HOVER, duration_s=0.5)]
+        self._corrections = 0
+        self._go_to(State.OVER_DECK, obs,
+                    f"in front of the rover (rover sees drone: {obs.rover_sees_drone}, σ {obs.sigma_m * 100:.1f} cm)")
+        target = self._deck_frame(obs, 0.0, c.over_deck_height_m)
+        act = self._go_body(target - obs.position_m, obs.yaw_rad, "over the deck")
+        return [act] if act is not None else []
+
+    def _s_over_deck(self, obs: Observation) -> list[Action]:
+        c = self.config
+        assert obs.position_m is not None
+        # Over the floor the ToF reads the height above the floor (z = 0); over the deck it reads
+        # less by the deck's height: that jump says "deck below" (III.C).
+        floor_reading_m = float(obs.position_m[2])
+        if math.isfinite(obs.tof_m) and obs.tof_m < floor_reading_m - c.deck_tof_jump_m:
+            self._corrections = 0
+            self._go_to(State.DESCEND, obs,
+                        f"above the deck: ToF {obs.tof_m:.2f} m, {floor_reading_m - obs.tof_m:.2f} m below the floor reading")
+            return self._s_descend(obs)
+        self._corrections += 1
+        if self._corrections > 3 * c.max_corrections:
+            self._go_to(State.HOVER_REACQUIRE, obs, "no ToF jump where the deck should be: hover and re-acquire")
+            self._resume, self._lost_since_s = State.APPROACH, obs.t_s
+            return []
+        target = self._deck_frame(obs, 0.0, c.over_deck_height_m)
+        d = target - obs.position_m
+        act = self._go_body(d, obs.yaw_rad, "over the deck")
+        if act is None:   # nearly there but no jump yet: a small step up while correcting
+            act = self._go_body(d + np.array([0.0, 0.0, 0.21]), obs.yaw_rad, "over the deck")
+        return [act] if act is not None else []
+
+    def _s_descend(self, obs: Observation) -> list[Action]:
+        c = self.config
+        assert obs.position_m is not None
+        err = obs.deck_m[:2] - obs.position_m[:2]
+        h = obs.tof_m if math.isfinite(obs.tof_m) and obs.tof_m < 1.5 else obs.position_m[2] - obs.deck_m[2]
+        e = float(np.hypot(*err))
+        if h <= c.land_height_m + 0.05 and (e <= c.land_tolerance_m or self._corrections >= c.max_corrections):
+            self._go_to(State.LANDING, obs, f"{h:.2f} m above the deck, {e * 100:.1f} cm off its centre: land")
+            return [self._cmd(Kind.KIND_LAND)]
+        if h > c.land_height_m + 0.05:
+            dz = -min(c.max_descend_step_m, max(0.21, h - c.land_height_m))
+        else:
+            dz = 0.21 if e < 0.2 else 0.0
+            self._corrections += 1
+        act = self._go_body(np.array([err[0], err[1], dz]), obs.yaw_rad, "descend")
+        return [act] if act is not None else []
+
+    def _s_landing(self, obs: Observation) -> list[Action]:
+        if not obs.flying:
+            self._go_to(State.LANDED, obs, "on the ground")
+        return []
+
+
+def _mission_kinds() -> dict[str, int]:
+    from resight.v1 import mission_pb2
+
+    K = mission_pb2.MissionCommand.Kind
+    return {n.removeprefix("KIND_"): K.Value(n) for n in K.keys()}
