@@ -134,22 +134,25 @@ def test_memory_stays_flat_with_a_client_that_never_reads(router: Router, tmp_pa
             t.join()
             stuck.close()
             pub_node.close()
-        growth = max(samples) - base_mb
-        print(
-            json.dumps(
-                {
-                    "published": sent[0],
-                    "rss_base_mb": round(base_mb, 1),
-                    "rss_max_mb": round(max(samples), 1),
-                    "growth_mb": round(growth, 1),
-                    "clients": clients,
-                }
-            )
+    growth = max(samples) - base_mb
+    # SIGTERM (sent when the block ends) shuts the server and the bus down cleanly.
+    assert dash.proc.returncode == 0, dash.log()[-3000:]
+    assert "dashboard stopped" in dash.log()
+    print(
+        json.dumps(
+            {
+                "published": sent[0],
+                "rss_base_mb": round(base_mb, 1),
+                "rss_max_mb": round(max(samples), 1),
+                "growth_mb": round(growth, 1),
+                "clients": clients,
+            }
         )
-        assert sent[0] > FRAME_HZ * (WARMUP_S + MEASURE_S) * 0.5
-        assert growth < MAX_GROWTH_MB, f"server RSS grew {growth:.1f} MB (from {base_mb:.1f} MB): {samples}"
-        stuck_stats = min(clients, key=lambda c: c["client_id"])
-        assert stuck_stats["pending"] <= 8, stuck_stats  # one slot per topic, never a backlog
-        assert stuck_stats["pending_bytes"] < 3_000_000, stuck_stats
-        assert stuck_stats["dropped"] > 50, stuck_stats  # it really was offered frames it could not take
-        assert len(seqs) >= 2, f"the reading client got {seqs}"
+    )
+    assert sent[0] > FRAME_HZ * (WARMUP_S + MEASURE_S) * 0.5
+    assert growth < MAX_GROWTH_MB, f"server RSS grew {growth:.1f} MB (from {base_mb:.1f} MB): {samples}"
+    stuck_stats = min(clients, key=lambda c: c["client_id"])
+    assert stuck_stats["pending"] <= 8, stuck_stats  # one slot per topic, never a backlog
+    assert stuck_stats["pending_bytes"] < 3_000_000, stuck_stats
+    assert stuck_stats["dropped"] > 50, stuck_stats  # it really was offered frames it could not take
+    assert len(seqs) >= 2, f"the reading client got {seqs}"

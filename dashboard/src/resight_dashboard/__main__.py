@@ -10,7 +10,7 @@ import sys
 import uvicorn
 from resight import logs
 from resight.bus.node import Node
-from resight.runtime import Heartbeat
+from resight.runtime import Heartbeat, install_stop_signals
 from resight.settings import BusSettings, EnvSettings
 
 from resight_dashboard.app import create_app
@@ -65,7 +65,10 @@ def main() -> int:
         host, port = sock.getsockname()[:2]
         shown = f"[{host}]" if ":" in host else host
         log.info("dashboard: http://%s:%d/", shown, port)
-        server.run(sockets=[sock])  # handles SIGINT and SIGTERM, then returns
+        # uvicorn handles SIGINT / SIGTERM (graceful shutdown) and re-raises the signal afterwards into
+        # the handler it found: install ours first, so that re-raise only lets us close the bus.
+        install_stop_signals()
+        server.run(sockets=[sock])
     finally:
         heartbeat.close()
         node.close()
