@@ -138,8 +138,8 @@ def test_restart_policy_backoff() -> None:
     for _ in range(8):
         d = p.next_delay(d, uptime_s=1.0)
         delays.append(d)
-    assert delays == [0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 10.0, 10.0]
-    assert p.next_delay(10.0, uptime_s=31.0) == 0.25  # reset after 30 s up
+    assert delays == [0.1, 0.2, 0.4, 0.8, 1.6, 3.2, 6.4, 10.0]
+    assert p.next_delay(10.0, uptime_s=31.0) == 0.1  # reset after 30 s up
 
 
 def test_client_endpoint_of_wildcard_listen() -> None:

@@ -3,7 +3,7 @@
 Each child is ``sys.executable -m <module>`` in its own process group (so a terminal's Ctrl-C reaches
 only the launcher, and stopping a child also stops whatever it spawned), with its stdout and stderr
 merged and every line prefixed ``[name] ``. A child that exits while the stack is up is restarted
-after a back-off: 0.25 s first, doubling up to 10 s, reset once it has stayed up for 30 s.
+after a back-off: 0.1 s first, doubling up to 10 s, reset once it has stayed up for 30 s.
 :meth:`Launcher.stop` sends SIGTERM to every child's process group, SIGKILL after 4 s, and then
 kills any descendant that escaped its group, so nothing is left behind.
 """
@@ -39,7 +39,7 @@ _PR_SET_PDEATHSIG = 1
 
 @dataclass(frozen=True)
 class RestartPolicy:
-    first_s: float = 0.25
+    first_s: float = 0.1
     max_s: float = 10.0
     reset_after_s: float = 30.0
 
