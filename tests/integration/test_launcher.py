@@ -323,3 +323,17 @@ def test_dashboard_line_printed_when_in_profile(tmp_path: Path, monkeypatch: pyt
     assert cli_up.dashboard_line(specs, dash_port) == f"dashboard: http://127.0.0.1:{dash_port}/"
     rover = cli_up.select_services("rover", "", [])
     assert cli_up.dashboard_line(rover, dash_port) is None
+
+
+def test_listen_endpoint_in_use_fails_naming_the_setting(router: object, tmp_path: Path) -> None:
+    busy = router.endpoint  # type: ignore[attr-defined]
+    env = dict(os.environ, RESIGHT_RUN_DIR=str(tmp_path))
+    proc = subprocess.run(
+        [*RESIGHT, "up", "--router-only", "--listen", busy],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert f"cannot open the router on {busy} (RESIGHT_BUS_LISTEN)" in proc.stderr
