@@ -289,6 +289,15 @@ def test_no_service_is_503_and_a_silent_one_504(make_client: MakeClient) -> None
     r = client.post("/api/rovers/0/drive", headers=AUTH, json={"linear_mps": 0.1})
     assert r.status_code == 504 and "within 0.6 s" in r.json()["detail"]
 
+    # A service that answers with an error reply (its handler raised ValueError): 503 with its reason.
+    def refuse(req: Any, _key: str) -> Any:
+        raise ValueError("mission is not armed")
+
+    svc.queryable(keys.MISSION_CMD, mission_pb2.MissionCommand, refuse)
+    _wait_queryable(svc, client, keys.MISSION_CMD)
+    r = client.post("/api/mission/start", headers=AUTH)
+    assert r.status_code == 503 and "mission is not armed" in r.json()["detail"]
+
 
 def test_a_vehicle_seen_on_the_bus_becomes_known(make_client: MakeClient) -> None:
     client, pub_node = make_client()
