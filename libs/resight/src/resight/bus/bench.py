@@ -1,8 +1,10 @@
 """``resight bench bus [--json] [--seconds S]``: the bus library against raw zenoh, same run.
 
 A router and two client sessions on a free loopback port, all in this process. Each path sends
-640 × 480 × 3 frames twice: at 30 Hz for latency (p50 / p99 from publish to the subscriber's
-handler) and as fast as the publisher can for throughput (frames that reach the handler per second).
+640 × 480 × 3 frames at 30 Hz for latency (p50 / p99 from publish to the subscriber's handler) and
+as fast as the publisher can for throughput (frames that reach the handler per second). The two
+paths run in alternating rounds, so a change of machine load hits both alike; ``--seconds`` is the
+time per path and phase, split over ``--rounds``.
 
 - library: ``RgbdFrame`` (colour image) through ``Node.publisher(..., sensor=True).put`` and
   ``Node.subscribe`` (ring channel, worker thread, schema-checked decode);
@@ -117,27 +119,30 @@ def _stats(lat_ns: list[int]) -> dict[str, float]:
     }
 
 
-def _measure(send: Callable[[int], None], sink: Sink, seconds: float, hz: float) -> dict[str, Any]:
-    # warm-up: let the routes settle and the first allocations happen
-    _paced(send, hz, 0.3)
-    time.sleep(0.1)
+def _latency_round(
+    send: Callable[[int], None], sink: Sink, seconds: float, hz: float
+) -> tuple[list[int], int]:
     sink.reset()
     sent = _paced(send, hz, seconds)
-    time.sleep(0.2)
+    time.sleep(0.15)
     with sink.lock:
-        lat = list(sink.latencies_ns)
-    out: dict[str, Any] = {**_stats(lat), "sent_30hz": sent, "received_30hz": len(lat)}
+        return list(sink.latencies_ns), sent
+
+
+def _flood_round(send: Callable[[int], None], sink: Sink, seconds: float) -> tuple[float, float]:
     sink.reset()
-    flood_sent, flood_s = _flood(send, seconds)
+    sent, took = _flood(send, seconds)
     with sink.lock:
         received = sink.count
     _settle(sink, received)
-    out["max_fps"] = round(received / flood_s, 1)
-    out["sent_fps"] = round(flood_sent / flood_s, 1)
-    return out
+    return received / took, sent / took
 
 
-def run_bench(seconds: float = 2.0, hz: float = 30.0, shared_memory: bool = False) -> dict[str, Any]:
+def run_bench(
+    seconds: float = 2.0, hz: float = 30.0, shared_memory: bool = False, rounds: int = 3
+) -> dict[str, Any]:
+    """Both paths set up side by side, then measured in alternating rounds (so a change in machine
+    load hits both alike); latency over all rounds, max_fps = median of the rounds."""
     rng = np.random.default_rng(0)
     color = rng.integers(0, 256, WIDTH * HEIGHT * 3, dtype=np.uint8).tobytes()
     frame_bytes = len(_frame(color).SerializeToString())
@@ -146,7 +151,7 @@ def run_bench(seconds: float = 2.0, hz: float = 30.0, shared_memory: bool = Fals
         settings = client_settings(router.endpoint, prefix, shared_memory=shared_memory)
         pub_node, sub_node = Node(settings), Node(settings)
         try:
-            # --- library path --------------------------------------------------------------
+            # library: Publisher.put(RgbdFrame) -> Node.subscribe (ring channel, worker, decode)
             lib_sink = Sink()
             key = keys.rover_rgbd("bench")
             sub_node.subscribe(
@@ -159,10 +164,7 @@ def run_bench(seconds: float = 2.0, hz: float = 30.0, shared_memory: bool = Fals
                 msg.header.stamp_ns = time.monotonic_ns()
                 publisher.put(msg)
 
-            _wait_match(publisher._pub)
-            library = _measure(lib_send, lib_sink, seconds, hz)
-
-            # --- raw path ------------------------------------------------------------------
+            # raw: bytes of the same size, same congestion control and priority as a sensor Publisher
             raw_sink = Sink()
             raw_key = pub_node.key(keys.rover_rgbd("bench_raw"))
 
@@ -180,20 +182,54 @@ def run_bench(seconds: float = 2.0, hz: float = 30.0, shared_memory: bool = Fals
                 _STAMP.pack_into(payload, 0, time.monotonic_ns())
                 raw_pub.put(bytes(payload))
 
+            _wait_match(publisher._pub)
             _wait_match(raw_pub)
-            raw = _measure(raw_send, raw_sink, seconds, hz)
+            paths: dict[str, tuple[Callable[[int], None], Sink]] = {
+                "library": (lib_send, lib_sink),
+                "raw": (raw_send, raw_sink),
+            }
+            for send, sink in paths.values():  # warm-up
+                _latency_round(send, sink, 0.3, hz)
+            lat: dict[str, list[int]] = {"library": [], "raw": []}
+            sent: dict[str, int] = {"library": 0, "raw": 0}
+            fps: dict[str, list[float]] = {"library": [], "raw": []}
+            offered: dict[str, list[float]] = {"library": [], "raw": []}
+            for r in range(rounds):
+                order = ["library", "raw"] if r % 2 == 0 else ["raw", "library"]
+                for name in order:
+                    got, n = _latency_round(*paths[name], seconds / rounds, hz)
+                    lat[name] += got
+                    sent[name] += n
+            for r in range(rounds):
+                order = ["library", "raw"] if r % 2 == 0 else ["raw", "library"]
+                for name in order:
+                    send, sink = paths[name]
+                    rx, tx = _flood_round(send, sink, seconds / rounds)
+                    fps[name].append(rx)
+                    offered[name].append(tx)
             raw_pub.undeclare()  # type: ignore[no-untyped-call]
             raw_sub.undeclare()  # type: ignore[no-untyped-call]
         finally:
             pub_node.close()
             sub_node.close()
-    ratio = library["max_fps"] / raw["max_fps"] if raw["max_fps"] else float("nan")
+    result: dict[str, Any] = {}
+    for name in ("library", "raw"):
+        result[name] = {
+            **_stats(lat[name]),
+            "sent_30hz": sent[name],
+            "received_30hz": len(lat[name]),
+            "max_fps": round(float(np.median(fps[name])), 1),
+            "max_fps_rounds": [round(f, 1) for f in fps[name]],
+            "sent_fps": round(float(np.median(offered[name])), 1),
+        }
+    raw_fps = result["raw"]["max_fps"]
+    ratio = result["library"]["max_fps"] / raw_fps if raw_fps else float("nan")
     return {
-        "library": library,
-        "raw": raw,
+        **result,
         "overhead_ratio": round(ratio, 3),
         "frame_bytes": frame_bytes,
         "seconds_per_phase": seconds,
+        "rounds": rounds,
         "rate_hz": hz,
         "shared_memory": shared_memory,
         "targets": {"overhead_ratio_min": 0.9, "p99_ms_max_at_30hz": 10.0},
@@ -213,15 +249,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--seconds", type=float, default=2.0, help="seconds per phase (default 2)")
     parser.add_argument("--hz", type=float, default=30.0, help="rate of the latency phase (default 30)")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating library/raw rounds (default 3)")
     parser.add_argument("--shm", action="store_true", help="enable Zenoh shared memory (off by default)")
 
 
 def run(args: argparse.Namespace) -> int:
     logs.configure(None, "WARNING")
-    if args.seconds <= 0 or args.hz <= 0:
-        sys.stderr.write("resight bench bus: --seconds and --hz must be > 0\n")
+    if args.seconds <= 0 or args.hz <= 0 or args.rounds < 1:
+        sys.stderr.write("resight bench bus: --seconds and --hz must be > 0, --rounds >= 1\n")
         return 2
-    result = run_bench(args.seconds, args.hz, args.shm)
+    result = run_bench(args.seconds, args.hz, args.shm, args.rounds)
     if args.json:
         sys.stdout.write(json.dumps(result) + "\n")
     else:
