@@ -58,6 +58,7 @@ def _run(op: Any, strategy: Any, statuses: dict[str, set[int]], failures: list[s
         statuses.setdefault(op.label, set())
 
 
+@pytest.mark.slow
 def test_no_server_errors(api_schema: Any) -> None:
     failures: list[str] = []
     statuses: dict[str, set[int]] = {}
@@ -71,7 +72,6 @@ def test_no_server_errors(api_schema: Any) -> None:
             for path_parameters in (None, ids or None):
                 strategy = op.as_strategy(generation_mode=mode, path_parameters=path_parameters)
                 _run(op, strategy, statuses, failures)
-    print({k: sorted(v) for k, v in statuses.items()})
     assert not failures, "\n".join(failures[:20])
     # The generated requests did reach past the token check into validation and the handlers.
     assert 422 in statuses["POST /api/rovers/{rover_id}/drive"]
