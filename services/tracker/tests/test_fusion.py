@@ -12,7 +12,13 @@ from scipy.linalg import solve_discrete_are
 
 
 def test_one_cycle_by_hand() -> None:
-    p = FusionParams(accel_noise=0.0, command_rel_sigma=0.15, vo_sigma_m=0.05, drift_sigma_mps=0.0)
+    p = FusionParams(
+        accel_noise=0.0,
+        command_rel_sigma=0.15,
+        vo_sigma_m=0.05,
+        drift_sigma_mps=0.0,
+        command_timing_sigma=0.0,
+    )
     f = DroneFilter([1.0, 2.0, 1.0], 0.0, p, p0_sigma_m=0.1)
     u = np.array([0.4, 0.0, -0.3])  # |u| = 0.5 m → locomotion σ = 0.075 m
     f.predict(0.5, u)

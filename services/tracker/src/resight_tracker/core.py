@@ -31,6 +31,7 @@ class Motion:
     duration_s: float
     t0_s: float
     yaw0_rad: float
+    start_m: F64 = field(default_factory=lambda: np.zeros(3))
 
     def progress(self, t_s: float) -> float:
         """Fraction done at ``t_s``: smooth accelerate / cruise / decelerate (0 → 1)."""
@@ -116,8 +117,12 @@ class DroneTracker:
             duration_s = p.motion_overhead_s + max(
                 float(np.linalg.norm(d)) / p.nominal_speed_mps, abs(yaw_rad) / p.nominal_rate_radps
             )
-        self.motion = Motion(d, yaw_rad, duration_s, t_s, f.yaw)
+        self.motion = Motion(d, yaw_rad, duration_s, t_s, f.yaw, f.position)
         self._motion_frac = 0.0
+
+    def motion_done(self) -> None:
+        """The drone reported the command ended: the locomotion model stops adding motion."""
+        self.motion = None
 
     def set_attitude(self, roll_rad: float, pitch_rad: float) -> None:
         """Roll and pitch from the drone's ARS (DroneState), used for the predicted camera pose."""
@@ -144,6 +149,15 @@ class DroneTracker:
         if self.motion is not None:
             frac = self.motion.progress(t_s)
             u = self.motion.world_displacement(frac) - self.motion.world_displacement(self._motion_frac)
+            # never predict beyond the commanded amount from where the estimate already is: the
+            # profile's timing is a guess, the estimate (VO) knows how far the drone got
+            total = self.motion.world_displacement(1.0)
+            n2 = float(total @ total)
+            if n2 > 0:
+                done = float((f.position - self.motion.start_m) @ total) / n2
+                step = float(u @ total) / n2
+                if step > 0:
+                    u = u * max(0.0, min(step, 1.0 - done)) / step
             dyaw = self.motion.yaw_rad * (frac - self._motion_frac)
             self._motion_frac = frac
             if frac >= 1.0:

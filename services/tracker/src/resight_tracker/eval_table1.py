@@ -76,7 +76,7 @@ class Flight:
         from resight_tracker.settings import TrackerSettings
 
         self.sim: Any = Simulation(SimConfig(seed=seed, drones=1))
-        self.drone_id: Any = 0
+        self.drone_id = "0"
         self.fps = fps
         self.t_s = 0.0
         self.frames = 0
@@ -112,18 +112,23 @@ class Flight:
 
     def run(self, text: str, displacement: tuple[float, float, float], yaw: float) -> None:
         """Send one SDK command in lock-step, feeding the tracker a frame every 1/fps s."""
-        self.tracker.command(self.t_s, displacement, yaw)
-        dt = 1.0 / self.fps
+        self.tracker.command(self.sim.t_s, displacement, yaw)
+        dt = 1.0 / 30.0
+        every = max(1, round(30.0 / self.fps))
+        steps = [0]
 
-        def on_step(*_args: object) -> None:
-            self.t_s += dt
-            image = np.asarray(self.sim.drone_image(self.drone_id), dtype=np.uint8)
-            est = self.tracker.on_drone_frame(self.t_s, image)
+        def on_step(sim: Any) -> None:
+            steps[0] += 1
+            if steps[0] % every:
+                return
+            image = np.asarray(sim.drone_image(self.drone_id), dtype=np.uint8)
+            est = self.tracker.on_drone_frame(sim.t_s, image)
             self.frames += 1
             self.vo_frames += int(est.vo_used)
 
         reply = self.sim.drone_run(self.drone_id, text, dt, on_step)
-        if reply is not None and str(reply).strip().lower() != "ok":
+        self.tracker.motion_done()
+        if str(reply).strip().lower() != "ok":
             raise RuntimeError(f"simulated drone answered {reply!r} to {text!r}")
 
     def truth(self) -> F64:
@@ -143,8 +148,9 @@ def one(index: int, seed: int, fps: float) -> Outcome:
     f = Flight(seed, fps)
     n3d = f.handover()
     log.info("%s (seed %d): hand-over with %d 3-D features", name, seed, n3d)
-    f.sim.drone_send(f.drone_id, "command")
-    f.sim.drone_reply(f.drone_id)
+    r = f.sim.drone_run(f.drone_id, "command")
+    if r.strip().lower() != "ok":
+        raise RuntimeError(f"simulated drone answered {r!r} to 'command'")
     f.run("takeoff", (0.0, 0.0, f.settings.takeoff_height_m), 0.0)
     T0 = f.truth()
     est0 = f.tracker.filter.position.copy() if f.tracker.filter else np.zeros(3)
@@ -196,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
         "movements": movements,
         "runs": args.runs,
         "fps": args.fps,
-        "fused_max_pct": max(m["fused_pct"] for m in movements) if movements else None,
+        "fused_max_pct": max(float(str(m["fused_pct"])) for m in movements) if movements else None,
         "aim_fused_pct": 3.0,
         "elapsed_s": round(time.monotonic() - t0, 1),
     }
@@ -204,8 +210,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(out))  # noqa: T201 (the command's one JSON object)
     else:
         for m in movements:
-            print(
-                f"{m['name']:<26} paper {m['paper_pct']:5.1f} %  raw {m['raw_pct']:5.1f} %  "  # noqa: T201
-                f"fused {m['fused_pct']:5.1f} %"
-            )
+            line = f"{m['name']:<26} paper {m['paper_pct']:5.1f} %  raw {m['raw_pct']:5.1f} %"
+            line += f"  fused {m['fused_pct']:5.1f} %"
+            print(line)  # noqa: T201
     return 0

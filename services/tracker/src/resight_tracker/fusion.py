@@ -48,6 +48,7 @@ class FusionParams:
     # process noise: white acceleration (m/s²)² density, and the locomotion model's relative error
     accel_noise: float = 0.5
     command_rel_sigma: float = 0.15  # Table I: ~15 % per translation
+    command_timing_sigma: float = 0.5  # the profile timing is a guess: sigma per step ∝ its increment
     yaw_command_rel_sigma: float = 0.10  # Table I: ~10 % per rotation
     yaw_rate_noise: float = 0.02  # rad/√s while hovering
     drift_sigma_mps: float = 0.03  # position random walk while hovering, m/√s
@@ -142,6 +143,7 @@ class DroneFilter:
             self.dead_reckoned_m = d0 + du
             # σ after D metres of commands alone = rel σ · D:  Q = rel² ((d0 + du)² − d0²)
             q_cmd = p.command_rel_sigma**2 * ((d0 + du) ** 2 - d0**2) + p.drift_sigma_mps**2 * dt_s
+            q_cmd += (p.command_timing_sigma * du) ** 2
             Q[:3, :3] += np.eye(3) * q_cmd
             Q[3:, 3:] += np.eye(3) * (p.command_rel_sigma * du / dt_s) ** 2
             self.kf.predict(u=u, B=B, F=F, Q=Q)  # x̄ = F x + B u, P̄ = F P Fᵀ + Q

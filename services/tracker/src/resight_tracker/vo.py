@@ -266,7 +266,7 @@ class DroneVO:
                 self.X[bad] = np.nan
                 depth = np.linalg.norm(self.X[has3d][inl] - T_est[:3, 3], axis=1)
                 zmed = float(np.median(depth)) if len(depth) else 1.0
-                sigma = max(0.01, rms / self.K[0, 0] * zmed / math.sqrt(max(1, n_inl)) * 8.0)
+                sigma = max(0.005, rms / self.K[0, 0] * zmed / math.sqrt(max(1, n_inl)) * 3.0)
         if T_est is None and len(self.pts) >= p.min_rotation_tracks:
             Kinv = np.linalg.inv(self.K)
             b1 = np.c_[prev_pts, np.ones(len(prev_pts))] @ Kinv.T
