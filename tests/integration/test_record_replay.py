@@ -122,10 +122,12 @@ def test_record_then_replay_same_bytes_same_order(make_node: Callable[..., Node]
 
     # replay through the bus: a subscriber sees exactly the recorded messages in order
     got: list[tuple[str, bytes, str]] = []
-    prefix = sub_node.key("")
+    prefix = sub_node.settings.key_prefix
     sub_node.subscribe_raw(
         keys.ALL,
-        lambda s: got.append((str(s.key_expr)[len(prefix) :], s.payload.to_bytes(), str(s.encoding))),
+        lambda s: got.append(
+            (keys.without_prefix(prefix, str(s.key_expr)), s.payload.to_bytes(), str(s.encoding))
+        ),
     )
     time.sleep(0.2)
     replay_node = make_node()

@@ -90,3 +90,22 @@ def test_router_defaults_to_loopback_and_config_file_endpoints_stand(tmp_path: P
     assert json.loads(overridden.get_json("listen/endpoints")) == ["tcp/127.0.0.1:9124"]
     with pytest.raises(ValidationError, match="RESIGHT_BUS_CONFIG_FILE: no such file"):
         BusSettings(config_file=tmp_path / "missing.json5")
+
+
+def test_describe_error_names_every_bad_setting(monkeypatch: pytest.MonkeyPatch) -> None:
+    from resight.settings import describe_error
+
+    monkeypatch.setenv("RESIGHT_BUS_CONNECT", "tcp/nowhere")
+    monkeypatch.setenv("RESIGHT_BUS_CONNECT_TIMEOUT_S", "soon")
+    with pytest.raises(ValidationError) as info:
+        BusSettings()
+    text = describe_error(info.value)
+    assert "RESIGHT_BUS_CONNECT: unparsable Zenoh endpoint 'tcp/nowhere'" in text
+    assert "RESIGHT_BUS_CONNECT_TIMEOUT_S: " in text
+
+
+def test_without_prefix_undoes_with_prefix() -> None:
+    key = keys.drone_state("0")
+    assert keys.without_prefix("t_9", keys.with_prefix("t_9", key)) == key
+    assert keys.without_prefix("", key) == key
+    assert keys.without_prefix("t_9", "other/resight/x") == "other/resight/x"

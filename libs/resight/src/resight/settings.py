@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import zenoh
-from pydantic import Field, field_validator
+from pydantic import Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -109,3 +109,17 @@ class EnvSettings(BaseSettings):
 
     env: Literal["dev", "prod"] = "dev"
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+
+
+def describe_error(exc: ValidationError, env_prefix: str = "RESIGHT_BUS_") -> str:
+    """One line naming every bad setting of a settings class built from ``env_prefix`` variables.
+
+    Our validators' messages already start with the variable (``RESIGHT_BUS_CONNECT: ...``);
+    pydantic's own ones get it put in front (``RESIGHT_BUS_CONNECT_TIMEOUT_S: Input should be ...``).
+    """
+    parts = []
+    for err in exc.errors():
+        msg = str(err.get("msg", "")).removeprefix("Value error, ")
+        loc = "_".join(str(x) for x in err.get("loc", ()) if not isinstance(x, int))
+        parts.append(msg if msg.startswith("RESIGHT_") else f"{env_prefix}{loc.upper()}: {msg}")
+    return "; ".join(parts)

@@ -17,7 +17,7 @@ from resight import logs
 from resight.bus import keys
 from resight.bus.node import Node
 from resight.runtime import install_stop_signals
-from resight.settings import BusSettings
+from resight.settings import BusSettings, describe_error
 
 from resight_recorder.mcap_io import COMPRESSION
 from resight_recorder.recorder import Recorder
@@ -48,9 +48,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         bus = BusSettings(**({"connect": args.connect} if args.connect else {}))
     except ValidationError as exc:
-        return _err(
-            "resight record: " + "; ".join(str(e["msg"]).removeprefix("Value error, ") for e in exc.errors())
-        )
+        return _err(f"resight record: {describe_error(exc)}")
     stop = install_stop_signals()
     try:
         node = Node(bus)

@@ -47,7 +47,7 @@ class Recorder:
         )
         self._ch: FifoChannel[tuple[zenoh.Sample, int]] = FifoChannel(queue)
         self._subs: list[Any] = []
-        self._prefix = node.key("")
+        self._prefix = node.settings.key_prefix
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._lost_logged = False
         self.skipped = 0
@@ -82,9 +82,7 @@ class Recorder:
             sample, t_ns = item
             if sample.kind != zenoh.SampleKind.PUT:
                 continue
-            key = str(sample.key_expr)
-            if self._prefix and key.startswith(self._prefix):
-                key = key[len(self._prefix) :]
+            key = keys.without_prefix(self._prefix, str(sample.key_expr))
             if not self.with_health and key.startswith(HEALTH_ROOT):
                 self.skipped += 1
                 continue

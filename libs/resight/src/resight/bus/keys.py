@@ -181,3 +181,10 @@ def drone_cmd_sent(drone_id: str) -> str:
     """Each DroneCommand drone_link accepted, published the moment it goes to the drone (the tracker's
     locomotion model starts from it)."""
     return f"{ROOT}/drone/{_id('drone id', drone_id)}/cmd_sent"
+
+
+def without_prefix(prefix: str, key: str) -> str:
+    """Undo :func:`with_prefix`: ``{prefix}/resight/...`` → ``resight/...`` (unchanged without a prefix
+    or when the key is not under it)."""
+    head = prefix.rstrip("/") + "/" if prefix else ""
+    return key[len(head):] if head and key.startswith(head) else key

@@ -15,7 +15,7 @@ from pydantic import ValidationError
 from resight import logs
 from resight.bus.node import Node
 from resight.launcher.status import collect, format_table
-from resight.settings import BusSettings
+from resight.settings import BusSettings, describe_error
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -38,12 +38,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         settings = BusSettings(**overrides)  # type: ignore[arg-type]
     except ValidationError as exc:
-        return _fail(
-            args,
-            "; ".join(str(e.get("msg", "")).removeprefix("Value error, ") for e in exc.errors()),
-            ", ".join([args.connect] if args.connect else []),
-            2,
-        )
+        return _fail(args, describe_error(exc), args.connect or "", 2)
     endpoint = ", ".join(settings.connect)
     try:
         node = Node(settings)

@@ -31,7 +31,7 @@ from resight import logs, paths
 from resight.launcher.profiles import PROFILES, SERVICES, ServiceSpec, profile_services
 from resight.launcher.supervisor import Launcher
 from resight.runtime import install_stop_signals
-from resight.settings import DEFAULT_ROUTER, BusSettings, check_endpoint
+from resight.settings import DEFAULT_ROUTER, BusSettings, check_endpoint, describe_error
 
 log = logging.getLogger(__name__)
 
@@ -151,7 +151,7 @@ def router_settings(listen: list[str] | None, connect: list[str] | None) -> BusS
     try:
         base = BusSettings()
     except ValidationError as exc:
-        raise SetupError(_validation_text(exc)) from None
+        raise SetupError(describe_error(exc)) from None
     config_file = base.config_file
     router_file = os.environ.get("RESIGHT_ROUTER_CONFIG_FILE", "").strip()
     if router_file:
@@ -186,17 +186,6 @@ def router_settings(listen: list[str] | None, connect: list[str] | None) -> BusS
     except ValueError as exc:
         raise SetupError(str(exc)) from None
     return BusSettings(**kwargs)  # type: ignore[arg-type]
-
-
-def _validation_text(exc: ValidationError) -> str:
-    parts = []
-    for err in exc.errors():
-        msg = str(err.get("msg", ""))
-        loc = ".".join(str(x) for x in err.get("loc", ()))
-        parts.append(
-            msg.removeprefix("Value error, ") if "RESIGHT_" in msg else f"RESIGHT_BUS_{loc.upper()}: {msg}"
-        )
-    return "; ".join(parts)
 
 
 def run(args: argparse.Namespace) -> int:

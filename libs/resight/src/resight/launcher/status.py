@@ -66,7 +66,7 @@ def collect(node: Node, wait_s: float = 1.5) -> StackStatus:
     """Liveliness get on ``resight/alive/**`` and the heartbeats heard within ``wait_s`` seconds."""
     found: dict[tuple[str, str], ServiceStatus] = {}
     lock = threading.Lock()
-    prefix = node.key("")
+    prefix = node.settings.key_prefix
 
     def entry(service: str, instance: str) -> ServiceStatus:
         with lock:
@@ -87,9 +87,7 @@ def collect(node: Node, wait_s: float = 1.5) -> StackStatus:
         for reply in node.session.liveliness().get(node.key(keys.ALIVE_ALL), timeout=min(wait_s, 5.0)):
             if reply.ok is None:
                 continue
-            key = str(reply.ok.key_expr)
-            if prefix and key.startswith(prefix):
-                key = key[len(prefix) :]
+            key = keys.without_prefix(prefix, str(reply.ok.key_expr))
             try:
                 service, instance = keys.parse_alive(key)
             except keys.KeyError_:
