@@ -301,7 +301,7 @@ class DjiTelloPort:
             st = udp.get("state")
             if st is not self._last_state_obj:
                 self._last_state_obj = st
-                if isinstance(st, dict):
+                if isinstance(st, dict) and st:   # {} = djitellopy's initial value (or an "ok")
                     try:
                         self._state = (tello_text.state_from_fields(st), time.monotonic())
                     except TelloParseError as exc:
