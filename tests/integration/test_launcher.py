@@ -337,3 +337,32 @@ def test_listen_endpoint_in_use_fails_naming_the_setting(router: object, tmp_pat
     )
     assert proc.returncode == 2, proc.stderr
     assert f"cannot open the router on {busy} (RESIGHT_BUS_LISTEN)" in proc.stderr
+
+
+@pytest.mark.slow
+def test_child_ignoring_sigterm_is_killed_and_stop_takes_under_5_s(tmp_path: Path) -> None:
+    port, prefix = free_port(), unique_prefix("stuck")
+    env = {"RESIGHT_BUS_KEY_PREFIX": prefix}
+    specs = [
+        ServiceSpec("stuck", ECHO, env={**env, "RESIGHT_ECHO_IGNORE_SIGTERM": "1"}),
+        ServiceSpec("polite", ECHO, env=env),
+    ]
+    bus = router_settings(port).model_copy(update={"key_prefix": prefix})
+    out = io.StringIO()
+    launcher = Launcher(specs, bus, run_dir=tmp_path / "run", data_dir=tmp_path / "data", out=out)
+    launcher.start()
+    node = Node(client_settings(endpoint(port), prefix))
+    try:
+        assert wait_until(lambda: {"stuck", "polite"} <= _liveliness(node), 15.0), out.getvalue()
+        assert wait_until(lambda: "ignoring SIGTERM" in out.getvalue(), 5.0)
+    finally:
+        node.close()
+    pids = [p for p in launcher.pids().values() if p is not None]
+    assert len(pids) == 2
+    t0 = time.monotonic()
+    launcher.stop()
+    took = time.monotonic() - t0
+    assert 3.5 < took < 5.0, f"stop took {took:.2f} s"  # waited the 4 s grace period, then SIGKILL
+    assert [p for p in pids if _running(p)] == []
+    assert "[polite]" in out.getvalue() and "polite/0 stopped" in out.getvalue()
+    assert "stuck/0 stopped" not in out.getvalue()

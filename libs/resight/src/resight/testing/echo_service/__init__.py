@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import subprocess
 from typing import Any
 
@@ -38,6 +39,8 @@ class EchoSettings(BaseSettings):
     # Seconds of a `sleep` grandchild to spawn (0 = none): lets launcher tests check that a stop
     # leaves no grandchild behind.
     spawn_sleep_s: float = 0.0
+    # Ignore SIGTERM (a stuck service): lets launcher tests check the SIGKILL after the grace period.
+    ignore_sigterm: bool = False
 
     def service_name(self) -> str:
         return self.name or os.environ.get("RESIGHT_SERVICE_NAME") or "echo"
@@ -62,6 +65,9 @@ class EchoService:
     def start(self) -> None:
         self._pub = self.node.publisher(self.out_key, self.msg_type, sensor=False)
         self.node.subscribe(self.in_key, self.msg_type, self._on_msg, channel=RingChannel(self.settings.ring))
+        if self.settings.ignore_sigterm:
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            log.info("ignoring SIGTERM")
         if self.settings.spawn_sleep_s > 0:
             self._sleeper = subprocess.Popen(["sleep", f"{self.settings.spawn_sleep_s:g}"])
             log.info("spawned grandchild pid %d", self._sleeper.pid)
