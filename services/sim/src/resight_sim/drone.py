@@ -69,8 +69,8 @@ class DroneParams:
     drift_sd_mps: float = 0.006  # steady-state hover-drift speed
     drift_tau_s: float = 2.0
     yaw_drift_sd_radps: float = math.radians(0.1)
-    err_cv: float = 0.2
-    unit_bias_sd: float = 0.04
+    err_cv: float = 0.1
+    unit_bias_sd: float = 0.03
     cross_track_sd: float = 0.02
     tof_noise_m: float = 0.01
     tof_max_m: float = 8.0

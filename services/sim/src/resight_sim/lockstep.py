@@ -86,6 +86,10 @@ class Simulation:
                 bx, by = -0.6, 0.4 * (i - (config.drones) / 2)
                 d.place(x + c * bx - s * by, y + s * bx + c * by, 0.0, yaw)
             self._drones[did] = d
+        mine = {self.rover.name} | {d.name for d in self._drones.values()}
+        for name in self.world.body_names():
+            if name not in mine:
+                self.world.set_body_pose(name, None)  # a shared world: hide other runs' vehicles
         self._sync_world()
 
     # --- time ---------------------------------------------------------------------------------

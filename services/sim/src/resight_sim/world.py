@@ -289,15 +289,13 @@ class World:
 
     # --- ray casting ------------------------------------------------------------------
     def _cast(
-        self, origins: F32, dirs: F32, exclude: tuple[str, ...] = ()
+        self, rays: F32, exclude: tuple[str, ...] = ()
     ) -> tuple[F32, npt.NDArray[np.int64], F32, npt.NDArray[np.int16]]:
-        """Nearest hit over the static room and the visible bodies.
+        """Nearest hit of rays (N x 6: origin, direction) over the static room and the visible bodies.
 
         Returns (t, triangle id or -1, barycentric uv, body index or -1)."""
-        origins = np.ascontiguousarray(origins, dtype=np.float32)
-        dirs = np.ascontiguousarray(dirs, dtype=np.float32)
-        rays = np.concatenate([origins, dirs], axis=1)
-        out = self._scene.cast_rays(_tensor(rays))
+        out = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
+        origins, dirs = rays[:, :3], rays[:, 3:]
         t: F32 = out["t_hit"].numpy()
         pid = out["primitive_ids"].numpy().astype(np.int64)
         uv: F32 = out["primitive_uvs"].numpy()
@@ -344,7 +342,7 @@ class World:
         d = np.asarray(directions, np.float32).reshape(-1, 3)
         if len(o) != len(d):
             raise ValueError(f"{len(o)} origins but {len(d)} directions")
-        t, _, _, which = self._cast(o, d, exclude)
+        t, _, _, which = self._cast(np.ascontiguousarray(np.concatenate([o, d], axis=1)), exclude)
         names = list(self._bodies)
         return t.astype(np.float64), [names[k] if k >= 0 else "" for k in which]
 
@@ -371,9 +369,11 @@ class World:
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError("T_world_camera must be a finite 4x4 matrix")
         dirs_c = self._dirs(intr)
-        dirs = dirs_c @ T[:3, :3].T.astype(np.float32)  # ray directions in world, z_cam component 1
-        origins = np.broadcast_to(T[:3, 3].astype(np.float32), dirs.shape)
-        t, pid, uv, _ = self._cast(np.ascontiguousarray(origins), dirs, exclude)
+        rays = np.empty((len(dirs_c), 6), np.float32)
+        rays[:, :3] = T[:3, 3].astype(np.float32)
+        # ray directions in world, z_cam component 1 (so t_hit is the z-depth)
+        rays[:, 3:] = dirs_c @ np.ascontiguousarray(T[:3, :3].T, dtype=np.float32)
+        t, pid, uv, _ = self._cast(rays, exclude)
         h, w = intr.height, intr.width
         rgb = np.empty((h * w, 3), np.uint8)
         depth = np.empty(h * w, np.float32)
