@@ -8,16 +8,11 @@ Records every message on the given key expressions (default ``resight/**``; hear
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 
-import zenoh
-from pydantic import ValidationError
 from resight import logs
 from resight.bus import keys
-from resight.bus.node import Node
+from resight.launcher.cli_support import CliError, client_node, client_settings, emit, err
 from resight.runtime import install_stop_signals
-from resight.settings import BusSettings, describe_error
 
 from resight_recorder.mcap_io import COMPRESSION
 from resight_recorder.recorder import Recorder
@@ -41,19 +36,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     logs.configure("recorder")
-    if args.duration is not None and args.duration <= 0:
-        return _err(f"resight record: --duration must be > 0, got {args.duration:g}")
-    if args.queue < 1:
-        return _err(f"resight record: --queue must be >= 1, got {args.queue}")
     try:
-        bus = BusSettings(**({"connect": args.connect} if args.connect else {}))
-    except ValidationError as exc:
-        return _err(f"resight record: {describe_error(exc)}")
-    stop = install_stop_signals()
-    try:
-        node = Node(bus)
-    except zenoh.ZError as exc:
-        return _err(f"resight record: no router at {', '.join(bus.connect)} (RESIGHT_BUS_CONNECT): {exc}")
+        if args.duration is not None and args.duration <= 0:
+            raise CliError(f"--duration must be > 0, got {args.duration:g}")
+        if args.queue < 1:
+            raise CliError(f"--queue must be >= 1, got {args.queue}")
+        settings = client_settings(args.connect)
+        stop = install_stop_signals()
+        node = client_node(settings)
+    except CliError as exc:
+        err(f"resight record: {exc}")
+        return exc.code
     try:
         recorder = Recorder(
             node,
@@ -71,16 +64,10 @@ def run(args: argparse.Namespace) -> int:
             summary = recorder.stop()
     finally:
         node.close()
-    if args.json:
-        sys.stdout.write(json.dumps(summary) + "\n")
-    else:
-        sys.stdout.write(
-            f"recorded {summary['messages']} messages on {len(summary['topics'])} topics "
-            f"({summary['duration_s']:.1f} s, {summary['dropped']} dropped) into {summary['file']}\n"
-        )
+    emit(
+        summary,
+        args.json,
+        f"recorded {summary['messages']} messages on {len(summary['topics'])} topics "
+        f"({summary['duration_s']:.1f} s, {summary['dropped']} dropped) into {summary['file']}",
+    )
     return 0
-
-
-def _err(text: str) -> int:
-    sys.stderr.write(text + "\n")
-    return 2

@@ -7,17 +7,11 @@ the original inter-message timing divided by ``--rate`` (0 = as fast as possible
 from __future__ import annotations
 
 import argparse
-import json
-import sys
-import threading
 
-import zenoh
 from mcap.exceptions import McapError
-from pydantic import ValidationError
 from resight import logs
-from resight.bus.node import Node
+from resight.launcher.cli_support import CliError, client_node, client_settings, emit, err
 from resight.runtime import install_stop_signals
-from resight.settings import BusSettings, describe_error
 
 from resight_recorder.replay import Replayer
 
@@ -41,37 +35,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     logs.configure("replay")
     try:
-        bus = BusSettings(**({"connect": args.connect} if args.connect else {}))
-    except ValidationError as exc:
-        return _err(f"resight replay: {describe_error(exc)}")
-    stop = install_stop_signals()
+        settings = client_settings(args.connect)
+        stop = install_stop_signals()
+        node = client_node(settings)
+    except CliError as exc:
+        err(f"resight replay: {exc}")
+        return exc.code
     try:
-        node = Node(bus)
-    except zenoh.ZError as exc:
-        return _err(f"resight replay: no router at {', '.join(bus.connect)} (RESIGHT_BUS_CONNECT): {exc}")
-    try:
-        try:
-            replayer = Replayer(node, args.file, rate=args.rate, loop=args.loop)
-        except ValueError as exc:
-            return _err(f"resight replay: {exc}")
+        replayer = Replayer(node, args.file, rate=args.rate, loop=args.loop)
         if args.start_delay > 0 and stop.wait(args.start_delay):
             return 0
-        try:
-            summary = replayer.run(stop if isinstance(stop, threading.Event) else None)
-        except McapError as exc:
-            return _err(f"resight replay: {args.file} is not a readable MCAP file: {exc}")
+        summary = replayer.run(stop)
+    except ValueError as exc:
+        err(f"resight replay: {exc}")
+        return 2
+    except McapError as exc:
+        err(f"resight replay: {args.file} is not a readable MCAP file: {exc}")
+        return 2
     finally:
         node.close()
-    if args.json:
-        sys.stdout.write(json.dumps(summary) + "\n")
-    else:
-        sys.stdout.write(
-            f"replayed {summary['messages']} messages on {len(summary['topics'])} topics "
-            f"in {summary['wall_s']:.1f} s (rate {args.rate:g})\n"
-        )
+    emit(
+        summary,
+        args.json,
+        f"replayed {summary['messages']} messages on {len(summary['topics'])} topics "
+        f"in {summary['wall_s']:.1f} s (rate {args.rate:g})",
+    )
     return 0
-
-
-def _err(text: str) -> int:
-    sys.stderr.write(text + "\n")
-    return 2

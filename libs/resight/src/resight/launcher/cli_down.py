@@ -6,12 +6,12 @@ import argparse
 import json
 import os
 import signal
-import sys
 import time
 
 import psutil
 
 from resight import paths
+from resight.launcher.cli_support import err, out
 from resight.launcher.cli_up import PID_FILE, read_pid_file
 
 
@@ -60,19 +60,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _report(args: argparse.Namespace, result: dict[str, object], code: int) -> int:
     if args.json:
-        _out(json.dumps(result))
+        out(json.dumps(result))
     elif result.get("stopped"):
-        _out(f"stopped the {result.get('profile')} stack (pid {result['pid']}) in {result['seconds']} s")
+        out(f"stopped the {result.get('profile')} stack (pid {result['pid']}) in {result['seconds']} s")
     else:
-        _err(f"resight down: {result['error']}")
+        err(f"resight down: {result['error']}")
     return code
-
-
-def _out(text: str) -> None:
-    sys.stdout.write(text + "\n")
-    sys.stdout.flush()
-
-
-def _err(text: str) -> None:
-    sys.stderr.write(text + "\n")
-    sys.stderr.flush()

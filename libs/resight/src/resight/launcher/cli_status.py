@@ -7,15 +7,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
-
-import zenoh
-from pydantic import ValidationError
 
 from resight import logs
-from resight.bus.node import Node
+from resight.launcher.cli_support import CliError, client_node, client_settings, emit, err, out
 from resight.launcher.status import collect, format_table
-from resight.settings import BusSettings, describe_error
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,44 +27,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     logs.configure(None, "WARNING")
-    overrides: dict[str, object] = {"mode": "client", "connect_timeout_s": max(1.0, min(args.wait, 3.0))}
-    if args.connect:
-        overrides["connect"] = args.connect
     try:
-        settings = BusSettings(**overrides)  # type: ignore[arg-type]
-    except ValidationError as exc:
-        return _fail(args, describe_error(exc), args.connect or "", 2)
-    endpoint = ", ".join(settings.connect)
-    try:
-        node = Node(settings)
-    except zenoh.ZError as exc:
-        return _fail(
-            args, f"no router answering at {endpoint} (RESIGHT_BUS_CONNECT / --connect): {exc}", endpoint, 1
-        )
+        settings = client_settings(args.connect, connect_timeout_s=max(1.0, min(args.wait, 3.0)))
+        node = client_node(settings)
+    except CliError as exc:
+        if args.json:
+            out(json.dumps({"router": args.connect or "", "error": str(exc), "services": []}))
+        else:
+            err(f"resight status: {exc}")
+        return exc.code
     try:
         status = collect(node, args.wait)
     finally:
         node.close()
-    if args.json:
-        _out(json.dumps(status.to_json()))
-    else:
-        _out(format_table(status))
+    emit(status.to_json(), args.json, format_table(status))
     return 0 if any(s.alive for s in status.services) else 1
-
-
-def _fail(args: argparse.Namespace, message: str, endpoint: str, code: int) -> int:
-    if args.json:
-        _out(json.dumps({"router": endpoint, "error": message, "services": []}))
-    else:
-        _err(f"resight status: {message}")
-    return code
-
-
-def _out(text: str) -> None:
-    sys.stdout.write(text + "\n")
-    sys.stdout.flush()
-
-
-def _err(text: str) -> None:
-    sys.stderr.write(text + "\n")
-    sys.stderr.flush()

@@ -28,6 +28,7 @@ import psutil
 from pydantic import ValidationError
 
 from resight import logs, paths
+from resight.launcher.cli_support import err, out
 from resight.launcher.profiles import PROFILES, SERVICES, ServiceSpec, profile_services
 from resight.launcher.supervisor import Launcher
 from resight.runtime import install_stop_signals
@@ -196,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
         bus = router_settings(args.listen, args.connect)
         port = dashboard_port()
     except SetupError as exc:
-        _err(f"resight up: {exc}")
+        err(f"resight up: {exc}")
         return 2
     if args.detach:
         return _detach(args)
@@ -218,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         launcher.start()
     except RuntimeError as exc:
-        _err(f"resight up: {exc}")
+        err(f"resight up: {exc}")
         launcher.stop()
         return 2
     pid_file = Path(args.pid_file) if args.pid_file else None
@@ -250,7 +251,7 @@ def _detach(args: argparse.Namespace) -> int:
     pid_file, log_file = run_dir / PID_FILE, run_dir / LOG_FILE
     existing = read_pid_file(pid_file)
     if existing is not None:
-        _err(f"resight up: a stack is already running (pid {existing['pid']}); stop it with resight down")
+        err(f"resight up: a stack is already running (pid {existing['pid']}); stop it with resight down")
         return 1
     argv = [
         sys.executable,
@@ -271,23 +272,23 @@ def _detach(args: argparse.Namespace) -> int:
         argv += ["--listen", ep]
     for ep in args.connect or []:
         argv += ["--connect", ep]
-    with open(log_file, "ab") as out:
+    with open(log_file, "ab") as log_out:
         proc = subprocess.Popen(
-            argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+            argv, stdin=subprocess.DEVNULL, stdout=log_out, stderr=subprocess.STDOUT, start_new_session=True
         )
     deadline = time.monotonic() + 15.0
     while time.monotonic() < deadline:
         if read_pid_file(pid_file) is not None:
-            _out(
+            out(
                 f"resight: stack started in the background (pid {proc.pid}); log {log_file}; "
                 f"stop with: resight down"
             )
             return 0
         if proc.poll() is not None:
-            _err(f"resight up: the background launcher exited with code {proc.returncode}; see {log_file}")
+            err(f"resight up: the background launcher exited with code {proc.returncode}; see {log_file}")
             return 1
         time.sleep(0.05)
-    _err(f"resight up: the background launcher did not come up within 15 s; see {log_file}")
+    err(f"resight up: the background launcher did not come up within 15 s; see {log_file}")
     return 1
 
 
@@ -319,13 +320,3 @@ def main() -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
-
-
-def _out(text: str) -> None:
-    sys.stdout.write(text + "\n")
-    sys.stdout.flush()
-
-
-def _err(text: str) -> None:
-    sys.stderr.write(text + "\n")
-    sys.stderr.flush()
