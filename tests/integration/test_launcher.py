@@ -366,3 +366,19 @@ def test_child_ignoring_sigterm_is_killed_and_stop_takes_under_5_s(tmp_path: Pat
     assert [p for p in pids if _running(p)] == []
     assert "[polite]" in out.getvalue() and "polite/0 stopped" in out.getvalue()
     assert "stuck/0 stopped" not in out.getvalue()
+
+
+def test_bad_router_config_file_names_the_setting(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: 'router', listen: { endpoints: 42 } ")
+    env = dict(os.environ, RESIGHT_RUN_DIR=str(tmp_path), RESIGHT_ROUTER_CONFIG_FILE=str(bad))
+    proc = subprocess.run(
+        [*RESIGHT, "up", "--router-only"], env=env, capture_output=True, text=True, timeout=30
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "RESIGHT_ROUTER_CONFIG_FILE" in proc.stderr
+    env["RESIGHT_ROUTER_CONFIG_FILE"] = str(tmp_path / "none.json5")
+    proc = subprocess.run(
+        [*RESIGHT, "up", "--router-only"], env=env, capture_output=True, text=True, timeout=30
+    )
+    assert proc.returncode == 2 and "RESIGHT_ROUTER_CONFIG_FILE: no such file" in proc.stderr

@@ -208,14 +208,18 @@ def run(args: argparse.Namespace) -> int:
         log.info("not installed yet, skipped: %s", ", ".join(missing))
     if not available and not args.router_only:
         log.warning("profile %s has no installed service yet; running the router alone", args.profile)
+    try:
+        launcher = Launcher(
+            available,
+            bus,
+            run_dir=paths.run_dir(),
+            data_dir=paths.data_dir(),
+            instance=os.environ.get("RESIGHT_INSTANCE", "0"),
+        )
+    except ValueError as exc:
+        err(f"resight up: {exc}")
+        return 2
     stop = install_stop_signals()
-    launcher = Launcher(
-        available,
-        bus,
-        run_dir=paths.run_dir(),
-        data_dir=paths.data_dir(),
-        instance=os.environ.get("RESIGHT_INSTANCE", "0"),
-    )
     try:
         launcher.start()
     except RuntimeError as exc:

@@ -117,7 +117,12 @@ class Launcher:
         if len(set(names)) != len(names):
             raise ValueError(f"duplicate service names in {names}")
         self.bus = bus
-        listen = json.loads(bus.zenoh_config().get_json("listen/endpoints") or "[]")
+        try:
+            listen = json.loads(bus.zenoh_config().get_json("listen/endpoints") or "[]")
+        except zenoh.ZError as exc:
+            raise ValueError(
+                f"RESIGHT_ROUTER_CONFIG_FILE / RESIGHT_BUS_CONFIG_FILE: bad Zenoh config: {exc}"
+            ) from exc
         if isinstance(listen, dict):  # per-mode form {router: [...], peer: [...]}
             listen = listen.get("router", [])
         if not listen:
