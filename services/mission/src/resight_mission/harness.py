@@ -17,18 +17,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-
 from resight import geometry
 from resight.render import PointMap, render
 from resight.v1 import common_pb2, drone_pb2, map_pb2, mission_pb2
 from resight_drone_link import safety, tello_text
 from resight_map_store.mapping import Decoded, MapBuilder
-from resight_mission.machine import Action, MissionConfig, MissionMachine, Observation, State, Waypoint
-from resight_mission.preflight import PreflightResult, preflight
 from resight_sim import bodies
 from resight_sim.lockstep import SimConfig, Simulation
 from resight_tracker.core import DroneTracker, Estimate, TrackerParams
 from resight_tracker.detect import DroneDetector
+
+from resight_mission.machine import Action, MissionConfig, MissionMachine, Observation, State, Waypoint
+from resight_mission.preflight import PreflightResult, preflight
 
 F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
@@ -58,8 +58,8 @@ class RunConfig:
     seed: int = 0
     profile: str = "short"
     dt_s: float = 1.0 / 15.0
-    rover_every: int = 3                 # rover RGB-D frames at dt·3 (5 Hz)
-    drone_image_scale: float = 0.5       # the VO works at half resolution; render the truth there
+    rover_every: int = 3  # rover RGB-D frames at dt·3 (5 Hz)
+    drone_image_scale: float = 0.5  # the VO works at half resolution; render the truth there
     max_sim_s: float = 240.0
     map_frames: int = 3
     # failsafe injection (tests): (sim time, what)
@@ -81,7 +81,7 @@ class Sample:
 class RunResult:
     seed: int
     landed: bool
-    landing_error_m: float               # horizontal, drone centre to deck centre; guard → 0.15
+    landing_error_m: float  # horizontal, drone centre to deck centre; guard → 0.15
     on_guard: bool
     missed: bool
     landing_offset_m: tuple[float, float]  # in the deck frame (x forward, y left)
@@ -131,16 +131,23 @@ class LockstepMission:
         self.T_bc = T_body_camera()
         intr = self.sim.drone_intrinsics
         s = cfg.drone_image_scale
-        self.vo_intr = geometry.intrinsics(int(intr.width * s), int(intr.height * s), intr.fx * s, intr.fy * s,
-                                           (intr.cx + 0.5) * s - 0.5, (intr.cy + 0.5) * s - 0.5)
-        self.tracker = DroneTracker(geometry.K_of(self.vo_intr), bodies.DRONE_CAMERA_IN_BODY_M,
-                                    TrackerParams(), seed=cfg.seed)
+        self.vo_intr = geometry.intrinsics(
+            int(intr.width * s),
+            int(intr.height * s),
+            intr.fx * s,
+            intr.fy * s,
+            (intr.cx + 0.5) * s - 0.5,
+            (intr.cy + 0.5) * s - 0.5,
+        )
+        self.tracker = DroneTracker(
+            geometry.K_of(self.vo_intr), bodies.DRONE_CAMERA_IN_BODY_M, TrackerParams(), seed=cfg.seed
+        )
         self.tracker.depth_provider = self._depth_at
         self.detector = DroneDetector(geometry.K_of(self.sim.rover_intrinsics))
         self.machine = MissionMachine(cfg.mission or mission_config(cfg.profile))
         self.limits = safety.Limits(max_move_m=5.0)
         self.estimate: Estimate | None = None
-        self._pending: str | None = None          # SDK text in flight
+        self._pending: str | None = None  # SDK text in flight
         self._hover_until: float | None = None
         self._outcome: str | None = None
         self._preflight: PreflightResult | None = None
@@ -165,8 +172,16 @@ class LockstepMission:
         intr = self.sim.rover_intrinsics
         for i in range(self.cfg.map_frames):
             rgb, depth, _ = self.sim.rover_rgbd()
-            self.mapper.add(Decoded(f"rover-{i}", map_pb2.MapKeyframe.SOURCE_ROVER, rgb, depth, intr,
-                                    self.rover_camera_estimate()))
+            self.mapper.add(
+                Decoded(
+                    f"rover-{i}",
+                    map_pb2.MapKeyframe.SOURCE_ROVER,
+                    rgb,
+                    depth,
+                    intr,
+                    self.rover_camera_estimate(),
+                )
+            )
             self.sim.step(self.cfg.dt_s)
         rgb, depth, _ = self.sim.rover_rgbd()
         self.detector.learn_background(rgb, depth)
@@ -193,8 +208,12 @@ class LockstepMission:
         image = self.sim.drone_image(self.drone_id)
         res = preflight(image, self.pmap, self.nominal_seat(), self.T_bc, self.sim.drone_intrinsics)
         if res.ok:
-            self.tracker.handover(self.sim.t_s, self.drone_frame(), res.T_world_body,
-                                  render(self.pmap, res.T_world_body @ self.T_bc, self.vo_intr).depth_m)
+            self.tracker.handover(
+                self.sim.t_s,
+                self.drone_frame(),
+                res.T_world_body,
+                render(self.pmap, res.T_world_body @ self.T_bc, self.vo_intr).depth_m,
+            )
             self.estimate = None
         self._preflight = res
         return res
@@ -202,9 +221,14 @@ class LockstepMission:
     def _context(self) -> safety.Context:
         d = self.sim.drone(self.drone_id)
         pos = self._position()
-        return safety.Context(flying=d.flying, battery_pct=self.state().battery_pct, state_stale=not self._link_ok,
-                              position_m=None if pos is None else (float(pos[0]), float(pos[1]), float(pos[2])),
-                              yaw_rad=self._yaw(), pose_age_s=0.0)
+        return safety.Context(
+            flying=d.flying,
+            battery_pct=self.state().battery_pct,
+            state_stale=not self._link_ok,
+            position_m=None if pos is None else (float(pos[0]), float(pos[1]), float(pos[2])),
+            yaw_rad=self._yaw(),
+            pose_age_s=0.0,
+        )
 
     def _position(self) -> F64 | None:
         if self.tracker.filter is None:
@@ -252,6 +276,8 @@ class LockstepMission:
             r = self.sim.drone_reply(self.drone_id)
             if r is not None:
                 self._outcome, self._pending = r, None
+                if self.tracker.filter is not None:
+                    self.tracker.motion_done()
         if self._hover_until is not None and self.sim.t_s >= self._hover_until:
             self._hover_until, self._outcome = None, "ok"
 
@@ -263,8 +289,11 @@ class LockstepMission:
         T_wc = self.tracker.predicted_T_world_body() @ self.T_bc
         self.scene_rgb = rgb
         try:
-            self.mapper.add(Decoded(f"drone-scene-{self.sim.t_s:.1f}", map_pb2.MapKeyframe.SOURCE_DRONE, rgb, None,
-                                    intr, T_wc))
+            self.mapper.add(
+                Decoded(
+                    f"drone-scene-{self.sim.t_s:.1f}", map_pb2.MapKeyframe.SOURCE_DRONE, rgb, None, intr, T_wc
+                )
+            )
         except ValueError:
             return False
         self.scene_render_rgb = render(self.pmap, T_wc, intr).color
@@ -285,10 +314,20 @@ class LockstepMission:
         outcome, self._outcome = self._outcome, None
         busy = self._pending is not None or self._hover_until is not None
         return Observation(
-            t_s=self.sim.t_s, flying=d.flying, tof_m=st.tof_m, battery_pct=st.battery_pct, link_ok=self._link_ok,
-            position_m=pos, yaw_rad=self._yaw(), sigma_m=sigma,
-            tracking_lost=bool(f.lost) if f is not None else False, deck_m=deck, deck_yaw_rad=deck_yaw,
-            command_busy=busy, last_outcome=outcome, rover_sees_drone=self._rover_seen,
+            t_s=self.sim.t_s,
+            flying=d.flying,
+            tof_m=st.tof_m,
+            battery_pct=st.battery_pct,
+            link_ok=self._link_ok,
+            position_m=pos,
+            yaw_rad=self._yaw(),
+            sigma_m=sigma,
+            tracking_lost=bool(f.lost) if f is not None else False,
+            deck_m=deck,
+            deck_yaw_rad=deck_yaw,
+            command_busy=busy,
+            last_outcome=outcome,
+            rover_sees_drone=self._rover_seen,
             map_points=len(self.pmap),
             preflight_ok=None if self._preflight is None else self._preflight.ok,
             preflight_reason="" if self._preflight is None else self._preflight.reason,
@@ -319,8 +358,11 @@ class LockstepMission:
                 elif what == "battery_low":
                     self.sim.drone(self.drone_id).battery_pct = 20.0
                 elif what.startswith("operator_"):
-                    kind = {"operator_hover": MC.KIND_ABORT_HOVER, "operator_land": MC.KIND_ABORT_LAND,
-                            "operator_emergency": MC.KIND_EMERGENCY}[what]
+                    kind = {
+                        "operator_hover": MC.KIND_ABORT_HOVER,
+                        "operator_land": MC.KIND_ABORT_LAND,
+                        "operator_emergency": MC.KIND_EMERGENCY,
+                    }[what]
                     self.machine.request(kind)
 
     def _track(self, step: int) -> None:
@@ -337,8 +379,16 @@ class LockstepMission:
             if det is not None:
                 est = self.tracker.on_rover_detection(self.sim.t_s, det.position_world_m, det.depth_m)
         self.estimate = est
-        self.samples.append(Sample(self.sim.t_s, self.machine.state.value, np.array(est.position_m, float),
-                                   d.T_world_body[:3, 3].copy(), est.rover_used, est.vo_used))
+        self.samples.append(
+            Sample(
+                self.sim.t_s,
+                self.machine.state.value,
+                np.array(est.position_m, float),
+                d.T_world_body[:3, 3].copy(),
+                est.rover_used,
+                est.vo_used,
+            )
+        )
 
     def run(self, on_step: Callable[[LockstepMission], None] | None = None) -> RunResult:
         wall0 = time.perf_counter()
@@ -347,8 +397,10 @@ class LockstepMission:
         if not ok:
             return self._result(wall0, refused=why)
         step = 0
-        while self.machine.state not in (State.LANDED, State.FAILED, State.ABORTED) \
-                and self.sim.t_s < self.cfg.max_sim_s:
+        while (
+            self.machine.state not in (State.LANDED, State.FAILED, State.ABORTED)
+            and self.sim.t_s < self.cfg.max_sim_s
+        ):
             self._apply(self.machine.step(self.observe()))
             self.sim.step(self.cfg.dt_s)
             step += 1
@@ -367,12 +419,29 @@ class LockstepMission:
     def _result(self, wall0: float, refused: str = "") -> RunResult:
         d = self.sim.drone(self.drone_id)
         landed = self.machine.state == State.LANDED and not d.flying
-        err, guard, missed, off = landing_score(self.sim, self.drone_id) if landed else (math.nan, False, True, (0, 0))
-        states = [{"t_s": round(t.t_s, 2), "from": t.from_state.value, "to": t.to_state.value, "reason": t.reason}
-                  for t in self.machine.history]
-        return RunResult(self.cfg.seed, landed and not missed, err, guard, missed, off, states, self.sim.t_s,
-                         time.perf_counter() - wall0, self._preflight, self.samples, self.scene_rgb,
-                         self.scene_render_rgb, refused)
+        err, guard, missed, off = (
+            landing_score(self.sim, self.drone_id) if landed else (math.nan, False, True, (0, 0))
+        )
+        states = [
+            {"t_s": round(t.t_s, 2), "from": t.from_state.value, "to": t.to_state.value, "reason": t.reason}
+            for t in self.machine.history
+        ]
+        return RunResult(
+            self.cfg.seed,
+            landed and not missed,
+            err,
+            guard,
+            missed,
+            off,
+            states,
+            self.sim.t_s,
+            time.perf_counter() - wall0,
+            self._preflight,
+            self.samples,
+            self.scene_rgb,
+            self.scene_render_rgb,
+            refused,
+        )
 
 
 def run_mission(cfg: RunConfig) -> RunResult:
@@ -384,5 +453,11 @@ def seat_truth(sim: Simulation, drone_id: str = "0") -> F64:
 
 
 def intrinsics_scaled(intr: common_pb2.CameraIntrinsics, s: float) -> common_pb2.CameraIntrinsics:
-    return geometry.intrinsics(int(intr.width * s), int(intr.height * s), intr.fx * s, intr.fy * s,
-                               (intr.cx + 0.5) * s - 0.5, (intr.cy + 0.5) * s - 0.5)
+    return geometry.intrinsics(
+        int(intr.width * s),
+        int(intr.height * s),
+        intr.fx * s,
+        intr.fy * s,
+        (intr.cx + 0.5) * s - 0.5,
+        (intr.cy + 0.5) * s - 0.5,
+    )

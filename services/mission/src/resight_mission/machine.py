@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-
 from resight.geometry import wrap_angle
 from resight.v1 import drone_pb2
 
@@ -49,15 +48,24 @@ class State(enum.StrEnum):
     LANDING = "LANDING"
     LANDED = "LANDED"
     HOVER_REACQUIRE = "HOVER_REACQUIRE"
-    HOVERING = "HOVERING"          # operator's abort-and-hover: holds until told to land
-    ABORTED = "ABORTED"            # emergency stop
-    FAILED = "FAILED"              # refused or could not continue; the drone is on the ground
+    HOVERING = "HOVERING"  # operator's abort-and-hover: holds until told to land
+    ABORTED = "ABORTED"  # emergency stop
+    FAILED = "FAILED"  # refused or could not continue; the drone is on the ground
 
 
 TERMINAL = frozenset({State.LANDED, State.ABORTED, State.FAILED})
 FLYING_STATES = frozenset(
-    {State.LEAVE_ROVER, State.EXPLORE, State.CAPTURE, State.RETURN, State.APPROACH, State.OVER_DECK,
-     State.DESCEND, State.HOVER_REACQUIRE, State.HOVERING}
+    {
+        State.LEAVE_ROVER,
+        State.EXPLORE,
+        State.CAPTURE,
+        State.RETURN,
+        State.APPROACH,
+        State.OVER_DECK,
+        State.DESCEND,
+        State.HOVER_REACQUIRE,
+        State.HOVERING,
+    }
 )
 
 
@@ -69,7 +77,7 @@ class Waypoint:
     y_m: float
     z_m: float
     yaw_rad: float | None = None
-    capture: bool = False          # take the scene here (paper Fig. 14)
+    capture: bool = False  # take the scene here (paper Fig. 14)
 
 
 @dataclass(frozen=True)
@@ -85,25 +93,27 @@ class MissionConfig:
         Waypoint(3.9, 0.0, 2.3, None),
         Waypoint(1.2, 0.0, 2.3, None),
     )
-    leave_forward_m: float = 0.6            # from the deck to clear floor
-    approach_forward_m: float = 0.9          # approach point in front of the deck, in the rover's view
-    approach_height_m: float = 0.75          # above the deck
-    over_deck_height_m: float = 0.75         # above the deck when flying back over it
-    land_height_m: float = 0.40              # above the deck: land from here
-    land_tolerance_m: float = 0.02           # horizontal error accepted for the final land
+    leave_forward_m: float = 0.6  # from the deck to clear floor
+    # Approach point in front of the deck, low enough to be inside the rover camera's view (its
+    # vertical half-FOV is ~27°: 0.35 m above the deck at 1.5 m ahead is ~17° up).
+    approach_forward_m: float = 1.5
+    approach_height_m: float = 0.35  # above the deck
+    over_deck_height_m: float = 0.55  # above the deck when flying back over it
+    land_height_m: float = 0.40  # above the deck: land from here
+    land_tolerance_m: float = 0.02  # horizontal error accepted for the final land
     max_descend_step_m: float = 0.35
     waypoint_tolerance_m: float = 0.20
     yaw_tolerance_rad: float = math.radians(4.0)
     cruise_speed_mps: float = 0.5
-    settle_s: float = 1.2                    # wait after each motion for the estimate to settle
-    approach_settle_s: float = 2.5           # hover in front of the rover so its observation is fused
-    deck_tof_jump_m: float = 0.12            # ToF change that means "deck below" vs "floor below"
+    settle_s: float = 1.2  # wait after each motion for the estimate to settle
+    approach_settle_s: float = 2.5  # hover in front of the rover so its observation is fused
+    deck_tof_jump_m: float = 0.12  # ToF change that means "deck below" vs "floor below"
     battery_return_pct: float = 25.0
     battery_min_takeoff_pct: float = 30.0
     link_silence_s: float = 2.0
     reacquire_timeout_s: float = 8.0
     max_corrections: int = 4
-    max_sigma_m: float = 0.08                # fused position σ needed to leave the approach point
+    max_sigma_m: float = 0.08  # fused position σ needed to leave the approach point
     explore_enabled: bool = True
 
 
@@ -113,25 +123,25 @@ class Observation:
     flying: bool
     tof_m: float
     battery_pct: float
-    link_ok: bool                            # drone state fresh
-    position_m: F64 | None                   # fused drone pose, world
+    link_ok: bool  # drone state fresh
+    position_m: F64 | None  # fused drone pose, world
     yaw_rad: float
-    sigma_m: float                           # sqrt of the largest position variance
+    sigma_m: float  # sqrt of the largest position variance
     tracking_lost: bool
-    deck_m: F64                              # deck centre (top surface), world, from the rover's pose
-    deck_yaw_rad: float                      # rover heading
-    command_busy: bool                       # a drone command is in flight
-    last_outcome: str | None = None          # "ok" or an error text of the command just finished
+    deck_m: F64  # deck centre (top surface), world, from the rover's pose
+    deck_yaw_rad: float  # rover heading
+    command_busy: bool  # a drone command is in flight
+    last_outcome: str | None = None  # "ok" or an error text of the command just finished
     rover_sees_drone: bool = False
     map_points: int = 0
-    preflight_ok: bool | None = None         # result of the pre-flight action, once done
+    preflight_ok: bool | None = None  # result of the pre-flight action, once done
     preflight_reason: str = ""
-    scene_sent: bool | None = None           # result of the capture action, once done
+    scene_sent: bool | None = None  # result of the capture action, once done
 
 
 @dataclass(frozen=True)
 class Action:
-    kind: str                                # "drone" | "preflight" | "capture" | "rover"
+    kind: str  # "drone" | "preflight" | "capture" | "rover"
     command: drone_pb2.DroneCommand | None = None
     reason: str = ""
 
@@ -150,8 +160,8 @@ class MissionMachine:
     drone_id: str = "0"
     state: State = State.IDLE
     history: list[Transition] = field(default_factory=list)
-    _waiting: bool = False                   # a command of ours is in flight
-    _ready_at_s: float = 0.0                 # settle until
+    _waiting: bool = False  # a command of ours is in flight
+    _ready_at_s: float = 0.0  # settle until
     _plan: list[Waypoint] = field(default_factory=list)
     _tof_deck_m: float | None = None
     _corrections: int = 0
@@ -159,7 +169,7 @@ class MissionMachine:
     _resume: State | None = None
     _request: str | None = None
     _seq: int = 0
-    _action_pending: bool = False            # pre-flight / capture in progress
+    _action_pending: bool = False  # pre-flight / capture in progress
     _entered_s: float = 0.0
 
     # -- operator -------------------------------------------------------------------------------
@@ -180,8 +190,12 @@ class MissionMachine:
                 self._request = "emergency"
                 return True, ""
             return False, f"no mission in flight (state {self.state})"
-        self._request = {MC["ABORT_HOVER"]: "hover", MC["ABORT_LAND"]: "land", MC["LAND_NOW"]: "land",
-                         MC["EMERGENCY"]: "emergency"}.get(kind)
+        self._request = {
+            MC["ABORT_HOVER"]: "hover",
+            MC["ABORT_LAND"]: "land",
+            MC["LAND_NOW"]: "land",
+            MC["EMERGENCY"]: "emergency",
+        }.get(kind)
         if self._request is None:
             return False, f"unknown mission command kind {kind}"
         return True, ""
@@ -198,7 +212,9 @@ class MissionMachine:
         if not math.isfinite(obs.tof_m) or obs.tof_m > c.deck_tof_jump_m:
             return f"drone not on the deck (ToF {obs.tof_m:.2f} m)"
         if obs.battery_pct < c.battery_min_takeoff_pct:
-            return f"battery too low for a mission: {obs.battery_pct:.0f} % < {c.battery_min_takeoff_pct:.0f} %"
+            return (
+                f"battery too low for a mission: {obs.battery_pct:.0f} % < {c.battery_min_takeoff_pct:.0f} %"
+            )
         return ""
 
     # -- helpers ----------------------------------------------------------------------------------
@@ -209,8 +225,9 @@ class MissionMachine:
 
     def _cmd(self, kind: int, **fields: object) -> Action:
         self._seq += 1
-        cmd = drone_pb2.DroneCommand(drone_id=self.drone_id, request_id=f"mission-{self._seq}", kind=kind,
-                                     operator="mission")
+        cmd = drone_pb2.DroneCommand(
+            drone_id=self.drone_id, request_id=f"mission-{self._seq}", kind=kind, operator="mission"
+        )
         for name, value in fields.items():
             if name == "target_m":
                 t = np.asarray(value, dtype=np.float64)
@@ -311,8 +328,11 @@ class MissionMachine:
                 return [] if obs.command_busy else [self._cmd(Kind.KIND_HOVER, duration_s=1.0)]
             assert self._lost_since_s is not None
             if obs.t_s - self._lost_since_s > c.reacquire_timeout_s:
-                self._go_to(State.LANDING, obs,
-                            f"tracking not re-acquired within {c.reacquire_timeout_s:g} s: land in place")
+                self._go_to(
+                    State.LANDING,
+                    obs,
+                    f"tracking not re-acquired within {c.reacquire_timeout_s:g} s: land in place",
+                )
                 return [self._cmd(Kind.KIND_LAND)]
             return [] if (obs.command_busy or self._waiting) else [self._cmd(Kind.KIND_HOVER, duration_s=1.0)]
         if self.state == State.HOVER_REACQUIRE:
@@ -320,7 +340,9 @@ class MissionMachine:
             self._go_to(resume, obs, "tracking re-acquired")
             self._plan = self._plan if resume in (State.EXPLORE, State.RETURN) else []
         if obs.battery_pct < c.battery_return_pct and self.state in (State.EXPLORE, State.CAPTURE):
-            self._go_to(State.RETURN, obs, f"battery low ({obs.battery_pct:.0f} % < {c.battery_return_pct:.0f} %)")
+            self._go_to(
+                State.RETURN, obs, f"battery low ({obs.battery_pct:.0f} % < {c.battery_return_pct:.0f} %)"
+            )
             self._plan = list(c.return_path)
         return None
 
@@ -348,8 +370,13 @@ class MissionMachine:
             return []
         self._tof_deck_m = obs.tof_m
         self._go_to(State.LEAVE_ROVER, obs, f"airborne, ToF over the deck {obs.tof_m:.2f} m")
-        return [self._cmd(Kind.KIND_MOVE, direction=drone_pb2.DroneCommand.DIRECTION_FORWARD,
-                          distance_m=self.config.leave_forward_m)]
+        return [
+            self._cmd(
+                Kind.KIND_MOVE,
+                direction=drone_pb2.DroneCommand.DIRECTION_FORWARD,
+                distance_m=self.config.leave_forward_m,
+            )
+        ]
 
     def _s_leave_rover(self, obs: Observation) -> list[Action]:
         c = self.config
@@ -358,7 +385,9 @@ class MissionMachine:
             if obs.t_s - self._entered_s > 30.0:
                 self._go_to(State.LANDING, obs, "ToF never showed the floor within 30 s: land")
                 return [self._cmd(Kind.KIND_LAND)]
-            return [self._cmd(Kind.KIND_MOVE, direction=drone_pb2.DroneCommand.DIRECTION_FORWARD, distance_m=0.2)]
+            return [
+                self._cmd(Kind.KIND_MOVE, direction=drone_pb2.DroneCommand.DIRECTION_FORWARD, distance_m=0.2)
+            ]
         reason = f"left the rover: ToF {self._tof_deck_m:.2f} → {obs.tof_m:.2f} m (floor below)"
         if c.explore_enabled and c.explore:
             self._go_to(State.EXPLORE, obs, reason)
@@ -375,7 +404,9 @@ class MissionMachine:
                 return [act] if act is not None else []
             self._plan.pop(0)
             if wp.capture and self.state == State.EXPLORE:
-                self._go_to(State.CAPTURE, obs, f"at ({wp.x_m:.1f}, {wp.y_m:.1f}, {wp.z_m:.1f}): take the scene")
+                self._go_to(
+                    State.CAPTURE, obs, f"at ({wp.x_m:.1f}, {wp.y_m:.1f}, {wp.z_m:.1f}): take the scene"
+                )
                 self._action_pending = True
                 return [Action("capture", reason="drone image + fused pose → map store")]
         self._go_to(done, obs, reason)
@@ -388,8 +419,11 @@ class MissionMachine:
         if obs.scene_sent is None:
             return []
         self._action_pending = False
-        self._go_to(State.EXPLORE if self._plan else State.RETURN, obs,
-                    "scene sent to the map store" if obs.scene_sent else "scene not stored; going on")
+        self._go_to(
+            State.EXPLORE if self._plan else State.RETURN,
+            obs,
+            "scene sent to the map store" if obs.scene_sent else "scene not stored; going on",
+        )
         if self.state == State.RETURN:
             self._plan = list(self.config.return_path)
         return []
@@ -407,8 +441,11 @@ class MissionMachine:
         if obs.t_s - self._entered_s < c.approach_settle_s or obs.sigma_m > c.max_sigma_m:
             return [self._cmd(Kind.KIND_HOVER, duration_s=0.5)]
         self._corrections = 0
-        self._go_to(State.OVER_DECK, obs,
-                    f"in front of the rover (rover sees drone: {obs.rover_sees_drone}, σ {obs.sigma_m * 100:.1f} cm)")
+        self._go_to(
+            State.OVER_DECK,
+            obs,
+            f"in front of the rover (rover sees drone: {obs.rover_sees_drone}, σ {obs.sigma_m * 100:.1f} cm)",
+        )
         target = self._deck_frame(obs, 0.0, c.over_deck_height_m)
         act = self._go_body(target - obs.position_m, obs.yaw_rad, "over the deck")
         return [act] if act is not None else []
@@ -421,18 +458,23 @@ class MissionMachine:
         floor_reading_m = float(obs.position_m[2])
         if math.isfinite(obs.tof_m) and obs.tof_m < floor_reading_m - c.deck_tof_jump_m:
             self._corrections = 0
-            self._go_to(State.DESCEND, obs,
-                        f"above the deck: ToF {obs.tof_m:.2f} m, {floor_reading_m - obs.tof_m:.2f} m below the floor reading")
+            self._go_to(
+                State.DESCEND,
+                obs,
+                f"above the deck: ToF {obs.tof_m:.2f} m, {floor_reading_m - obs.tof_m:.2f} m below the floor reading",
+            )
             return self._s_descend(obs)
         self._corrections += 1
         if self._corrections > 3 * c.max_corrections:
-            self._go_to(State.HOVER_REACQUIRE, obs, "no ToF jump where the deck should be: hover and re-acquire")
+            self._go_to(
+                State.HOVER_REACQUIRE, obs, "no ToF jump where the deck should be: hover and re-acquire"
+            )
             self._resume, self._lost_since_s = State.APPROACH, obs.t_s
             return []
         target = self._deck_frame(obs, 0.0, c.over_deck_height_m)
         d = target - obs.position_m
         act = self._go_body(d, obs.yaw_rad, "over the deck")
-        if act is None:   # nearly there but no jump yet: a small step up while correcting
+        if act is None:  # nearly there but no jump yet: a small step up while correcting
             act = self._go_body(d + np.array([0.0, 0.0, 0.21]), obs.yaw_rad, "over the deck")
         return [act] if act is not None else []
 
@@ -442,8 +484,12 @@ class MissionMachine:
         err = obs.deck_m[:2] - obs.position_m[:2]
         h = obs.tof_m if math.isfinite(obs.tof_m) and obs.tof_m < 1.5 else obs.position_m[2] - obs.deck_m[2]
         e = float(np.hypot(*err))
-        if h <= c.land_height_m + 0.05 and (e <= c.land_tolerance_m or self._corrections >= c.max_corrections):
-            self._go_to(State.LANDING, obs, f"{h:.2f} m above the deck, {e * 100:.1f} cm off its centre: land")
+        if h <= c.land_height_m + 0.05 and (
+            e <= c.land_tolerance_m or self._corrections >= c.max_corrections
+        ):
+            self._go_to(
+                State.LANDING, obs, f"{h:.2f} m above the deck, {e * 100:.1f} cm off its centre: land"
+            )
             return [self._cmd(Kind.KIND_LAND)]
         if h > c.land_height_m + 0.05:
             dz = -min(c.max_descend_step_m, max(0.21, h - c.land_height_m))

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import numpy.typing as npt
-
 from resight import geometry
 from resight.render import PointMap, render
 from resight.v1 import common_pb2
@@ -32,23 +31,35 @@ U8 = npt.NDArray[np.uint8]
 
 @dataclass(frozen=True)
 class MatchStats:
-    matches: int          # SIFT matches passing Lowe's ratio test
-    inliers: int          # of those, consistent with one epipolar geometry (fundamental-matrix RANSAC)
+    matches: int  # SIFT matches passing Lowe's ratio test
+    inliers: int  # of those, usable as the same pixel: coordinate error ≤ COORD_TOL_PX (IV.A)
+    epipolar_inliers: int  # of those, consistent with one epipolar geometry (fundamental-matrix RANSAC)
+
+
+# A match whose two ends lie within this many pixels of each other names the same scene point in
+# both images, so the generated image's depth there is the drone pixel's 3-D point (IV.A). Without
+# scene generation the field of view and the pose differ and coordinates are not comparable (Fig. 10).
+COORD_TOL_PX = 4.0
+
+
+def stats(pa: F32, pb: F32) -> MatchStats:
+    coord = int(np.count_nonzero(np.linalg.norm(pa - pb, axis=1) <= COORD_TOL_PX)) if len(pa) else 0
+    return MatchStats(len(pa), coord, epipolar_inliers(pa, pb))
 
 
 @dataclass(frozen=True)
 class PreflightResult:
     ok: bool
     reason: str
-    T_world_body: F64                 # seat estimate
-    offset_m: F64                     # estimate − nominal, world frame
+    T_world_body: F64  # seat estimate
+    offset_m: F64  # estimate − nominal, world frame
     offset_yaw_rad: float
-    generated: MatchStats             # drone image vs the scene generated at the nominal seat
-    kept_2sigma: int                  # matches kept by the 2σ coordinate-error rule
-    score_px: float                   # median re-projection error of the winner
-    points_world: F64                 # the 3-D points handed to the drone (N, 3)
-    depth_m: F32                      # rendered depth at the estimate (drone camera, full size)
-    candidates: int                   # poses tried by the offset search
+    generated: MatchStats  # drone image vs the scene generated at the nominal seat
+    kept_2sigma: int  # matches kept by the 2σ coordinate-error rule
+    score_px: float  # median re-projection error of the winner
+    points_world: F64  # the 3-D points handed to the drone (N, 3)
+    depth_m: F32  # rendered depth at the estimate (drone camera, full size)
+    candidates: int  # poses tried by the offset search
 
 
 _SIFT = None
@@ -65,8 +76,9 @@ def gray(rgb: U8) -> U8:
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
 
 
-def match_sift(img_a: U8, img_b: U8, mask_b: npt.NDArray[np.uint8] | None = None,
-               ratio: float = 0.75) -> tuple[F32, F32]:
+def match_sift(
+    img_a: U8, img_b: U8, mask_b: npt.NDArray[np.uint8] | None = None, ratio: float = 0.75
+) -> tuple[F32, F32]:
     """Matched pixel coordinates (N, 2) in a and b after the ratio test."""
     det = sift()
     ka, da = det.detectAndCompute(gray(img_a), None)
@@ -110,8 +122,15 @@ def _project(X: F64, K: F64, T_world_camera: F64) -> tuple[F64, F64]:
 
 
 def offset_search(
-    X: F64, uv_drone: F64, K: F64, T_world_body_nominal: F64, T_body_camera: F64,
-    *, span_m: float = 0.06, span_rad: float = math.radians(6.0), levels: int = 3,
+    X: F64,
+    uv_drone: F64,
+    K: F64,
+    T_world_body_nominal: F64,
+    T_body_camera: F64,
+    *,
+    span_m: float = 0.06,
+    span_rad: float = math.radians(6.0),
+    levels: int = 3,
 ) -> tuple[F64, float, int]:
     """Brute-force search of (dx, dy, dz, dyaw) around the nominal seat; returns the best body pose,
     its median re-projection error (px) and the number of candidates tried."""
@@ -158,7 +177,7 @@ def preflight(
     view = render(pmap, T_nom_wc, intr)
     mask = (view.depth_m > 0).astype(np.uint8) * 255
     pa, pb = match_sift(drone_rgb, view.color, mask)
-    gen = MatchStats(len(pa), epipolar_inliers(pa, pb))
+    gen = stats(pa, pb)
     keep = two_sigma(pa, pb)
     pa_k, pb_k = pa[keep], pb[keep]
     # lift the generated image's keypoints to 3-D through the rendered depth
@@ -166,26 +185,40 @@ def preflight(
     vi = np.clip(np.round(pb_k[:, 1]).astype(int), 0, intr.height - 1)
     z = view.depth_m[vi, ui].astype(np.float64)
     ok = z > 0
-    rays = np.stack([(pb_k[:, 0] - K[0, 2]) / K[0, 0], (pb_k[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(pb_k))], 1)
+    rays = np.stack(
+        [(pb_k[:, 0] - K[0, 2]) / K[0, 0], (pb_k[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(pb_k))], 1
+    )
     Xc = rays[ok] * z[ok, None]
     X = Xc @ T_nom_wc[:3, :3].T + T_nom_wc[:3, 3]
     uv_d = pa_k[ok].astype(np.float64)
     empty = np.zeros((0, 3))
     if len(X) < min_points:
-        return PreflightResult(False, f"only {len(X)} matched 3-D points (need {min_points})",
-                               T_world_body_nominal, np.zeros(3), 0.0, gen, int(keep.sum()), math.inf, empty,
-                               view.depth_m, 0)
+        return PreflightResult(
+            False,
+            f"only {len(X)} matched 3-D points (need {min_points})",
+            T_world_body_nominal,
+            np.zeros(3),
+            0.0,
+            gen,
+            int(keep.sum()),
+            math.inf,
+            empty,
+            view.depth_m,
+            0,
+        )
     T_est, score, tried = offset_search(X, uv_d, K, T_world_body_nominal, T_body_camera)
     depth = render(pmap, T_est @ T_body_camera, intr).depth_m
     off = T_est[:3, 3] - T_world_body_nominal[:3, 3]
     off_yaw = geometry.wrap_angle(geometry.yaw_of(T_est) - geometry.yaw_of(T_world_body_nominal))
-    reason = (f"{gen.matches} SIFT matches, {int(keep.sum())} within 2σ, seat offset "
-              f"({off[0] * 100:.1f}, {off[1] * 100:.1f}, {off[2] * 100:.1f}) cm / {math.degrees(off_yaw):.1f}°, "
-              f"median re-projection {score:.2f} px over {tried} candidate poses")
+    reason = (
+        f"{gen.matches} SIFT matches, {int(keep.sum())} within 2σ, seat offset "
+        f"({off[0] * 100:.1f}, {off[1] * 100:.1f}, {off[2] * 100:.1f}) cm / {math.degrees(off_yaw):.1f}°, "
+        f"median re-projection {score:.2f} px over {tried} candidate poses"
+    )
     return PreflightResult(True, reason, T_est, off, off_yaw, gen, int(keep.sum()), score, X, depth, tried)
 
 
 def raw_view_stats(drone_rgb: U8, rover_rgb: U8) -> MatchStats:
     """Fig. 10: the drone image against the rover's own camera image, no scene generation."""
     pa, pb = match_sift(drone_rgb, rover_rgb)
-    return MatchStats(len(pa), epipolar_inliers(pa, pb))
+    return stats(pa, pb)

@@ -1,0 +1,141 @@
+"""resight mission run: start a mission on the live stack and wait for its outcome.
+
+Sends MissionCommand START to the mission service, follows ``mission/status`` until the mission
+ends, and scores the landing from the simulator's truth (``sim/truth/**``, present only on a
+simulated stack): JSON ``{"landed", "landing_error_m", "states": [...], "duration_s"}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import threading
+import time
+import uuid
+
+import numpy as np
+from resight import geometry
+from resight.bus import keys
+from resight.bus.node import Node, RequestError
+from resight.settings import BusSettings
+from resight.v1 import common_pb2, mission_pb2, sim_pb2
+
+TERMINAL = {"LANDED", "FAILED", "ABORTED"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="action", required=True)
+    run = sub.add_parser("run", help="start a mission and wait for it to end")
+    run.add_argument("--json", action="store_true", help="print one JSON object")
+    run.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")
+    run.add_argument("--drone", default="0")
+    run.add_argument("--rover", default="0")
+    run.add_argument("--connect", default=None, help="router endpoint (default: RESIGHT_BUS_CONNECT)")
+    for name, kind in (("abort", "KIND_ABORT_HOVER"), ("land", "KIND_LAND_NOW")):
+        p = sub.add_parser(name, help=f"send {kind}")
+        p.add_argument("--json", action="store_true")
+        p.add_argument("--connect", default=None)
+        p.set_defaults(kind=kind)
+
+
+def _deck_error(truth: dict[str, sim_pb2.TruthPose], drone: str, rover: str) -> float:
+    from resight_sim import bodies  # present on a simulated stack only
+
+    if f"drone/{drone}" not in truth or f"rover/{rover}" not in truth:
+        return math.nan
+    T_deck = geometry.pose_to_T(truth[f"rover/{rover}"].T_world_body) @ bodies.T_base_deck()
+    p = geometry.inv_T(T_deck) @ np.append(
+        geometry.from_vec3(truth[f"drone/{drone}"].T_world_body.position_m), 1
+    )
+    err = float(np.hypot(p[0], p[1]))
+    inner = bodies.DECK_SIZE_M / 2 - bodies.GUARD_THICK_M
+    if abs(p[0]) + bodies.DRONE_SIZE_M[0] / 2 > inner or abs(p[1]) + bodies.DRONE_SIZE_M[1] / 2 > inner:
+        err = max(err, 0.15)
+    return err
+
+
+def run(args: argparse.Namespace) -> int:
+    bus = BusSettings(connect=[args.connect]) if args.connect else BusSettings()
+    with Node(bus) as node:
+        if args.action != "run":
+            ack = node.request(
+                keys.MISSION_CMD,
+                mission_pb2.MissionCommand(
+                    request_id=uuid.uuid4().hex,
+                    kind=mission_pb2.MissionCommand.Kind.Value(args.kind),
+                    operator="cli",
+                ),
+                mission_pb2.MissionCommandAck,
+            )
+            out = {"accepted": ack.accepted, "error": ack.error}
+            print(json.dumps(out) if args.json else out)
+            return 0 if ack.accepted else 1
+        status: list[mission_pb2.MissionStatus] = []
+        truth: dict[str, sim_pb2.TruthPose] = {}
+        done = threading.Event()
+
+        def on_status(m: mission_pb2.MissionStatus, _k: str) -> None:
+            status.append(m)
+            if m.state in TERMINAL and m.mission_id:
+                done.set()
+
+        def on_truth(m: sim_pb2.TruthPose, _k: str) -> None:
+            truth[m.vehicle_id] = m
+
+        node.subscribe(keys.MISSION_STATUS, mission_pb2.MissionStatus, on_status)
+        node.subscribe(keys.SIM_TRUTH_ALL, sim_pb2.TruthPose, on_truth)
+        t0 = time.monotonic()
+        try:
+            ack = node.request(
+                keys.MISSION_CMD,
+                mission_pb2.MissionCommand(
+                    header=common_pb2.Header(stamp_ns=time.time_ns()),
+                    request_id=uuid.uuid4().hex,
+                    kind=mission_pb2.MissionCommand.KIND_START,
+                    drone_ids=[args.drone],
+                    rover_id=args.rover,
+                    operator="cli",
+                ),
+                mission_pb2.MissionCommandAck,
+                timeout_s=10.0,
+            )
+        except RequestError as exc:
+            print(f"resight mission run: no mission service answered: {exc}", file=sys.stderr)
+            return 1
+        if not ack.accepted:
+            out = {
+                "landed": False,
+                "landing_error_m": None,
+                "states": [],
+                "duration_s": 0.0,
+                "refused": ack.error,
+            }
+            print(json.dumps(out) if args.json else f"refused: {ack.error}")
+            return 1
+        done.wait(args.timeout)
+        time.sleep(1.5)  # the drone settles; truth keeps coming
+        last = next((s for s in reversed(status) if s.mission_id == ack.mission_id), None)
+        states = (
+            [{"from": t.from_state, "to": t.to_state, "reason": t.reason} for t in last.history]
+            if last
+            else []
+        )
+        landed = bool(last and last.state == "LANDED")
+        err = _deck_error(truth, args.drone, args.rover) if landed else math.nan
+        out = {
+            "landed": landed,
+            "landing_error_m": None if math.isnan(err) else err,
+            "states": states,
+            "duration_s": time.monotonic() - t0,
+            "mission_id": ack.mission_id,
+            "final_state": last.state if last else None,
+        }
+        if args.json:
+            print(json.dumps(out))
+        else:
+            for s in states:
+                print(f"{s['from']:>16} → {s['to']:<16} {s['reason']}")
+            print(f"landed: {landed}, landing error: {err * 100:.1f} cm, {out['duration_s']:.0f} s")
+        return 0 if landed else 1

@@ -1,0 +1,29 @@
+"""Mission service settings (environment ``RESIGHT_MISSION_*``)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+from resight.settings import BusSettings
+
+
+class MissionSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="RESIGHT_MISSION_", extra="ignore")
+
+    drone_id: str = "0"
+    rover_id: str = "0"
+    # Exploration: "poster" (up and over the cabinet, Fig. 14), "short" (out, up, scene, back), "none".
+    profile: Literal["poster", "short", "none"] = "short"
+    rate_hz: float = Field(10.0, gt=0, le=100)
+    status_rate_hz: float = Field(1.0, gt=0, le=50)
+    # The rover's geometry (base frame: x forward, y left, z up), metres. Defaults: the simulated rover.
+    deck_in_base_m: tuple[float, float, float] = (-0.0525, 0.0, 0.24)
+    seat_in_base_m: tuple[float, float, float] = (0.0365, 0.0, 0.2605)
+    drone_camera_in_body_m: tuple[float, float, float] = (0.0505, 0.0, 0.0)
+    # Fresh-enough inputs
+    state_timeout_s: float = Field(2.0, gt=0)
+    pose_timeout_s: float = Field(1.0, gt=0)
+    command_margin_s: float = Field(10.0, gt=0)
+    bus: BusSettings = Field(default_factory=BusSettings)
