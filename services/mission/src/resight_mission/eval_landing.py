@@ -1,0 +1,95 @@
+"""resight eval landing: the paper's take-off, flight and landing test (IV.C, Fig. 12), N seeded runs.
+
+Each run: the rover reconstructs the room, the drone's seat is found by scene matching (IV.A),
+the drone takes off, leaves the rover (ToF: deck → floor), takes a scene, comes back in front of
+the rover, flies over the deck (ToF jump) and lands. The landing error is the horizontal distance
+from the drone's centre to the deck's centre, from the simulator's truth; a drone whose footprint
+overlaps a guard counts as 0.15 m (the paper's rule), one off the deck is a failure.
+Paper: 13.2 cm mean, σ 5.1 cm over 10 runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--runs", type=int, default=10, help="number of seeded runs (default 10)")
+    parser.add_argument("--seed", type=int, default=0, help="first seed")
+    parser.add_argument("--profile", default="short", choices=("short", "poster", "none"),
+                        help="exploration between take-off and return (default: short)")
+    parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def one_run(seed: int, profile: str) -> dict[str, Any]:
+    from resight_mission.harness import RunConfig, run_mission
+
+    r = run_mission(RunConfig(seed=seed, profile=profile))
+    err = [float(np.linalg.norm(s.est_m - s.truth_m)) for s in r.samples]
+    return {
+        "seed": seed,
+        "landed": r.landed,
+        "landing_error_m": None if math.isnan(r.landing_error_m) else r.landing_error_m,
+        "on_guard": r.on_guard, "missed": r.missed, "offset_m": list(r.landing_offset_m), "sim_s": r.duration_s,
+        "wall_s": r.wall_s, "final_state": r.states[-1]["to"] if r.states else "IDLE",
+        "track_err_mean_m": float(np.mean(err)) if err else None,
+        "track_err_max_m": float(np.max(err)) if err else None,
+        "refused": r.refused,
+    }
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    ok = [r for r in rows if r["landed"] and not r["missed"]]
+    errs = [r["landing_error_m"] for r in ok]
+    return {
+        "runs": len(rows),
+        "errors_m": errs,
+        "mean_m": float(np.mean(errs)) if errs else None,
+        "std_m": float(np.std(errs)) if errs else None,
+        "max_m": float(np.max(errs)) if errs else None,
+        "success_rate": len(ok) / len(rows) if rows else 0.0,
+        "within_15cm": sum(e <= 0.15 for e in errs) / len(rows) if rows else 0.0,
+        "on_guard": sum(bool(r["on_guard"]) for r in rows),
+        "paper": {"mean_m": 0.132, "std_m": 0.051, "runs": 10},
+        "per_run": rows,
+    }
+
+
+def run_all(runs: int, seed: int, profile: str, jobs: int) -> dict[str, Any]:
+    seeds = [seed + i for i in range(runs)]
+    rows: list[dict[str, Any]] = []
+    bar = tqdm(total=runs, desc="landing", unit="run", file=sys.stderr)
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for row in pool.map(one_run, seeds, [profile] * runs):
+                rows.append(row)
+                bar.update(1)
+    else:
+        for s in seeds:
+            rows.append(one_run(s, profile))
+            bar.update(1)
+    bar.close()
+    return summarise(rows)
+
+
+def run(args: argparse.Namespace) -> int:
+    out = run_all(args.runs, args.seed, args.profile, args.jobs)
+    if args.json:
+        print(json.dumps(out))
+    else:
+
+        def cm(v: float | None) -> str:
+            return "-" if v is None else f"{v * 100:.1f} cm"
+
+        print(f"{out['runs']} runs: success {out['success_rate'] * 100:.0f} %, mean {cm(out['mean_m'])}, "
+              f"σ {cm(out['std_m'])}, max {cm(out['max_m'])} (paper: 13.2 cm, σ 5.1 cm)")
+    return 0

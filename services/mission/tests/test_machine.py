@@ -1,0 +1,212 @@
+"""The mission state machine against a small kinematic world: every command is flown as asked
+(a perfect drone, a perfect tracker), so what is tested is the machine's logic — the order of the
+states, the reasons, the landing geometry and each failsafe — not the vehicles' errors (those are
+the lock-step tests')."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from resight.v1 import drone_pb2, mission_pb2
+from resight_mission.machine import MissionConfig, MissionMachine, Observation, State, Waypoint
+
+Kind = drone_pb2.DroneCommand.Kind
+MC = mission_pb2.MissionCommand.Kind
+DECK = np.array([0.0, 0.0, 0.24])
+DIRS = {drone_pb2.DroneCommand.DIRECTION_FORWARD: (1, 0, 0), drone_pb2.DroneCommand.DIRECTION_BACK: (-1, 0, 0)}
+
+
+class World:
+    """Kinematic stand-in: a drone that flies every command exactly, a deck at the origin."""
+
+    def __init__(self, machine: MissionMachine) -> None:
+        self.m = machine
+        self.t = 0.0
+        self.pos = np.array([0.0365, 0.0, 0.2605])
+        self.yaw = 0.0
+        self.flying = False
+        self.battery = 90.0
+        self.link_ok = True
+        self.lost = False
+        self.outcome: str | None = None
+        self.sent: list[drone_pb2.DroneCommand] = []
+        self.preflight: bool | None = None
+        self.scene: bool | None = None
+
+    def tof(self) -> float:
+        over_deck = abs(self.pos[0] - DECK[0]) < 0.15 and abs(self.pos[1] - DECK[1]) < 0.15
+        return float(self.pos[2] - (DECK[2] if over_deck else 0.0) - 0.0205)
+
+    def obs(self) -> Observation:
+        out, self.outcome = self.outcome, None
+        return Observation(
+            t_s=self.t, flying=self.flying, tof_m=self.tof(), battery_pct=self.battery, link_ok=self.link_ok,
+            position_m=self.pos.copy(), yaw_rad=self.yaw, sigma_m=0.01, tracking_lost=self.lost, deck_m=DECK,
+            deck_yaw_rad=0.0, command_busy=False, last_outcome=out, map_points=1000,
+            preflight_ok=self.preflight, preflight_reason="test seat", scene_sent=self.scene)
+
+    def apply(self, cmd: drone_pb2.DroneCommand) -> None:
+        self.sent.append(cmd)
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        if cmd.kind == Kind.KIND_TAKEOFF:
+            self.flying, self.pos = True, self.pos + [0, 0, 0.8]
+        elif cmd.kind == Kind.KIND_LAND:
+            self.flying = False
+            self.pos[2] = (DECK[2] if self.tof() < self.pos[2] - 0.1 else 0.0) + 0.0205
+        elif cmd.kind == Kind.KIND_MOVE:
+            d = np.array(DIRS[cmd.direction], float) * cmd.distance_m
+            self.pos = self.pos + [c * d[0] - s * d[1], s * d[0] + c * d[1], d[2]]
+        elif cmd.kind == Kind.KIND_GO:
+            d = np.array([cmd.target_m.x, cmd.target_m.y, cmd.target_m.z])
+            self.pos = self.pos + [c * d[0] - s * d[1], s * d[0] + c * d[1], d[2]]
+        elif cmd.kind == Kind.KIND_ROTATE:
+            self.yaw += cmd.angle_rad
+        self.outcome = "ok"
+
+    def run(self, steps: int = 400, dt: float = 0.5, hook: object = None) -> None:
+        for _ in range(steps):
+            for a in self.m.step(self.obs()):
+                if a.kind == "drone" and a.command is not None:
+                    self.apply(a.command)
+                elif a.kind == "preflight":
+                    self.preflight = True
+                elif a.kind == "capture":
+                    self.scene = True
+            self.t += dt
+            if callable(hook):
+                hook(self)
+            if self.m.state in (State.LANDED, State.FAILED, State.ABORTED):
+                return
+
+
+def machine(**kw: object) -> MissionMachine:
+    cfg = MissionConfig(explore=(Waypoint(1.2, 0.0, 1.4, 0.0, capture=True),), return_path=(), **kw)  # type: ignore[arg-type]
+    return MissionMachine(cfg)
+
+
+def started(**kw: object) -> World:
+    m = machine(**kw)
+    w = World(m)
+    ok, why = m.request(MC.KIND_START, w.obs())
+    assert ok, why
+    return w
+
+
+def test_full_sequence_lands_on_the_deck_centre() -> None:
+    w = started()
+    w.run()
+    seq = [t.to_state for t in w.m.history]
+    assert seq == [State.PREFLIGHT, State.TAKEOFF, State.LEAVE_ROVER, State.EXPLORE, State.CAPTURE, State.RETURN,
+                   State.APPROACH, State.OVER_DECK, State.DESCEND, State.LANDING, State.LANDED]
+    assert not w.flying
+    assert np.hypot(*(w.pos[:2] - DECK[:2])) <= MissionConfig().land_tolerance_m + 1e-9
+    assert w.pos[2] == pytest.approx(DECK[2] + 0.0205)
+    reasons = {t.to_state: t.reason for t in w.m.history}
+    assert "floor below" in reasons[State.EXPLORE]
+    assert "ToF" in reasons[State.DESCEND]
+    # a go always has one axis of at least 20 cm (the SDK refuses anything smaller)
+    for c in w.sent:
+        if c.kind == Kind.KIND_GO:
+            assert max(abs(c.target_m.x), abs(c.target_m.y), abs(c.target_m.z)) >= 0.2
+
+
+@pytest.mark.parametrize(
+    ("change", "why"),
+    [({"map_points": 0}, "no map"), ({"tof_m": 0.9}, "not on the deck"), ({"battery_pct": 12.0}, "battery"),
+     ({"flying": True}, "flying"), ({"link_ok": False}, "link")],
+)
+def test_impossible_missions_are_refused_with_the_reason(change: dict[str, object], why: str) -> None:
+    m = machine()
+    obs = World(m).obs()
+    for k, v in change.items():
+        setattr(obs, k, v)
+    ok, reason = m.request(MC.KIND_START, obs)
+    assert not ok and why in reason
+    assert m.state == State.IDLE
+
+
+def test_tracking_lost_hovers_then_lands_when_it_does_not_come_back() -> None:
+    w = started(reacquire_timeout_s=3.0)
+
+    def lose(world: World) -> None:
+        if world.m.state == State.EXPLORE:
+            world.lost = True
+
+    w.run(hook=lose)
+    seq = [t.to_state for t in w.m.history]
+    i = seq.index(State.HOVER_REACQUIRE)
+    assert seq[i + 1] == State.LANDING and "not re-acquired" in w.m.history[i + 1].reason
+    assert w.sent[-1].kind == Kind.KIND_LAND
+    # only hovers and the land went out while the track was lost
+    lost_cmds = w.sent[[c.kind for c in w.sent].index(Kind.KIND_HOVER):]
+    assert {c.kind for c in lost_cmds} <= {Kind.KIND_HOVER, Kind.KIND_LAND}
+
+
+def test_tracking_reacquired_resumes_the_mission() -> None:
+    w = started()
+    lost_at: list[float] = []
+
+    def blip(world: World) -> None:
+        if world.m.state == State.EXPLORE and not lost_at:
+            lost_at.append(world.t)
+            world.lost = True
+        elif lost_at and world.t > lost_at[0] + 1.5:
+            world.lost = False
+
+    w.run(hook=blip)
+    seq = [t.to_state for t in w.m.history]
+    i = seq.index(State.HOVER_REACQUIRE)
+    assert seq[i + 1] == State.EXPLORE and w.m.history[i + 1].reason == "tracking re-acquired"
+    assert w.m.state == State.LANDED
+
+
+def test_battery_low_returns() -> None:
+    w = started()
+
+    def drain(world: World) -> None:
+        if world.m.state == State.EXPLORE:
+            world.battery = 20.0
+
+    w.run(hook=drain)
+    tr = next(t for t in w.m.history if t.from_state == State.EXPLORE)
+    assert tr.to_state == State.RETURN and "battery low" in tr.reason
+    assert w.m.state == State.LANDED
+
+
+def test_link_silent_lands() -> None:
+    w = started()
+
+    def cut(world: World) -> None:
+        if world.m.state == State.EXPLORE:
+            world.link_ok = False
+
+    w.run(hook=cut)
+    tr = w.m.history[-2]
+    assert tr.to_state == State.LANDING and "link silent" in tr.reason
+    assert w.sent[-1].kind == Kind.KIND_LAND and w.m.state == State.LANDED
+
+
+@pytest.mark.parametrize(("kind", "state", "last"), [(MC.KIND_ABORT_HOVER, State.HOVERING, Kind.KIND_HOVER),
+                                                     (MC.KIND_ABORT_LAND, State.LANDED, Kind.KIND_LAND),
+                                                     (MC.KIND_EMERGENCY, State.ABORTED, Kind.KIND_EMERGENCY)])
+def test_operator_abort_ends_hovering_or_landed(kind: int, state: State, last: int) -> None:
+    w = started()
+
+    def abort(world: World) -> None:
+        if world.m.state == State.EXPLORE and world.m.history[-1].to_state == State.EXPLORE:
+            ok, _ = world.m.request(kind)
+            assert ok
+
+    w.run(steps=60, hook=abort)
+    assert w.m.state == state
+    assert w.sent[-1].kind == last
+    if state == State.HOVERING:
+        assert w.flying  # hovering, never flying blind: no motion command after the abort
+        i = [t.to_state for t in w.m.history].index(State.HOVERING)
+        assert "operator" in w.m.history[i].reason
+    # a landed drone cannot be told to abort again
+    if state == State.LANDED:
+        ok, why = w.m.request(MC.KIND_ABORT_HOVER)
+        assert not ok and "no mission" in why
