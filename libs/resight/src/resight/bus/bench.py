@@ -1,6 +1,8 @@
 """``resight bench bus [--json] [--seconds S]``: the bus library against raw zenoh, same run.
 
-A router and two client sessions on a free loopback port, all in this process. Each path sends
+A router and two client sessions on a free loopback port: the router and the subscribing session in
+this process, the publishing session in a child process (as two services would be; in one process
+the publisher's loop and the subscriber's worker fight over one GIL). Each path sends
 640 × 480 × 3 frames at 30 Hz for latency (p50 / p99 from publish to the subscriber's handler) and
 as fast as the publisher can for throughput (frames that reach the handler per second). The two
 paths run in alternating rounds, so a change of machine load hits both alike; ``--seconds`` is the
@@ -20,12 +22,14 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import multiprocessing as mp
 import struct
 import sys
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
 from typing import Any
 
 import numpy as np
@@ -119,23 +123,81 @@ def _stats(lat_ns: list[int]) -> dict[str, float]:
     }
 
 
-def _latency_round(
-    send: Callable[[int], None], sink: Sink, seconds: float, hz: float
-) -> tuple[list[int], int]:
-    sink.reset()
-    sent = _paced(send, hz, seconds)
-    time.sleep(0.15)
-    with sink.lock:
-        return list(sink.latencies_ns), sent
+class _Publishers:
+    """The publishing session, in a child process: both paths' publishers, driven over a pipe."""
+
+    def __init__(self, endpoint: str, prefix: str, shared_memory: bool) -> None:
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_publisher_main, args=(child, endpoint, prefix, shared_memory), daemon=True
+        )
+        self._proc.start()
+        ready = self._call(("ready",), timeout_s=30.0)
+        if ready != "ok":
+            raise RuntimeError(f"bench publisher failed: {ready}")
+
+    def _call(self, cmd: tuple[Any, ...], timeout_s: float = 60.0) -> Any:
+        self._conn.send(cmd)
+        if not self._conn.poll(timeout_s):
+            raise RuntimeError(f"bench publisher did not answer {cmd[0]!r} within {timeout_s:g} s")
+        return self._conn.recv()
+
+    def paced(self, path: str, seconds: float, hz: float) -> int:
+        return int(self._call(("paced", path, seconds, hz)))
+
+    def flood(self, path: str, seconds: float) -> tuple[int, float]:
+        sent, took = self._call(("flood", path, seconds))
+        return int(sent), float(took)
+
+    def close(self) -> None:
+        try:
+            self._call(("quit",), timeout_s=5.0)
+        except (RuntimeError, OSError, EOFError) as exc:
+            log.debug("bench publisher quit: %s", exc)
+        self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            self._proc.kill()
 
 
-def _flood_round(send: Callable[[int], None], sink: Sink, seconds: float) -> tuple[float, float]:
-    sink.reset()
-    sent, took = _flood(send, seconds)
-    with sink.lock:
-        received = sink.count
-    _settle(sink, received)
-    return received / took, sent / took
+def _publisher_main(conn: Connection, endpoint: str, prefix: str, shared_memory: bool) -> None:
+    node = Node(client_settings(endpoint, prefix, shared_memory=shared_memory))
+    try:
+        rng = np.random.default_rng(0)
+        color = rng.integers(0, 256, WIDTH * HEIGHT * 3, dtype=np.uint8).tobytes()
+        msg = _frame(color)
+        publisher = node.publisher(keys.rover_rgbd("bench"), rover_pb2.RgbdFrame, sensor=True)
+        raw_pub = node.session.declare_publisher(
+            node.key(keys.rover_rgbd("bench_raw")),
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.DATA,
+        )
+        payload = bytearray(len(msg.SerializeToString()))
+
+        def lib_send(_i: int) -> None:
+            msg.header.stamp_ns = time.monotonic_ns()
+            publisher.put(msg)
+
+        def raw_send(_i: int) -> None:
+            _STAMP.pack_into(payload, 0, time.monotonic_ns())
+            raw_pub.put(bytes(payload))
+
+        sends = {"library": lib_send, "raw": raw_send}
+        while True:
+            cmd = conn.recv()
+            if cmd[0] == "ready":
+                _wait_match(publisher._pub)
+                _wait_match(raw_pub)
+                conn.send("ok")
+            elif cmd[0] == "paced":
+                conn.send(_paced(sends[cmd[1]], cmd[3], cmd[2]))
+            elif cmd[0] == "flood":
+                conn.send(_flood(sends[cmd[1]], cmd[2]))
+            else:
+                conn.send("bye")
+                return
+    finally:
+        node.close()
 
 
 def run_bench(
@@ -143,74 +205,57 @@ def run_bench(
 ) -> dict[str, Any]:
     """Both paths set up side by side, then measured in alternating rounds (so a change in machine
     load hits both alike); latency over all rounds, max_fps = median of the rounds."""
-    rng = np.random.default_rng(0)
-    color = rng.integers(0, 256, WIDTH * HEIGHT * 3, dtype=np.uint8).tobytes()
-    frame_bytes = len(_frame(color).SerializeToString())
+    frame_bytes = len(_frame(bytes(WIDTH * HEIGHT * 3)).SerializeToString())
     with open_router() as router:
         prefix = unique_prefix("bench")
-        settings = client_settings(router.endpoint, prefix, shared_memory=shared_memory)
-        pub_node, sub_node = Node(settings), Node(settings)
+        sub_node = Node(client_settings(router.endpoint, prefix, shared_memory=shared_memory))
+        pubs: _Publishers | None = None
         try:
-            # library: Publisher.put(RgbdFrame) -> Node.subscribe (ring channel, worker, decode)
-            lib_sink = Sink()
-            key = keys.rover_rgbd("bench")
+            # library: Node.subscribe (ring channel, worker thread, schema-checked decode)
+            sinks = {"library": Sink(), "raw": Sink()}
             sub_node.subscribe(
-                key, rover_pb2.RgbdFrame, lambda m, k: lib_sink.add(m.header.stamp_ns), channel=RingChannel(1)
+                keys.rover_rgbd("bench"),
+                rover_pb2.RgbdFrame,
+                lambda m, k: sinks["library"].add(m.header.stamp_ns),
+                channel=RingChannel(1),
             )
-            publisher = pub_node.publisher(key, rover_pb2.RgbdFrame, sensor=True)
-            msg = _frame(color)
 
-            def lib_send(_i: int) -> None:
-                msg.header.stamp_ns = time.monotonic_ns()
-                publisher.put(msg)
-
-            # raw: bytes of the same size, same congestion control and priority as a sensor Publisher
-            raw_sink = Sink()
-            raw_key = pub_node.key(keys.rover_rgbd("bench_raw"))
-
+            # raw: the payload's first 8 bytes carry the send time
             def on_raw(sample: zenoh.Sample) -> None:
                 data = sample.payload.to_bytes()
-                raw_sink.add(_STAMP.unpack_from(data)[0])
+                sinks["raw"].add(_STAMP.unpack_from(data)[0])
 
-            raw_sub = sub_node.session.declare_subscriber(raw_key, on_raw)
-            raw_pub = pub_node.session.declare_publisher(
-                raw_key, congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA
-            )
-            payload = bytearray(frame_bytes)
-
-            def raw_send(_i: int) -> None:
-                _STAMP.pack_into(payload, 0, time.monotonic_ns())
-                raw_pub.put(bytes(payload))
-
-            _wait_match(publisher._pub)
-            _wait_match(raw_pub)
-            paths: dict[str, tuple[Callable[[int], None], Sink]] = {
-                "library": (lib_send, lib_sink),
-                "raw": (raw_send, raw_sink),
-            }
-            for send, sink in paths.values():  # warm-up
-                _latency_round(send, sink, 0.3, hz)
+            raw_sub = sub_node.session.declare_subscriber(sub_node.key(keys.rover_rgbd("bench_raw")), on_raw)
+            pubs = _Publishers(router.endpoint, prefix, shared_memory)
+            for name in sinks:  # warm-up
+                pubs.paced(name, 0.3, hz)
+            time.sleep(0.2)
             lat: dict[str, list[int]] = {"library": [], "raw": []}
             sent: dict[str, int] = {"library": 0, "raw": 0}
             fps: dict[str, list[float]] = {"library": [], "raw": []}
             offered: dict[str, list[float]] = {"library": [], "raw": []}
             for r in range(rounds):
-                order = ["library", "raw"] if r % 2 == 0 else ["raw", "library"]
-                for name in order:
-                    got, n = _latency_round(*paths[name], seconds / rounds, hz)
-                    lat[name] += got
-                    sent[name] += n
+                for name in ("library", "raw") if r % 2 == 0 else ("raw", "library"):
+                    sink = sinks[name]
+                    sink.reset()
+                    sent[name] += pubs.paced(name, seconds / rounds, hz)
+                    time.sleep(0.15)
+                    with sink.lock:
+                        lat[name] += sink.latencies_ns
             for r in range(rounds):
-                order = ["library", "raw"] if r % 2 == 0 else ["raw", "library"]
-                for name in order:
-                    send, sink = paths[name]
-                    rx, tx = _flood_round(send, sink, seconds / rounds)
-                    fps[name].append(rx)
-                    offered[name].append(tx)
-            raw_pub.undeclare()  # type: ignore[no-untyped-call]
+                for name in ("library", "raw") if r % 2 == 0 else ("raw", "library"):
+                    sink = sinks[name]
+                    sink.reset()
+                    n, took = pubs.flood(name, seconds / rounds)
+                    with sink.lock:
+                        received = sink.count
+                    _settle(sink, received)
+                    fps[name].append(received / took)
+                    offered[name].append(n / took)
             raw_sub.undeclare()  # type: ignore[no-untyped-call]
         finally:
-            pub_node.close()
+            if pubs is not None:
+                pubs.close()
             sub_node.close()
     result: dict[str, Any] = {}
     for name in ("library", "raw"):
