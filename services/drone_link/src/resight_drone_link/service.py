@@ -27,7 +27,7 @@ from resight.bus.channels import FifoChannel
 from resight.bus.node import Node
 from resight.v1 import common_pb2, drone_pb2, mission_pb2, tracker_pb2
 
-from resight_drone_link import safety
+from resight_drone_link import camera, safety
 from resight_drone_link.port import DjiTelloPort, TelloPort
 from resight_drone_link.settings import DroneLinkSettings, DroneSpec
 
@@ -64,7 +64,7 @@ class DroneLink:
         self._was_stale: bool | None = None
         self._threads: list[threading.Thread] = []
         self.connected = False
-        self.intrinsics = geometry.intrinsics_from_hfov(960, 720, math.radians(settings.camera_hfov_deg))
+        self.intrinsics = camera.intrinsics_from_dfov(960, 720, math.radians(settings.camera_dfov_deg))
         self._state_pub = node.publisher(keys.drone_state(self.id), drone_pb2.DroneState)
         self._link_pub = node.publisher(keys.drone_link(self.id), drone_pb2.DroneLinkStatus)
         self._video_pub = node.publisher(keys.drone_video(self.id), drone_pb2.DroneVideoFrame)
@@ -77,18 +77,15 @@ class DroneLink:
         self.connected = reply.outcome == "ok"
         if not self.connected:
             log.warning(
-                "drone %s: connect: %s (%s); will report it on %s",
+                "drone %s: connect: %s (%s); retrying every %g s, reported on %s",
                 self.id,
                 reply.outcome,
                 reply.text,
+                self.settings.reconnect_period_s,
                 keys.drone_link(self.id),
             )
         elif self.settings.video:
-            r = self.port.control("streamon", 5.0)
-            if r.outcome == "ok":
-                self.port.start_video()
-            else:
-                log.warning("drone %s: streamon: %s %s", self.id, r.outcome, r.text)
+            self._start_stream()
         self.node.queryable(
             keys.drone_cmd(self.id), drone_pb2.DroneCommand, self._on_command, capacity=16, workers=3
         )
@@ -283,9 +280,42 @@ class DroneLink:
             next_t += period
             self._stop.wait(max(0.0, next_t - time.monotonic()))
 
+    def _reconnect(self) -> None:
+        """Send ``command`` again (the drone came up after us, or its first answer was lost)."""
+        if not self._busy.acquire(blocking=False):
+            return
+        try:
+            self._busy_with = "connect"
+            reply = self.port.connect(self.settings.connect_state_timeout_s)
+            self.connected = reply.outcome == "ok"
+            if self.connected:
+                log.info("drone %s: connected", self.id)
+            else:
+                log.debug("drone %s: connect: %s (%s)", self.id, reply.outcome, reply.text)
+        finally:
+            self._busy_with = ""
+            self._busy.release()
+        if self.connected:
+            self._link_pub.put(self.link_message())
+            if self.settings.video:
+                self._start_stream()
+
+    def _start_stream(self) -> None:
+        r = self.port.control("streamon", 5.0)
+        if r.outcome == "ok":
+            self.port.start_video()
+        else:
+            log.warning("drone %s: streamon: %s %s", self.id, r.outcome, r.text)
+
     def _guard_loop(self) -> None:
-        """Keep-alive while flying idle, and the mission-silence watchdog."""
+        """Reconnect while not connected, keep-alive while flying idle, the mission-silence watchdog."""
+        next_connect_s = time.monotonic() + self.settings.reconnect_period_s
         while not self._stop.wait(0.1):
+            if not self.connected:
+                if time.monotonic() >= next_connect_s:
+                    self._reconnect()
+                    next_connect_s = time.monotonic() + self.settings.reconnect_period_s
+                continue
             if not self.flying:
                 continue
             now = time.monotonic()
@@ -333,7 +363,7 @@ class DroneLink:
         msg.header.stamp_ns = time.time_ns()
         msg.header.frame_id = f"drone/{self.id}/camera"
         h, w = rgb.shape[:2]
-        intr = geometry.intrinsics_from_hfov(w, h, math.radians(self.settings.camera_hfov_deg))
+        intr = camera.intrinsics_from_dfov(w, h, math.radians(self.settings.camera_dfov_deg))
         msg.intrinsics.CopyFrom(intr)
         if self.settings.video_encoding == "jpeg":
             ok, buf = cv2.imencode(

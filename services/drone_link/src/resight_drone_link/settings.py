@@ -9,6 +9,7 @@ from pydantic import BaseModel, Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 from resight.bus import keys
 
+from resight_drone_link.camera import TELLO_DFOV_DEG
 from resight_drone_link.port import EMULATOR_HOST, EMULATOR_PORT
 from resight_drone_link.safety import Limits
 
@@ -54,6 +55,7 @@ class DroneLinkSettings(BaseSettings):
     stale_after_s: float = 0.35  # state older than this is reported stale (within 0.5 s)
     link_status_rate_hz: float = 2.0
     connect_state_timeout_s: float = 5.0
+    reconnect_period_s: float = 1.0  # while not connected, `command` is sent again this often
     keepalive_period_s: float = 5.0  # the Tello lands by itself after 15 s without a command
     keepalive_command: str = "command"
     mission_silence_s: float = 10.0  # land when neither a command nor MissionStatus came for this long
@@ -61,7 +63,7 @@ class DroneLinkSettings(BaseSettings):
     video: bool = True
     video_encoding: str = "jpeg"  # "jpeg" or "rgb8"
     jpeg_quality: int = 85
-    camera_hfov_deg: float = 82.6  # intrinsics attached to each frame (rectified pinhole)
+    camera_dfov_deg: float = TELLO_DFOV_DEG  # DIAGONAL field of view → intrinsics attached to each frame
     # limits (see safety.Limits)
     max_move_m: float = 3.0
     max_speed_mps: float = 1.0
@@ -91,7 +93,13 @@ class DroneLinkSettings(BaseSettings):
                 "RESIGHT_DRONE_LINK_DRONES: each drone needs its own host address "
                 "(djitellopy matches replies by source address)"
             )
-        for name in ("state_rate_hz", "stale_after_s", "keepalive_period_s", "mission_silence_s"):
+        for name in (
+            "state_rate_hz",
+            "stale_after_s",
+            "keepalive_period_s",
+            "mission_silence_s",
+            "reconnect_period_s",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"RESIGHT_DRONE_LINK_{name.upper()} must be > 0, got {v}")
