@@ -154,6 +154,14 @@ def _tree(pid: int) -> list[int]:
         return []
 
 
+def _kill_tree(pid: int) -> None:
+    for p in reversed(_tree(pid)):
+        try:
+            psutil.Process(p).kill()
+        except psutil.NoSuchProcess:
+            pass
+
+
 def _running(pid: int) -> bool:
     try:
         return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
@@ -207,6 +215,9 @@ def test_ctrl_c_leaves_no_process(tmp_path: Path) -> None:
         pids = _tree(proc.pid)
         names = {psutil.Process(p).name() for p in pids}
         assert "sleep" in names
+    except BaseException:
+        _kill_tree(proc.pid)  # a failed set-up must not leave the stack running
+        raise
     finally:
         node.close()
     t0 = time.monotonic()
@@ -232,6 +243,7 @@ def test_detach_status_down(tmp_path: Path) -> None:
     pid_file = tmp_path / "run" / "launcher.pid"
     info = json.loads(pid_file.read_text())
     pids = _tree(int(info["pid"]))
+    checked = False
     try:
         deadline = time.monotonic() + 20.0
         services: list[str] = []
@@ -256,10 +268,13 @@ def test_detach_status_down(tmp_path: Path) -> None:
         }
         pids = _tree(int(info["pid"]))
         assert len(pids) >= 3
+        checked = True
     finally:
         down = subprocess.run(
             [*RESIGHT, "down", "--json"], env=env, capture_output=True, text=True, timeout=30
         )
+        if not checked:  # a failed check: make sure nothing of the stack is left
+            _kill_tree(int(info["pid"]))
     result = json.loads(down.stdout)
     assert down.returncode == 0 and result["stopped"] is True and result["pid"] == info["pid"], down.stdout
     assert result["seconds"] < 6.0
