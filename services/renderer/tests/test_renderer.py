@@ -51,12 +51,8 @@ def keyframe(i: int, rgb: np.ndarray, depth: np.ndarray, T: np.ndarray) -> map_p
 
 
 @pytest.fixture
-def stack(
-    make_node: Callable[..., Node], tmp_path: Path
-) -> Iterator[tuple[MapStoreService, RendererService]]:
-    store = MapStoreService(
-        make_node(), MapStoreSettings(db=tmp_path / "m.sqlite", voxel_m=0.02, stats_period_s=0.1)
-    )
+def stack(make_node: Callable[..., Node], tmp_path: Path) -> Iterator[tuple[MapStoreService, RendererService]]:
+    store = MapStoreService(make_node(), MapStoreSettings(db=tmp_path / "m.sqlite", voxel_m=0.02, stats_period_s=0.1))
     renderer = RendererService(make_node(), RendererSettings(sync_min_period_s=0.0))
     store.start()
     renderer.start()

@@ -50,9 +50,7 @@ class RendererService:
         t0 = time.monotonic()
         warmup()
         log.info("render kernels ready in %.1f s", time.monotonic() - t0)
-        self.node.queryable(
-            keys.RENDER_VIEW, render_pb2.RenderRequest, self._on_request, workers=self.settings.workers
-        )
+        self.node.queryable(keys.RENDER_VIEW, render_pb2.RenderRequest, self._on_request, workers=self.settings.workers)
         if self._follow_store:
             self.node.subscribe(keys.MAP_STATS, map_pb2.MapStats, self._on_stats)
             self._sync_needed.set()  # pull whatever the store has now

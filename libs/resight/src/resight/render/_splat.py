@@ -18,9 +18,7 @@ import numpy as np
 
 
 @nb.njit(cache=True, fastmath=True, inline="always")
-def _plane_depth(
-    px: float, py: float, nx: float, ny: float, nz: float, c: float, zc: float, rad: float
-) -> float:
+def _plane_depth(px: float, py: float, nx: float, ny: float, nz: float, c: float, zc: float, rad: float) -> float:
     """Depth of pixel ray (px, py, 1) hitting plane n·X = c, clamped to zc ± rad."""
     den = nx * px + ny * py + nz
     if den > -1e-3 and den < 1e-3:

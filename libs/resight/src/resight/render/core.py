@@ -69,9 +69,7 @@ def render(
     h, w = int(intr.height), int(intr.width)
     R, t = world_to_camera(T)
     n = len(pmap)
-    if n and not (
-        pmap.points.flags.writeable and pmap.normals.flags.writeable and pmap.radii.flags.writeable
-    ):
+    if n and not (pmap.points.flags.writeable and pmap.normals.flags.writeable and pmap.radii.flags.writeable):
         raise ValueError("map arrays must be writable (build maps with PointMap.from_arrays, which copies)")
     nchunks = max(1, numba.get_num_threads()) if n >= 4096 else 1
     zbufs = np.zeros((nchunks, h, w), np.float32)  # inverse depth, 0 = empty
@@ -149,9 +147,7 @@ def warmup() -> None:
     rng = np.random.default_rng(0)
     pts = rng.uniform(-1, 1, (64, 3)).astype(np.float32)
     pts[:, 2] += 3.0
-    m = PointMap.from_arrays(
-        pts, np.full((64, 3), 128), np.tile([0.0, 0.0, -1.0], (64, 1)), np.full(64, 0.02)
-    )
+    m = PointMap.from_arrays(pts, np.full((64, 3), 128), np.tile([0.0, 0.0, -1.0], (64, 1)), np.full(64, 0.02))
     render(m, np.eye(4), intrinsics(32, 24, 30.0, 30.0, 15.5, 11.5))
 
 

@@ -24,7 +24,7 @@ U8 = npt.NDArray[np.uint8]
 I64 = npt.NDArray[np.int64]
 
 _OFF = 1 << 20  # voxel index offset: ±2^20 voxels per axis
-_MAX_WEIGHT = 64.0  # cap on a surfel's accumulated weight, so later observations still move it
+_MAX_WEIGHT = 1.0e4  # cap on a surfel's accumulated weight (Σ 1/z⁴), so later observations still count
 
 
 def _voxel_keys(p: F32, voxel_m: float) -> I64:
@@ -35,17 +35,13 @@ def _voxel_keys(p: F32, voxel_m: float) -> I64:
     return keys
 
 
-def check_depth(
-    depth_m: npt.NDArray[np.generic], intr: common_pb2.CameraIntrinsics, what: str = "depth"
-) -> F32:
+def check_depth(depth_m: npt.NDArray[np.generic], intr: common_pb2.CameraIntrinsics, what: str = "depth") -> F32:
     """``depth_m`` as float32 metres, or ValueError naming what is wrong with it."""
     d = np.asarray(depth_m)
     if d.ndim != 2:
         raise ValueError(f"{what} must be a single-channel H x W image, got shape {d.shape}")
     if d.shape != (intr.height, intr.width):
-        raise ValueError(
-            f"{what} is {d.shape[1]}x{d.shape[0]} but the intrinsics say {intr.width}x{intr.height}"
-        )
+        raise ValueError(f"{what} is {d.shape[1]}x{d.shape[0]} but the intrinsics say {intr.width}x{intr.height}")
     if d.dtype.kind != "f":
         raise ValueError(f"{what} must be float metres (got dtype {d.dtype}); scale 16-bit depth first")
     return d.astype(np.float32, copy=False)
@@ -164,11 +160,7 @@ class PointMap:
         c = np.array(colors, dtype=np.uint8, copy=True, order="C").reshape(-1, 3)
         nr = np.array(normals, dtype=np.float32, copy=True, order="C").reshape(-1, 3)
         r = np.array(radii, dtype=np.float32, copy=True, order="C").reshape(-1)
-        i = (
-            np.arange(n, dtype=np.int64)
-            if ids is None
-            else np.array(ids, dtype=np.int64, copy=True).reshape(-1)
-        )
+        i = np.arange(n, dtype=np.int64) if ids is None else np.array(ids, dtype=np.int64, copy=True).reshape(-1)
         for name, a in (("colors", c), ("normals", nr), ("radii", r), ("ids", i)):
             if a.shape[0] != n:
                 raise ValueError(f"{name} has {a.shape[0]} rows but points has {n}")
@@ -218,22 +210,35 @@ class PointMap:
         max_depth_m: float = 8.0,
         weight: float = 1.0,
         color_only_weight: float | None = None,
+        associate: bool = True,
+        depth_sigma_k: float = 0.0025,
+        smooth_depth: bool = True,
     ) -> int:
         """Fuse one RGB-D frame; returns how many new surfels it created.
 
-        ``weight`` scales this frame's samples against what the map holds. ``color_only_weight``
-        (drone scenes whose depth was rendered from the map) updates the colour of surfels that
-        already exist with that weight but leaves their geometry alone.
+        Samples are weighted by ``weight`` / z⁴ (1/σ², depth noise σ = k z²). With
+        ``associate`` (default) the map is first rendered at the frame's pose and a sample whose
+        depth lies within 3·√(σ(z)² + σ_surfel²) + 1.5 voxels of the surfel drawn at its pixel
+        (σ = k·z², k = ``depth_sigma_k``), with a compatible normal, is averaged into that surfel — projective
+        association, so noisy depth thickens nothing; the other samples make new surfels (one
+        per voxel). ``smooth_depth`` first runs an edge-preserving bilateral filter over the depth
+        (5 px, 8 cm range kernel; holes stay holes). ``color_only_weight`` (drone scenes whose
+        depth was rendered from the map) updates the colour of the surfels it hits with that
+        weight and leaves their geometry alone.
         """
         check_intrinsics(intr)
         d = check_depth(depth_m, intr)
         c = np.asarray(rgb)
         if c.shape != (intr.height, intr.width, 3) or c.dtype != np.uint8:
-            raise ValueError(
-                f"colour image must be {intr.width}x{intr.height} rgb8 uint8, got {c.shape} {c.dtype}"
-            )
+            raise ValueError(f"colour image must be {intr.width}x{intr.height} rgb8 uint8, got {c.shape} {c.dtype}")
         T = np.asarray(T_world_camera, dtype=np.float64)
         _check_pose(T)
+        if smooth_depth:
+            import cv2
+
+            holes = d <= 0
+            d = cv2.bilateralFilter(np.ascontiguousarray(d), 5, 0.08, 2.0)
+            d[holes] = 0.0
         pc, nc, mask = backproject(d, intr, max_depth_m=max_depth_m)
         if pc.shape[0] == 0:
             return 0
@@ -242,75 +247,116 @@ class PointMap:
         nw = nc @ R.T
         cols = c[mask].astype(np.float32)
         z = pc[:, 2]
-        cos = np.clip(-np.einsum("ij,ij->i", nc, pc) / np.linalg.norm(pc, axis=1), 0.3, 1.0)
+        cos = np.clip(-np.einsum("ij,ij->i", nc, pc) / np.linalg.norm(pc, axis=1), 0.5, 1.0)
         foot = 0.75 * z / float(min(intr.fx, intr.fy)) / cos
-        rad = np.maximum(foot, 0.75 * self.voxel_m).astype(np.float32)
-        return self._fuse(pw, nw, cols, rad, weight, color_only_weight)
+        rad = np.maximum(foot, 0.6 * self.voxel_m).astype(np.float32)
+        # sample weight ∝ 1/σ², σ = k z²: a surfel's accumulated weight W gives its σ = k / √W
+        ws = weight / np.maximum(z.astype(np.float64), 0.5) ** 4
+        rest = np.ones(z.shape[0], bool)
+        if associate and len(self):
+            from resight.render.core import render
 
-    def _fuse(
-        self, pw: F32, nw: F32, cols: F32, rad: F32, weight: float, color_only_weight: float | None
-    ) -> int:
+            v = render(self, T, intr, want={"depth", "ids"}, hole_fill=0, max_depth_m=max_depth_m * 1.5)
+            ids_px = v.point_ids[mask].astype(np.int64)
+            zr = v.depth_m[mask]
+            hit = ids_px >= 0
+            w_s = np.where(hit, self.weights[np.maximum(ids_px, 0)], 1.0).astype(np.float64)
+            sig = depth_sigma_k * np.sqrt((z.astype(np.float64) ** 2) ** 2 + 1.0 / np.maximum(w_s, 1e-6))
+            tau = 3.0 * sig + 1.5 * self.voxel_m
+            assoc = hit & (np.abs(z - zr) < tau)
+            cand = np.flatnonzero(assoc)
+            assoc[cand] = np.einsum("ij,ij->i", nw[cand], self.normals[ids_px[cand]]) > 0.5
+            if assoc.any():
+                self._merge(ids_px[assoc], pw[assoc], nw[assoc], cols[assoc], rad[assoc], ws[assoc], color_only_weight)
+            rest = ~assoc
+        n_new = self._fuse(pw[rest], nw[rest], cols[rest], rad[rest], ws[rest], color_only_weight)
+        self.version += 1
+        return n_new
+
+    def _merge(self, idx: I64, pw: F32, nw: F32, cols: F32, rad: F32, ws: F64, color_only_weight: float | None) -> None:
+        """Weighted-average samples into the surfels ``idx`` (one row per sample)."""
+        uniq, inv = np.unique(idx, return_inverse=True)
+        sw = np.bincount(inv, weights=ws, minlength=uniq.size)
+
+        def wmean(a: npt.NDArray[np.floating]) -> F64:
+            return np.stack(
+                [np.bincount(inv, weights=ws * a[:, k], minlength=uniq.size) / sw for k in range(a.shape[1])],
+                axis=1,
+            )
+
+        wo = self.weights[uniq].astype(np.float64)[:, None]
+        c_new = wmean(cols)
+        if color_only_weight is not None:
+            wc = np.full_like(wo, color_only_weight)
+            self.colors[uniq] = np.clip(np.rint((self.colors[uniq] * wo + c_new * wc) / (wo + wc)), 0, 255).astype(
+                np.uint8
+            )
+            return
+        wn = sw[:, None]
+        tot = wo + wn
+        self.points[uniq] = ((self.points[uniq] * wo + wmean(pw) * wn) / tot).astype(np.float32)
+        nn = self.normals[uniq] * wo + wmean(nw) * wn
+        nn /= np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-9)
+        self.normals[uniq] = nn.astype(np.float32)
+        self.colors[uniq] = np.clip(np.rint((self.colors[uniq] * wo + c_new * wn) / tot), 0, 255).astype(np.uint8)
+        r_new = np.bincount(inv, weights=ws * rad, minlength=uniq.size) / sw
+        self.radii[uniq] = np.minimum(self.radii[uniq], r_new.astype(np.float32))
+        self.weights[uniq] = np.minimum(tot[:, 0], _MAX_WEIGHT).astype(np.float32)
+
+    def _fuse(self, pw: F32, nw: F32, cols: F32, rad: F32, ws: F64, color_only_weight: float | None) -> int:
+        """Samples into voxels: merged into a voxel's existing surfel, else a new surfel per voxel."""
+        if pw.shape[0] == 0:
+            return 0
         keys = _voxel_keys(pw, self.voxel_m)
-        uniq, inv, cnt = np.unique(keys, return_inverse=True, return_counts=True)
-        cnt_f = cnt.astype(np.float64)
-
-        def mean(a: npt.NDArray[np.floating]) -> F64:
-            cols_ = [
-                np.bincount(inv, weights=a[:, k], minlength=uniq.size) / cnt_f for k in range(a.shape[1])
-            ]
-            return np.stack(cols_, axis=1)
-
-        p_new, n_new, c_new = mean(pw), mean(nw), mean(cols)
-        r_new = np.bincount(inv, weights=rad, minlength=uniq.size) / cnt_f
-        w_new = np.minimum(cnt_f * weight, _MAX_WEIGHT)
-
+        uniq, inv = np.unique(keys, return_inverse=True)
         pos = np.searchsorted(self._keys_sorted, uniq)
         pos_c = np.minimum(pos, max(self._keys_sorted.size - 1, 0))
-        found = (
-            (self._keys_sorted.size > 0) & (self._keys_sorted[pos_c] == uniq)
-            if self._keys_sorted.size
-            else np.zeros(uniq.size, bool)
-        )
+        if self._keys_sorted.size:
+            found = self._keys_sorted[pos_c] == uniq
+        else:
+            found = np.zeros(uniq.size, bool)
         if np.any(found):
-            idx = self._order[pos_c[found]]
-            wo = self.weights[idx].astype(np.float64)[:, None]
-            if color_only_weight is not None:
-                wc = np.full_like(wo, color_only_weight)
-                self.colors[idx] = np.clip(
-                    np.rint((self.colors[idx] * wo + c_new[found] * wc) / (wo + wc)), 0, 255
-                ).astype(np.uint8)
-            else:
-                wn = w_new[found][:, None]
-                tot = wo + wn
-                self.points[idx] = ((self.points[idx] * wo + p_new[found] * wn) / tot).astype(np.float32)
-                nn = self.normals[idx] * wo + n_new[found] * wn
-                nn /= np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-9)
-                self.normals[idx] = nn.astype(np.float32)
-                self.colors[idx] = np.clip(
-                    np.rint((self.colors[idx] * wo + c_new[found] * wn) / tot), 0, 255
-                ).astype(np.uint8)
-                self.radii[idx] = np.minimum(self.radii[idx], r_new[found].astype(np.float32))
-                self.weights[idx] = np.minimum(tot[:, 0], _MAX_WEIGHT).astype(np.float32)
+            sample_found = found[inv]
+            self._merge(
+                self._order[pos_c[inv[sample_found]]],
+                pw[sample_found],
+                nw[sample_found],
+                cols[sample_found],
+                rad[sample_found],
+                ws[sample_found],
+                color_only_weight,
+            )
         new = ~found
         n_add = int(new.sum())
         if n_add:
+            sel = new[inv]
+            # renumber the new voxels 0..n_add-1 in key order
+            remap = np.cumsum(new) - 1
+            j = remap[inv[sel]]
+            wj = ws[sel]
+            swj = np.bincount(j, weights=wj, minlength=n_add)
+
+            def wmean(a: npt.NDArray[np.floating]) -> F64:
+                return np.stack(
+                    [np.bincount(j, weights=wj * a[sel, k], minlength=n_add) / swj for k in range(a.shape[1])],
+                    axis=1,
+                )
+
             base = len(self)
-            nn = n_new[new]
+            nn = wmean(nw)
             nn /= np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-9)
-            self.points = np.concatenate([self.points, p_new[new].astype(np.float32)])
+            self.points = np.concatenate([self.points, wmean(pw).astype(np.float32)])
             self.normals = np.concatenate([self.normals, nn.astype(np.float32)])
-            self.colors = np.concatenate([self.colors, np.clip(np.rint(c_new[new]), 0, 255).astype(np.uint8)])
-            self.radii = np.concatenate([self.radii, r_new[new].astype(np.float32)])
-            self.weights = np.concatenate([self.weights, w_new[new].astype(np.float32)])
-            self.ids = np.concatenate(
-                [self.ids, np.arange(self.next_id, self.next_id + n_add, dtype=np.int64)]
-            )
+            self.colors = np.concatenate([self.colors, np.clip(np.rint(wmean(cols)), 0, 255).astype(np.uint8)])
+            r_new = np.bincount(j, weights=wj * rad[sel], minlength=n_add) / swj
+            self.radii = np.concatenate([self.radii, r_new.astype(np.float32)])
+            self.weights = np.concatenate([self.weights, np.minimum(swj, _MAX_WEIGHT).astype(np.float32)])
+            self.ids = np.concatenate([self.ids, np.arange(self.next_id, self.next_id + n_add, dtype=np.int64)])
             self.next_id += n_add
             # uniq is sorted, so the new keys insert in order
             ins = pos[new]
             self._keys_sorted = np.insert(self._keys_sorted, ins, uniq[new])
             self._order = np.insert(self._order, ins, np.arange(base, base + n_add, dtype=np.int64))
-        self.version += 1
         return n_add
 
     # -- queries --------------------------------------------------------------------------------

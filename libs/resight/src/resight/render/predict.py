@@ -52,9 +52,7 @@ def default_T_body_camera() -> F64:
     return make_T(R_BODY_CAMERA, (0.0, 0.0, 0.0))
 
 
-def camera_path(
-    T_world_body: npt.NDArray[np.float64], T_body_camera: F64 | None = None
-) -> npt.NDArray[np.float64]:
+def camera_path(T_world_body: npt.NDArray[np.float64], T_body_camera: F64 | None = None) -> npt.NDArray[np.float64]:
     """(S, 4, 4) camera poses of (S, 4, 4) body poses."""
     Tbc = default_T_body_camera() if T_body_camera is None else np.asarray(T_body_camera, np.float64)
     return np.asarray(T_world_body, np.float64) @ Tbc

@@ -52,11 +52,7 @@ def parse_request(req: render_pb2.RenderRequest, max_views: int = 256) -> tuple[
         except ValueError as exc:
             raise ValueError(f"pose {i}: {exc}") from None
         poses.append(T)
-    want = {
-        k
-        for k, on in (("color", req.want_color), ("depth", req.want_depth), ("ids", req.want_point_ids))
-        if on
-    }
+    want = {k for k, on in (("color", req.want_color), ("depth", req.want_depth), ("ids", req.want_point_ids)) if on}
     return poses, (want or set(ALL))
 
 
@@ -87,9 +83,7 @@ def view_from_msg(m: render_pb2.RenderView, intr: common_pb2.CameraIntrinsics, m
     )
 
 
-def map_answer(
-    pmap: PointMap, idx: npt.NDArray[np.int64], stats: map_pb2.MapStats, surfels: bool
-) -> map_pb2.MapAnswer:
+def map_answer(pmap: PointMap, idx: npt.NDArray[np.int64], stats: map_pb2.MapStats, surfels: bool) -> map_pb2.MapAnswer:
     ans = map_pb2.MapAnswer(
         points_xyz_f32=pmap.points[idx].astype("<f4").tobytes(),
         colors_rgb8=pmap.colors[idx].tobytes(),
@@ -108,9 +102,7 @@ def map_from_answer(ans: map_pb2.MapAnswer) -> PointMap:
     n = ans.count
     sizes = (len(ans.points_xyz_f32), len(ans.normals_f32), len(ans.radii_f32), len(ans.colors_rgb8))
     if sizes != (12 * n, 12 * n, 4 * n, 3 * n):
-        raise ValueError(
-            f"map answer with {n} points has inconsistent arrays {sizes} (ask with want_surfels)"
-        )
+        raise ValueError(f"map answer with {n} points has inconsistent arrays {sizes} (ask with want_surfels)")
     ids = np.frombuffer(ans.point_ids_i64, "<i8") if len(ans.point_ids_i64) == 8 * n else None
     return PointMap.from_arrays(
         np.frombuffer(ans.points_xyz_f32, "<f4").reshape(-1, 3),
