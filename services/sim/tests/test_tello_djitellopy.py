@@ -17,10 +17,7 @@ HERE = Path(__file__).parent
 def _netns_ok() -> bool:
     if shutil.which("unshare") is None:
         return False
-    return (
-        subprocess.run(["unshare", "-rn", "sh", "-c", "ip link set lo up"], capture_output=True).returncode
-        == 0
-    )
+    return subprocess.run(["unshare", "-rn", "sh", "-c", "ip link set lo up"], capture_output=True).returncode == 0
 
 
 @pytest.mark.slow

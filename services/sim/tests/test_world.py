@@ -97,9 +97,7 @@ def test_scene_errors_name_file_and_field(tmp_path: Path) -> None:
     with pytest.raises(SceneError, match=r"bad\.json: room\.walls\.x_min: 'marble' is not one of"):
         load_scene(_scene_with(tmp_path, {"room": dict(base["room"], walls={"x_min": "marble"})}))
     with pytest.raises(SceneError, match=r"bad\.json: poster\.wall: missing"):
-        load_scene(
-            _scene_with(tmp_path, {"poster": {"text": "X", "along_m": 0, "height_m": 1, "size_m": [1, 1]}})
-        )
+        load_scene(_scene_with(tmp_path, {"poster": {"text": "X", "along_m": 0, "height_m": 1, "size_m": [1, 1]}}))
     with pytest.raises(SceneError, match=r"bad\.json: format: expected"):
         load_scene(_scene_with(tmp_path, {"format": "v0"}))
     p = tmp_path / "broken.json"

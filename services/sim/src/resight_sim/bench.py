@@ -35,7 +35,7 @@ def frame_costs(sim: Simulation, n: int) -> tuple[float, float]:
     """Median CPU ms per rover RGB-D frame and per drone frame (render + encode)."""
     enc = H264Encoder()
     rover, drone = [], []
-    for i in range(n):
+    for _ in range(n):
         sim.step(1 / 15)
         c = _cpu()
         sim.rover_rgbd()
@@ -123,8 +123,8 @@ def run(args: argparse.Namespace) -> int:
         "cpu_ms_are": "process CPU time, all threads",
     }
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(out))  # noqa: T201 (CLI output)
     else:
         for k, v in out.items():
-            print(f"{k}: {v}")
+            print(f"{k}: {v}")  # noqa: T201 (CLI output)
     return 0

@@ -65,9 +65,7 @@ def rover_quads(rng: np.random.Generator, texel_m: float) -> list[Quad]:
 
     t = min(texel_m, 0.005)
     q: list[Quad] = []
-    q += box_quads(
-        (0, 0, 0.13), (0.40, 0.26, 0.14), eye, lambda h, w: textures.metal(rng, h, w), t, True, "chassis"
-    )
+    q += box_quads((0, 0, 0.13), (0.40, 0.26, 0.14), eye, lambda h, w: textures.metal(rng, h, w), t, True, "chassis")
     for sx in (-0.13, 0.13):
         for sy in (-0.155, 0.155):
             q += box_quads((sx, sy, 0.06), (0.12, 0.05, 0.12), eye, col((35, 35, 35)), t, True, "wheel")
@@ -85,12 +83,8 @@ def rover_quads(rng: np.random.Generator, texel_m: float) -> list[Quad]:
     gz = DECK_TOP_M + GUARD_HEIGHT_M / 2
     gc = col((230, 180, 30))
     cx = DECK_CENTER_IN_BASE_M[0]
-    q += box_quads(
-        (cx + half, 0, gz), (GUARD_THICK_M, DECK_SIZE_M, GUARD_HEIGHT_M), eye, gc, t, False, "guard"
-    )
-    q += box_quads(
-        (cx - half, 0, gz), (GUARD_THICK_M, DECK_SIZE_M, GUARD_HEIGHT_M), eye, gc, t, False, "guard"
-    )
+    q += box_quads((cx + half, 0, gz), (GUARD_THICK_M, DECK_SIZE_M, GUARD_HEIGHT_M), eye, gc, t, False, "guard")
+    q += box_quads((cx - half, 0, gz), (GUARD_THICK_M, DECK_SIZE_M, GUARD_HEIGHT_M), eye, gc, t, False, "guard")
     q += box_quads((cx, half, gz), (DECK_SIZE_M, GUARD_THICK_M, GUARD_HEIGHT_M), eye, gc, t, False, "guard")
     q += box_quads((cx, -half, gz), (DECK_SIZE_M, GUARD_THICK_M, GUARD_HEIGHT_M), eye, gc, t, False, "guard")
     # camera housing, its front face 1 mm behind the optical centre

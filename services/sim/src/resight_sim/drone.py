@@ -540,11 +540,7 @@ class DroneModel:
             self.battery_pct = max(0.0, self.battery_pct - p.battery_drain_flying_pct_s * dt)
             self._temp = min(90.0, self._temp + 0.01 * dt)
         self._update_motion(prev_pos, prev_vel, dt)
-        if (
-            self.flying
-            and not self.segments
-            and (t_s - self.last_cmd_s > p.auto_land_s or self.battery_pct < 3)
-        ):
+        if self.flying and not self.segments and (t_s - self.last_cmd_s > p.auto_land_s or self.battery_pct < 3):
             self.segments = [Segment("descend")]  # safety auto-land: nobody is owed an answer
         if self._pending_ok and not self.segments:
             self._pending_ok = False
@@ -600,19 +596,13 @@ class DroneModel:
         self._drift_v = self._drift_v * a + self.rng.normal(0.0, p.drift_sd_mps * math.sqrt(1 - a * a), 3)
         self._drift_v[2] *= 0.3
         self.pos = self.pos + self._drift_v * dt
-        self._yaw_drift = self._yaw_drift * a + float(
-            self.rng.normal(0, p.yaw_drift_sd_radps * math.sqrt(1 - a * a))
-        )
+        self._yaw_drift = self._yaw_drift * a + float(self.rng.normal(0, p.yaw_drift_sd_radps * math.sqrt(1 - a * a)))
         self.yaw = wrap_angle(self.yaw + self._yaw_drift * dt)
         self._gyro_bias += float(self.rng.normal(0.0, p.gyro_walk_radps * math.sqrt(dt)))
 
     def _floor_clamp(self) -> None:
         d, _ = self.tof_hit()
-        if (
-            math.isfinite(d)
-            and d < 0.02
-            and not (self.segments and self.segments[0].kind in ("hold", "descend"))
-        ):
+        if math.isfinite(d) and d < 0.02 and not (self.segments and self.segments[0].kind in ("hold", "descend")):
             self.pos[2] += 0.02 - d
 
     def _update_motion(self, prev_pos: F64, prev_vel: F64, dt: float) -> None:

@@ -73,10 +73,7 @@ def evaluate(runs: int, seed: int = 0, dt_s: float = 1 / 30, world: World | None
     errors: dict[str, list[float]] = {m[0]: [] for m in MOVEMENTS}
     for r in range(runs):
         sim = Simulation(SimConfig(seed=seed + 1000 + r, drones=1), world=world)
-        if (
-            sim.drone_run("0", "command", dt_s=dt_s) != "ok"
-            or sim.drone_run("0", "takeoff", dt_s=dt_s) != "ok"
-        ):
+        if sim.drone_run("0", "command", dt_s=dt_s) != "ok" or sim.drone_run("0", "takeoff", dt_s=dt_s) != "ok":
             raise RuntimeError("the drone did not take off")
         for name, word, amount, _ in MOVEMENTS:
             errors[name].append(action_error(sim, "0", word, amount, dt_s))
@@ -112,13 +109,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = evaluate(args.runs, args.seed)
     except ValueError as exc:
-        print(f"resight eval table1-sim: {exc}", file=sys.stderr)
+        print(f"resight eval table1-sim: {exc}", file=sys.stderr)  # noqa: T201 (CLI output)
         return 2
     if args.json:
-        print(json.dumps(result))
+        print(json.dumps(result))  # noqa: T201 (CLI output)
     else:
         for m in result["movements"]:  # type: ignore[attr-defined]
-            print(f"{m['name']:<26} paper {m['paper_pct']:5.1f} %   sim {m['raw_pct']:5.1f} %")
+            print(f"{m['name']:<26} paper {m['paper_pct']:5.1f} %   sim {m['raw_pct']:5.1f} %")  # noqa: T201 (CLI output)
     return 0
 
 

@@ -13,7 +13,7 @@ import numpy.typing as npt
 F32 = npt.NDArray[np.float32]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def colorize(
     t: F32,
     pid: npt.NDArray[np.int64],
@@ -53,7 +53,7 @@ def colorize(
         depth[i] = t[i]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def rays_hitting_box(
     o: F32, d: F32, R: F32, tb: F32, lo: F32, hi: F32, t_max: F32, out: npt.NDArray[np.bool_]
 ) -> None:  # pragma: no cover - compiled

@@ -27,6 +27,8 @@ F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
 
+Snapshot = tuple[F64, dict[str, F64 | None]]  # (camera pose, body poses) at one instant
+
 ROVER_HFOV_RAD = math.radians(69.4)  # RealSense-class colour camera
 TELLO_DFOV_RAD = math.radians(82.6)  # Tello: 82.6° diagonal
 
@@ -65,9 +67,7 @@ class Simulation:
         self.drone_intrinsics = drone_intrinsics()
         self._sensor_rng = np.random.default_rng([config.seed, 1])
         x, y, yaw = config.rover_start
-        self.rover = RoverModel(
-            config.rover_id, x, y, yaw, np.random.default_rng([config.seed, 2]), config.rover
-        )
+        self.rover = RoverModel(config.rover_id, x, y, yaw, np.random.default_rng([config.seed, 2]), config.rover)
         self.drone_ids: list[str] = [str(i) for i in range(config.drones)]
         self._drones: dict[str, DroneModel] = {}
         for i, did in enumerate(self.drone_ids):
@@ -116,11 +116,18 @@ class Simulation:
                 self.world.set_body_pose(d.name, d.T_world_body)
 
     # --- rover --------------------------------------------------------------------------------
-    def rover_rgbd(self) -> tuple[U8, F32, F64]:
+    def rover_snapshot(self) -> Snapshot:
+        """The rover camera's pose and every body's pose now (take it under the runner's lock,
+        render it outside: ``rover_rgbd(snapshot, rng)``)."""
+        return self.rover.T_world_camera, self.world.body_poses()
+
+    def rover_rgbd(
+        self, snapshot: Snapshot | None = None, rng: np.random.Generator | None = None
+    ) -> tuple[U8, F32, F64]:
         """The rover camera's frame (640 x 480): colour, noisy depth in metres (0 = hole), truth pose."""
-        T = self.rover.T_world_camera
-        rgb, depth = self.world.render(T, self.rover_intrinsics, exclude=(self.rover.name,))
-        col, dep = rgbd_noise(rgb, depth, self._sensor_rng, self.config.depth)
+        T, poses = snapshot or self.rover_snapshot()
+        rgb, depth = self.world.render(T, self.rover_intrinsics, exclude=(self.rover.name,), poses=poses)
+        col, dep = rgbd_noise(rgb, depth, rng or self._sensor_rng, self.config.depth)
         return col, dep, T
 
     def rover_rgbd_truth(self) -> tuple[U8, F32, F64]:
@@ -136,10 +143,14 @@ class Simulation:
         except KeyError:
             raise KeyError(f"no drone {drone_id!r} (drones: {', '.join(self.drone_ids) or 'none'})") from None
 
-    def drone_image(self, drone_id: str | int) -> U8:
+    def drone_snapshot(self, drone_id: str | int) -> Snapshot:
+        return self.drone(drone_id).T_world_camera, self.world.body_poses()
+
+    def drone_image(self, drone_id: str | int, snapshot: Snapshot | None = None) -> U8:
         """The drone's forward camera, 720 x 960 x 3 RGB (Tello field of view)."""
         d = self.drone(drone_id)
-        rgb, _ = self.world.render(d.T_world_camera, self.drone_intrinsics, exclude=(d.name,))
+        T, poses = snapshot or self.drone_snapshot(drone_id)
+        rgb, _ = self.world.render(T, self.drone_intrinsics, exclude=(d.name,), poses=poses)
         return rgb
 
     def drone_send(self, drone_id: str | int, text: str) -> str | None:

@@ -29,7 +29,7 @@ class RealtimeRunner:
     """Steps ``sim`` in real time (``time_scale`` simulated seconds per wall second)."""
 
     def __init__(
-        self, sim: Simulation, time_scale: float = 1.0, step_s: float = 1 / 60, max_step_s: float = 0.05
+        self, sim: Simulation, time_scale: float = 1.0, step_s: float = 1 / 60, max_step_s: float = 1 / 60
     ) -> None:
         if not time_scale > 0:
             raise ValueError(f"time scale must be > 0, got {time_scale}")
@@ -47,6 +47,13 @@ class RealtimeRunner:
         """Run ``fn(sim)`` (under the lock) every ``period_sim_s`` of simulated time."""
         self._tasks.append(_Task(name, period_sim_s, fn, self.sim.t_s))
 
+    def wait_sim_time(self, t_s: float, stop: threading.Event) -> bool:
+        """Block until simulated time reaches ``t_s``; False when ``stop`` (or the runner) stopped."""
+        while self.sim.t_s + 1e-9 < t_s:
+            if stop.wait(0.003) or self._stop.is_set():
+                return False
+        return not stop.is_set()
+
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="sim-step", daemon=True)
         self._thread.start()
@@ -55,6 +62,17 @@ class RealtimeRunner:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+
+    def _run_tasks(self) -> None:
+        for task in self._tasks:
+            if self.sim.t_s + 1e-9 >= task.next_s:
+                task.next_s = max(task.next_s + task.period_s, self.sim.t_s)
+                try:
+                    task.fn(self.sim)
+                except Exception as exc:  # a failing output must not stop the world
+                    task.errors += 1
+                    if task.errors == 1 or task.errors % 100 == 0:
+                        log.error("sim task %s failed (%d times): %s", task.name, task.errors, exc)
 
     def _run(self) -> None:
         last = time.monotonic()
@@ -70,14 +88,6 @@ class RealtimeRunner:
                     self.sim.step(dt)
                     self.steps += 1
                     owed -= dt
-                for task in self._tasks:
-                    if self.sim.t_s + 1e-9 >= task.next_s:
-                        task.next_s = max(task.next_s + task.period_s, self.sim.t_s)
-                        try:
-                            task.fn(self.sim)
-                        except Exception as exc:  # a failing output must not stop the world
-                            task.errors += 1
-                            if task.errors == 1 or task.errors % 100 == 0:
-                                log.error("sim task %s failed (%d times): %s", task.name, task.errors, exc)
+                    self._run_tasks()
             spent = time.monotonic() - now
             self._stop.wait(max(0.0, self.step_s / self.time_scale - spent))

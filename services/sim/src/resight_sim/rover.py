@@ -203,7 +203,7 @@ def rgbd_noise(rgb: U8, depth: F32, rng: np.random.Generator, p: DepthParams | N
     far_p = np.clip((z - p.far_start_m) / max(p.max_range_m - p.far_start_m, 1e-6), 0.0, 1.0)
     far = u < far_p * 0.9
     speckle = rng.random(z.shape, dtype=np.float32) < p.speckle_p
-    keep = valid & ~edge & ~dark & ~far & ~speckle
+    keep = valid & ~edge & ~dark & ~far & ~speckle & (noisy >= p.min_range_m) & (noisy <= p.max_range_m)
     out = np.where(keep, np.round(noisy * 1000.0) / 1000.0, 0.0).astype(np.float32)
     if p.rgb_noise > 0:
         n = rng.integers(-int(p.rgb_noise * 2), int(p.rgb_noise * 2) + 1, size=(h, w, 1), dtype=np.int16)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ipaddress
 import logging
+import threading
 import time
 
 import numpy as np
@@ -20,7 +21,7 @@ from resight.bus.node import Node
 from resight.geometry import T_to_pose, image_msg, vec3
 from resight.v1 import common_pb2, rover_pb2, sim_pb2
 
-from resight_sim.lockstep import SimConfig, Simulation
+from resight_sim.lockstep import SimConfig, Simulation, Snapshot
 from resight_sim.realtime import RealtimeRunner
 from resight_sim.settings import SimSettings
 from resight_sim.tello.emulator import TelloEmulator
@@ -38,13 +39,14 @@ class SimService:
         self.node = node
         self.s = settings
         self.sim = Simulation(
-            SimConfig(
-                seed=settings.seed, scene=settings.scene, drones=settings.drones, rover_id=settings.rover_id
-            )
+            SimConfig(seed=settings.seed, scene=settings.scene, drones=settings.drones, rover_id=settings.rover_id)
         )
         self.runner = RealtimeRunner(self.sim, settings.time_scale)
         self.t0_ns = time.time_ns()
         self._seq = 0
+        self._stop = threading.Event()
+        self._cam_thread = threading.Thread(target=self._camera_loop, name="sim-camera", daemon=True)
+        self._cam_rng = np.random.default_rng([settings.seed, 77])
         self.ugv: UgvBase | None = None
         self.emulators: list[TelloEmulator] = []
         self._cam_pub = node.publisher(keys.sim_camera(settings.rover_id), rover_pb2.RgbdFrame)
@@ -74,24 +76,42 @@ class SimService:
             )
             emu.start()
             self.emulators.append(emu)
-        self.runner.every("camera", 1.0 / s.camera_hz, self._publish_camera)
         self.runner.every("truth", 1.0 / s.truth_hz, self._publish_truth)
         self.runner.start()
+        self._cam_thread.start()
 
     def close(self) -> None:
+        self._stop.set()
+        if self._cam_thread.is_alive():
+            self._cam_thread.join(timeout=5.0)
         self.runner.close()
         for e in self.emulators:
             e.close()
         if self.ugv is not None:
             self.ugv.close()
 
-    def _publish_camera(self, sim: Simulation) -> None:
-        rgb, depth_m, _ = sim.rover_rgbd()
+    def _camera_loop(self) -> None:
+        """Render the rover camera at ``camera_hz`` of simulated time, outside the world's lock
+        (from a pose snapshot), so rendering never stalls physics or the truth stream."""
+        period = 1.0 / self.s.camera_hz
+        next_t = self.sim.t_s
+        while self.runner.wait_sim_time(next_t, self._stop):
+            with self.runner.lock:
+                snap = self.sim.rover_snapshot()
+                t_s = self.sim.t_s
+            next_t = max(next_t + period, t_s)
+            try:
+                self._publish_camera(self.sim, snap, t_s)
+            except Exception as exc:  # keep the stream alive; one bad frame is logged, not fatal
+                log.error("rover camera frame lost: %s", exc)
+
+    def _publish_camera(self, sim: Simulation, snap: Snapshot, t_s: float) -> None:
+        rgb, depth_m, _ = sim.rover_rgbd(snap, self._cam_rng)
         depth_mm = np.clip(np.round(depth_m * 1000.0), 0, 65535).astype(np.uint16)
         self._seq += 1
         rid = self.s.rover_id
         msg = rover_pb2.RgbdFrame(
-            header=common_pb2.Header(stamp_ns=self._stamp(sim), frame_id=f"rover/{rid}/camera"),
+            header=common_pb2.Header(stamp_ns=self.t0_ns + int(t_s * 1e9), frame_id=f"rover/{rid}/camera"),
             rover_id=rid,
             seq=self._seq,
             intrinsics=sim.rover_intrinsics,

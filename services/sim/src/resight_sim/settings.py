@@ -17,7 +17,7 @@ class SimSettings(BaseSettings):
     rover_id: str = "0"
     time_scale: float = Field(1.0, gt=0.0, le=100.0)  # simulated seconds per wall-clock second
     tello_host: str = "127.0.0.1"  # drone i listens on 127.0.0.(1+i)
-    tello_port: int = Field(9889, ge=1, le=65535)
+    tello_port: int = Field(9889, ge=0, le=65535)  # 0 = any free port (tests)
     camera_hz: float = Field(15.0, gt=0.0, le=60.0)  # rover RGB-D, simulated time
     truth_hz: float = Field(30.0, gt=0.0, le=200.0)
     state_hz: float = Field(10.0, gt=0.0, le=50.0)  # Tello state string

@@ -98,9 +98,7 @@ def _labels(rng: np.random.Generator, img: U8, n: int, scale: float) -> U8:
         size = max(0.4, rng.uniform(0.5, 1.0) * scale / 22.0)
         colour = tuple(int(c) for c in rng.integers(0, 120, 3))
         org = (int(rng.integers(0, max(1, w - 10))), int(rng.integers(10, max(11, h))))
-        cv2.putText(
-            img, word, org, cv2.FONT_HERSHEY_SIMPLEX, size, colour, max(1, int(size * 2)), cv2.LINE_AA
-        )
+        cv2.putText(img, word, org, cv2.FONT_HERSHEY_SIMPLEX, size, colour, max(1, int(size * 2)), cv2.LINE_AA)
     return img
 
 
@@ -127,9 +125,7 @@ def bricks(rng: np.random.Generator, h: int, w: int) -> U8:
     palette = rng.uniform(0.55, 1.0, 4096).astype(np.float32)
     shade = palette[ids] * (0.7 + 0.4 * noise)
     img = _tint(rng.uniform((150, 60, 40), (200, 100, 70)), shade)
-    mortar = ((np.arange(h)[:, None] % bh) < 3) | (
-        ((np.arange(w)[None, :] + (rows % 2) * (bw // 2)) % bw) < 3
-    )
+    mortar = ((np.arange(h)[:, None] % bh) < 3) | (((np.arange(w)[None, :] + (rows % 2) * (bw // 2)) % bw) < 3)
     img[mortar] = np.array([190, 185, 175], np.float32) * (0.8 + 0.2 * noise[mortar, None])
     return _labels(rng, _marks(rng, _finish(img), (h * w) // 20000, 25), max(1, (h * w) // 150_000), 50)
 
@@ -191,9 +187,7 @@ def poster(text: str, h: int, w: int) -> U8:
     img = np.full((h, w, 3), 245, np.uint8)
     cv2.rectangle(img, (6, 6), (w - 7, h - 7), (200, 20, 20), max(3, w // 80))
     words = text.split()
-    lines = (
-        [" ".join(words[: len(words) // 2]), " ".join(words[len(words) // 2 :])] if len(words) > 1 else [text]
-    )
+    lines = [" ".join(words[: len(words) // 2]), " ".join(words[len(words) // 2 :])] if len(words) > 1 else [text]
     for i, line in enumerate(lines):
         scale = 1.0
         (tw, th), _ = cv2.getTextSize(line, cv2.FONT_HERSHEY_DUPLEX, scale, 2)
@@ -202,9 +196,7 @@ def poster(text: str, h: int, w: int) -> U8:
         thick = max(2, int(scale * 2.2))
         (tw, th), _ = cv2.getTextSize(line, cv2.FONT_HERSHEY_DUPLEX, scale, thick)
         y = int(h * (0.42 + 0.36 * i)) + th // 2
-        cv2.putText(
-            img, line, ((w - tw) // 2, y), cv2.FONT_HERSHEY_DUPLEX, scale, (10, 10, 10), thick, cv2.LINE_AA
-        )
+        cv2.putText(img, line, ((w - tw) // 2, y), cv2.FONT_HERSHEY_DUPLEX, scale, (10, 10, 10), thick, cv2.LINE_AA)
     return img
 
 

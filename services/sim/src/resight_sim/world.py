@@ -35,6 +35,7 @@ F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
 
+CAST_CHUNK = 32768
 AMBIENT = 0.55
 DIFFUSE = 0.45
 
@@ -96,6 +97,7 @@ class World:
         self._static_tris = len(table.triangles)
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(_tensor(table.vertices), _tensor(table.triangles))
+        self._scene.cast_rays(o3d.core.Tensor(np.zeros((1, 6), np.float32)))  # commit the BVH now
         self._tables: list[TriangleTable] = [table]
         self._shade = self._shade_of(table.normals)
         self._bodies: dict[str, _Body] = {}
@@ -156,9 +158,7 @@ class World:
     def _clutter(self, spec: SceneSpec) -> list[ObjectSpec]:
         c = spec.clutter
         (x0, y0, _), (x1, y1, _) = spec.room_min_m, spec.room_max_m
-        taken = [
-            (o.center_m[0], o.center_m[1], 0.5 * math.hypot(o.size_m[0], o.size_m[1])) for o in spec.objects
-        ]
+        taken = [(o.center_m[0], o.center_m[1], 0.5 * math.hypot(o.size_m[0], o.size_m[1])) for o in spec.objects]
         out: list[ObjectSpec] = []
         styles = ("wood", "metal", "fabric", "carpet", "bricks", "plaster")
         tries = 0
@@ -241,6 +241,7 @@ class World:
         table = build_table(quads, texel_base=base)
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(_tensor(table.vertices), _tensor(table.triangles))
+        scene.cast_rays(o3d.core.Tensor(np.zeros((1, 6), np.float32)))  # commit the BVH now
         offset = sum(len(tb.triangles) for tb in self._tables)
         self._tables.append(table)
         lo = (table.vertices.min(axis=0) - 1e-3).astype(np.float32)
@@ -271,10 +272,22 @@ class World:
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError(f"pose of {name!r} must be a finite 4x4 matrix")
         b.T_world_body = T.copy()
-        self._shade[b.tri_offset : b.tri_offset + b.n_tris] = self._shade_of(b.normals_body @ T[:3, :3].T)
 
     def body_names(self) -> list[str]:
         return list(self._bodies)
+
+    def body_poses(self) -> dict[str, F64 | None]:
+        """A snapshot of every body's pose (None = hidden); pass it to ``render`` to render that
+        instant from another thread while the simulation steps on."""
+        return {n: (None if b.T_world_body is None else b.T_world_body.copy()) for n, b in self._bodies.items()}
+
+    def _shade_for(self, poses: dict[str, F64 | None]) -> F32:
+        shade = self._shade.copy()
+        for name, T in poses.items():
+            b = self._bodies[name]
+            if T is not None:
+                shade[b.tri_offset : b.tri_offset + b.n_tris] = self._shade_of(b.normals_body @ T[:3, :3].T)
+        return shade
 
     def _concat(self) -> None:
         ts = self._tables
@@ -282,29 +295,34 @@ class World:
         self._tex_w = np.concatenate([t.tex_w for t in ts])
         self._tex_h = np.concatenate([t.tex_h for t in ts])
         # (T, 6): a0x, a0y, dux, duy, dvx, dvy
-        self._affine = np.concatenate([np.concatenate([t.a0, t.du, t.dv], axis=1) for t in ts]).astype(
-            np.float32
-        )
+        self._affine = np.concatenate([np.concatenate([t.a0, t.du, t.dv], axis=1) for t in ts]).astype(np.float32)
         self._texels = np.concatenate([t.texels for t in ts])
 
     # --- ray casting ------------------------------------------------------------------
     def _cast(
-        self, rays: F32, exclude: tuple[str, ...] = ()
+        self, rays: F32, exclude: tuple[str, ...], poses: dict[str, F64 | None]
     ) -> tuple[F32, npt.NDArray[np.int64], F32, npt.NDArray[np.int16]]:
         """Nearest hit of rays (N x 6: origin, direction) over the static room and the visible bodies.
 
         Returns (t, triangle id or -1, barycentric uv, body index or -1)."""
-        out = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
+        n = len(rays)
+        t: F32 = np.empty(n, np.float32)
+        pid = np.empty(n, np.int64)
+        uv: F32 = np.empty((n, 2), np.float32)
+        # Open3D holds the GIL while it casts: cast in chunks of a few ms so the simulation's
+        # other threads (physics, truth, protocols) keep running during a frame.
+        for a in range(0, n, CAST_CHUNK):
+            out = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays[a : a + CAST_CHUNK]))
+            t[a : a + CAST_CHUNK] = out["t_hit"].numpy()
+            pid[a : a + CAST_CHUNK] = out["primitive_ids"].numpy()
+            uv[a : a + CAST_CHUNK] = out["primitive_uvs"].numpy()
         origins, dirs = rays[:, :3], rays[:, 3:]
-        t: F32 = out["t_hit"].numpy()
-        pid = out["primitive_ids"].numpy().astype(np.int64)
-        uv: F32 = out["primitive_uvs"].numpy()
         which = np.full(len(t), -1, np.int16)
         mask = np.empty(len(t), np.bool_)
         for k, b in enumerate(self._bodies.values()):
-            if b.T_world_body is None or b.name in exclude:
+            T = poses.get(b.name)
+            if T is None or b.name in exclude:
                 continue
-            T = b.T_world_body
             R = np.ascontiguousarray(T[:3, :3], dtype=np.float32)
             tb = np.ascontiguousarray(T[:3, 3], dtype=np.float32)
             # exact culling: only rays entering the body's box before they hit the room
@@ -327,9 +345,7 @@ class World:
         pid[~np.isfinite(t)] = -1
         return t, pid, uv, which
 
-    def cast_rays(
-        self, origins: npt.ArrayLike, directions: npt.ArrayLike, exclude: tuple[str, ...] = ()
-    ) -> F64:
+    def cast_rays(self, origins: npt.ArrayLike, directions: npt.ArrayLike, exclude: tuple[str, ...] = ()) -> F64:
         """Distance (m) along each unit direction to the first surface; inf = no hit."""
         d, _ = self.cast_rays_bodies(origins, directions, exclude)
         return d
@@ -342,7 +358,7 @@ class World:
         d = np.asarray(directions, np.float32).reshape(-1, 3)
         if len(o) != len(d):
             raise ValueError(f"{len(o)} origins but {len(d)} directions")
-        t, _, _, which = self._cast(np.ascontiguousarray(np.concatenate([o, d], axis=1)), exclude)
+        t, _, _, which = self._cast(np.ascontiguousarray(np.concatenate([o, d], axis=1)), exclude, self.body_poses())
         names = list(self._bodies)
         return t.astype(np.float64), [names[k] if k >= 0 else "" for k in which]
 
@@ -351,9 +367,7 @@ class World:
         d = self._dir_cache.get(key)
         if d is None:
             check_intrinsics(intr)
-            u, v = np.meshgrid(
-                np.arange(intr.width, dtype=np.float32), np.arange(intr.height, dtype=np.float32)
-            )
+            u, v = np.meshgrid(np.arange(intr.width, dtype=np.float32), np.arange(intr.height, dtype=np.float32))
             d = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], -1)
             d = np.ascontiguousarray(d.reshape(-1, 3), dtype=np.float32)
             if len(self._dir_cache) > 8:
@@ -362,9 +376,17 @@ class World:
         return d
 
     def render(
-        self, T_world_camera: F64, intr: common_pb2.CameraIntrinsics, exclude: tuple[str, ...] = ()
+        self,
+        T_world_camera: F64,
+        intr: common_pb2.CameraIntrinsics,
+        exclude: tuple[str, ...] = (),
+        poses: dict[str, F64 | None] | None = None,
     ) -> tuple[U8, F32]:
-        """Noise-free colour (H x W x 3 uint8) and z-depth (H x W float32 metres, 0 = no hit)."""
+        """Noise-free colour (H x W x 3 uint8) and z-depth (H x W float32 metres, 0 = no hit).
+
+        ``poses`` (from ``body_poses()``) renders the bodies where they were at that snapshot,
+        so a render may run in another thread while the world moves on; default: now."""
+        poses = self.body_poses() if poses is None else poses
         T = np.asarray(T_world_camera, np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError("T_world_camera must be a finite 4x4 matrix")
@@ -373,7 +395,7 @@ class World:
         rays[:, :3] = T[:3, 3].astype(np.float32)
         # ray directions in world, z_cam component 1 (so t_hit is the z-depth)
         rays[:, 3:] = dirs_c @ np.ascontiguousarray(T[:3, :3].T, dtype=np.float32)
-        t, pid, uv, _ = self._cast(rays, exclude)
+        t, pid, uv, _ = self._cast(rays, exclude, poses)
         h, w = intr.height, intr.width
         rgb = np.empty((h * w, 3), np.uint8)
         depth = np.empty(h * w, np.float32)
@@ -386,7 +408,7 @@ class World:
             self._tex_h,
             self._tex_offset,
             self._texels,
-            self._shade,
+            self._shade_for(poses),
             rgb,
             depth,
         )
@@ -408,11 +430,7 @@ class World:
         front = pc[:, 2] > 1e-3
         uv = (pc @ K.T)[:, :2] / np.maximum(pc[:, 2:3], 1e-9)
         inside = (
-            front
-            & (uv[:, 0] >= 0)
-            & (uv[:, 0] <= intr.width - 1)
-            & (uv[:, 1] >= 0)
-            & (uv[:, 1] <= intr.height - 1)
+            front & (uv[:, 0] >= 0) & (uv[:, 0] <= intr.width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= intr.height - 1)
         )
         if not np.any(inside):
             return 0.0
