@@ -91,6 +91,8 @@ class Simulation:
             if name not in mine:
                 self.world.set_body_pose(name, None)  # a shared world: hide other runs' vehicles
         self._sync_world()
+        for d in self._drones.values():
+            d.tof_hit()  # warm-up: loads the compiled ray kernels now, not inside a protocol deadline
 
     # --- time ---------------------------------------------------------------------------------
     def step(self, dt_s: float) -> None:

@@ -95,7 +95,7 @@ def build_table(quads: list[Quad], texel_base: int = 0) -> TriangleTable:
         base = len(verts)
         verts += [q.p0, q.p0 + q.eu, q.p0 + q.eu + q.ev, q.p0 + q.ev]
         n = np.cross(q.eu, q.ev)
-        n = n / max(np.linalg.norm(n), 1e-12)
+        n = n / max(float(np.linalg.norm(n)), 1e-12)
         # texel coordinates (x along eu, y along ev) of the 4 corners
         c = [(0.0, 0.0), (float(w), 0.0), (float(w), float(h)), (0.0, float(h))]
         for i0, i1, i2 in ((0, 1, 2), (0, 2, 3)):

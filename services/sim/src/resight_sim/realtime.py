@@ -80,14 +80,15 @@ class RealtimeRunner:
             now = time.monotonic()
             owed = (now - last) * self.time_scale
             last = now
-            with self.lock:
-                # catch up in bounded steps; drop time beyond 0.5 s (a stall is not physics)
-                owed = min(owed, 0.5)
-                while owed > 1e-9:
-                    dt = min(owed, self.max_step_s)
+            # catch up in bounded steps (the lock is released between them so protocol threads
+            # are never starved); drop time beyond 0.5 s (a stall is not physics)
+            owed = min(owed, 0.5)
+            while owed > 1e-9 and not self._stop.is_set():
+                dt = min(owed, self.max_step_s)
+                with self.lock:
                     self.sim.step(dt)
                     self.steps += 1
-                    owed -= dt
                     self._run_tasks()
+                owed -= dt
             spent = time.monotonic() - now
             self._stop.wait(max(0.0, self.step_s / self.time_scale - spent))

@@ -75,7 +75,8 @@ class _Body:
 
 
 def _tensor(a: npt.NDArray[np.generic]) -> o3d.core.Tensor:
-    return o3d.core.Tensor(np.ascontiguousarray(a))
+    t: o3d.core.Tensor = o3d.core.Tensor.from_numpy(np.ascontiguousarray(a))
+    return t
 
 
 class World:
@@ -97,7 +98,7 @@ class World:
         self._static_tris = len(table.triangles)
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(_tensor(table.vertices), _tensor(table.triangles))
-        self._scene.cast_rays(o3d.core.Tensor(np.zeros((1, 6), np.float32)))  # commit the BVH now
+        self._scene.cast_rays(_tensor(np.zeros((1, 6), np.float32)))  # commit the BVH now
         self._tables: list[TriangleTable] = [table]
         self._shade = self._shade_of(table.normals)
         self._bodies: dict[str, _Body] = {}
@@ -241,7 +242,7 @@ class World:
         table = build_table(quads, texel_base=base)
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(_tensor(table.vertices), _tensor(table.triangles))
-        scene.cast_rays(o3d.core.Tensor(np.zeros((1, 6), np.float32)))  # commit the BVH now
+        scene.cast_rays(_tensor(np.zeros((1, 6), np.float32)))  # commit the BVH now
         offset = sum(len(tb.triangles) for tb in self._tables)
         self._tables.append(table)
         lo = (table.vertices.min(axis=0) - 1e-3).astype(np.float32)
@@ -456,7 +457,7 @@ class World:
             xi = np.clip((a.reshape(-1) * tw).astype(int), 0, tw - 1)
             yi = np.clip((b.reshape(-1) * th).astype(int), 0, th - 1)
             n = np.cross(q.eu, q.ev)
-            n = n / max(np.linalg.norm(n), 1e-12)
+            n = n / max(float(np.linalg.norm(n)), 1e-12)
             shade = AMBIENT + DIFFUSE * abs(float(n @ self._light))
             cols.append(q.texture[yi, xi].astype(np.float64) / 255.0 * shade)
             verts.append(pts)

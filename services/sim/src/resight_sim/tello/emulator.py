@@ -125,6 +125,8 @@ class TelloEmulator:
                 self._state_port, self._video_port = int(words[1]), int(words[2])
             if reply is not None:
                 self._send(reply.encode("utf-8"), addr)
+            if words and words[0] == "command" and reply == "ok":
+                self._send_state()  # the first state packet right away (djitellopy waits 1 s)
 
     def _deliver_motion_reply(self) -> None:
         with self.runner.lock:
@@ -133,15 +135,23 @@ class TelloEmulator:
             self._send(reply.encode("utf-8"), self._client)
 
     # --- state ------------------------------------------------------------------------------
+    def _send_state(self) -> None:
+        ip = self._client_ip
+        with self.runner.lock:
+            sdk = self.runner.sim.drone(self.drone_id).sdk_mode
+            text = self.runner.sim.drone_state_string(self.drone_id) if sdk and ip else None
+        if text is not None and ip is not None:
+            self._send(text.encode("ascii"), (ip, self._state_port))
+
     def _state_loop(self) -> None:
         period = 1.0 / self.state_hz
-        while not self._stop.wait(period):
-            ip = self._client_ip
-            with self.runner.lock:
-                sdk = self.runner.sim.drone(self.drone_id).sdk_mode
-                text = self.runner.sim.drone_state_string(self.drone_id) if sdk and ip else None
-            if text is not None and ip is not None:
-                self._send(text.encode("ascii"), (ip, self._state_port))
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            next_t += period
+            self._stop.wait(max(0.0, next_t - time.monotonic()))
+            if time.monotonic() - next_t > 1.0:
+                next_t = time.monotonic()
+            self._send_state()
 
     # --- video ------------------------------------------------------------------------------
     def _video_loop(self) -> None:
