@@ -93,6 +93,7 @@ class RunResult:
     scene_rgb: U8 | None = None
     scene_render_rgb: U8 | None = None
     refused: str = ""
+    seat_error_m: float = float("nan")
 
 
 def T_body_camera() -> F64:
@@ -157,6 +158,7 @@ class LockstepMission:
         self.scene_rgb: U8 | None = None
         self.scene_render_rgb: U8 | None = None
         self._rover_seen = False
+        self.seat_error_m = float("nan")
 
     # -- the rover's side ------------------------------------------------------------------------
     def rover_camera_estimate(self) -> F64:
@@ -207,6 +209,10 @@ class LockstepMission:
     def do_preflight(self) -> PreflightResult:
         image = self.sim.drone_image(self.drone_id)
         res = preflight(image, self.pmap, self.nominal_seat(), self.T_bc, self.sim.drone_intrinsics)
+        # scoring only: how far the recovered seat is from where the drone really sits
+        self.seat_error_m = float(
+            np.linalg.norm(res.T_world_body[:3, 3] - self.sim.drone(self.drone_id).T_world_body[:3, 3])
+        )
         if res.ok:
             self.tracker.handover(
                 self.sim.t_s,
@@ -290,9 +296,7 @@ class LockstepMission:
         self.scene_rgb = rgb
         try:
             self.mapper.add(
-                Decoded(
-                    f"drone-scene-{self.sim.t_s:.1f}", map_pb2.MapKeyframe.SOURCE_DRONE, rgb, None, intr, T_wc
-                )
+                Decoded(f"drone-scene-{self.sim.t_s:.1f}", map_pb2.MapKeyframe.SOURCE_DRONE, rgb, None, intr, T_wc)
             )
         except ValueError:
             return False
@@ -398,8 +402,7 @@ class LockstepMission:
             return self._result(wall0, refused=why)
         step = 0
         while (
-            self.machine.state not in (State.LANDED, State.FAILED, State.ABORTED)
-            and self.sim.t_s < self.cfg.max_sim_s
+            self.machine.state not in (State.LANDED, State.FAILED, State.ABORTED) and self.sim.t_s < self.cfg.max_sim_s
         ):
             self._apply(self.machine.step(self.observe()))
             self.sim.step(self.cfg.dt_s)
@@ -419,9 +422,7 @@ class LockstepMission:
     def _result(self, wall0: float, refused: str = "") -> RunResult:
         d = self.sim.drone(self.drone_id)
         landed = self.machine.state == State.LANDED and not d.flying
-        err, guard, missed, off = (
-            landing_score(self.sim, self.drone_id) if landed else (math.nan, False, True, (0, 0))
-        )
+        err, guard, missed, off = landing_score(self.sim, self.drone_id) if landed else (math.nan, False, True, (0, 0))
         states = [
             {"t_s": round(t.t_s, 2), "from": t.from_state.value, "to": t.to_state.value, "reason": t.reason}
             for t in self.machine.history
@@ -441,6 +442,7 @@ class LockstepMission:
             self.scene_rgb,
             self.scene_render_rgb,
             refused,
+            self.seat_error_m,
         )
 
 
