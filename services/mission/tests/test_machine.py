@@ -42,10 +42,24 @@ class World:
     def obs(self) -> Observation:
         out, self.outcome = self.outcome, None
         return Observation(
-            t_s=self.t, flying=self.flying, tof_m=self.tof(), battery_pct=self.battery, link_ok=self.link_ok,
-            position_m=self.pos.copy(), yaw_rad=self.yaw, sigma_m=0.01, tracking_lost=self.lost, deck_m=DECK,
-            deck_yaw_rad=0.0, command_busy=False, last_outcome=out, map_points=1000,
-            preflight_ok=self.preflight, preflight_reason="test seat", scene_sent=self.scene)
+            t_s=self.t,
+            flying=self.flying,
+            tof_m=self.tof(),
+            battery_pct=self.battery,
+            link_ok=self.link_ok,
+            position_m=self.pos.copy(),
+            yaw_rad=self.yaw,
+            sigma_m=0.01,
+            tracking_lost=self.lost,
+            deck_m=DECK,
+            deck_yaw_rad=0.0,
+            command_busy=False,
+            last_outcome=out,
+            map_points=1000,
+            preflight_ok=self.preflight,
+            preflight_reason="test seat",
+            scene_sent=self.scene,
+        )
 
     def apply(self, cmd: drone_pb2.DroneCommand) -> None:
         self.sent.append(cmd)
@@ -98,8 +112,19 @@ def test_full_sequence_lands_on_the_deck_centre() -> None:
     w = started()
     w.run()
     seq = [t.to_state for t in w.m.history]
-    assert seq == [State.PREFLIGHT, State.TAKEOFF, State.LEAVE_ROVER, State.EXPLORE, State.CAPTURE, State.RETURN,
-                   State.APPROACH, State.OVER_DECK, State.DESCEND, State.LANDING, State.LANDED]
+    assert seq == [
+        State.PREFLIGHT,
+        State.TAKEOFF,
+        State.LEAVE_ROVER,
+        State.EXPLORE,
+        State.CAPTURE,
+        State.RETURN,
+        State.APPROACH,
+        State.OVER_DECK,
+        State.DESCEND,
+        State.LANDING,
+        State.LANDED,
+    ]
     assert not w.flying
     assert np.hypot(*(w.pos[:2] - DECK[:2])) <= MissionConfig().land_tolerance_m + 1e-9
     assert w.pos[2] == pytest.approx(DECK[2] + 0.0205)
@@ -114,8 +139,13 @@ def test_full_sequence_lands_on_the_deck_centre() -> None:
 
 @pytest.mark.parametrize(
     ("change", "why"),
-    [({"map_points": 0}, "no map"), ({"tof_m": 0.9}, "not on the deck"), ({"battery_pct": 12.0}, "battery"),
-     ({"flying": True}, "flying"), ({"link_ok": False}, "link")],
+    [
+        ({"map_points": 0}, "no map"),
+        ({"tof_m": 0.9}, "not on the deck"),
+        ({"battery_pct": 12.0}, "battery"),
+        ({"flying": True}, "flying"),
+        ({"link_ok": False}, "link"),
+    ],
 )
 def test_impossible_missions_are_refused_with_the_reason(change: dict[str, object], why: str) -> None:
     m = machine()
@@ -140,7 +170,7 @@ def test_tracking_lost_hovers_then_lands_when_it_does_not_come_back() -> None:
     assert seq[i + 1] == State.LANDING and "not re-acquired" in w.m.history[i + 1].reason
     assert w.sent[-1].kind == Kind.KIND_LAND
     # only hovers and the land went out while the track was lost
-    lost_cmds = w.sent[[c.kind for c in w.sent].index(Kind.KIND_HOVER):]
+    lost_cmds = w.sent[[c.kind for c in w.sent].index(Kind.KIND_HOVER) :]
     assert {c.kind for c in lost_cmds} <= {Kind.KIND_HOVER, Kind.KIND_LAND}
 
 
@@ -188,9 +218,14 @@ def test_link_silent_lands() -> None:
     assert w.sent[-1].kind == Kind.KIND_LAND and w.m.state == State.LANDED
 
 
-@pytest.mark.parametrize(("kind", "state", "last"), [(MC.KIND_ABORT_HOVER, State.HOVERING, Kind.KIND_HOVER),
-                                                     (MC.KIND_ABORT_LAND, State.LANDED, Kind.KIND_LAND),
-                                                     (MC.KIND_EMERGENCY, State.ABORTED, Kind.KIND_EMERGENCY)])
+@pytest.mark.parametrize(
+    ("kind", "state", "last"),
+    [
+        (MC.KIND_ABORT_HOVER, State.HOVERING, Kind.KIND_HOVER),
+        (MC.KIND_ABORT_LAND, State.LANDED, Kind.KIND_LAND),
+        (MC.KIND_EMERGENCY, State.ABORTED, Kind.KIND_EMERGENCY),
+    ],
+)
 def test_operator_abort_ends_hovering_or_landed(kind: int, state: State, last: int) -> None:
     w = started()
 

@@ -46,9 +46,7 @@ def _deck_error(truth: dict[str, sim_pb2.TruthPose], drone: str, rover: str) -> 
     if f"drone/{drone}" not in truth or f"rover/{rover}" not in truth:
         return math.nan
     T_deck = geometry.pose_to_T(truth[f"rover/{rover}"].T_world_body) @ bodies.T_base_deck()
-    p = geometry.inv_T(T_deck) @ np.append(
-        geometry.from_vec3(truth[f"drone/{drone}"].T_world_body.position_m), 1
-    )
+    p = geometry.inv_T(T_deck) @ np.append(geometry.from_vec3(truth[f"drone/{drone}"].T_world_body.position_m), 1)
     err = float(np.hypot(p[0], p[1]))
     inner = bodies.DECK_SIZE_M / 2 - bodies.GUARD_THICK_M
     if abs(p[0]) + bodies.DRONE_SIZE_M[0] / 2 > inner or abs(p[1]) + bodies.DRONE_SIZE_M[1] / 2 > inner:
@@ -117,11 +115,7 @@ def run(args: argparse.Namespace) -> int:
         done.wait(args.timeout)
         time.sleep(1.5)  # the drone settles; truth keeps coming
         last = next((s for s in reversed(status) if s.mission_id == ack.mission_id), None)
-        states = (
-            [{"from": t.from_state, "to": t.to_state, "reason": t.reason} for t in last.history]
-            if last
-            else []
-        )
+        states = [{"from": t.from_state, "to": t.to_state, "reason": t.reason} for t in last.history] if last else []
         landed = bool(last and last.state == "LANDED")
         err = _deck_error(truth, args.drone, args.rover) if landed else math.nan
         out = {

@@ -38,8 +38,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _experiment(args: list[str], timeout_s: float) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
-        p = subprocess.run([sys.executable, "-m", "resight.cli", *args, "--json"], capture_output=True, text=True,
-                           timeout=timeout_s, check=False)
+        p = subprocess.run(
+            [sys.executable, "-m", "resight.cli", *args, "--json"],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            check=False,
+        )
     except subprocess.TimeoutExpired:
         return {"error": f"timed out after {timeout_s:.0f} s", "wall_s": timeout_s}
     out: dict[str, Any]
@@ -62,17 +67,22 @@ def _cm(v: Any) -> str:
 
 
 def _table1(sim: dict[str, Any], fused: dict[str, Any]) -> list[str]:
-    lines = ["| Movement | Paper | Simulated drone, raw | Command-only odometry | Fused (VO + rover, Kalman) |",
-             "|---|---|---|---|---|"]
+    lines = [
+        "| Movement | Paper | Simulated drone, raw | Command-only odometry | Fused (VO + rover, Kalman) |",
+        "|---|---|---|---|---|",
+    ]
     fused_by = {m["name"]: m for m in fused.get("movements", [])}
     for m in sim.get("movements", []):
         f = fused_by.get(m["name"], {})
-        lines.append(f"| {m['name']} | {_pct(m.get('paper_pct'))} | {_pct(m.get('raw_pct'))} | "
-                     f"{_pct(f.get('raw_pct'))} | {_pct(f.get('fused_pct'))} |")
+        lines.append(
+            f"| {m['name']} | {_pct(m.get('paper_pct'))} | {_pct(m.get('raw_pct'))} | "
+            f"{_pct(f.get('raw_pct'))} | {_pct(f.get('fused_pct'))} |"
+        )
     if not sim.get("movements"):
         for name, f in fused_by.items():
-            lines.append(f"| {name} | {_pct(f.get('paper_pct'))} | — | {_pct(f.get('raw_pct'))} | "
-                         f"{_pct(f.get('fused_pct'))} |")
+            lines.append(
+                f"| {name} | {_pct(f.get('paper_pct'))} | — | {_pct(f.get('raw_pct'))} | {_pct(f.get('fused_pct'))} |"
+            )
     return lines
 
 
@@ -91,15 +101,24 @@ def _figures(out: Path, landing: dict[str, Any]) -> list[str]:
     m = LockstepMission(RunConfig(seed=1000, profile="poster"))
     r = m.run()
     # Fig. 15: estimated vs true trajectory, coloured by phase
-    colors = {"TAKEOFF": "green", "LEAVE_ROVER": "orange", "EXPLORE": "orange", "CAPTURE": "orange",
-              "RETURN": "red", "APPROACH": "red", "OVER_DECK": "red", "DESCEND": "black", "LANDING": "black"}
+    colors = {
+        "TAKEOFF": "green",
+        "LEAVE_ROVER": "orange",
+        "EXPLORE": "orange",
+        "CAPTURE": "orange",
+        "RETURN": "red",
+        "APPROACH": "red",
+        "OVER_DECK": "red",
+        "DESCEND": "black",
+        "LANDING": "black",
+    }
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     for ax, (i, j, xl, yl) in zip(axes, ((0, 2, "x (m)", "z (m)"), (0, 1, "x (m)", "y (m)")), strict=True):
         est = np.array([s.est_m for s in r.samples]) if r.samples else np.zeros((0, 3))
         tru = np.array([s.truth_m for s in r.samples]) if r.samples else np.zeros((0, 3))
         ax.plot(tru[:, i], tru[:, j], color="0.6", lw=3, label="truth (simulator)")
         for k, s in enumerate(r.samples[:-1]):
-            ax.plot(est[k:k + 2, i], est[k:k + 2, j], color=colors.get(s.state, "blue"), lw=1.2)
+            ax.plot(est[k : k + 2, i], est[k : k + 2, j], color=colors.get(s.state, "blue"), lw=1.2)
         ax.set_xlabel(xl)
         ax.set_ylabel(yl)
         ax.set_aspect("equal")
@@ -117,8 +136,9 @@ def _figures(out: Path, landing: dict[str, Any]) -> list[str]:
     h = bodies.DECK_SIZE_M / 2
     ax.add_patch(plt.Rectangle((-h * 100, -h * 100), 2 * h * 100, 2 * h * 100, fill=False, lw=2))
     g = h - bodies.GUARD_THICK_M
-    ax.add_patch(plt.Rectangle((-g * 100, -g * 100), 2 * g * 100, 2 * g * 100, fill=False, lw=1, ls="--",
-                               color="goldenrod"))
+    ax.add_patch(
+        plt.Rectangle((-g * 100, -g * 100), 2 * g * 100, 2 * g * 100, fill=False, lw=1, ls="--", color="goldenrod")
+    )
     for row in landing.get("per_run", []):
         if row.get("landed"):
             x, y = row["offset_m"]
@@ -180,24 +200,35 @@ def run(args: argparse.Namespace) -> int:
     bar.close()
     (out / "results.json").write_text(json.dumps(results, indent=1, default=str))
     (out / "report.md").write_text("\n".join(_report(results, figures)) + "\n")
-    summary = {"report": str(out / "report.md"), "figures": [str(out / f) for f in figures],
-               "errors": {k: v["error"] for k, v in results.items() if isinstance(v, dict) and "error" in v}}
+    summary = {
+        "report": str(out / "report.md"),
+        "figures": [str(out / f) for f in figures],
+        "errors": {k: v["error"] for k, v in results.items() if isinstance(v, dict) and "error" in v},
+    }
     print(json.dumps(summary) if args.json else summary["report"])
     return 0
 
 
 def _report(res: dict[str, Any], figures: list[str]) -> list[str]:
-    L = ["# resight — the paper's experiments, reproduced", "",
-         "Lock-step simulation, seeded; the same cores as the live services. Truth from the simulator "
-         "(Open3D ray casting of the world mesh, independent of resight's renderer).", ""]
+    L = [
+        "# resight — the paper's experiments, reproduced",
+        "",
+        "Lock-step simulation, seeded; the same cores as the live services. Truth from the simulator "
+        "(Open3D ray casting of the world mesh, independent of resight's renderer).",
+        "",
+    ]
     L += ["## Table I — error rate on single locomotion", ""]
     L += _table1(res.get("table1_sim", {}), res.get("table1", {}))
     for k in ("table1_sim", "table1"):
         if "error" in res.get(k, {}):
             L.append(f"\n_{k} failed: {res[k]['error']}_")
-    L += ["", "Raw: |flown − commanded| / commanded of the simulated drone (its error model is calibrated to the "
-          "paper). Fused: the same movement from a take-off with the rover's 3-D points, tracked by VO + the "
-          "rover's detection in the Kalman filter of eq. (1)–(6).", ""]
+    L += [
+        "",
+        "Raw: |flown − commanded| / commanded of the simulated drone (its error model is calibrated to the "
+        "paper). Fused: the same movement from a take-off with the rover's 3-D points, tracked by VO + the "
+        "rover's detection in the Kalman filter of eq. (1)–(6).",
+        "",
+    ]
     L += ["## Relocalization (paper Fig. 5)", "", "| | final | RMS | RMS yaw |", "|---|---|---|---|"]
     for k, label in (("relocalization_sim", "simulated drive"), ("relocalization_tum", "ICL-NUIM frames")):
         r = res.get(k)
@@ -208,33 +239,45 @@ def _report(res: dict[str, Any], figures: list[str]) -> list[str]:
             continue
         for part in ("raw", "corrected"):
             v = r.get(part, {})
-            L.append(f"| {label}, {part} | {_cm(v.get('final_m'))} | {_cm(v.get('rms_m'))} | "
-                     f"{v.get('rms_yaw_deg', float('nan')):.2f}° |")
+            L.append(
+                f"| {label}, {part} | {_cm(v.get('final_m'))} | {_cm(v.get('rms_m'))} | "
+                f"{v.get('rms_yaw_deg', float('nan')):.2f}° |"
+            )
     sm = res.get("scene_matching", {})
     L += ["", "## Scene generation and matching (IV.A, Fig. 10 vs 11)", ""]
     if "error" in sm:
         L.append(f"_failed: {sm['error']}_")
     else:
-        L += ["| | SIFT matches | inliers (same pixel, ≤ 4 px) | epipolar inliers |", "|---|---|---|---|",
-              f"| drone image vs rover's raw view | {sm['raw_view']['matches']:.0f} | {sm['raw_view']['inliers']:.0f} |"
-              f" {sm['raw_view'].get('epipolar_inliers', 0):.0f} |",
-              f"| drone image vs generated scene | {sm['generated']['matches']:.0f} | "
-              f"{sm['generated']['inliers']:.0f} | {sm['generated'].get('epipolar_inliers', 0):.0f} |", "",
-              f"Seat from the brute-force offset search: worst {_cm(sm.get('seat_error_m'))}, "
-              f"{sm.get('seat_error_deg', 0):.2f}° against truth (nominal seat alone: "
-              f"{_cm(sm.get('nominal_seat_error_m'))})."]
+        L += [
+            "| | SIFT matches | inliers (same pixel, ≤ 4 px) | epipolar inliers |",
+            "|---|---|---|---|",
+            f"| drone image vs rover's raw view | {sm['raw_view']['matches']:.0f} | {sm['raw_view']['inliers']:.0f} |"
+            f" {sm['raw_view'].get('epipolar_inliers', 0):.0f} |",
+            f"| drone image vs generated scene | {sm['generated']['matches']:.0f} | "
+            f"{sm['generated']['inliers']:.0f} | {sm['generated'].get('epipolar_inliers', 0):.0f} |",
+            "",
+            f"Seat from the brute-force offset search: worst {_cm(sm.get('seat_error_m'))}, "
+            f"{sm.get('seat_error_deg', 0):.2f}° against truth (nominal seat alone: "
+            f"{_cm(sm.get('nominal_seat_error_m'))}).",
+        ]
     ld = res.get("landing", {})
     L += ["", "## Take-off, flight and landing (IV.C)", ""]
     if "error" in ld and not ld.get("runs"):
         L.append(f"_failed: {ld['error']}_")
     else:
-        L += ["| | runs | mean | σ | max | success |", "|---|---|---|---|---|---|",
-              "| paper | 10 | 13.2 cm | 5.1 cm | — | — |",
-              f"| resight | {ld.get('runs')} | {_cm(ld.get('mean_m'))} | {_cm(ld.get('std_m'))} | "
-              f"{_cm(ld.get('max_m'))} | {ld.get('success_rate', 0) * 100:.0f} % |"]
+        L += [
+            "| | runs | mean | σ | max | success |",
+            "|---|---|---|---|---|---|",
+            "| paper | 10 | 13.2 cm | 5.1 cm | — | — |",
+            f"| resight | {ld.get('runs')} | {_cm(ld.get('mean_m'))} | {_cm(ld.get('std_m'))} | "
+            f"{_cm(ld.get('max_m'))} | {ld.get('success_rate', 0) * 100:.0f} % |",
+        ]
     if figures:
         L += ["", "## Figures", ""]
         L += [f"![{f}]({f})" for f in figures]
-    L += ["", "Raw results: `results.json`. Wall time per experiment: "
-          + ", ".join(f"{k} {v.get('wall_s', 0):.0f} s" for k, v in res.items() if isinstance(v, dict))]
+    L += [
+        "",
+        "Raw results: `results.json`. Wall time per experiment: "
+        + ", ".join(f"{k} {v.get('wall_s', 0):.0f} s" for k, v in res.items() if isinstance(v, dict)),
+    ]
     return L

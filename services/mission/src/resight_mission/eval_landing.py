@@ -24,8 +24,12 @@ from tqdm import tqdm
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=10, help="number of seeded runs (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="first seed")
-    parser.add_argument("--profile", default="short", choices=("short", "poster", "none"),
-                        help="exploration between take-off and return (default: short)")
+    parser.add_argument(
+        "--profile",
+        default="short",
+        choices=("short", "poster", "none"),
+        help="exploration between take-off and return (default: short)",
+    )
     parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -37,10 +41,14 @@ def one_run(seed: int, profile: str) -> dict[str, Any]:
     err = [float(np.linalg.norm(s.est_m - s.truth_m)) for s in r.samples]
     return {
         "seed": seed,
-        "landed": r.landed,
+        "landed": bool(r.landed),
         "landing_error_m": None if math.isnan(r.landing_error_m) else r.landing_error_m,
-        "on_guard": r.on_guard, "missed": r.missed, "offset_m": list(r.landing_offset_m), "sim_s": r.duration_s,
-        "wall_s": r.wall_s, "final_state": r.states[-1]["to"] if r.states else "IDLE",
+        "on_guard": bool(r.on_guard),
+        "missed": bool(r.missed),
+        "offset_m": list(r.landing_offset_m),
+        "sim_s": r.duration_s,
+        "wall_s": r.wall_s,
+        "final_state": r.states[-1]["to"] if r.states else "IDLE",
         "track_err_mean_m": float(np.mean(err)) if err else None,
         "track_err_max_m": float(np.max(err)) if err else None,
         "refused": r.refused,
@@ -90,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
         def cm(v: float | None) -> str:
             return "-" if v is None else f"{v * 100:.1f} cm"
 
-        print(f"{out['runs']} runs: success {out['success_rate'] * 100:.0f} %, mean {cm(out['mean_m'])}, "
-              f"σ {cm(out['std_m'])}, max {cm(out['max_m'])} (paper: 13.2 cm, σ 5.1 cm)")
+        print(
+            f"{out['runs']} runs: success {out['success_rate'] * 100:.0f} %, mean {cm(out['mean_m'])}, "
+            f"σ {cm(out['std_m'])}, max {cm(out['max_m'])} (paper: 13.2 cm, σ 5.1 cm)"
+        )
     return 0

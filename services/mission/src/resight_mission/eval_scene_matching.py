@@ -41,9 +41,7 @@ def evaluate(seed: int) -> dict[str, Any]:
     R = res.T_world_body[:3, :3].T @ truth[:3, :3]
     err_deg = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1) / 2))))
     nominal_err_m = float(np.linalg.norm(m.nominal_seat()[:3, 3] - truth[:3, 3]))
-    nominal_err_deg = math.degrees(
-        abs(geometry.wrap_angle(geometry.yaw_of(m.nominal_seat()) - geometry.yaw_of(truth)))
-    )
+    nominal_err_deg = math.degrees(abs(geometry.wrap_angle(geometry.yaw_of(m.nominal_seat()) - geometry.yaw_of(truth))))
     return {
         "seed": seed,
         "raw_view": {
@@ -103,9 +101,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(out))
     else:
-        print(
-            f"raw view:  {out['raw_view']['matches']:.0f} matches, {out['raw_view']['inliers']:.0f} inliers"
-        )
+        print(f"raw view:  {out['raw_view']['matches']:.0f} matches, {out['raw_view']['inliers']:.0f} inliers")
         print(
             f"generated: {out['generated']['matches']:.0f} matches, {out['generated']['inliers']:.0f} inliers "
             f"({out['inlier_ratio']:.1f}x)"

@@ -62,6 +62,9 @@ class RunConfig:
     drone_image_scale: float = 0.5  # the VO works at half resolution; render the truth there
     max_sim_s: float = 240.0
     map_frames: int = 3
+    # The drone is put on its seat by hand (paper IV.A): seeded placement error, σ per axis / yaw.
+    seat_sigma_m: float = 0.012
+    seat_sigma_rad: float = math.radians(1.5)
     # failsafe injection (tests): (sim time, what)
     inject: tuple[tuple[float, str], ...] = ()
     mission: MissionConfig | None = None
@@ -112,8 +115,8 @@ def landing_score(sim: Simulation, drone_id: str) -> tuple[float, bool, bool, tu
     half = bodies.DECK_SIZE_M / 2
     inner = half - bodies.GUARD_THICK_M
     hx, hy = bodies.DRONE_SIZE_M[0] / 2, bodies.DRONE_SIZE_M[1] / 2
-    missed = abs(p[0]) > half or abs(p[1]) > half or p[2] < -0.05
-    on_guard = not missed and (abs(p[0]) + hx > inner or abs(p[1]) + hy > inner)
+    missed = bool(abs(p[0]) > half or abs(p[1]) > half or p[2] < -0.05)
+    on_guard = bool(not missed and (abs(p[0]) + hx > inner or abs(p[1]) + hy > inner))
     err = float(np.hypot(p[0], p[1]))
     if on_guard:
         err = max(err, 0.15)
@@ -128,6 +131,7 @@ class LockstepMission:
         self.sim = Simulation(SimConfig(seed=cfg.seed, drones=1))
         self.drone_id = "0"
         self.rng = np.random.default_rng([cfg.seed, 99])
+        self._place_by_hand()
         self.mapper = MapBuilder(voxel_m=0.01)
         self.T_bc = T_body_camera()
         intr = self.sim.drone_intrinsics
@@ -159,6 +163,14 @@ class LockstepMission:
         self.scene_render_rgb: U8 | None = None
         self._rover_seen = False
         self.seat_error_m = float("nan")
+
+    def _place_by_hand(self) -> None:
+        """Scenario set-up: a person seats the drone near, not exactly at, its nominal seat."""
+        dx, dy = self.rng.normal(0.0, self.cfg.seat_sigma_m, 2)
+        dyaw = float(self.rng.normal(0.0, self.cfg.seat_sigma_rad))
+        T = bodies.T_base_seat() @ geometry.make_T(geometry.rot_z(dyaw), (dx, dy, 0.0))
+        self.sim.drone(self.drone_id).seat_on(self.sim.rover.name, T)
+        self.sim.step(self.cfg.dt_s)
 
     # -- the rover's side ------------------------------------------------------------------------
     def rover_camera_estimate(self) -> F64:

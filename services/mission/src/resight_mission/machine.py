@@ -212,9 +212,7 @@ class MissionMachine:
         if not math.isfinite(obs.tof_m) or obs.tof_m > c.deck_tof_jump_m:
             return f"drone not on the deck (ToF {obs.tof_m:.2f} m)"
         if obs.battery_pct < c.battery_min_takeoff_pct:
-            return (
-                f"battery too low for a mission: {obs.battery_pct:.0f} % < {c.battery_min_takeoff_pct:.0f} %"
-            )
+            return f"battery too low for a mission: {obs.battery_pct:.0f} % < {c.battery_min_takeoff_pct:.0f} %"
         return ""
 
     # -- helpers ----------------------------------------------------------------------------------
@@ -340,9 +338,7 @@ class MissionMachine:
             self._go_to(resume, obs, "tracking re-acquired")
             self._plan = self._plan if resume in (State.EXPLORE, State.RETURN) else []
         if obs.battery_pct < c.battery_return_pct and self.state in (State.EXPLORE, State.CAPTURE):
-            self._go_to(
-                State.RETURN, obs, f"battery low ({obs.battery_pct:.0f} % < {c.battery_return_pct:.0f} %)"
-            )
+            self._go_to(State.RETURN, obs, f"battery low ({obs.battery_pct:.0f} % < {c.battery_return_pct:.0f} %)")
             self._plan = list(c.return_path)
         return None
 
@@ -385,9 +381,7 @@ class MissionMachine:
             if obs.t_s - self._entered_s > 30.0:
                 self._go_to(State.LANDING, obs, "ToF never showed the floor within 30 s: land")
                 return [self._cmd(Kind.KIND_LAND)]
-            return [
-                self._cmd(Kind.KIND_MOVE, direction=drone_pb2.DroneCommand.DIRECTION_FORWARD, distance_m=0.2)
-            ]
+            return [self._cmd(Kind.KIND_MOVE, direction=drone_pb2.DroneCommand.DIRECTION_FORWARD, distance_m=0.2)]
         reason = f"left the rover: ToF {self._tof_deck_m:.2f} → {obs.tof_m:.2f} m (floor below)"
         if c.explore_enabled and c.explore:
             self._go_to(State.EXPLORE, obs, reason)
@@ -404,9 +398,7 @@ class MissionMachine:
                 return [act] if act is not None else []
             self._plan.pop(0)
             if wp.capture and self.state == State.EXPLORE:
-                self._go_to(
-                    State.CAPTURE, obs, f"at ({wp.x_m:.1f}, {wp.y_m:.1f}, {wp.z_m:.1f}): take the scene"
-                )
+                self._go_to(State.CAPTURE, obs, f"at ({wp.x_m:.1f}, {wp.y_m:.1f}, {wp.z_m:.1f}): take the scene")
                 self._action_pending = True
                 return [Action("capture", reason="drone image + fused pose → map store")]
         self._go_to(done, obs, reason)
@@ -466,9 +458,7 @@ class MissionMachine:
             return self._s_descend(obs)
         self._corrections += 1
         if self._corrections > 3 * c.max_corrections:
-            self._go_to(
-                State.HOVER_REACQUIRE, obs, "no ToF jump where the deck should be: hover and re-acquire"
-            )
+            self._go_to(State.HOVER_REACQUIRE, obs, "no ToF jump where the deck should be: hover and re-acquire")
             self._resume, self._lost_since_s = State.APPROACH, obs.t_s
             return []
         target = self._deck_frame(obs, 0.0, c.over_deck_height_m)
@@ -484,12 +474,8 @@ class MissionMachine:
         err = obs.deck_m[:2] - obs.position_m[:2]
         h = obs.tof_m if math.isfinite(obs.tof_m) and obs.tof_m < 1.5 else obs.position_m[2] - obs.deck_m[2]
         e = float(np.hypot(*err))
-        if h <= c.land_height_m + 0.05 and (
-            e <= c.land_tolerance_m or self._corrections >= c.max_corrections
-        ):
-            self._go_to(
-                State.LANDING, obs, f"{h:.2f} m above the deck, {e * 100:.1f} cm off its centre: land"
-            )
+        if h <= c.land_height_m + 0.05 and (e <= c.land_tolerance_m or self._corrections >= c.max_corrections):
+            self._go_to(State.LANDING, obs, f"{h:.2f} m above the deck, {e * 100:.1f} cm off its centre: land")
             return [self._cmd(Kind.KIND_LAND)]
         if h > c.land_height_m + 0.05:
             dz = -min(c.max_descend_step_m, max(0.21, h - c.land_height_m))

@@ -185,9 +185,7 @@ def preflight(
     vi = np.clip(np.round(pb_k[:, 1]).astype(int), 0, intr.height - 1)
     z = view.depth_m[vi, ui].astype(np.float64)
     ok = z > 0
-    rays = np.stack(
-        [(pb_k[:, 0] - K[0, 2]) / K[0, 0], (pb_k[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(pb_k))], 1
-    )
+    rays = np.stack([(pb_k[:, 0] - K[0, 2]) / K[0, 0], (pb_k[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(pb_k))], 1)
     Xc = rays[ok] * z[ok, None]
     X = Xc @ T_nom_wc[:3, :3].T + T_nom_wc[:3, 3]
     uv_d = pa_k[ok].astype(np.float64)

@@ -111,9 +111,7 @@ class MissionService:
 
     def _on_command(self, cmd: mission_pb2.MissionCommand, _k: str) -> mission_pb2.MissionCommandAck:
         if cmd.drone_ids and self.s.drone_id not in cmd.drone_ids:
-            raise ValueError(
-                f"unknown drone id(s) {list(cmd.drone_ids)}: this mission flies drone {self.s.drone_id}"
-            )
+            raise ValueError(f"unknown drone id(s) {list(cmd.drone_ids)}: this mission flies drone {self.s.drone_id}")
         with self._lock:
             obs = self._observe(consume=False)
             ok, why = self.machine.request(cmd.kind, obs)
@@ -217,12 +215,8 @@ class MissionService:
             + 20.0
         )
         try:
-            ack = self.node.request(
-                keys.drone_cmd(self.s.drone_id), cmd, drone_pb2.DroneCommandAck, timeout_s=timeout
-            )
-            outcome = (
-                "ok" if ack.outcome == Outcome.OUTCOME_OK else f"{Outcome.Name(ack.outcome)}: {ack.error}"
-            )
+            ack = self.node.request(keys.drone_cmd(self.s.drone_id), cmd, drone_pb2.DroneCommandAck, timeout_s=timeout)
+            outcome = "ok" if ack.outcome == Outcome.OUTCOME_OK else f"{Outcome.Name(ack.outcome)}: {ack.error}"
         except RequestError as exc:
             outcome = f"no answer from drone_link: {exc}"
         with self._lock:
