@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-# the shared data folder next to the repository (present on the team's machines, optional elsewhere)
-ICL = Path(__file__).resolve().parents[5] / "shared" / "data" / "icl_livingroom5"
+# five ICL-NUIM frames with ground truth, shipped in the repository (data/)
+ICL = Path(__file__).resolve().parents[4] / "data" / "icl_livingroom5"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
