@@ -83,3 +83,85 @@ def rays_hitting_box(
                 ok = False
                 break
         out[i] = ok and t1 > 1e-4
+
+
+@numba.njit(cache=True, nogil=True)
+def make_rays(
+    dirs_cam: F32, R: npt.NDArray[np.float64], t: npt.NDArray[np.float64], out: F32
+) -> None:  # pragma: no cover - compiled
+    """out[i] = (t, R @ dirs_cam[i]) — world rays of a camera at (R, t); no BLAS thread pool."""
+    n = dirs_cam.shape[0]
+    for i in range(n):
+        x, y, z = dirs_cam[i, 0], dirs_cam[i, 1], dirs_cam[i, 2]
+        out[i, 0] = t[0]
+        out[i, 1] = t[1]
+        out[i, 2] = t[2]
+        out[i, 3] = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z
+        out[i, 4] = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z
+        out[i, 5] = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z
+
+
+@numba.njit(cache=True, nogil=True)
+def depth_noise(
+    z: F32,
+    rgb: npt.NDArray[np.uint8],
+    tab_n: F32,
+    tab_u: F32,
+    offset: int,
+    rgb_amp: int,
+    min_r: float,
+    max_r: float,
+    k: float,
+    edge_rel: float,
+    dark_luma: float,
+    dark_p: float,
+    far_start: float,
+    speckle_p: float,
+    out: F32,
+    rgb_out: npt.NDArray[np.uint8],
+) -> None:  # pragma: no cover - compiled
+    """The RGB-D sensor model in one pass (see rover.rgbd_noise). Random numbers come from
+    pre-drawn tables (N(0,1) and U(0,1), power-of-two length) read from a per-frame random offset."""
+    mask = tab_n.shape[0] - 1
+    h, w = z.shape
+    for i in range(h):
+        for j in range(w):
+            r, g, b = rgb[i, j, 0], rgb[i, j, 1], rgb[i, j, 2]
+            luma = 0.299 * r + 0.587 * g + 0.114 * b
+            k0 = (offset + (i * w + j) * 3) & mask
+            u = tab_u[k0]
+            if rgb_amp > 0:
+                n = int(tab_u[(k0 + 1) & mask] * (2 * rgb_amp + 1)) - rgb_amp
+                rgb_out[i, j, 0] = min(255, max(0, int(r) + n))
+                rgb_out[i, j, 1] = min(255, max(0, int(g) + n))
+                rgb_out[i, j, 2] = min(255, max(0, int(b) + n))
+            else:
+                rgb_out[i, j, 0] = r
+                rgb_out[i, j, 1] = g
+                rgb_out[i, j, 2] = b
+            d = z[i, j]
+            out[i, j] = 0.0
+            if d < min_r or d > max_r:
+                continue
+            # depth edge: a relative jump to any 4-neighbour
+            edge = False
+            if j + 1 < w and abs(z[i, j + 1] - d) > edge_rel * min(d, z[i, j + 1]):
+                edge = True
+            elif j > 0 and abs(z[i, j - 1] - d) > edge_rel * min(d, z[i, j - 1]):
+                edge = True
+            elif i + 1 < h and abs(z[i + 1, j] - d) > edge_rel * min(d, z[i + 1, j]):
+                edge = True
+            elif i > 0 and abs(z[i - 1, j] - d) > edge_rel * min(d, z[i - 1, j]):
+                edge = True
+            if edge:
+                continue
+            if luma < dark_luma and u < dark_p:
+                continue
+            if d > far_start and u < 0.9 * min(1.0, (d - far_start) / max(max_r - far_start, 1e-6)):
+                continue
+            if tab_u[(k0 + 2) & mask] < speckle_p:
+                continue
+            v = d + tab_n[k0] * k * d * d
+            if v < min_r or v > max_r:
+                continue
+            out[i, j] = np.float32(round(v * 1000.0) / 1000.0)

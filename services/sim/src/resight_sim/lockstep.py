@@ -20,7 +20,7 @@ from resight.v1 import common_pb2
 
 from resight_sim import bodies
 from resight_sim.drone import DroneModel, DroneParams
-from resight_sim.rover import DepthParams, RoverModel, RoverParams, rgbd_noise
+from resight_sim.rover import DepthParams, RgbdSensor, RoverModel, RoverParams
 from resight_sim.world import World
 
 F32 = npt.NDArray[np.float32]
@@ -66,6 +66,7 @@ class Simulation:
         self.rover_intrinsics = rover_intrinsics()
         self.drone_intrinsics = drone_intrinsics()
         self._sensor_rng = np.random.default_rng([config.seed, 1])
+        self._rgbd = RgbdSensor(self._sensor_rng, config.depth)
         x, y, yaw = config.rover_start
         self.rover = RoverModel(config.rover_id, x, y, yaw, np.random.default_rng([config.seed, 2]), config.rover)
         self.drone_ids: list[str] = [str(i) for i in range(config.drones)]
@@ -118,18 +119,20 @@ class Simulation:
                 self.world.set_body_pose(d.name, d.T_world_body)
 
     # --- rover --------------------------------------------------------------------------------
+    def rgbd_sensor(self, stream: int) -> RgbdSensor:
+        """A separate, seeded RGB-D noise stream (for a thread rendering snapshots)."""
+        return RgbdSensor(np.random.default_rng([self.config.seed, 1, stream]), self.config.depth)
+
     def rover_snapshot(self) -> Snapshot:
         """The rover camera's pose and every body's pose now (take it under the runner's lock,
-        render it outside: ``rover_rgbd(snapshot, rng)``)."""
+        render it outside: ``rover_rgbd(snapshot, sensor)`` with the thread's own ``RgbdSensor``)."""
         return self.rover.T_world_camera, self.world.body_poses()
 
-    def rover_rgbd(
-        self, snapshot: Snapshot | None = None, rng: np.random.Generator | None = None
-    ) -> tuple[U8, F32, F64]:
+    def rover_rgbd(self, snapshot: Snapshot | None = None, sensor: RgbdSensor | None = None) -> tuple[U8, F32, F64]:
         """The rover camera's frame (640 x 480): colour, noisy depth in metres (0 = hole), truth pose."""
         T, poses = snapshot or self.rover_snapshot()
         rgb, depth = self.world.render(T, self.rover_intrinsics, exclude=(self.rover.name,), poses=poses)
-        col, dep = rgbd_noise(rgb, depth, rng or self._sensor_rng, self.config.depth)
+        col, dep = (sensor or self._rgbd)(rgb, depth)
         return col, dep, T
 
     def rover_rgbd_truth(self) -> tuple[U8, F32, F64]:

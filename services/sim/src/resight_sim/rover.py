@@ -22,7 +22,7 @@ import numpy as np
 import numpy.typing as npt
 from resight.geometry import camera_from_body, make_T, rot_z, wrap_angle
 
-from resight_sim import bodies
+from resight_sim import bodies, kernels
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
@@ -182,32 +182,44 @@ class RoverModel:
         )
 
 
+class RgbdSensor:
+    """The RGB-D sensor model with its own seeded random tables (cheap per frame)."""
+
+    TABLE = 1 << 22
+
+    def __init__(self, rng: np.random.Generator, params: DepthParams | None = None) -> None:
+        self.p = params or DepthParams()
+        self.rng = rng
+        self._n = rng.standard_normal(self.TABLE, dtype=np.float32)
+        self._u = rng.random(self.TABLE, dtype=np.float32)
+
+    def __call__(self, rgb: U8, depth: F32) -> tuple[U8, F32]:
+        p = self.p
+        z = np.ascontiguousarray(depth, dtype=np.float32)
+        out = np.empty_like(z)
+        col = np.empty_like(rgb)
+        kernels.depth_noise(
+            z,
+            np.ascontiguousarray(rgb),
+            self._n,
+            self._u,
+            int(self.rng.integers(0, self.TABLE)),
+            int(p.rgb_noise * 2),
+            p.min_range_m,
+            p.max_range_m,
+            p.k_noise,
+            p.edge_rel,
+            p.dark_luma,
+            p.dark_hole_p,
+            p.far_start_m,
+            p.speckle_p,
+            out,
+            col,
+        )
+        return col, out
+
+
 def rgbd_noise(rgb: U8, depth: F32, rng: np.random.Generator, p: DepthParams | None = None) -> tuple[U8, F32]:
-    """A realistic sensor frame from the truth render (see the module docstring)."""
-    p = p or DepthParams()
-    z = depth
-    h, w = z.shape
-    valid = (z >= p.min_range_m) & (z <= p.max_range_m)
-    noisy = z + rng.standard_normal(z.shape, dtype=np.float32) * (np.float32(p.k_noise) * z * z)
-    # holes at depth discontinuities (both sides of the jump)
-    edge = np.zeros_like(valid)
-    dx = np.abs(np.diff(z, axis=1)) > p.edge_rel * np.minimum(z[:, 1:], z[:, :-1])
-    dy = np.abs(np.diff(z, axis=0)) > p.edge_rel * np.minimum(z[1:, :], z[:-1, :])
-    edge[:, 1:] |= dx
-    edge[:, :-1] |= dx
-    edge[1:, :] |= dy
-    edge[:-1, :] |= dy
-    u = rng.random(z.shape, dtype=np.float32)
-    luma = rgb[..., 0] * np.float32(0.299) + rgb[..., 1] * np.float32(0.587) + rgb[..., 2] * np.float32(0.114)
-    dark = (luma < p.dark_luma) & (u < p.dark_hole_p)
-    far_p = np.clip((z - p.far_start_m) / max(p.max_range_m - p.far_start_m, 1e-6), 0.0, 1.0)
-    far = u < far_p * 0.9
-    speckle = rng.random(z.shape, dtype=np.float32) < p.speckle_p
-    keep = valid & ~edge & ~dark & ~far & ~speckle & (noisy >= p.min_range_m) & (noisy <= p.max_range_m)
-    out = np.where(keep, np.round(noisy * 1000.0) / 1000.0, 0.0).astype(np.float32)
-    if p.rgb_noise > 0:
-        n = rng.integers(-int(p.rgb_noise * 2), int(p.rgb_noise * 2) + 1, size=(h, w, 1), dtype=np.int16)
-        col = np.clip(rgb.astype(np.int16) + n, 0, 255).astype(np.uint8)
-    else:
-        col = rgb.copy()
-    return col, out
+    """A realistic sensor frame from the truth render (see the module docstring); one-off use —
+    keep an :class:`RgbdSensor` for a stream of frames."""
+    return RgbdSensor(rng, p)(rgb, depth)

@@ -46,7 +46,7 @@ class SimService:
         self._seq = 0
         self._stop = threading.Event()
         self._cam_thread = threading.Thread(target=self._camera_loop, name="sim-camera", daemon=True)
-        self._cam_rng = np.random.default_rng([settings.seed, 77])
+        self._sensor = self.sim.rgbd_sensor(77)
         self.ugv: UgvBase | None = None
         self.emulators: list[TelloEmulator] = []
         self._cam_pub = node.publisher(keys.sim_camera(settings.rover_id), rover_pb2.RgbdFrame)
@@ -106,7 +106,7 @@ class SimService:
                 log.error("rover camera frame lost: %s", exc)
 
     def _publish_camera(self, sim: Simulation, snap: Snapshot, t_s: float) -> None:
-        rgb, depth_m, _ = sim.rover_rgbd(snap, self._cam_rng)
+        rgb, depth_m, _ = sim.rover_rgbd(snap, self._sensor)
         depth_mm = np.clip(np.round(depth_m * 1000.0), 0, 65535).astype(np.uint16)
         self._seq += 1
         rid = self.s.rover_id

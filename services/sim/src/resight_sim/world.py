@@ -36,6 +36,9 @@ F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
 
 CAST_CHUNK = 32768
+# One thread per cast: Open3D's thread pool costs ~40 % more CPU per ray here, and CPU per simulated
+# second is what the simulator is measured on (the other core belongs to the rest of the stack).
+CAST_THREADS = 1
 AMBIENT = 0.55
 DIFFUSE = 0.45
 
@@ -313,7 +316,7 @@ class World:
         # Open3D holds the GIL while it casts: cast in chunks of a few ms so the simulation's
         # other threads (physics, truth, protocols) keep running during a frame.
         for a in range(0, n, CAST_CHUNK):
-            out = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays[a : a + CAST_CHUNK]))
+            out = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays[a : a + CAST_CHUNK]), nthreads=CAST_THREADS)
             t[a : a + CAST_CHUNK] = out["t_hit"].numpy()
             pid[a : a + CAST_CHUNK] = out["primitive_ids"].numpy()
             uv[a : a + CAST_CHUNK] = out["primitive_uvs"].numpy()
@@ -333,7 +336,9 @@ class World:
                 continue
             o_b = (origins[idx] - tb) @ R  # R^T (o - t) for row vectors
             d_b = dirs[idx] @ R
-            ob = b.scene.cast_rays(_tensor(np.concatenate([o_b, d_b], axis=1).astype(np.float32)))
+            ob = b.scene.cast_rays(
+                _tensor(np.concatenate([o_b, d_b], axis=1).astype(np.float32)), nthreads=CAST_THREADS
+            )
             t_b = ob["t_hit"].numpy()
             closer = t_b < t[idx]
             if not np.any(closer):
@@ -393,9 +398,8 @@ class World:
             raise ValueError("T_world_camera must be a finite 4x4 matrix")
         dirs_c = self._dirs(intr)
         rays = np.empty((len(dirs_c), 6), np.float32)
-        rays[:, :3] = T[:3, 3].astype(np.float32)
         # ray directions in world, z_cam component 1 (so t_hit is the z-depth)
-        rays[:, 3:] = dirs_c @ np.ascontiguousarray(T[:3, :3].T, dtype=np.float32)
+        kernels.make_rays(dirs_c, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), rays)
         t, pid, uv, _ = self._cast(rays, exclude, poses)
         h, w = intr.height, intr.width
         rgb = np.empty((h * w, 3), np.uint8)
