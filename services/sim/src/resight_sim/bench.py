@@ -46,7 +46,7 @@ def frame_costs(sim: Simulation, n: int) -> tuple[float, float]:
     return 1000 * float(np.median(rover)), 1000 * float(np.median(drone))
 
 
-def cpu_per_sim_s(sim: Simulation, sim_s: float, render_hz: float) -> float:
+def cpu_per_sim_s(sim: Simulation, sim_s: float, render_hz: float, drive: bool = True) -> float:
     enc = H264Encoder()
     dt = 1 / 60
     steps = int(round(sim_s / dt))
@@ -54,7 +54,7 @@ def cpu_per_sim_s(sim: Simulation, sim_s: float, render_hz: float) -> float:
     render_every = max(1, round(30 / render_hz))
     c0 = _cpu()
     for k in range(steps):
-        sim.rover.set_wheel_speeds(0.25, 0.3)
+        sim.rover.set_wheel_speeds(0.25 if drive else 0.0, 0.3 if drive else 0.0)
         sim.step(dt)
         if k % 4 == 0:  # rover RGB-D, 15 Hz
             rgb, depth, _ = sim.rover_rgbd()
@@ -113,11 +113,16 @@ def run(args: argparse.Namespace) -> int:
     rover_ms, drone_ms = frame_costs(sim, args.frames)
     cpu = cpu_per_sim_s(sim, args.sim_s, args.render_hz)
     cpu30 = cpu_per_sim_s(sim, args.sim_s, 30.0)
+    sim.rover.set_wheel_speeds(0.0, 0.0)
+    for _ in range(60):
+        sim.step(1 / 30)  # let the rover come to rest
+    parked = cpu_per_sim_s(sim, args.sim_s, args.render_hz, drive=False)
     out = {
         "rover_frame_ms": round(rover_ms, 1),
         "drone_frame_ms": round(drone_ms, 1),
         "cpu_per_sim_s": round(cpu, 3),
         "cpu_per_sim_s_render_30hz": round(cpu30, 3),
+        "cpu_per_sim_s_rover_parked": round(parked, 3),
         "drone_render_hz": args.render_hz,
         "sim_s": args.sim_s,
         "cpu_ms_are": "process CPU time, all threads",

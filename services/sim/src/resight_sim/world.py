@@ -106,6 +106,7 @@ class World:
         self._shade = self._shade_of(table.normals)
         self._bodies: dict[str, _Body] = {}
         self._dir_cache: dict[tuple[int, int, float, float, float, float], F32] = {}
+        self._static_cache: dict[bytes, tuple[F32, npt.NDArray[np.int64], F32]] = {}
         self._concat()
         log.debug("world: %d static triangles, %.1f M texels", self._static_tris, len(table.texels) / 1e6)
 
@@ -303,12 +304,7 @@ class World:
         self._texels = np.concatenate([t.texels for t in ts])
 
     # --- ray casting ------------------------------------------------------------------
-    def _cast(
-        self, rays: F32, exclude: tuple[str, ...], poses: dict[str, F64 | None]
-    ) -> tuple[F32, npt.NDArray[np.int64], F32, npt.NDArray[np.int16]]:
-        """Nearest hit of rays (N x 6: origin, direction) over the static room and the visible bodies.
-
-        Returns (t, triangle id or -1, barycentric uv, body index or -1)."""
+    def _cast_static(self, rays: F32) -> tuple[F32, npt.NDArray[np.int64], F32]:
         n = len(rays)
         t: F32 = np.empty(n, np.float32)
         pid = np.empty(n, np.int64)
@@ -320,6 +316,29 @@ class World:
             t[a : a + CAST_CHUNK] = out["t_hit"].numpy()
             pid[a : a + CAST_CHUNK] = out["primitive_ids"].numpy()
             uv[a : a + CAST_CHUNK] = out["primitive_uvs"].numpy()
+        return t, pid, uv
+
+    def _cast(
+        self,
+        rays: F32,
+        exclude: tuple[str, ...],
+        poses: dict[str, F64 | None],
+        static_key: bytes | None = None,
+    ) -> tuple[F32, npt.NDArray[np.int64], F32, npt.NDArray[np.int16]]:
+        """Nearest hit of rays (N x 6: origin, direction) over the static room and the visible bodies.
+
+        ``static_key`` names the ray set (camera pose + intrinsics): the static room's hits for it
+        are cached, so a camera that has not moved only casts the rays that may hit a body (exact:
+        the room never moves). Returns (t, triangle id or -1, barycentric uv, body index or -1)."""
+        cached = self._static_cache.get(static_key) if static_key is not None else None
+        if cached is not None:
+            t, pid, uv = cached[0].copy(), cached[1].copy(), cached[2].copy()
+        else:
+            t, pid, uv = self._cast_static(rays)
+            if static_key is not None:
+                if len(self._static_cache) >= 4:
+                    self._static_cache.pop(next(iter(self._static_cache)))
+                self._static_cache[static_key] = (t.copy(), pid.copy(), uv.copy())
         origins, dirs = rays[:, :3], rays[:, 3:]
         which = np.full(len(t), -1, np.int16)
         mask = np.empty(len(t), np.bool_)
@@ -368,8 +387,12 @@ class World:
         names = list(self._bodies)
         return t.astype(np.float64), [names[k] if k >= 0 else "" for k in which]
 
+    @staticmethod
+    def _intr_key(intr: common_pb2.CameraIntrinsics) -> tuple[int, int, float, float, float, float]:
+        return (intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
+
     def _dirs(self, intr: common_pb2.CameraIntrinsics) -> F32:
-        key = (intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
+        key = self._intr_key(intr)
         d = self._dir_cache.get(key)
         if d is None:
             check_intrinsics(intr)
@@ -400,7 +423,8 @@ class World:
         rays = np.empty((len(dirs_c), 6), np.float32)
         # ray directions in world, z_cam component 1 (so t_hit is the z-depth)
         kernels.make_rays(dirs_c, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), rays)
-        t, pid, uv, _ = self._cast(rays, exclude, poses)
+        key = T.tobytes() + bytes(str(self._intr_key(intr)), "ascii")
+        t, pid, uv, _ = self._cast(rays, exclude, poses, static_key=key)
         h, w = intr.height, intr.width
         rgb = np.empty((h * w, 3), np.uint8)
         depth = np.empty(h * w, np.float32)
