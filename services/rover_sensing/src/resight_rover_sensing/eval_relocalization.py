@@ -20,7 +20,7 @@ from typing import Any
 import cv2
 import numpy as np
 from resight.geometry import make_T
-from resight.render import PointMap, render
+from resight.render import PointMap, View, render
 
 from resight_rover_sensing.relocalize import F64, Relocalizer, pose_delta
 from resight_rover_sensing.tum import TumFolder
@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--voxel-m", type=float, default=0.01)
     parser.add_argument("--offset-m", type=float, default=0.10, help="TUM mode: perturbation of each query")
     parser.add_argument("--offset-deg", type=float, default=5.0)
-    parser.add_argument("--distance-m", type=float, default=12.0, help="sim mode: path length to drive")
+    parser.add_argument("--distance-m", type=float, default=10.0, help="sim mode: drive at least this far (m)")
 
 
 def _yaw_err_deg(T_true: F64, T_est: F64, world_up_z: bool) -> float:
@@ -64,7 +64,7 @@ def perturb(T: F64, rng: np.random.Generator, offset_m: float, offset_deg: float
     a = rng.normal(size=3)
     a *= math.radians(offset_deg) / np.linalg.norm(a)
     R, _ = cv2.Rodrigues(a)
-    out: F64 = T @ make_T(R, d)
+    out: F64 = T @ make_T(np.asarray(R, np.float64), d)
     return out
 
 
@@ -87,7 +87,11 @@ def eval_tum(path: str, seed: int, voxel_m: float, offset_m: float, offset_deg: 
         T_true = q.T_world_camera_truth
         T_claim = perturb(T_true, rng, offset_m, offset_deg)
         t0 = time.perf_counter()
-        r = reloc.relocalize(lambda T, m=m: render(m, T, intr), q.rgb, intr, T_claim)
+
+        def render_fn(T: F64, m: PointMap = m) -> View:
+            return render(m, T, intr)
+
+        r = reloc.relocalize(render_fn, q.rgb, intr, T_claim)
         ms = (time.perf_counter() - t0) * 1e3
         e_raw, a_raw = pose_delta(T_true, T_claim)
         e_cor, a_cor = pose_delta(T_true, r.T_world_camera)

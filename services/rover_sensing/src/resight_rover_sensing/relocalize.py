@@ -1,8 +1,8 @@
 """Render-and-compare relocalization (paper Fig. 5), pure: arrays in, a verdict out.
 
 1. Render the map at the pose the odometry claims.
-2. SIFT on the rendered view (where it has depth) and on the live image; Lowe ratio test plus a
-   mutual-best check.
+2. SIFT (after a Gaussian blur of both images) on the rendered view (where it has depth) and on
+   the live image; Lowe ratio test plus a mutual-best check.
 3. Lift the rendered keypoints to 3-D through the rendered depth.
 4. ``solvePnPRansac`` of the live keypoints against those 3-D points, then Levenberg–Marquardt
    on the inliers; repeat once from the new estimate (a re-render closer to the live view
@@ -31,12 +31,14 @@ RenderFn = Callable[[F64], View]
 @dataclass(frozen=True)
 class RelocConfig:
     n_features: int = 2500
+    blur_sigma_px: float = 2.0  # both images are blurred first: a splatted render has per-surfel
+    contrast_threshold: float = 0.01  # colour noise at the finest scale that live images lack
     ratio: float = 0.8  # Lowe ratio test
     reproj_px: float = 2.0  # RANSAC inlier threshold
     ransac_iters: int = 500
     rounds: int = 2  # render → match → PnP rounds
-    min_inliers: int = 40
-    min_inlier_ratio: float = 0.25
+    min_inliers: int = 12
+    min_inlier_ratio: float = 0.3
     max_rms_px: float = 1.5
     max_jump_m: float = 0.5  # a correction larger than this is refused
     max_jump_rad: float = math.radians(25.0)
@@ -53,6 +55,7 @@ class RelocResult:
     jump_m: float = 0.0
     jump_rad: float = 0.0
     reason: str = ""
+    coverage: float = 0.0  # valid_ratio of the render at the claimed pose
     rounds: list[dict[str, float]] = field(default_factory=list)
 
 
@@ -72,13 +75,18 @@ class Relocalizer:
 
     def __init__(self, config: RelocConfig | None = None) -> None:
         self.config = config or RelocConfig()
-        self._sift = cv2.SIFT_create(nfeatures=self.config.n_features)
+        self._sift = cv2.SIFT_create(  # type: ignore[attr-defined]
+            nfeatures=self.config.n_features, contrastThreshold=self.config.contrast_threshold
+        )
         self._matcher = cv2.BFMatcher(cv2.NORM_L2)
 
     def features(
         self, rgb: npt.NDArray[np.uint8], mask: npt.NDArray[np.uint8] | None = None
     ) -> tuple[F64, npt.NDArray[np.float32] | None]:
-        kps, desc = self._sift.detectAndCompute(_gray(rgb), mask)
+        g = _gray(rgb)
+        if self.config.blur_sigma_px > 0:
+            g = np.asarray(cv2.GaussianBlur(g, (0, 0), self.config.blur_sigma_px), np.uint8)
+        kps, desc = self._sift.detectAndCompute(g, mask)
         pts = np.array([k.pt for k in kps], np.float64).reshape(-1, 2)
         return pts, desc
 
@@ -110,9 +118,11 @@ class Relocalizer:
         live_pts, live_desc = self.features(live_rgb)
         res = RelocResult(False, T_claimed, T_claimed)
         T = T_claimed
-        for _ in range(cfg.rounds):
+        for k in range(cfg.rounds):
             view = render_fn(T)
-            mask = cv2.erode((view.depth_m > 0).astype(np.uint8) * 255, np.ones((5, 5), np.uint8))
+            if k == 0:
+                res.coverage = view.valid_ratio
+            mask = np.asarray(cv2.erode((view.depth_m > 0).astype(np.uint8) * 255, np.ones((5, 5), np.uint8)), np.uint8)
             ren_pts, ren_desc = self.features(view.color, mask)
             pairs = self.match(live_desc, ren_desc)  # type: ignore[arg-type]
             if len(pairs) < 6:
@@ -149,7 +159,7 @@ class Relocalizer:
             proj, _ = cv2.projectPoints(X[inl], rvec, tvec, K, None)
             rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - live_pts[li][inl]) ** 2, axis=1))))
             R, _ = cv2.Rodrigues(rvec)
-            T = inv_T(make_T(R, tvec.reshape(3)))
+            T = inv_T(make_T(np.asarray(R, np.float64), tvec.reshape(3)))
             res.matches, res.inliers, res.rms_px = len(li), len(inl), rms
             res.rounds.append({"matches": float(len(li)), "inliers": float(len(inl)), "rms_px": rms})
         else:

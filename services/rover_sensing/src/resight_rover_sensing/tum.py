@@ -79,9 +79,7 @@ def read_groundtruth(path: Path) -> list[tuple[float, npt.NDArray[np.float64]]]:
     out = []
     for no, parts in _lines(path):
         if len(parts) != 8:
-            raise TumError(
-                f"{path} line {no}: expected 'timestamp tx ty tz qx qy qz qw', got {len(parts)} fields"
-            )
+            raise TumError(f"{path} line {no}: expected 'timestamp tx ty tz qx qy qz qw', got {len(parts)} fields")
         try:
             v = [float(p) for p in parts[1:]]
         except ValueError:
@@ -128,13 +126,10 @@ def check_depth_image(depth: npt.NDArray[np.generic], intr: common_pb2.CameraInt
     """Reject a depth image of the wrong size or type, naming where it came from."""
     if depth.dtype != np.uint16 or depth.ndim != 2:
         ch = 1 if depth.ndim == 2 else depth.shape[2]
-        raise TumError(
-            f"{where}: depth must be a 16-bit single-channel image, got {depth.dtype} with {ch} channel(s)"
-        )
+        raise TumError(f"{where}: depth must be a 16-bit single-channel image, got {depth.dtype} with {ch} channel(s)")
     if depth.shape != (intr.height, intr.width):
         raise TumError(
-            f"{where}: depth is {depth.shape[1]}x{depth.shape[0]} "
-            f"but camera.json says {intr.width}x{intr.height}"
+            f"{where}: depth is {depth.shape[1]}x{depth.shape[0]} but camera.json says {intr.width}x{intr.height}"
         )
 
 
@@ -186,9 +181,10 @@ class TumFolder:
         check_depth_image(raw, self.intrinsics, f"{d_path} (depth.txt line {d_no})")
         if bgr.shape[:2] != raw.shape:
             raise TumError(f"{rgb_path} (rgb.txt line {rgb_no}): colour size differs from its depth image")
-        rgb = np.ascontiguousarray(bgr[..., ::-1])
+        rgb: npt.NDArray[np.uint8] = np.ascontiguousarray(bgr[..., ::-1], dtype=np.uint8)
         depth_m = (raw.astype(np.float32) / np.float32(self.depth_scale)).astype(np.float32)
-        return RgbdSample(t, rgb, depth_m, raw, self.depth_scale, self.intrinsics, T)
+        raw16: npt.NDArray[np.uint16] = np.asarray(raw, dtype=np.uint16)
+        return RgbdSample(t, rgb, depth_m, raw16, self.depth_scale, self.intrinsics, T)
 
     def read(self, timeout_s: float = 0.0) -> RgbdSample | None:
         """The next frame, or None when the folder is exhausted."""

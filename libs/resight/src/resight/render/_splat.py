@@ -6,8 +6,8 @@
    needed. A pixel's depth is where its ray meets the surfel's plane (position + normal), so a
    tilted surface gets per-pixel depth rather than one depth per disc; the nearest surfel wins.
 2. ``_merge``: the private z-buffers fold into one (nearest wins), parallel over rows.
-3. ``_fill``: pixels left empty whose neighbourhood is mostly covered take the nearest
-   neighbour's surfel (depth re-intersected with that surfel's plane at this pixel); colours are
+3. ``_fill``: pixels left empty whose neighbourhood is mostly covered, or that have cover on
+   both sides in their row or column (gaps on grazing surfaces), take the nearest neighbour's surfel (depth re-intersected with that surfel's plane at this pixel); colours are
    resolved from the winning surfel, parallel over rows.
 """
 
@@ -216,6 +216,10 @@ def _fill(
             if i < 0 and win > 0:
                 best = 0.0
                 nbh = 0
+                up = False
+                down = False
+                left = False
+                right = False
                 for dv in range(-win, win + 1):
                     y = vv + dv
                     if y < 0 or y >= height:
@@ -227,10 +231,22 @@ def _fill(
                         j = ibuf[y, x]
                         if j >= 0:
                             nbh += 1
+                            if du == 0:
+                                if dv < 0:
+                                    up = True
+                                else:
+                                    down = True
+                            elif dv == 0:
+                                if du < 0:
+                                    left = True
+                                else:
+                                    right = True
                             if zbuf[y, x] > best:
                                 best = zbuf[y, x]
                                 i = j
-                if nbh < min_neighbours:
+                # a mostly covered neighbourhood, or a gap with cover on both sides (the thin
+                # stripes of grazing surfaces); silhouettes do not grow (one side only)
+                if nbh < min_neighbours and not ((up and down) or (left and right)):
                     i = -1
                 if i >= 0:
                     # re-intersect the neighbour's surfel plane at this pixel

@@ -1,0 +1,158 @@
+"""The rover base behind ``RoverBasePort``: the Waveshare UGV JSON protocol over pyserial.
+
+Out: ``{"T":1,"L":<m/s>,"R":<m/s>}`` (wheel speeds), ``{"T":0}`` (stop). In, ~20 Hz:
+``{"T":1001,"L","R","odl","odr","r","p","y","v"}`` — wheel speeds m/s, odometers ``odl``/``odr``
+in metres since the base started, IMU roll / pitch / yaw in degrees, battery volts. Vendor units
+(degrees) are converted here, at the driver edge; everything past it is SI.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import serial
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class BaseFeedback:
+    stamp_ns: int
+    left_mps: float
+    right_mps: float
+    left_distance_m: float
+    right_distance_m: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    battery_v: float
+
+
+class RoverBasePort(Protocol):
+    def set_wheel_speeds(self, left_mps: float, right_mps: float) -> None: ...
+
+    def stop(self) -> None: ...
+
+    def latest(self) -> BaseFeedback | None: ...
+
+    def wait_feedback(self, after_ns: int, timeout_s: float) -> BaseFeedback | None: ...
+
+    def close(self) -> None: ...
+
+
+def parse_feedback(line: bytes, stamp_ns: int) -> BaseFeedback | None:
+    """A T=1001 feedback line, or None for other messages; ValueError for malformed feedback."""
+    try:
+        msg = json.loads(line)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"not JSON: {line[:60]!r} ({exc})") from None
+    if not isinstance(msg, dict) or msg.get("T") != 1001:
+        return None
+    vals = {}
+    for k in ("L", "R", "odl", "odr", "r", "p", "y", "v"):
+        v = msg.get(k)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ValueError(f"feedback field {k!r} missing or not a finite number: {v!r}")
+        vals[k] = float(v)
+    return BaseFeedback(
+        stamp_ns,
+        vals["L"],
+        vals["R"],
+        vals["odl"],
+        vals["odr"],
+        math.radians(vals["r"]),
+        math.radians(vals["p"]),
+        math.radians(vals["y"]),
+        vals["v"],
+    )
+
+
+class UgvSerialBase:
+    """``RoverBasePort`` over a serial device (a real UGV's UART, or the simulator's pty link)."""
+
+    def __init__(self, port: str | Path, baudrate: int = 115200, max_wheel_mps: float = 0.8) -> None:
+        self.port = str(port)
+        self.max_wheel_mps = max_wheel_mps
+        self._ser = serial.Serial(self.port, baudrate=baudrate, timeout=0.1, write_timeout=0.5)
+        self._cond = threading.Condition()
+        self._latest: BaseFeedback | None = None
+        self.bad_lines = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read_loop, name="ugv-serial", daemon=True)
+        self._thread.start()
+
+    def _write(self, obj: dict[str, float | int]) -> None:
+        self._ser.write((json.dumps(obj, separators=(",", ":")) + "\n").encode())
+
+    def set_wheel_speeds(self, left_mps: float, right_mps: float) -> None:
+        if not (math.isfinite(left_mps) and math.isfinite(right_mps)):
+            raise ValueError(f"wheel speeds must be finite, got L={left_mps!r} R={right_mps!r}")
+        m = self.max_wheel_mps
+        self._write({"T": 1, "L": round(max(-m, min(m, left_mps)), 4), "R": round(max(-m, min(m, right_mps)), 4)})
+
+    def stop(self) -> None:
+        self._write({"T": 0})
+
+    def latest(self) -> BaseFeedback | None:
+        with self._cond:
+            return self._latest
+
+    def wait_feedback(self, after_ns: int, timeout_s: float) -> BaseFeedback | None:
+        """The first feedback stamped after ``after_ns`` (None on timeout)."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._latest is None or self._latest.stamp_ns <= after_ns:
+                left = deadline - time.monotonic()
+                if left <= 0 or self._stop.is_set():
+                    return None
+                self._cond.wait(left)
+            return self._latest
+
+    def _read_loop(self) -> None:
+        buf = b""
+        while not self._stop.is_set():
+            try:
+                chunk = self._ser.read(4096)
+            except (serial.SerialException, OSError) as exc:
+                if not self._stop.is_set():
+                    log.warning("rover base serial read failed on %s: %s", self.port, exc)
+                    time.sleep(0.5)
+                continue
+            if not chunk:
+                continue
+            buf += chunk
+            while b"\n" in buf:
+                line, buf = buf.split(b"\n", 1)
+                line = line.strip()
+                if not line:
+                    continue
+                try:
+                    fb = parse_feedback(line, time.time_ns())
+                except ValueError as exc:
+                    self.bad_lines += 1
+                    if self.bad_lines == 1:
+                        log.warning("rover base sent a malformed line (further ones only counted): %s", exc)
+                    continue
+                if fb is not None:
+                    with self._cond:
+                        self._latest = fb
+                        self._cond.notify_all()
+            if len(buf) > 65536:
+                buf = b""
+                self.bad_lines += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        try:
+            self.stop()
+        except (serial.SerialException, OSError) as exc:
+            log.debug("stop on close failed: %s", exc)
+        self._thread.join(timeout=1.0)
+        self._ser.close()

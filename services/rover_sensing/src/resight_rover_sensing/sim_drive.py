@@ -1,0 +1,128 @@
+"""Lock-step drive in the simulator: wheel odometry with drift vs render-and-compare corrections.
+
+The rover drives a rectangular loop (twice round a 2.8 x 1.4 m rectangle by default, >= 10 m)
+open-loop (timed twist commands, so the truth path does not depend on the estimate). Keyframes
+are selected by travelled distance / turned angle on the estimate; each is relocalized against
+the map built so far (the same :class:`RoverLocalizer` the service runs) and fused when sound.
+Errors of raw odometry and of the corrected estimate against the simulator's truth are taken
+at every keyframe (base position in the floor plane, yaw).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from typing import Any
+
+import numpy as np
+from resight.geometry import yaw_of
+from resight.render import PointMap, render
+
+from resight_rover_sensing.localize import RoverLocalizer, keyframe_due, yaw_error_rad
+
+log = logging.getLogger(__name__)
+
+
+def loop_plan(distance_m: float, speed_mps: float = 0.3, turn_radps: float = 0.6) -> list[tuple[float, float, float]]:
+    """(linear m/s, angular rad/s, duration s) segments of rectangle laps totalling >= distance_m."""
+    sides = (2.4, 0.7, 2.8, 1.4, 2.8, 0.7)  # from the start, anticlockwise, back along x
+    plan: list[tuple[float, float, float]] = []
+    done = 0.0
+    while done < distance_m:
+        for s in sides:
+            plan.append((speed_mps, 0.0, s / speed_mps))
+            plan.append((0.0, turn_radps, (math.pi / 2) / turn_radps))
+            done += s
+        plan.append((speed_mps, 0.0, 0.4 / speed_mps))  # close towards the start
+        done += 0.4
+    return plan
+
+
+def run(
+    seed: int = 0,
+    voxel_m: float = 0.01,
+    distance_m: float = 12.0,
+    *,
+    dt_s: float = 0.05,
+    kf_distance_m: float = 0.3,
+    kf_angle_rad: float = math.radians(12.0),
+) -> dict[str, Any]:
+    from resight_sim.lockstep import SimConfig, Simulation
+
+    sim = Simulation(SimConfig(seed=seed, drones=0))
+    rover = sim.rover
+    intr = sim.rover_intrinsics
+    loc = RoverLocalizer(rover.T_base_camera, rover.odom_T_world_base)
+    pmap = PointMap(voxel_m=voxel_m)
+    T_last_kf = None
+    per: list[dict[str, Any]] = []
+    raw_e, raw_y, cor_e, cor_y = [], [], [], []
+    t_wall = time.perf_counter()
+    for lin, ang, dur in loop_plan(distance_m):
+        n = max(1, int(round(dur / dt_s)))
+        for _ in range(n):
+            rover.set_twist(lin, ang)
+            sim.step(dt_s)
+            loc.on_odometry(rover.odom_T_world_base)
+            if not keyframe_due(T_last_kf, loc.T_world_base, kf_distance_m, kf_angle_rad):
+                continue
+            T_last_kf = loc.T_world_base.copy()
+            rgb, depth, _ = sim.rover_rgbd()
+            t0 = time.perf_counter()
+            fn = (lambda T: render(pmap, T, intr)) if len(pmap) else None
+            dec = loc.on_keyframe(fn, rgb, intr)
+            ms = (time.perf_counter() - t0) * 1e3
+            if dec.fuse:
+                pmap.integrate(rgb, depth, intr, dec.T_world_camera, max_depth_m=5.0)
+            truth = rover.T_world_base
+            odom = rover.odom_T_world_base
+            e_raw = float(np.linalg.norm(odom[:2, 3] - truth[:2, 3]))
+            e_cor = float(np.linalg.norm(dec.T_world_base[:2, 3] - truth[:2, 3]))
+            y_raw = math.degrees(yaw_error_rad(odom, truth))
+            y_cor = math.degrees(yaw_error_rad(dec.T_world_base, truth))
+            raw_e.append(e_raw)
+            raw_y.append(y_raw)
+            cor_e.append(e_cor)
+            cor_y.append(y_cor)
+            r = dec.reloc
+            per.append(
+                {
+                    "t_s": round(sim.t_s, 3),
+                    "travelled_m": round(rover.distance_m, 3),
+                    "truth_xy_yaw": [float(truth[0, 3]), float(truth[1, 3]), math.degrees(yaw_of(truth))],
+                    "accepted": bool(r.accepted) if r else None,
+                    "reason": r.reason if r else "first keyframe",
+                    "inliers": r.inliers if r else 0,
+                    "fused": dec.fuse,
+                    "raw_m": e_raw,
+                    "raw_yaw_deg": y_raw,
+                    "corrected_m": e_cor,
+                    "corrected_yaw_deg": y_cor,
+                    "reloc_ms": ms,
+                }
+            )
+            log.info(
+                "t=%.1f s travelled %.2f m: raw %.3f m / %.2f deg, corrected %.3f m / %.2f deg (%s)",
+                sim.t_s,
+                rover.distance_m,
+                e_raw,
+                y_raw,
+                e_cor,
+                y_cor,
+                "accepted" if r and r.accepted else (r.reason if r else "first"),
+            )
+    from resight_rover_sensing.eval_relocalization import summarize
+
+    return {
+        "mode": "sim",
+        "seed": seed,
+        "travelled_m": rover.distance_m,
+        "keyframes": len(per),
+        "accepted": int(sum(1 for p in per if p["accepted"])),
+        "map_surfels": len(pmap),
+        "raw": summarize(raw_e, raw_y),
+        "corrected": summarize(cor_e, cor_y),
+        "wall_s": time.perf_counter() - t_wall,
+        "per_query": per,
+    }
