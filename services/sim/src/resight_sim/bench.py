@@ -32,10 +32,11 @@ def _cpu() -> float:
 
 
 def frame_costs(sim: Simulation, n: int) -> tuple[float, float]:
-    """Median CPU ms per rover RGB-D frame and per drone frame (render + encode)."""
+    """Median CPU ms per rover RGB-D frame and per drone frame (render + encode), both moving."""
     enc = H264Encoder()
     rover, drone = [], []
     for _ in range(n):
+        sim.rover.set_wheel_speeds(0.3, 0.25)
         sim.step(1 / 15)
         c = _cpu()
         sim.rover_rgbd()
