@@ -41,3 +41,23 @@ def test_djitellopy_flies_a_square_in_netns() -> None:
     assert out["rejected"] == "out of range"
     assert out["landed_flying"] is False and out["landed_z_m"] < 0.05
     assert out["frames_sent"] > 50
+
+
+@pytest.mark.slow
+def test_two_drones_on_two_loopback_addresses() -> None:
+    if not _netns_ok():
+        pytest.skip("unshare -rn (user + network namespaces) is not available here")
+    script = HERE / "netns_swarm.py"
+    r = subprocess.run(
+        ["unshare", "-rn", "sh", "-c", f"ip link set lo up; exec {sys.executable} {script}"],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["flying"] == [False, True]
+    h0, h1 = out["heights_cm"]
+    assert h0 == 0 and 60 <= h1 <= 100  # each client sees its own drone
+    assert out["tof_cm"][0] == 10 and out["tof_cm"][1] > 60
+    assert out["heights_after_up_cm"][1] - h1 >= 35  # up 50 with ≤ ~10 % error

@@ -137,3 +137,13 @@ def test_static_cache_still_sees_moving_bodies(world: World) -> None:
     rgb2, fresh = world.render(T, intr, exclude=("rover/0",))
     assert np.array_equal(cached, fresh) and np.array_equal(rgb, rgb2)
     assert np.count_nonzero(np.abs(cached - before) > 0.05) > 200  # the drone appeared
+
+
+def test_mesh_export_covers_the_room(world: World) -> None:
+    m = world.mesh(cell_m=0.25)
+    v = np.asarray(m.vertices)
+    c = np.asarray(m.vertex_colors)
+    (x0, y0, z0), (x1, y1, z1) = world.bounds_m
+    assert len(m.triangles) > 1000 and len(c) == len(v)
+    assert np.allclose(v.min(axis=0), (x0, y0, z0), atol=1e-6) and np.allclose(v.max(axis=0), (x1, y1, z1), atol=1e-6)
+    assert c.std() > 0.05  # textured colours, not one grey
