@@ -17,7 +17,7 @@ import numpy.typing as npt
 from resight import geometry
 
 from resight_tracker.fusion import DroneFilter, FusionParams
-from resight_tracker.vo import DepthProvider, DroneVO, VoParams, VoResult
+from resight_tracker.vo import DepthProvider, DroneVO, RenderProvider, VoParams, VoResult
 
 F64 = npt.NDArray[np.float64]
 
@@ -90,6 +90,8 @@ class DroneTracker:
         self.pitch_rad = 0.0
         self.roll_rad = 0.0
         self.depth_provider: DepthProvider | None = None
+        # the rover's map rendered at a camera pose: (colour, depth m); enables the map-anchored VO
+        self.render_provider: RenderProvider | None = None
 
     # -- set-up ---------------------------------------------------------------------------------
     def handover(
@@ -169,7 +171,11 @@ class DroneTracker:
         f = self._f()
         self._predict(t_s)
         T_pred_wc = self.predicted_T_world_body() @ self.T_body_camera
-        res = self.vo.step(image, T_pred_wc, self.depth_provider)
+        # the pure-rotation fallback's model is wrong while a translation is commanded
+        translating = self.motion is not None and float(np.linalg.norm(self.motion.displacement_body_m)) > 0
+        res = self.vo.step(
+            image, T_pred_wc, self.depth_provider, self.render_provider, allow_rotation_only=not translating
+        )
         vo_used = False
         if res.T_world_camera is not None:
             T_wb = res.T_world_camera @ self.T_camera_body

@@ -14,7 +14,9 @@ the difference image and moving-object detection.
 
 The position is eq. (5): x̄ = N_rover · Depth_rover, with N = K⁻¹ (u, v, 1) the ray of the box centre on
 the normalised plane and Depth the *smallest valid depth inside the box* (most of the box is not the
-drone, Fig. 8), pushed back by half the body's depth to reach its centre.
+drone, Fig. 8), pushed back to the body's centre: the nearest point of a level 9.8 × 9.3 × 4.1 cm box
+is Σ halfᵢ |nᵢ| shallower than its centre (n the optical axis in the body frame; ~6 cm seen from the
+side, averaged over the unknown yaw).
 """
 
 from __future__ import annotations
@@ -34,7 +36,10 @@ F32 = npt.NDArray[np.float32]
 @dataclass(frozen=True)
 class DetectParams:
     body_size_m: float = 0.098  # the drone's largest dimension
-    body_half_depth_m: float = 0.045  # front surface → body centre, along the ray
+    # the Tello's body box (x forward, y left, z up), m: the smallest depth in the box is the
+    # nearest point of this box, so the centre is that depth plus the box's support along the
+    # optical axis (see ``centre_depth_offset``)
+    body_box_m: tuple[float, float, float] = (0.098, 0.093, 0.041)
     diff_threshold: float = 22.0  # grey levels
     depth_diff_m: float = 0.15  # nearer than the background by this much
     motion_threshold: float = 18.0
@@ -53,6 +58,22 @@ class Detection:
     position_camera_m: F64
     position_world_m: F64
     score: float
+
+
+def centre_depth_offset(
+    box_m: tuple[float, float, float], axis_world: F64, drone_yaw_rad: float | None = None
+) -> float:
+    """How much deeper (along the camera's optical axis ``axis_world``, a unit world vector) a level
+    box's centre is than its nearest point: Σ halfᵢ |nᵢ| with n the axis in the body frame. Without
+    the drone's yaw, the mean over yaw: (2/π)(half_x + half_y)·|n_horizontal| + half_z·|n_z|."""
+    hx, hy, hz = (0.5 * b for b in box_m)
+    n = np.asarray(axis_world, dtype=np.float64)
+    horiz = math.hypot(float(n[0]), float(n[1]))
+    if drone_yaw_rad is None:
+        return 2.0 / math.pi * (hx + hy) * horiz + hz * abs(float(n[2]))
+    c, s = math.cos(drone_yaw_rad), math.sin(drone_yaw_rad)
+    nx, ny = c * n[0] + s * n[1], -s * n[0] + c * n[1]
+    return float(hx * abs(nx) + hy * abs(ny) + hz * abs(n[2]))
 
 
 def _valid(depth: F32, p: DetectParams) -> npt.NDArray[np.bool_]:
@@ -80,8 +101,13 @@ class DroneDetector:
             self.bg_depth = np.where(d > 0, d, self.bg_depth).astype(np.float32)
         self.prev = g
 
-    def detect(self, rgb: U8, depth_m: F32, T_world_camera: F64) -> Detection | None:
+    def detect(
+        self, rgb: U8, depth_m: F32, T_world_camera: F64, drone_yaw_rad: float | None = None
+    ) -> Detection | None:
+        """The drone in one rover frame, or None. ``drone_yaw_rad`` (the tracker's estimate, if
+        known) sharpens the nearest-surface → centre compensation."""
         p = self.params
+        dz_centre = centre_depth_offset(p.body_box_m, T_world_camera[:3, 2], drone_yaw_rad)
         g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
         depth = np.asarray(depth_m, dtype=np.float32)
         valid = _valid(depth, p)
@@ -125,8 +151,9 @@ class DroneDetector:
                 continue
             uc, vc = x + (w - 1) / 2.0, y + (h - 1) / 2.0
             N = np.array([(uc - self.K[0, 2]) / self.K[0, 0], (vc - self.K[1, 2]) / self.K[1, 1], 1.0])
-            Xc = N * dmin  # eq. 5: x̄ = N · Depth
-            Xc = Xc + Xc / np.linalg.norm(Xc) * p.body_half_depth_m  # front surface → centre
+            # eq. 5: x̄ = N · Depth, Depth the smallest in the box (the drone's nearest surface)
+            # pushed back to the body's centre by the box's support along the optical axis
+            Xc = N * (dmin + dz_centre)
             Xw = T_world_camera[:3, :3] @ Xc + T_world_camera[:3, 3]
             best = Detection((float(x), float(y), float(x + w - 1), float(y + h - 1)), dmin, Xc, Xw, score)
         # background learns where nothing moved and nothing was detected

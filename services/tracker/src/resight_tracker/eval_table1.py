@@ -53,7 +53,8 @@ MOVEMENTS: list[tuple[str, float, str, tuple[float, float, float], float]] = [
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=1, help="repetitions of each movement (paper: 5)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--fps", type=float, default=15.0, help="drone frames per second fed to the tracker")
+    parser.add_argument("--no-anchor", action="store_true", help="VO without the map-anchored pose")
+    parser.add_argument("--fps", type=float, default=10.0, help="drone frames per second fed to the tracker")
     parser.add_argument("--only", default="", help="comma-separated movement indices (0-13) to run")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -69,7 +70,7 @@ class Outcome:
 class Flight:
     """One lock-step simulation with a tracker fed at ``fps``."""
 
-    def __init__(self, seed: int, fps: float) -> None:
+    def __init__(self, seed: int, fps: float, scale: float = 0.5, anchor: bool = True) -> None:
         from resight_sim.lockstep import SimConfig, Simulation
 
         from resight_tracker.core import DroneTracker
@@ -81,11 +82,25 @@ class Flight:
         self.t_s = 0.0
         self.frames = 0
         self.vo_frames = 0
+        self.anchor = anchor
         settings = TrackerSettings()
-        intr = self.sim.drone_intrinsics
-        self.tracker = DroneTracker(geometry.K_of(intr), settings.camera_in_body_m, seed=seed)
+        i = self.sim.drone_intrinsics
+        # the drone camera rendered directly at the VO's working resolution (as the mission harness)
+        self.intr = geometry.intrinsics(
+            round(i.width * scale),
+            round(i.height * scale),
+            i.fx * scale,
+            i.fy * scale,
+            (i.cx + 0.5) * scale - 0.5,
+            (i.cy + 0.5) * scale - 0.5,
+        )
+        self.tracker = DroneTracker(geometry.K_of(self.intr), settings.camera_in_body_m, seed=seed)
         self.settings = settings
-        self.intr = intr
+
+    def image(self) -> npt.NDArray[np.uint8]:
+        d = self.sim.drone(self.drone_id)
+        rgb, _ = self.sim.world.render(d.T_world_camera, self.intr, exclude=(d.name,))
+        return np.asarray(rgb, dtype=np.uint8)
 
     def handover(self) -> int:
         from resight.render import PointMap, render
@@ -95,20 +110,17 @@ class Flight:
         pm = PointMap.from_rgbd(rgb, depth, self.sim.rover_intrinsics, T_wc_rover)
         T_wc_drone = T_wc_rover @ geometry.make_T(np.eye(3), self.settings.seat_in_rover_camera_m)
         view = render(pm, T_wc_drone, self.intr)
-        s = self.tracker.params.vo.scale
-        i = self.intr
-        scaled = geometry.intrinsics(
-            round(i.width * s),
-            round(i.height * s),
-            i.fx * s,
-            i.fy * s,
-            (i.cx + 0.5) * s - 0.5,
-            (i.cy + 0.5) * s - 0.5,
-        )
-        self.tracker.depth_provider = lambda T: render(pm, T, scaled).depth_m
+        intr = self.intr
+        self.tracker.depth_provider = lambda T: render(pm, T, intr, want={"depth"}).depth_m
+        if self.anchor:
+
+            def rendered(T: F64) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32]]:
+                v = render(pm, T, intr, want={"color", "depth"})
+                return v.color, v.depth_m
+
+            self.tracker.render_provider = rendered
         T_wb = T_wc_drone @ self.tracker.T_camera_body
-        image = np.asarray(self.sim.drone_image(self.drone_id), dtype=np.uint8)
-        return self.tracker.handover(0.0, image, T_wb, view.depth_m)
+        return self.tracker.handover(0.0, self.image(), T_wb, view.depth_m)
 
     def run(self, text: str, displacement: tuple[float, float, float], yaw: float) -> None:
         """Send one SDK command in lock-step, feeding the tracker a frame every 1/fps s."""
@@ -121,8 +133,7 @@ class Flight:
             steps[0] += 1
             if steps[0] % every:
                 return
-            image = np.asarray(sim.drone_image(self.drone_id), dtype=np.uint8)
-            est = self.tracker.on_drone_frame(sim.t_s, image)
+            est = self.tracker.on_drone_frame(sim.t_s, self.image())
             self.frames += 1
             self.vo_frames += int(est.vo_used)
 
@@ -143,9 +154,9 @@ def _rover_tuple(rover: Any) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.floa
     return np.asarray(rgb, np.uint8), np.asarray(depth, np.float32), np.asarray(T, np.float64)
 
 
-def one(index: int, seed: int, fps: float) -> Outcome:
+def one(index: int, seed: int, fps: float, anchor: bool = True) -> Outcome:
     name, _paper, text, disp, yaw = MOVEMENTS[index]
-    f = Flight(seed, fps)
+    f = Flight(seed, fps, anchor=anchor)
     n3d = f.handover()
     log.info("%s (seed %d): hand-over with %d 3-D features", name, seed, n3d)
     r = f.sim.drone_run(f.drone_id, "command")
@@ -186,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
     movements = []
     for i in idx:
         name, paper, *_ = MOVEMENTS[i]
-        outs = [one(i, args.seed + 1000 * r + i, args.fps) for r in range(args.runs)]
+        outs = [one(i, args.seed + 1000 * r + i, args.fps, not args.no_anchor) for r in range(args.runs)]
         movements.append(
             {
                 "name": name,
@@ -202,6 +213,7 @@ def run(args: argparse.Namespace) -> int:
         "movements": movements,
         "runs": args.runs,
         "fps": args.fps,
+        "anchor": not args.no_anchor,
         "fused_max_pct": max(float(str(m["fused_pct"])) for m in movements) if movements else None,
         "aim_fused_pct": 3.0,
         "elapsed_s": round(time.monotonic() - t0, 1),

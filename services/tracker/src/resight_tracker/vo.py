@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,17 +28,26 @@ import numpy as np
 import numpy.typing as npt
 from resight import geometry
 
+log = logging.getLogger(__name__)
+
 F64 = npt.NDArray[np.float64]
 F32 = npt.NDArray[np.float32]
 U8 = npt.NDArray[np.uint8]
 
 DepthProvider = Callable[[F64], npt.NDArray[np.float32] | None]
-"""T_world_camera → depth image (m, 0 or NaN = unknown) at the VO's working resolution."""
+"""T_world_camera → depth image (m, 0 or NaN = unknown) of the rover's map, at the drone camera's
+resolution or the VO's working resolution (resized to the working resolution)."""
+
+RenderProvider = Callable[[F64], tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32]] | None]
+"""T_world_camera → (colour or grey image, depth in m with 0 = nothing) of the rover's map rendered
+there (``resight.render.render(pmap, T, intr)``), same aspect as the drone camera; any resolution
+(resized to the VO's working resolution). Used for the map-anchored pose."""
 
 
 @dataclass(frozen=True)
 class VoParams:
-    scale: float = 0.5  # work on a downscaled image (speed); intrinsics scaled with it
+    scale: float = 0.5  # work on a downscaled image (speed); intrinsics scaled with it ...
+    min_width_px: int = 480  # ... but never below this width (a half-resolution input is kept)
     max_long: int = 250
     long_quality: float = 0.01
     long_min_dist_px: int = 8
@@ -51,6 +61,21 @@ class VoParams:
     ransac_px: float = 2.0
     min_rotation_tracks: int = 12
     max_jump_m: float = 0.5  # a PnP pose this far from the prediction is refused
+    # map-anchored pose (render the rover's map at the predicted pose, LK rendered → live, PnP)
+    anchor_every: int = 3  # frames between anchors (also whenever PnP inliers drop)
+    anchor_below_inliers: int = 60
+    anchor_max_features: int = 300
+    anchor_quality: float = 0.005
+    anchor_min_dist_px: int = 7
+    anchor_blur_sigma_px: float = 0.8  # the surfel render is slightly blurrier than the live image
+    anchor_patch_half_px: int = 7  # NCC patch (2·7+1)² of the rendered view ...
+    anchor_search_px: int = 16  # ... searched ± this far in the live image
+    anchor_min_ncc: float = 0.8
+    anchor_min_inliers: int = 25
+    anchor_min_inlier_ratio: float = 0.35
+    anchor_max_rms_px: float = 1.2
+    anchor_max_jump_m: float = 0.3
+    anchor_max_jump_rad: float = 0.15
 
 
 @dataclass(frozen=True)
@@ -61,6 +86,7 @@ class VoResult:
     n_inliers: int
     rms_px: float
     sigma_m: float  # position standard deviation estimated from the residual
+    anchored: bool = False  # the pose is the map-anchored one (absolute, no accumulated drift)
 
 
 def to_gray(image: npt.NDArray[np.uint8]) -> U8:
@@ -121,17 +147,50 @@ def rotation_from_bearings(
     return _kabsch(b1[best], b2[best]), best
 
 
+def ncc_match(
+    src: U8, dst: U8, pts: F32, half_px: int, search_px: int, min_score: float
+) -> tuple[F32, npt.NDArray[np.bool_]]:
+    """Where each patch of ``src`` around ``pts`` (N×2) is in ``dst``: normalised cross-correlation
+    (gain- and offset-invariant: the surfel render's shading differs from the live camera's) over a
+    ±``search_px`` window, sub-pixel by a parabola through the peak. Returns (N×2, found)."""
+    h, w = src.shape
+    out = np.full((len(pts), 2), np.nan, np.float32)
+    ok = np.zeros(len(pts), bool)
+    m = half_px + search_px
+    for i, (x, y) in enumerate(pts):
+        xi, yi = int(round(float(x))), int(round(float(y)))
+        if xi - m < 0 or yi - m < 0 or xi + m >= w or yi + m >= h:
+            continue
+        tpl = src[yi - half_px : yi + half_px + 1, xi - half_px : xi + half_px + 1]
+        if float(tpl.std()) < 2.0:
+            continue
+        r = cv2.matchTemplate(dst[yi - m : yi + m + 1, xi - m : xi + m + 1], tpl, cv2.TM_CCOEFF_NORMED)
+        _mn, mx, _l, loc = cv2.minMaxLoc(r)
+        bx, by = loc
+        if mx < min_score or not (0 < bx < r.shape[1] - 1 and 0 < by < r.shape[0] - 1):
+            continue
+        # the best match must be unique: no second peak nearly as good further than 2 px away
+        r2 = r.copy()
+        r2[max(0, by - 2) : by + 3, max(0, bx - 2) : bx + 3] = -1
+        if float(r2.max()) > mx - 0.05:
+            continue
+        dx = (r[by, bx - 1] - r[by, bx + 1]) / (2 * (r[by, bx - 1] - 2 * r[by, bx] + r[by, bx + 1]) - 1e-9)
+        dy = (r[by - 1, bx] - r[by + 1, bx]) / (2 * (r[by - 1, bx] - 2 * r[by, bx] + r[by + 1, bx]) - 1e-9)
+        out[i] = (xi + bx - search_px + np.clip(dx, -0.5, 0.5), yi + by - search_px + np.clip(dy, -0.5, 0.5))
+        ok[i] = True
+    return out, ok
+
+
 class DroneVO:
     """Tracks features frame to frame and estimates ``T_world_camera`` from the rover's 3-D points."""
 
     def __init__(self, K_full: F64, params: VoParams | None = None, seed: int = 0) -> None:
         self.params = params or VoParams()
-        s = self.params.scale
-        self.K = K_full.copy()
-        self.K[0, :] *= s
-        self.K[1, :] *= s
-        self.K[0, 2] = (K_full[0, 2] + 0.5) * s - 0.5
-        self.K[1, 2] = (K_full[1, 2] + 0.5) * s - 0.5
+        self.K_full = np.asarray(K_full, dtype=np.float64).copy()
+        self.scale = self.params.scale
+        self.K = self._scaled_K(self.scale)
+        self._since_anchor = 0
+        self.n_anchored = 0
         self.rng = np.random.default_rng(seed)
         self.prev: U8 | None = None
         self.pts: F32 = np.zeros((0, 2), np.float32)
@@ -140,9 +199,23 @@ class DroneVO:
         self.T_world_camera: F64 | None = None
         self._fast: Any = cv2.FastFeatureDetector_create(threshold=self.params.fast_threshold)  # type: ignore[attr-defined]
 
+    def _scaled_K(self, s: float) -> F64:
+        K = self.K_full.copy()
+        K[0, :] *= s
+        K[1, :] *= s
+        K[0, 2] = (self.K_full[0, 2] + 0.5) * s - 0.5
+        K[1, 2] = (self.K_full[1, 2] + 0.5) * s - 0.5
+        return K
+
+    def _set_scale(self, width_px: int) -> None:
+        """The working scale for input images ``width_px`` wide (never below ``min_width_px``)."""
+        p = self.params
+        self.scale = max(p.scale, min(1.0, p.min_width_px / max(1, width_px)))
+        self.K = self._scaled_K(self.scale)
+
     def _prep(self, image: npt.NDArray[np.uint8]) -> U8:
         g = to_gray(image)
-        s = self.params.scale
+        s = self.scale
         if s != 1.0:
             small = cv2.resize(
                 g, (round(g.shape[1] * s), round(g.shape[0] * s)), interpolation=cv2.INTER_AREA
@@ -191,6 +264,7 @@ class DroneVO:
     ) -> int:
         """Hand-over: features of the first drone image get their 3-D points from the rendered depth
         of the rover's map at the seat pose. Returns how many features have a 3-D point."""
+        self._set_scale(image.shape[1])
         g = self._prep(image)
         d = self._scaled_depth(depth_m, g.shape)
         long = self._detect(g, "long", np.zeros((0, 2), np.float32), self.params.max_long)
@@ -200,6 +274,7 @@ class DroneVO:
         self.X = backproject(self.pts, d, self.K, T_world_camera)
         self.prev = g
         self.T_world_camera = T_world_camera.copy()
+        self._since_anchor = 10**6  # anchor on the first step
         return int(np.isfinite(self.X[:, 0]).sum())
 
     def step(
@@ -207,8 +282,20 @@ class DroneVO:
         image: npt.NDArray[np.uint8],
         T_world_camera_pred: F64,
         depth_provider: DepthProvider | None = None,
+        render_provider: RenderProvider | None = None,
+        allow_rotation_only: bool = True,
     ) -> VoResult:
-        """Track into ``image``; ``T_world_camera_pred`` is the pose the commanded motion predicts."""
+        """Track into ``image``; ``T_world_camera_pred`` is the pose the commanded motion predicts.
+
+        With a ``render_provider`` the pose is periodically (every ``anchor_every`` frames, and
+        whenever the PnP inliers drop) anchored to the rover's map: the map rendered at the
+        current estimate, features found in the RENDERED image get their exact map points from the
+        rendered depth through the render pose, LK associates them with the live image, and PnP on
+        those pairs gives an absolute pose; its inliers become the new 3-D tracks. New short-term
+        features then get no 3-D point from the depth at the (erroneous) estimate. Without one,
+        ``depth_provider`` gives re-detected features their 3-D points (old behaviour).
+        ``allow_rotation_only=False`` (a translation is commanded) turns off the pure-rotation
+        fallback, whose model is wrong while the drone translates."""
         p = self.params
         g = self._prep(image)
         if self.prev is None or self.T_world_camera is None:
@@ -267,7 +354,30 @@ class DroneVO:
                 depth = np.linalg.norm(self.X[has3d][inl] - T_est[:3, 3], axis=1)
                 zmed = float(np.median(depth)) if len(depth) else 1.0
                 sigma = max(0.005, rms / self.K[0, 0] * zmed / math.sqrt(max(1, n_inl)) * 3.0)
-        if T_est is None and len(self.pts) >= p.min_rotation_tracks:
+        anchored = False
+        self._since_anchor += 1
+        if render_provider is not None and (
+            self._since_anchor >= p.anchor_every or T_est is None or n_inl < p.anchor_below_inliers
+        ):
+            a = self._anchor(g, T_est if T_est is not None else T_world_camera_pred, render_provider)
+            if a is not None:
+                T_est, pts_a, X_a, n_inl, rms, sigma = a
+                anchored = True
+                self._since_anchor = 0
+                self.n_anchored += 1
+                # the anchor's inliers are the new 3-D tracks; 2-D-only tracks stay for rotation
+                keep = ~np.isfinite(self.X[:, 0])
+                if keep.any() and len(pts_a):
+                    dmin = np.min(
+                        np.linalg.norm(self.pts[keep][:, None, :] - pts_a[None, :, :], axis=2), axis=1
+                    )
+                    idx = np.flatnonzero(keep)[dmin < p.long_min_dist_px]
+                    keep[idx] = False
+                self.pts = np.vstack([pts_a, self.pts[keep]]).astype(np.float32)
+                self.X = np.vstack([X_a, self.X[keep]])
+                self.long = np.r_[np.ones(len(pts_a), bool), self.long[keep]]
+                prev_pts = np.zeros((0, 2), np.float32)
+        if T_est is None and allow_rotation_only and len(self.pts) >= p.min_rotation_tracks:
             Kinv = np.linalg.inv(self.K)
             b1 = np.c_[prev_pts, np.ones(len(prev_pts))] @ Kinv.T
             b2 = np.c_[self.pts, np.ones(len(self.pts))] @ Kinv.T
@@ -286,8 +396,89 @@ class DroneVO:
         else:
             self.T_world_camera = T_world_camera_pred.copy()
         if len(self.pts) < p.redetect_below:
-            self._replenish(g, depth_provider)
-        return VoResult(T_est, rotation_only, len(self.pts), n_inl, rms, sigma)
+            self._replenish(g, None if render_provider is not None else depth_provider)
+        return VoResult(T_est, rotation_only, len(self.pts), n_inl, rms, sigma, anchored)
+
+    def _anchor(
+        self, g: U8, T_ref: F64, render_provider: RenderProvider
+    ) -> tuple[F64, F32, F64, int, float, float] | None:
+        """Map-anchored pose: (T_world_camera, live pixels, map points, inliers, rms px, σ m) of the
+        inliers, or None when the rendered view does not give a pose that passes the gates."""
+        p = self.params
+        out = render_provider(T_ref)
+        if out is None:
+            return None
+        rgb_r, depth_r = out
+        h, w = g.shape
+        gr = to_gray(np.asarray(rgb_r, dtype=np.uint8))
+        if gr.shape != g.shape:
+            gr = np.asarray(cv2.resize(gr, (w, h), interpolation=cv2.INTER_AREA), np.uint8)
+        d = self._scaled_depth(np.asarray(depth_r, np.float32), g.shape)
+        valid = np.isfinite(d) & (d > 0)
+        if valid.mean() < 0.05:
+            log.debug("anchor: rendered view %.0f %% empty", 100 * (1 - valid.mean()))
+            return None
+        # features away from the render's borders and depth edges, where the depth is smooth
+        k = np.ones((7, 7), np.uint8)
+        dz = np.where(valid, d, 0).astype(np.float32)
+        dmax = cv2.dilate(dz, k)
+        dmin = cv2.erode(np.where(valid, d, 1e6).astype(np.float32), k)
+        smooth = valid & (dmax - dmin < 0.04 * dz + 0.01)
+        mask = (smooth.astype(np.uint8) * 255)
+        mask[:8, :] = 0
+        mask[-8:, :] = 0
+        mask[:, :8] = 0
+        mask[:, -8:] = 0
+        c = cv2.goodFeaturesToTrack(
+            gr,
+            maxCorners=p.anchor_max_features,
+            qualityLevel=p.anchor_quality,
+            minDistance=p.anchor_min_dist_px,
+            mask=mask,
+        )
+        if c is None or len(c) < p.anchor_min_inliers:
+            log.debug("anchor: %d features in the rendered view", 0 if c is None else len(c))
+            return None
+        pr = c.reshape(-1, 2).astype(np.float32)
+        # exact map points: the rendered depth (bilinear: the surface is smooth there) through the
+        # render pose
+        z = cv2.remap(dz, pr[:, 0].reshape(-1, 1), pr[:, 1].reshape(-1, 1), cv2.INTER_LINEAR).ravel()
+        Kinv = np.linalg.inv(self.K)
+        rays = np.c_[pr.astype(np.float64), np.ones(len(pr))] @ Kinv.T
+        Xc = rays * z[:, None]
+        X = Xc @ T_ref[:3, :3].T + T_ref[:3, 3]
+        okz = z > 0.05
+        pr, X = pr[okz], X[okz]
+        live = g
+        if p.anchor_blur_sigma_px > 0:
+            live = np.asarray(cv2.GaussianBlur(g, (0, 0), p.anchor_blur_sigma_px), np.uint8)
+        nxt, good = ncc_match(gr, live, pr, p.anchor_patch_half_px, p.anchor_search_px, p.anchor_min_ncc)
+        if good.sum() < p.anchor_min_inliers:
+            log.debug("anchor: %d of %d features associated with the live image", good.sum(), len(good))
+            return None
+        uv, X = nxt[good].astype(np.float32), X[good]
+        T, n_inl, rms, inl = self._pnp(X, uv, T_ref)
+        if T is None:
+            log.debug("anchor: PnP failed on %d pairs", len(X))
+            return None
+        ratio = n_inl / len(X)
+        dR = T[:3, :3].T @ T_ref[:3, :3]
+        ang = math.acos(max(-1.0, min(1.0, (float(np.trace(dR)) - 1) / 2)))
+        jump = float(np.linalg.norm(T[:3, 3] - T_ref[:3, 3]))
+        if (
+            n_inl < p.anchor_min_inliers
+            or ratio < p.anchor_min_inlier_ratio
+            or not rms <= p.anchor_max_rms_px
+            or jump > p.anchor_max_jump_m
+            or ang > p.anchor_max_jump_rad
+        ):
+            log.debug("anchor refused: %d inliers (%.2f), rms %.2f px, jump %.3f m %.3f rad",
+                      n_inl, ratio, rms, jump, ang)
+            return None
+        depth = np.linalg.norm(X[inl] - T[:3, 3], axis=1)
+        zmed = float(np.median(depth))
+        sigma = max(0.004, rms / self.K[0, 0] * zmed / math.sqrt(max(1, n_inl)) * 3.0)
+        return T, uv[inl], X[inl], n_inl, rms, sigma
 
     def _pnp(self, X: F64, uv: F32, T_pred: F64) -> tuple[F64 | None, int, float, npt.NDArray[np.bool_]]:
         p = self.params
