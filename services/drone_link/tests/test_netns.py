@@ -37,6 +37,6 @@ def test_flight_through_drone_link_in_netns() -> None:
         env=env,
         capture_output=True,
         text=True,
-        timeout=280,
+        timeout=180,
     )
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]

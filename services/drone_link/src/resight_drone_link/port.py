@@ -100,6 +100,25 @@ class TelloPort(Protocol):
     def close(self) -> None: ...
 
 
+class _ExceptionToText(logging.Filter):
+    """djitellopy logs the exception OBJECT (``LOGGER.error(e)``) when its state thread dies. A handler
+    that keeps records (pytest's log capture, a MemoryHandler, a queue) then keeps the exception's
+    traceback, its frame, and the dead receiver's still-bound socket on port 8890 — so the restarted
+    receiver could never bind. Turning the message into text drops that reference."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.msg, BaseException):
+            exc = record.msg
+            record.msg = f"{type(exc).__name__}: {exc}"
+            record.args = None
+        return True
+
+
+def _install_library_filter(logger: logging.Logger) -> None:
+    if not any(isinstance(f, _ExceptionToText) for f in logger.filters):
+        logger.addFilter(_ExceptionToText())
+
+
 def _numeric_host(host: str) -> str:
     try:
         ipaddress.IPv4Address(host)
@@ -132,6 +151,7 @@ class DjiTelloPort:
         self.frame_shape = frame_shape
         self.stale_after_s = stale_after_s
         self._Tello = Tello
+        _install_library_filter(Tello.LOGGER)
         if quiet_library:
             # djitellopy logs every command at INFO through its own stderr handler; route its
             # warnings and errors through our logging instead.
@@ -279,13 +299,21 @@ class DjiTelloPort:
 
     def _state_receiver_loop(self) -> None:
         """djitellopy's state receiver, started again each time a bad datagram ends it."""
+        failing_since: float | None = None
         while not self._closed.is_set():
             try:
                 self._Tello.udp_state_receiver()
             except OSError as exc:  # port still held by the dying receiver: try again shortly
-                log.debug("state receiver bind failed: %s", exc)
+                now = time.monotonic()
+                if failing_since is None:
+                    failing_since = now
+                elif now - failing_since > 2.0:
+                    log.warning("drone %s: state receiver cannot bind: %s (retrying)", self.drone_id, exc)
+                    self._count("state_restarts", f"state receiver cannot bind: {exc}")
+                    failing_since = now
                 time.sleep(0.05)
                 continue
+            failing_since = None
             self._count("bad_datagrams", "state receiver ended on a bad datagram")
             self._count("state_restarts", "state receiver restarted")
             log.warning(
