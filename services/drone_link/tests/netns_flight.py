@@ -125,15 +125,21 @@ def stack() -> Iterator[Stack]:
         svc_node, node = Node(bus), Node(bus)
         rec = Recorder()
         node.subscribe(
-            keys.drone_state("0"), drone_pb2.DroneState, lambda m, _k: rec.states.append(m),
+            keys.drone_state("0"),
+            drone_pb2.DroneState,
+            lambda m, _k: rec.states.append(m),
             channel=FifoChannel(64),
         )
         node.subscribe(
-            keys.drone_link("0"), drone_pb2.DroneLinkStatus,
-            lambda m, _k: rec.links.append((time.monotonic(), m)), channel=FifoChannel(64),
+            keys.drone_link("0"),
+            drone_pb2.DroneLinkStatus,
+            lambda m, _k: rec.links.append((time.monotonic(), m)),
+            channel=FifoChannel(64),
         )
         node.subscribe(
-            keys.drone_ack("0"), drone_pb2.DroneCommandAck, lambda m, _k: rec.acks.append(m),
+            keys.drone_ack("0"),
+            drone_pb2.DroneCommandAck,
+            lambda m, _k: rec.acks.append(m),
             channel=FifoChannel(64),
         )
         node.subscribe(keys.drone_video("0"), drone_pb2.DroneVideoFrame, lambda m, _k: rec.video.append(m))

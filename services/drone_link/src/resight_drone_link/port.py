@@ -201,9 +201,7 @@ class DjiTelloPort:
             self._count("bad_replies", f"unexpected reply drained: {data[:30]!r}")
             log.warning("drone %s: drained an unexpected reply %r", self.drone_id, data[:30])
 
-    def _exchange(
-        self, text: str, timeout_s: float, accept: Callable[[str], bool]
-    ) -> tuple[str | None, float]:
+    def _exchange(self, text: str, timeout_s: float, accept: Callable[[str], bool]) -> tuple[str | None, float]:
         udp = self._udp()
         if udp is None:
             raise RuntimeError(f"drone {self.drone_id}: link closed")
@@ -235,9 +233,7 @@ class DjiTelloPort:
                 if accept(reply):
                     return reply, time.monotonic() - t0
                 self._count("bad_replies", f"reply {reply[:30]!r} does not answer {text!r}")
-                log.warning(
-                    "drone %s: skipped reply %r (not an answer to %r)", self.drone_id, reply[:30], text
-                )
+                log.warning("drone %s: skipped reply %r (not an answer to %r)", self.drone_id, reply[:30], text)
             self._resync = True
             return None, time.monotonic() - t0
 
@@ -283,9 +279,7 @@ class DjiTelloPort:
         while self.latest_state() is None and time.monotonic() < deadline:
             time.sleep(0.02)
         if self.latest_state() is None:
-            return Reply(
-                "timeout", f"no state datagram within {state_timeout_s:g} s", "command", reply.duration_s
-            )
+            return Reply("timeout", f"no state datagram within {state_timeout_s:g} s", "command", reply.duration_s)
         return reply
 
     # -- state ------------------------------------------------------------------------------
@@ -293,9 +287,7 @@ class DjiTelloPort:
         return self._state
 
     def _state_receiver_alive(self) -> bool:
-        return any(
-            t.is_alive() and t.name.endswith(f"({STATE_RECEIVER_NAME})") for t in threading.enumerate()
-        )
+        return any(t.is_alive() and t.name.endswith(f"({STATE_RECEIVER_NAME})") for t in threading.enumerate())
 
     def _state_receiver_loop(self) -> None:
         """djitellopy's state receiver, started again each time a bad datagram ends it."""
@@ -316,9 +308,7 @@ class DjiTelloPort:
             failing_since = None
             self._count("bad_datagrams", "state receiver ended on a bad datagram")
             self._count("state_restarts", "state receiver restarted")
-            log.warning(
-                "drone %s: djitellopy's state receiver stopped on a bad datagram; restarted", self.drone_id
-            )
+            log.warning("drone %s: djitellopy's state receiver stopped on a bad datagram; restarted", self.drone_id)
 
     def _watch(self) -> None:
         restarter: threading.Thread | None = None
@@ -329,7 +319,7 @@ class DjiTelloPort:
             st = udp.get("state")
             if st is not self._last_state_obj:
                 self._last_state_obj = st
-                if isinstance(st, dict) and st:   # {} = djitellopy's initial value (or an "ok")
+                if isinstance(st, dict) and st:  # {} = djitellopy's initial value (or an "ok")
                     try:
                         self._state = (tello_text.state_from_fields(st), time.monotonic())
                     except TelloParseError as exc:
@@ -338,9 +328,7 @@ class DjiTelloPort:
             if (restarter is None or not restarter.is_alive()) and not self._state_receiver_alive():
                 self._count("bad_datagrams", "state receiver died")
                 self._count("state_restarts", "state receiver restarted")
-                log.warning(
-                    "drone %s: djitellopy's state receiver died (bad datagram); restarting it", self.drone_id
-                )
+                log.warning("drone %s: djitellopy's state receiver died (bad datagram); restarting it", self.drone_id)
                 restarter = threading.Thread(
                     target=self._state_receiver_loop,
                     name=f"resight-{self.drone_id} ({STATE_RECEIVER_NAME})",

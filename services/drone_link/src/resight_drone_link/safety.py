@@ -105,9 +105,7 @@ def _fence(displacement_body: np.ndarray, ctx: Context, limits: Limits) -> None:
         return
     if ctx.position_m is None or ctx.yaw_rad is None or ctx.pose_age_s > limits.pose_max_age_s:
         age = "none" if ctx.position_m is None else f"{ctx.pose_age_s:.2f} s old"
-        raise Rejected(
-            f"geofence: no pose estimate younger than pose_max_age_s={limits.pose_max_age_s:g} s ({age})"
-        )
+        raise Rejected(f"geofence: no pose estimate younger than pose_max_age_s={limits.pose_max_age_s:g} s ({age})")
     c, s = math.cos(ctx.yaw_rad), math.sin(ctx.yaw_rad)
     d = displacement_body
     world = np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], d[2]])
@@ -142,9 +140,7 @@ def plan(cmd: drone_pb2.DroneCommand, ctx: Context, limits: Limits) -> Plan:
         return Plan("land", limits.land_timeout_s)
     if kind == Kind.KIND_HOVER:
         if not (math.isfinite(cmd.duration_s) and 0.0 <= cmd.duration_s <= limits.max_hover_s):
-            raise Rejected(
-                f"hover duration {cmd.duration_s:g} s outside 0..max_hover_s={limits.max_hover_s:g} s"
-            )
+            raise Rejected(f"hover duration {cmd.duration_s:g} s outside 0..max_hover_s={limits.max_hover_s:g} s")
         return Plan(None, cmd.duration_s, expect_reply=False, hover_s=cmd.duration_s)
     if kind == Kind.KIND_MOVE:
         if cmd.direction not in DIRECTIONS:
@@ -178,9 +174,7 @@ def plan(cmd: drone_pb2.DroneCommand, ctx: Context, limits: Limits) -> Plan:
         xyz = [_cm(v, f"go target {n}") for v, n in ((t.x, "x"), (t.y, "y"), (t.z, "z"))]
         for v, n in zip(xyz, "xyz", strict=True):
             if abs(v) > SDK_GO_CM:
-                raise Rejected(
-                    f"go target {n}={v / 100:.2f} m outside the SDK range ±{SDK_GO_CM / 100:.2f} m"
-                )
+                raise Rejected(f"go target {n}={v / 100:.2f} m outside the SDK range ±{SDK_GO_CM / 100:.2f} m")
         if all(abs(v) <= SDK_GO_MIN_CM for v in xyz):
             raise Rejected(f"go target within ±{SDK_GO_MIN_CM / 100:.2f} m on every axis (SDK refuses it)")
         dist_m = math.sqrt(sum((v / 100.0) ** 2 for v in xyz))
@@ -193,9 +187,7 @@ def plan(cmd: drone_pb2.DroneCommand, ctx: Context, limits: Limits) -> Plan:
                 f"{SDK_SPEED_CMPS[0] / 100:.2f}..{SDK_SPEED_CMPS[1] / 100:.2f} m/s"
             )
         if cmd.speed_mps > limits.max_speed_mps:
-            raise Rejected(
-                f"go speed {cmd.speed_mps:.2f} m/s beyond max_speed_mps={limits.max_speed_mps:g} m/s"
-            )
+            raise Rejected(f"go speed {cmd.speed_mps:.2f} m/s beyond max_speed_mps={limits.max_speed_mps:g} m/s")
         _fence(np.asarray(xyz, dtype=np.float64) / 100.0, ctx, limits)
         timeout = limits.reply_margin_s + 2.0 * dist_m / (speed / 100.0)
         return Plan(f"go {xyz[0]} {xyz[1]} {xyz[2]} {speed}", timeout)

@@ -40,9 +40,7 @@ PortFactory = Callable[[DroneSpec, DroneLinkSettings], TelloPort]
 
 
 def default_port(spec: DroneSpec, settings: DroneLinkSettings) -> TelloPort:
-    return DjiTelloPort(
-        spec.id, spec.host, spec.port, video_port=spec.video_port, stale_after_s=settings.stale_after_s
-    )
+    return DjiTelloPort(spec.id, spec.host, spec.port, video_port=spec.video_port, stale_after_s=settings.stale_after_s)
 
 
 class DroneLink:
@@ -86,13 +84,9 @@ class DroneLink:
             )
         elif self.settings.video:
             self._start_stream()
-        self.node.queryable(
-            keys.drone_cmd(self.id), drone_pb2.DroneCommand, self._on_command, capacity=16, workers=3
-        )
+        self.node.queryable(keys.drone_cmd(self.id), drone_pb2.DroneCommand, self._on_command, capacity=16, workers=3)
         self.node.subscribe(keys.drone_pose(self.id), tracker_pb2.TrackedPose, self._on_pose)
-        self.node.subscribe(
-            keys.MISSION_STATUS, mission_pb2.MissionStatus, self._on_mission, channel=FifoChannel(8)
-        )
+        self.node.subscribe(keys.MISSION_STATUS, mission_pb2.MissionStatus, self._on_mission, channel=FifoChannel(8))
         for name, target in (
             ("state", self._state_loop),
             ("guard", self._guard_loop),
@@ -179,9 +173,7 @@ class DroneLink:
     def _on_command(self, cmd: drone_pb2.DroneCommand, _key: str) -> drone_pb2.DroneCommandAck:
         self._last_mission_s = time.monotonic()
         if cmd.drone_id and cmd.drone_id != self.id:
-            return self._ack(
-                cmd, Outcome.OUTCOME_REJECTED, f"command for drone {cmd.drone_id!r} sent to {self.id!r}"
-            )
+            return self._ack(cmd, Outcome.OUTCOME_REJECTED, f"command for drone {cmd.drone_id!r} sent to {self.id!r}")
         if cmd.kind == Kind.KIND_EMERGENCY:
             self._abort_hover.set()
             self.port.send_no_reply("emergency")
@@ -319,10 +311,7 @@ class DroneLink:
             if not self.flying:
                 continue
             now = time.monotonic()
-            if (
-                self.settings.mission_watchdog
-                and now - self._last_mission_s > self.settings.mission_silence_s
-            ):
+            if self.settings.mission_watchdog and now - self._last_mission_s > self.settings.mission_silence_s:
                 log.warning(
                     "drone %s: no command or mission status for %.1f s; landing",
                     self.id,
@@ -382,9 +371,7 @@ class DroneLink:
 class DroneLinkService:
     """Every configured drone, each through its own port and key space."""
 
-    def __init__(
-        self, node: Node, settings: DroneLinkSettings, port_factory: PortFactory = default_port
-    ) -> None:
+    def __init__(self, node: Node, settings: DroneLinkSettings, port_factory: PortFactory = default_port) -> None:
         self.node, self.settings, self.port_factory = node, settings, port_factory
         self.links: dict[str, DroneLink] = {}
 
