@@ -75,6 +75,11 @@ class RoverLocalizer:
         out: F64 = self.T_world_base @ self.T_base_camera
         return out
 
+    def reset(self, T_world_base: F64) -> None:
+        """Start the estimate at a known pose (the next odometry message becomes the reference)."""
+        self.T_world_base = np.asarray(T_world_base, np.float64).copy()
+        self._T_odom_prev = None
+
     def on_odometry(self, T_odom_world_base: F64) -> F64:
         T = np.asarray(T_odom_world_base, np.float64)
         if self._T_odom_prev is not None:

@@ -1,0 +1,42 @@
+"""Settings of rover_sensing (environment ``RESIGHT_ROVER_SENSING_*``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class RoverSensingSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="RESIGHT_ROVER_SENSING_", extra="ignore")
+
+    rover_id: str = "0"
+    source: Literal["sim", "tum", "realsense"] = "sim"
+    tum_dir: Path | None = None  # with source=tum
+    tum_rate_hz: float = Field(5.0, gt=0.0)  # playback rate of a TUM folder, Hz
+    base: Literal["serial", "none"] = "serial"
+    serial_port: str | None = None  # default: resight.paths.rover_serial_link(id)
+    baudrate: int = 115200
+    track_m: float = Field(0.26, gt=0.0)  # wheel track, metres
+    camera_in_base_m: tuple[float, float, float] = (0.197, 0.0, 0.2205)  # camera origin on the base, metres
+    max_linear_mps: float = Field(0.8, gt=0.0)
+    max_angular_radps: float = Field(3.0, gt=0.0)
+    keyframe_distance_m: float = Field(0.3, gt=0.0)
+    keyframe_angle_deg: float = Field(12.0, gt=0.0)
+    relocalize: bool = True
+    planar_base: bool | None = None  # default: True with a serial base
+    local_map: bool = True  # keep a map here for rendering without a renderer
+    voxel_m: float = Field(0.01, ge=0.002, le=0.2)
+    render_timeout_s: float = Field(1.0, gt=0.0)
+    store_timeout_s: float = Field(5.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _tum_needs_dir(self) -> RoverSensingSettings:
+        if self.source == "tum":
+            if self.tum_dir is None:
+                raise ValueError("RESIGHT_ROVER_SENSING_TUM_DIR is required with SOURCE=tum")
+            if not self.tum_dir.is_dir():
+                raise ValueError(f"RESIGHT_ROVER_SENSING_TUM_DIR: {str(self.tum_dir)!r} is not a folder")
+        return self

@@ -1,0 +1,109 @@
+"""The pyserial UGV driver against the simulator's pty; the service end to end with a TUM folder."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from resight.bus import keys
+from resight.bus.node import Node
+from resight.v1 import rover_pb2
+from resight_map_store.service import MapStoreService
+from resight_map_store.settings import MapStoreSettings
+from resight_rover_sensing.base import UgvSerialBase, parse_feedback
+from resight_rover_sensing.odometry import WheelOdometer, twist_to_wheels
+from resight_rover_sensing.service import RoverSensingService
+from resight_rover_sensing.settings import RoverSensingSettings
+from resight_rover_sensing.tum import TumFolder
+from resight_sim.lockstep import SimConfig, Simulation
+from resight_sim.realtime import RealtimeRunner
+from resight_sim.ugv import UgvBase
+
+ICL = Path("/work/shared/data/icl_livingroom5")
+
+
+def test_feedback_parsing_converts_units() -> None:
+    fb = parse_feedback(b'{"T":1001,"L":0.1,"R":0.2,"odl":1.5,"odr":1.25,"r":1.0,"p":-2.0,"y":90,"v":12.1}', 7)
+    assert fb is not None and fb.stamp_ns == 7 and fb.left_distance_m == 1.5
+    assert fb.yaw_rad == pytest.approx(math.pi / 2) and fb.pitch_rad == pytest.approx(math.radians(-2.0))
+    assert parse_feedback(b'{"T":1,"L":0,"R":0}', 0) is None
+    with pytest.raises(ValueError, match="'odr'"):
+        parse_feedback(b'{"T":1001,"L":0,"R":0,"odl":1,"r":0,"p":0,"y":0,"v":12}', 0)
+    with pytest.raises(ValueError, match="not JSON"):
+        parse_feedback(b"{T:1001", 0)
+
+
+def test_driver_drives_the_simulated_base(tmp_path: Path) -> None:
+    sim = Simulation(SimConfig(seed=0, drones=0))
+    runner = RealtimeRunner(sim, time_scale=1.0)
+    ugv = UgvBase(runner, tmp_path / "rover.tty")
+    runner.start()
+    ugv.start()
+    driver = UgvSerialBase(tmp_path / "rover.tty")
+    try:
+        odo = WheelOdometer(0.26)
+        first = driver.wait_feedback(0, 3.0)
+        assert first is not None
+        odo.update(first.left_distance_m, first.right_distance_m)
+        left, right = twist_to_wheels(0.3, 0.0, 0.26)
+        t_end = time.monotonic() + 1.5
+        last = first.stamp_ns
+        while time.monotonic() < t_end:
+            driver.set_wheel_speeds(left, right)  # renewed: the base stops after 1 s without one
+            fb = driver.wait_feedback(last, 1.0)
+            assert fb is not None
+            last = fb.stamp_ns
+            odo.update(fb.left_distance_m, fb.right_distance_m)
+        driver.stop()
+        with runner.lock:
+            truth_x = sim.rover.T_world_base[0, 3]
+        assert truth_x > 0.2  # it moved forward
+        assert odo.T_world_base[0, 3] == pytest.approx(truth_x, abs=0.03)  # odometry tracks it (2 % drift)
+        assert abs(odo.T_world_base[1, 3]) < 0.02
+        assert driver.bad_lines == 0
+    finally:
+        driver.close()
+        ugv.close()
+        runner.close()
+
+
+@pytest.mark.skipif(not ICL.is_dir(), reason="shared ICL frames not present")
+def test_service_publishes_frames_and_stores_keyframes(make_node: Callable[..., Node], tmp_path: Path) -> None:
+    store = MapStoreService(make_node(), MapStoreSettings(db=tmp_path / "m.sqlite", voxel_m=0.02))
+    store.start()
+    settings = RoverSensingSettings(
+        source="tum", tum_dir=ICL, base="none", tum_rate_hz=50.0, keyframe_distance_m=0.04, voxel_m=0.02
+    )
+    svc = RoverSensingService(make_node(), settings, source=TumFolder(ICL))
+    client = make_node()
+    frames: list[rover_pb2.RgbdFrame] = []
+    client.subscribe(keys.rover_rgbd("0"), rover_pb2.RgbdFrame, lambda m, _k: frames.append(m))
+    time.sleep(0.3)
+    svc.start()
+    try:
+        t0 = time.monotonic()
+        while store.db.count() < 3 or len(frames) < 5:
+            assert time.monotonic() - t0 < 30, (store.db.count(), len(frames))
+            time.sleep(0.1)
+        assert [f.seq for f in frames] == sorted(f.seq for f in frames)
+        assert frames[0].is_keyframe and frames[0].HasField("odom_T_world_camera")
+        assert frames[0].depth.encoding == "16UC1" and frames[0].depth_scale == 5000.0
+        assert frames[0].odom_T_world_camera.position_m.x == pytest.approx(2.0, abs=0.01)  # from groundtruth
+        # commands are validated and refused without a base
+        ack = client.request(
+            keys.rover_cmd("0"), rover_pb2.RoverCommand(request_id="a", linear_mps=5.0), rover_pb2.RoverCommandAck
+        )
+        assert not ack.accepted and "exceeds" in ack.error and ack.request_id == "a"
+        ack = client.request(
+            keys.rover_cmd("0"), rover_pb2.RoverCommand(request_id="b", linear_mps=0.2), rover_pb2.RoverCommandAck
+        )
+        assert not ack.accepted and "no base" in ack.error
+        assert svc.map is not None and len(svc.map) > 1000
+        np.testing.assert_equal(svc.keyframes_sent, store.db.count())
+    finally:
+        svc.close()
+        store.close()
