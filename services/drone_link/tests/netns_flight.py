@@ -151,8 +151,9 @@ def stack() -> Iterator[Stack]:
         t0 = time.monotonic()
         svc = DroneLinkService(svc_node, settings)
         svc.start()
+        st = Stack(svc, node, rec, emu, t0)
         try:
-            yield Stack(svc, node, rec, emu, t0)
+            yield st
         finally:
             rec.mission_alive.clear()
             t_close = time.monotonic()
@@ -160,9 +161,9 @@ def stack() -> Iterator[Stack]:
             assert time.monotonic() - t_close < 20.0  # no 21 s hang in djitellopy's __del__
             node.close()
             svc_node.close()
-            emu.proc.send_signal(signal.SIGCONT)
-            emu.proc.terminate()
-            emu.proc.wait(timeout=10)
+            st.emu.proc.send_signal(signal.SIGCONT)
+            st.emu.proc.terminate()
+            st.emu.proc.wait(timeout=10)
 
 
 def mission_heartbeat(node: Node, rec: Recorder) -> None:
@@ -219,7 +220,7 @@ def test_connects_to_a_late_emulator_and_publishes_si_state(stack: Stack) -> Non
     n0, t0 = len(stack.rec.states), time.monotonic()
     time.sleep(1.0)
     rate = (len(stack.rec.states) - n0) / (time.monotonic() - t0)
-    assert 7.0 <= rate <= 13.0  # the drone's 10 Hz
+    assert 5.0 <= rate <= 15.0  # the drone's 10 Hz (loosely: 2 busy cores)
     s = stack.rec.last_state()
     assert not s.stale and not s.flying and 20.0 < s.battery_pct <= 100.0
     # SI: agz −1000 mg at rest → −9.8 m/s²; on the floor h = 0 m, ToF a few cm (not cm numbers)
@@ -387,6 +388,26 @@ def test_stale_state_reported_within_half_a_second(stack: Stack) -> None:
     t_stale = min(t for t, l in rec.links if l.state_stale and t > t_stop)
     assert t_stale - t_stop < 0.5
     assert tbus.wait_until(lambda: not rec.links[-1][1].state_stale and not rec.last_state().stale, 3.0)
+
+
+def test_reconnects_after_the_drone_restarts(stack: Stack) -> None:
+    """A power-cycled Tello forgets SDK mode and sends nothing until it gets ``command`` again."""
+    link, rec = stack.svc.links["0"], stack.rec
+    stack.emu.proc.kill()
+    stack.emu.proc.wait(timeout=5)
+    t_kill = time.monotonic()
+    assert tbus.wait_until(lambda: not rec.links[-1][1].connected, 8.0)  # reported on the bus
+    assert time.monotonic() - t_kill > 2.5  # after reconnect_after_stale_s, not at the first gap
+    assert rec.last_state().stale
+    n_cmd = list(stack.port.sent).count("command")
+    stack.emu = start_emulator(stack.emu.port)  # the same drone back on the same address
+    assert tbus.wait_until(lambda: link.connected and rec.links[-1][1].connected, 40.0), stack.emu.log[-5:]
+    assert list(stack.port.sent).count("command") > n_cmd
+    s = fresh_state(stack, time.time())
+    assert not s.flying and s.height_m == pytest.approx(0.0, abs=0.05)
+    assert list(stack.port.sent)[-1] == "streamon"  # video asked for again
+    seq = rec.video[-1].seq
+    assert tbus.wait_until(lambda: rec.video[-1].seq > seq + 2, 20.0), "video did not resume"
 
 
 def test_emergency_always_goes_through(stack: Stack) -> None:

@@ -272,13 +272,20 @@ class DjiTelloPort:
         return None
 
     def connect(self, state_timeout_s: float = 5.0) -> Reply:
+        """``command`` (SDK mode), then wait for a state datagram that arrived after it."""
+        t0 = time.monotonic()
         reply = self.control("command", 3.0)
         if reply.outcome != "ok":
             return reply
+
+        def fresh() -> bool:
+            st = self.latest_state()
+            return st is not None and st[1] >= t0
+
         deadline = time.monotonic() + state_timeout_s
-        while self.latest_state() is None and time.monotonic() < deadline:
+        while not fresh() and time.monotonic() < deadline and not self._closed.is_set():
             time.sleep(0.02)
-        if self.latest_state() is None:
+        if not fresh():
             return Reply("timeout", f"no state datagram within {state_timeout_s:g} s", "command", reply.duration_s)
         return reply
 

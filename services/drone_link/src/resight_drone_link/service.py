@@ -292,6 +292,16 @@ class DroneLink:
             if self.settings.video:
                 self._start_stream()
 
+    def _check_lost(self) -> None:
+        """A landed drone whose state stopped for ``reconnect_after_stale_s`` (power-cycled, out of
+        Wi-Fi) has left SDK mode: mark it disconnected so ``command`` is sent again."""
+        st = self.port.latest_state()
+        age = math.inf if st is None else time.monotonic() - st[1]
+        if age > self.settings.reconnect_after_stale_s:
+            log.warning("drone %s: no state for %.1f s; reconnecting", self.id, age)
+            self.connected = False
+            self._link_pub.put(self.link_message())
+
     def _start_stream(self) -> None:
         r = self.port.control("streamon", 5.0)
         if r.outcome == "ok":
@@ -300,7 +310,8 @@ class DroneLink:
             log.warning("drone %s: streamon: %s %s", self.id, r.outcome, r.text)
 
     def _guard_loop(self) -> None:
-        """Reconnect while not connected, keep-alive while flying idle, the mission-silence watchdog."""
+        """Reconnect while not connected (or landed and silent), keep-alive while flying idle, and the
+        mission-silence watchdog."""
         next_connect_s = time.monotonic() + self.settings.reconnect_period_s
         while not self._stop.wait(0.1):
             if not self.connected:
@@ -309,6 +320,7 @@ class DroneLink:
                     next_connect_s = time.monotonic() + self.settings.reconnect_period_s
                 continue
             if not self.flying:
+                self._check_lost()
                 continue
             now = time.monotonic()
             if self.settings.mission_watchdog and now - self._last_mission_s > self.settings.mission_silence_s:

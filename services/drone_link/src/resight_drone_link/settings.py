@@ -56,6 +56,7 @@ class DroneLinkSettings(BaseSettings):
     link_status_rate_hz: float = 2.0
     connect_state_timeout_s: float = 5.0
     reconnect_period_s: float = 1.0  # while not connected, `command` is sent again this often
+    reconnect_after_stale_s: float = 3.0  # landed and no state this long → not connected (reconnect)
     keepalive_period_s: float = 5.0  # the Tello lands by itself after 15 s without a command
     keepalive_command: str = "command"
     mission_silence_s: float = 10.0  # land when neither a command nor MissionStatus came for this long
@@ -99,6 +100,7 @@ class DroneLinkSettings(BaseSettings):
             "keepalive_period_s",
             "mission_silence_s",
             "reconnect_period_s",
+            "reconnect_after_stale_s",
         ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
