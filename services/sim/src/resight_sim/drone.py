@@ -233,6 +233,11 @@ class DroneModel:
     def busy(self) -> bool:
         return bool(self.segments)
 
+    @property
+    def awaiting_reply(self) -> bool:
+        """A manoeuvre is running and its ``ok`` has not been produced yet."""
+        return self._pending_ok
+
     # --- sensors ---------------------------------------------------------------------------
     def tof_hit(self) -> tuple[float, str]:
         """Truth distance (m) from the ToF sensor straight down (body −z) and what it hits."""
@@ -311,6 +316,7 @@ class DroneModel:
 
     def _read(self, name: str) -> str:
         pitch, roll, yaw = self._ars()
+        tof = self.tof_m()
         a = self._acc_body
         g = 9.80665
         return {
@@ -327,7 +333,7 @@ class DroneModel:
             "acceleration?": (
                 f"agx:{a[0] / g * 1000:.2f};agy:{-a[1] / g * 1000:.2f};agz:{-(a[2] + g) / g * 1000:.2f};"
             ),
-            "tof?": f"{int(round(self.tof_m() * 1000)) if math.isfinite(self.tof_m()) else 8190}mm",
+            "tof?": f"{int(round(tof * 1000)) if math.isfinite(tof) else 8190}mm",
             "active?": "ok",
             "hardware?": "TELLO",
         }[name]

@@ -180,7 +180,7 @@ class Simulation:
         r = d.send(text)
         if r is not None:
             return r
-        if not d._pending_ok:
+        if not d.awaiting_reply:
             return ""
         t_end = self.t_s + timeout_s
         while self.t_s < t_end:
