@@ -121,6 +121,14 @@ def _project(X: F64, K: F64, T_world_camera: F64) -> tuple[F64, F64]:
     return uv, z
 
 
+def _candidate(T_nominal: F64, d: F64) -> F64:
+    """The nominal body pose shifted by (dx, dy) in the world and turned by dyaw about its own centre."""
+    T = T_nominal.copy()
+    T[:3, :3] = geometry.rot_z(float(d[2])) @ T[:3, :3]
+    T[:3, 3] += (d[0], d[1], 0.0)
+    return T
+
+
 def offset_search(
     X: F64,
     uv_drone: F64,
@@ -131,35 +139,78 @@ def offset_search(
     span_m: float = 0.06,
     span_rad: float = math.radians(6.0),
     levels: int = 3,
+    tol_px: float = 3.0,
 ) -> tuple[F64, float, int]:
-    """Brute-force search of (dx, dy, dz, dyaw) around the nominal seat; returns the best body pose,
-    its median re-projection error (px) and the number of candidates tried."""
-    best = np.zeros(4)
-    best_score = math.inf
+    """Brute-force search of the seat offset (dx, dy, dyaw) around the nominal seat.
+
+    The drone sits on the deck, so its height, roll and pitch are the deck's; what a hand placement
+    gets wrong is where on the deck and which way it points. Every candidate on a 9 × 9 × 9 grid
+    re-projects the matched 3-D points; its score is how many land within ``tol_px`` of their drone
+    keypoints (robust to wrong matches), ties broken by their mean error. Three levels, each a
+    quarter of the previous step around the best so far. Returns the best body pose, the median
+    re-projection error of its inliers (px) and the number of candidates tried.
+    """
+    steps = np.arange(-4, 5)
+    best = np.zeros(3)
+    best_key = (-1, math.inf)
     tried = 0
-    step_m, step_rad = span_m / 3.0, span_rad / 3.0
-    centre = np.zeros(4)
+    step = np.array([span_m / 4.0, span_m / 4.0, span_rad / 4.0])
+    centre = np.zeros(3)
     for _ in range(levels):
-        grid_m = np.arange(-3, 4) * step_m
-        grid_r = np.arange(-3, 4) * step_rad
-        for dx, dy, dz, dyaw in itertools.product(grid_m, grid_m, grid_m, grid_r):
-            cand = centre + (dx, dy, dz, dyaw)
-            T = T_world_body_nominal.copy()
-            T[:3, :3] = geometry.rot_z(cand[3]) @ T[:3, :3]
-            T[:3, 3] += cand[:3]
-            uv, z = _project(X, K, T @ T_body_camera)
+        for ix, iy, ia in itertools.product(steps, steps, steps):
+            cand = centre + step * (ix, iy, ia)
+            uv, z = _project(X, K, _candidate(T_world_body_nominal, cand) @ T_body_camera)
             if np.count_nonzero(z > 0.05) < len(z) // 2:
                 continue
-            score = float(np.median(np.linalg.norm(uv - uv_drone, axis=1)))
+            err = np.linalg.norm(uv - uv_drone, axis=1)
+            good = err <= tol_px
+            n = int(good.sum())
+            key = (n, float(err[good].mean()) if n else math.inf)
             tried += 1
-            if score < best_score:
-                best_score, best = score, cand
+            if key[0] > best_key[0] or (key[0] == best_key[0] and key[1] < best_key[1]):
+                best_key, best = key, cand
         centre = best
-        step_m, step_rad = step_m / 3.0, step_rad / 3.0
-    T = T_world_body_nominal.copy()
-    T[:3, :3] = geometry.rot_z(best[3]) @ T[:3, :3]
-    T[:3, 3] += best[:3]
-    return T, best_score, tried
+        step = step / 4.0
+    T = _candidate(T_world_body_nominal, best)
+    T = _refine(X, uv_drone, K, T, T_body_camera, tol_px)
+    uv, _ = _project(X, K, T @ T_body_camera)
+    err = np.linalg.norm(uv - uv_drone, axis=1)
+    inl = err[err <= tol_px]
+    return T, float(np.median(inl)) if len(inl) else math.inf, tried
+
+
+def _refine(X: F64, uv: F64, K: F64, T_world_body: F64, T_body_camera: F64, tol_px: float) -> F64:
+    """Polish the grid's winner by minimising the re-projection error of its inliers (eq. 3's
+    criterion, Levenberg-Marquardt), then keep only the seat's free part: (x, y, yaw)."""
+    uv0, _ = _project(X, K, T_world_body @ T_body_camera)
+    good = np.linalg.norm(uv0 - uv, axis=1) <= tol_px
+    if good.sum() < 8:
+        return T_world_body
+    T_cw = geometry.inv_T(T_world_body @ T_body_camera)
+    rvec, _ = cv2.Rodrigues(T_cw[:3, :3])
+    ok, rvec, tvec = cv2.solvePnP(
+        X[good], uv[good], K, None, rvec, T_cw[:3, 3].copy(), useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE
+    )
+    if not ok:
+        return T_world_body
+    R, _ = cv2.Rodrigues(rvec)
+    T_wb = geometry.inv_T(geometry.make_T(R, tvec.reshape(3))) @ geometry.inv_T(T_body_camera)
+    d = np.array(
+        [
+            T_wb[0, 3] - T_world_body[0, 3],
+            T_wb[1, 3] - T_world_body[1, 3],
+            geometry.wrap_angle(geometry.yaw_of(T_wb) - geometry.yaw_of(T_world_body)),
+        ]
+    )
+    T_new = _candidate(T_world_body, d)
+
+    def score(T: F64) -> tuple[int, float]:
+        e = np.linalg.norm(_project(X, K, T @ T_body_camera)[0] - uv, axis=1)
+        g = e <= tol_px
+        return int(g.sum()), -float(e[g].mean()) if g.any() else -math.inf
+
+    # keep the polish only when it explains at least as many matches, better
+    return T_new if np.hypot(d[0], d[1]) < 0.06 and score(T_new) >= score(T_world_body) else T_world_body
 
 
 def preflight(
@@ -205,7 +256,11 @@ def preflight(
             0,
         )
     T_est, score, tried = offset_search(X, uv_d, K, T_world_body_nominal, T_body_camera)
-    depth = render(pmap, T_est @ T_body_camera, intr).depth_m
+    # the scene generated at the recovered seat: its matches now name the same pixel (Fig. 11)
+    best_view = render(pmap, T_est @ T_body_camera, intr)
+    pa2, pb2 = match_sift(drone_rgb, best_view.color, (best_view.depth_m > 0).astype(np.uint8) * 255)
+    gen = stats(pa2, pb2)
+    depth = best_view.depth_m
     off = T_est[:3, 3] - T_world_body_nominal[:3, 3]
     off_yaw = geometry.wrap_angle(geometry.yaw_of(T_est) - geometry.yaw_of(T_world_body_nominal))
     reason = (
