@@ -5,7 +5,7 @@ injected with real datagrams.
 Not collected on its own (the file name does not start with test_); test_netns.py runs it with
 ``unshare -rn`` so djitellopy's fixed ports 8889/8890/11111 are this namespace's alone.
 
-The emulator runs at ``--time-scale 2`` (two simulated seconds per wall second) to keep the test short;
+The emulator runs at ``--time-scale 3`` (three simulated seconds per wall second) to keep the test short;
 every drone-side duration below is checked in the drone's own clock (the state's flight time).
 """
 
@@ -38,8 +38,9 @@ from resight_drone_link.settings import DroneLinkSettings, DroneSpec
 
 K = drone_pb2.DroneCommand
 OUT = drone_pb2.DroneCommandAck
-TIME_SCALE = 2.0
-MISSION_SILENCE_S = 3.0
+TIME_SCALE = 3.0
+MISSION_SILENCE_S = 2.0
+RECONNECT_AFTER_STALE_S = 1.5
 READY = re.compile(r"emulated Tello ready on udp 127\.0\.0\.1:(\d+)")
 
 
@@ -116,9 +117,10 @@ def stack() -> Iterator[Stack]:
         settings = DroneLinkSettings(
             drones=[DroneSpec(id="0", host="127.0.0.1", port=emu.port)],
             video=True,
-            keepalive_period_s=2.0,  # wall s = 4 simulated s, well inside the 15 s auto-land
+            keepalive_period_s=2.0,  # wall s = 6 simulated s, well inside the 15 s auto-land
             mission_silence_s=MISSION_SILENCE_S,
             connect_state_timeout_s=10.0,
+            reconnect_after_stale_s=RECONNECT_AFTER_STALE_S,
             fence_min_m=(-1.0, -3.0, 0.2),
             fence_max_m=(6.0, 3.0, 2.4),
         )
@@ -396,11 +398,13 @@ def test_reconnects_after_the_drone_restarts(stack: Stack) -> None:
     stack.emu.proc.kill()
     stack.emu.proc.wait(timeout=5)
     t_kill = time.monotonic()
-    assert tbus.wait_until(lambda: not rec.links[-1][1].connected, 8.0)  # reported on the bus
-    assert time.monotonic() - t_kill > 2.5  # after reconnect_after_stale_s, not at the first gap
-    assert rec.last_state().stale
     n_cmd = list(stack.port.sent).count("command")
-    stack.emu = start_emulator(stack.emu.port)  # the same drone back on the same address
+    # the same drone back on the same address; it needs seconds to come up, and stays silent until
+    # it gets `command`
+    stack.emu = start_emulator(stack.emu.port)
+    assert tbus.wait_until(lambda: not rec.links[-1][1].connected, 8.0)  # reported on the bus
+    assert time.monotonic() - t_kill > RECONNECT_AFTER_STALE_S - 0.2  # not at the first gap
+    assert rec.last_state().stale
     assert tbus.wait_until(lambda: link.connected and rec.links[-1][1].connected, 40.0), stack.emu.log[-5:]
     assert list(stack.port.sent).count("command") > n_cmd
     s = fresh_state(stack, time.time())
@@ -426,3 +430,22 @@ def test_emergency_always_goes_through(stack: Stack) -> None:
     assert tbus.wait_until(lambda: stack.rec.last_state().height_m < 0.1, 5.0)
     # the link stays in step after emergency's (possible) extra ok
     assert stack.port.control("command", 3.0).outcome == "ok"
+
+
+def test_without_keepalive_the_drone_lands_by_itself_and_moves_fail(stack: Stack) -> None:
+    """The negative control of the keep-alive test: the emulator does land a drone left without a
+    command for 15 s, and the drone's refusal comes back in the ack as OUTCOME_FAILED."""
+    link, rec = stack.svc.links["0"], stack.rec
+    s0 = fresh_state(stack, time.time())  # flight time before the take-off (its last command)
+    link.settings.keepalive_period_s = 1e9  # keep-alive off for this drone
+    ack = cmd(stack, kind=K.KIND_TAKEOFF)
+    assert ack.outcome == OUT.OUTCOME_OK, ack.error
+    n_sent = len(stack.port.sent)
+    assert tbus.wait_until(lambda: rec.last_state().height_m < 0.05, 20.0), rec.last_state().height_m
+    landed = rec.last_state()
+    assert len(stack.port.sent) == n_sent  # nothing was sent: the drone landed by itself
+    assert 15 <= landed.flight_time_s - s0.flight_time_s <= 20  # 15 s after take-off, plus the descent
+    publish_pose(stack, 0.0, 0.0, 1.0, 0.0)
+    ack = cmd(stack, kind=K.KIND_MOVE, direction=K.DIRECTION_UP, distance_m=0.3)
+    assert ack.outcome == OUT.OUTCOME_FAILED and ack.sent == "up 30"
+    assert "drone answered 'error Motor stop'" in ack.error
