@@ -245,3 +245,29 @@ def test_operator_abort_ends_hovering_or_landed(kind: int, state: State, last: i
     if state == State.LANDED:
         ok, why = w.m.request(MC.KIND_ABORT_HOVER)
         assert not ok and "no mission" in why
+
+
+def test_a_refused_land_is_sent_again_until_the_drone_is_down() -> None:
+    """drone_link refuses a land while its hover is still running ("busy"): the machine must not give up."""
+    w = started(reacquire_timeout_s=2.0)
+    refusals = [0]
+    real_apply = w.apply
+
+    def apply(cmd: drone_pb2.DroneCommand) -> None:
+        if cmd.kind == Kind.KIND_LAND and refusals[0] < 2:
+            refusals[0] += 1
+            w.sent.append(cmd)
+            w.outcome = "OUTCOME_REJECTED: busy: KIND_HOVER still running"
+            return
+        real_apply(cmd)
+
+    w.apply = apply  # type: ignore[method-assign]
+
+    def lose(world: World) -> None:
+        if world.m.state == State.EXPLORE:
+            world.lost = True
+
+    w.run(hook=lose)
+    assert refusals[0] == 2
+    assert w.m.state == State.LANDED and not w.flying
+    assert [c.kind for c in w.sent].count(Kind.KIND_LAND) == 3

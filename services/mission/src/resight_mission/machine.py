@@ -171,6 +171,8 @@ class MissionMachine:
     _seq: int = 0
     _action_pending: bool = False  # pre-flight / capture in progress
     _entered_s: float = 0.0
+    _land_sent: bool = False
+    last_land_error: str = ""
 
     # -- operator -------------------------------------------------------------------------------
     def request(self, kind: int, obs: Observation | None = None) -> tuple[bool, str]:
@@ -309,15 +311,13 @@ class MissionMachine:
             if not obs.flying:
                 self._go_to(State.FAILED, obs, "operator abort: already on the ground")
                 return []
-            self._go_to(State.LANDING, obs, "operator abort: land in place")
-            return [self._cmd(Kind.KIND_LAND)]
+            return self._land(obs, "operator abort: land in place")
         return []
 
     def _failsafes(self, obs: Observation) -> list[Action] | None:
         c = self.config
         if not obs.link_ok:
-            self._go_to(State.LANDING, obs, f"drone link silent for more than {c.link_silence_s:g} s: land")
-            return [self._cmd(Kind.KIND_LAND)]
+            return self._land(obs, f"drone link silent for more than {c.link_silence_s:g} s: land")
         if obs.tracking_lost or obs.position_m is None:
             if self.state != State.HOVER_REACQUIRE:
                 self._resume = self.state
@@ -326,12 +326,7 @@ class MissionMachine:
                 return [] if obs.command_busy else [self._cmd(Kind.KIND_HOVER, duration_s=1.0)]
             assert self._lost_since_s is not None
             if obs.t_s - self._lost_since_s > c.reacquire_timeout_s:
-                self._go_to(
-                    State.LANDING,
-                    obs,
-                    f"tracking not re-acquired within {c.reacquire_timeout_s:g} s: land in place",
-                )
-                return [self._cmd(Kind.KIND_LAND)]
+                return self._land(obs, f"tracking not re-acquired within {c.reacquire_timeout_s:g} s: land in place")
             return [] if (obs.command_busy or self._waiting) else [self._cmd(Kind.KIND_HOVER, duration_s=1.0)]
         if self.state == State.HOVER_REACQUIRE:
             resume = self._resume or State.RETURN
@@ -346,7 +341,8 @@ class MissionMachine:
         if self.state == State.TAKEOFF:
             self._go_to(State.FAILED, obs, f"take-off failed: {error}")
         elif self.state == State.LANDING:
-            self._go_to(State.FAILED, obs, f"land failed: {error}")
+            self._land_sent = False  # refused (e.g. the link still busy with a hover): send it again
+            self.last_land_error = error
         # a refused move (geofence, range) is re-planned on the next step
 
     # -- states ---------------------------------------------------------------------------------------
@@ -379,8 +375,7 @@ class MissionMachine:
         assert self._tof_deck_m is not None
         if obs.tof_m - self._tof_deck_m < c.deck_tof_jump_m:
             if obs.t_s - self._entered_s > 30.0:
-                self._go_to(State.LANDING, obs, "ToF never showed the floor within 30 s: land")
-                return [self._cmd(Kind.KIND_LAND)]
+                return self._land(obs, "ToF never showed the floor within 30 s: land")
             return [self._cmd(Kind.KIND_MOVE, direction=drone_pb2.DroneCommand.DIRECTION_FORWARD, distance_m=0.2)]
         reason = f"left the rover: ToF {self._tof_deck_m:.2f} → {obs.tof_m:.2f} m (floor below)"
         if c.explore_enabled and c.explore:
@@ -475,8 +470,7 @@ class MissionMachine:
         h = obs.tof_m if math.isfinite(obs.tof_m) and obs.tof_m < 1.5 else obs.position_m[2] - obs.deck_m[2]
         e = float(np.hypot(*err))
         if h <= c.land_height_m + 0.05 and (e <= c.land_tolerance_m or self._corrections >= c.max_corrections):
-            self._go_to(State.LANDING, obs, f"{h:.2f} m above the deck, {e * 100:.1f} cm off its centre: land")
-            return [self._cmd(Kind.KIND_LAND)]
+            return self._land(obs, f"{h:.2f} m above the deck, {e * 100:.1f} cm off its centre: land")
         if h > c.land_height_m + 0.05:
             dz = -min(c.max_descend_step_m, max(0.21, h - c.land_height_m))
         else:
@@ -485,9 +479,22 @@ class MissionMachine:
         act = self._go_body(np.array([err[0], err[1], dz]), obs.yaw_rad, "descend")
         return [act] if act is not None else []
 
+    def _land(self, obs: Observation, reason: str) -> list[Action]:
+        """Go to LANDING; the land command goes out as soon as no other command is in flight."""
+        self._go_to(State.LANDING, obs, reason)
+        self._land_sent = False
+        if self._waiting or obs.command_busy:
+            return []
+        self._land_sent = True
+        return [self._cmd(Kind.KIND_LAND)]
+
     def _s_landing(self, obs: Observation) -> list[Action]:
         if not obs.flying:
             self._go_to(State.LANDED, obs, "on the ground")
+            return []
+        if not self._land_sent and not obs.command_busy:
+            self._land_sent = True
+            return [self._cmd(Kind.KIND_LAND)]
         return []
 
 
