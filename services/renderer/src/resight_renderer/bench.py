@@ -20,6 +20,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import sys
 import time
 from typing import Any
@@ -85,6 +86,13 @@ def _metrics(
     }
 
 
+def _tensor(a: npt.NDArray[Any]) -> Any:
+    """An Open3D tensor of an array (float64 stays float64: intrinsics and poses)."""
+    import open3d.core as o3c
+
+    return o3c.Tensor(np.ascontiguousarray(a))  # type: ignore[call-overload]
+
+
 def _timed(fn: Any, repeats: int) -> tuple[Any, float]:
     fn()  # warm (first-call costs are not per-view costs)
     ts = []
@@ -98,6 +106,27 @@ def _timed(fn: Any, repeats: int) -> tuple[Any, float]:
 
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
+    # Open3D's C++ logger writes warnings to stdout: point fd 1 at stderr while it runs, so stdout
+    # carries exactly one JSON object
+    sys.stdout.flush()
+    out_fd = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        out = _run(args)
+    finally:
+        sys.stdout.flush()
+        os.dup2(out_fd, 1)
+        os.close(out_fd)
+    if args.json:
+        sys.stdout.write(json.dumps(out) + "\n")  # the one JSON object on stdout
+    else:
+        for k in ("resight", "open3d_raycast", "open3d_mesh_raycast", "open3d_project"):
+            sys.stdout.write(f"{k:22s} {json.dumps(out[k])}\n")
+        sys.stdout.write(f"speedup_vs_raycast {out['speedup_vs_raycast']:.1f}\n")
+    return 0
+
+
+def _run(args: argparse.Namespace) -> dict[str, Any]:
     import open3d as o3d
     import open3d.core as o3c
     from resight_sim.lockstep import rover_intrinsics
@@ -108,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
     world = World.load(seed=args.seed)
     intr: common_pb2.CameraIntrinsics = rover_intrinsics()
     W, H = int(intr.width), int(intr.height)
-    K = o3c.Tensor(K_of(intr), o3c.float64)
+    K = _tensor(K_of(intr))
     warmup()
 
     # --- the same keyframes into both maps -------------------------------------------------------
@@ -116,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
     vbg = o3d.t.geometry.VoxelBlockGrid(
         attr_names=("tsdf", "weight", "color"),
         attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
-        attr_channels=((1), (1), (3)),
+        attr_channels=((1), (1), (3)),  # type: ignore[arg-type]
         voxel_size=args.tsdf_voxel_m,
         block_resolution=8,
         block_count=60000,
@@ -131,9 +160,9 @@ def run(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         pmap.integrate(rgb, depth, intr, T, max_depth_m=6.0)
         t1 = time.perf_counter()
-        dimg = o3d.t.geometry.Image(o3c.Tensor(np.rint(depth * 1000).astype(np.uint16)))
-        cimg = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb, dtype=np.uint8)))
-        ext = o3c.Tensor(inv_T(T), o3c.float64)
+        dimg = o3d.t.geometry.Image(_tensor(np.rint(depth * 1000).astype(np.uint16)))
+        cimg = o3d.t.geometry.Image(_tensor(np.ascontiguousarray(rgb, dtype=np.uint8)))
+        ext = _tensor(inv_T(T))
         coords = vbg.compute_unique_block_coordinates(dimg, K, ext, 1000.0, 6.0)
         vbg.integrate(coords, dimg, cimg, K, K, ext, 1000.0, 6.0)
         t2 = time.perf_counter()
@@ -147,8 +176,8 @@ def run(args: argparse.Namespace) -> int:
     scene.add_triangles(o3d.t.geometry.TriangleMesh(mesh.vertex.positions, mesh.triangle.indices))
     vcol = mesh.vertex.colors.numpy()
     tris = mesh.triangle.indices.numpy()
-    pcd = o3d.t.geometry.PointCloud(o3c.Tensor(pmap.points))
-    pcd.point.colors = o3c.Tensor(pmap.colors.astype(np.float32) / 255.0)
+    pcd = o3d.t.geometry.PointCloud(_tensor(pmap.points))
+    pcd.point.colors = _tensor(pmap.colors.astype(np.float32) / 255.0)
     active = vbg.hashmap().key_tensor()
 
     views = held_out_poses(args.views, rng)
@@ -157,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
         k: ([], []) for k in ("resight", "open3d_raycast", "open3d_mesh_raycast", "open3d_project")
     }
     for T in views:
-        ext = o3c.Tensor(inv_T(T), o3c.float64)
+        ext = _tensor(inv_T(T))
 
         v, ms = _timed(lambda T=T: render(pmap, T, intr), args.repeats)
         res["resight"][0].append(v.depth_m)
@@ -184,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
         res["open3d_raycast"][1].append(ms)
 
         def mesh_cast(T: F64 = T) -> npt.NDArray[np.float32]:
-            rays = scene.create_rays_pinhole(K, o3c.Tensor(inv_T(T)), W, H)
+            rays = scene.create_rays_pinhole(K, _tensor(inv_T(T)), W, H)
             hit = scene.cast_rays(rays)
             t_hit = hit["t_hit"].numpy()
             dirs = rays.numpy()[..., 3:]
@@ -231,10 +260,4 @@ def run(args: argparse.Namespace) -> int:
         "truth": "resight_sim World.render (noise-free)",
         "keyframe_depth": "resight_sim rgbd_noise (noise, holes)",
     }
-    if args.json:
-        sys.stdout.write(json.dumps(out) + "\n")  # the one JSON object on stdout
-    else:
-        for k in ("resight", "open3d_raycast", "open3d_mesh_raycast", "open3d_project"):
-            sys.stdout.write(f"{k:22s} {json.dumps(out[k])}\n")
-        sys.stdout.write(f"speedup_vs_raycast {out['speedup_vs_raycast']:.1f}\n")
-    return 0
+    return out

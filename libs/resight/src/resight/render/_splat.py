@@ -7,14 +7,32 @@
    tilted surface gets per-pixel depth rather than one depth per disc; the nearest surfel wins.
 2. ``_merge``: the private z-buffers fold into one (nearest wins), parallel over rows.
 3. ``_fill``: pixels left empty whose neighbourhood is mostly covered, or that have cover on
-   both sides in their row or column (gaps on grazing surfaces), take the nearest neighbour's surfel (depth re-intersected with that surfel's plane at this pixel); colours are
-   resolved from the winning surfel, parallel over rows.
+   both sides in their row or column (gaps on grazing surfaces), take the nearest neighbour's
+   surfel (depth re-intersected with that surfel's plane at this pixel); colours are resolved
+   from the winning surfel, parallel over rows.
 """
 
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
+
+
+@nb.njit(cache=True)
+def _rows(k: int, nthreads: int, nblocks: int, block_visible: np.ndarray, block_size: int, n: int) -> np.ndarray:
+    """Row indices of the visible blocks thread k handles."""
+    count = 0
+    for b in range(k, nblocks, nthreads):
+        if block_visible[b]:
+            count += min(n, (b + 1) * block_size) - b * block_size
+    out = np.empty(count, dtype=np.int64)
+    j = 0
+    for b in range(k, nblocks, nthreads):
+        if block_visible[b]:
+            for i in range(b * block_size, min(n, (b + 1) * block_size)):
+                out[j] = i
+                j += 1
+    return out
 
 
 @nb.njit(cache=True, fastmath=True, inline="always")
@@ -46,10 +64,13 @@ def _splat(
     far: float,
     max_r_px: float,
     dilate_px: float,
+    block_visible: np.ndarray,
+    block_size: int,
     zbufs: np.ndarray,
     ibufs: np.ndarray,
 ) -> None:
-    """Splat every surfel into one of ``zbufs.shape[0]`` private buffers (one per chunk of points).
+    """Splat the surfels of visible blocks (rows ``b*block_size ...``) into ``zbufs.shape[0]``
+    private buffers; thread k takes blocks k, k + T, k + 2T, ... (balanced, no shared writes).
 
     The buffers hold inverse depth (0 = empty, larger = nearer), so the per-pixel plane depth
     needs no division.
@@ -62,12 +83,12 @@ def _splat(
     r10, r11, r12 = R[1, 0], R[1, 1], R[1, 2]
     r20, r21, r22 = R[2, 0], R[2, 1], R[2, 2]
     t0, t1, t2 = t[0], t[1], t[2]
-    step = (n + nchunks - 1) // nchunks
     dilate2 = dilate_px * dilate_px
+    nblocks = block_visible.shape[0]
     for k in nb.prange(nchunks):
         zbuf = zbufs[k]
         ibuf = ibufs[k]
-        for i in range(k * step, min(n, (k + 1) * step)):
+        for i in _rows(k, nchunks, nblocks, block_visible, block_size, n):
             x = pts[i, 0]
             y = pts[i, 1]
             w = pts[i, 2]

@@ -94,6 +94,8 @@ def render(
             max_depth_m,
             max_splat_px,
             dilate_px,
+            pmap.visible_blocks(R, t, intr, near_m, max_depth_m),
+            pmap.BLOCK,
             zbufs,
             ibufs,
         )

@@ -101,6 +101,9 @@ def backproject(
 class PointMap:
     """A surfel map. Arrays are parallel (row i of each is surfel i); ``version`` counts changes.
 
+    Edit the arrays only through :meth:`integrate` (or bump ``version`` after editing them: the
+    renderer caches per-version culling bounds).
+
     ``point_ids`` in a rendered :class:`~resight.render.View` are row indices into these arrays
     (valid for the ``version`` the view was rendered from): ``map.points[view.point_ids[v, u]]``
     is the 3-D world point behind pixel (u, v), ``map.ids[...]`` its stable id.
@@ -117,6 +120,9 @@ class PointMap:
     next_id: int = 0
     _keys_sorted: I64 = field(default_factory=lambda: np.zeros((0,), np.int64), repr=False)
     _order: I64 = field(default_factory=lambda: np.zeros((0,), np.int64), repr=False)
+    _blocks: tuple[int, F32, F32] | None = field(default=None, repr=False)
+
+    BLOCK = 512  # rows per culling block (new surfels are appended in Morton order, so blocks are compact)
 
     def __post_init__(self) -> None:
         if not (0.001 <= self.voxel_m <= 1.0):
@@ -237,7 +243,7 @@ class PointMap:
             import cv2
 
             holes = d <= 0
-            d = cv2.bilateralFilter(np.ascontiguousarray(d), 5, 0.08, 2.0)
+            d = np.asarray(cv2.bilateralFilter(np.ascontiguousarray(d), 5, 0.08, 2.0), np.float32)
             d[holes] = 0.0
         pc, nc, mask = backproject(d, intr, max_depth_m=max_depth_m)
         if pc.shape[0] == 0:
@@ -343,6 +349,12 @@ class PointMap:
                 )
 
             base = len(self)
+            # new surfels in Morton order of 25 cm cells: culling blocks of consecutive rows stay compact
+            m_order = _morton_order(wmean(pw))
+            inv_m = np.empty_like(m_order)
+            inv_m[m_order] = np.arange(n_add)
+            j = inv_m[j]
+            swj = np.bincount(j, weights=wj, minlength=n_add)
             nn = wmean(nw)
             nn /= np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-9)
             self.points = np.concatenate([self.points, wmean(pw).astype(np.float32)])
@@ -356,8 +368,40 @@ class PointMap:
             # uniq is sorted, so the new keys insert in order
             ins = pos[new]
             self._keys_sorted = np.insert(self._keys_sorted, ins, uniq[new])
-            self._order = np.insert(self._order, ins, np.arange(base, base + n_add, dtype=np.int64))
+            self._order = np.insert(self._order, ins, base + inv_m.astype(np.int64))
         return n_add
+
+    # -- culling ------------------------------------------------------------------------------
+    def block_bounds(self) -> tuple[F32, F32]:
+        """(centre (B, 3), radius (B,)) of the bounding sphere of each block of ``BLOCK`` rows."""
+        if self._blocks is None or self._blocks[0] != self.version or self._blocks[1].shape[0] * self.BLOCK < len(self):
+            n = len(self)
+            starts = np.arange(0, n, self.BLOCK)
+            if n == 0:
+                self._blocks = (self.version, np.zeros((0, 3), np.float32), np.zeros(0, np.float32))
+            else:
+                lo = np.minimum.reduceat(self.points, starts, axis=0)
+                hi = np.maximum.reduceat(self.points, starts, axis=0)
+                rmax = np.maximum.reduceat(self.radii, starts)
+                ctr = ((lo + hi) * 0.5).astype(np.float32)
+                rad = (0.5 * np.linalg.norm(hi - lo, axis=1) + rmax).astype(np.float32)
+                self._blocks = (self.version, ctr, rad)
+        return self._blocks[1], self._blocks[2]
+
+    def visible_blocks(
+        self, R: F64, t: F64, intr: common_pb2.CameraIntrinsics, near_m: float, far_m: float
+    ) -> npt.NDArray[np.bool_]:
+        """Which blocks' bounding spheres touch the view frustum (camera X_c = R X_w + t)."""
+        ctr, rad = self.block_bounds()
+        c = ctr.astype(np.float64) @ R.T + t
+        r = rad.astype(np.float64)
+        vis = (c[:, 2] + r > near_m) & (c[:, 2] - r < far_m)
+        a0, a1 = (-0.5 - intr.cx) / intr.fx, (intr.width - 0.5 - intr.cx) / intr.fx
+        b0, b1 = (-0.5 - intr.cy) / intr.fy, (intr.height - 0.5 - intr.cy) / intr.fy
+        for nx, ny, nz in ((1.0, 0.0, -a0), (-1.0, 0.0, a1), (0.0, 1.0, -b0), (0.0, -1.0, b1)):
+            norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+            vis &= (nx * c[:, 0] + ny * c[:, 1] + nz * c[:, 2]) / norm > -r
+        return np.ascontiguousarray(vis)
 
     # -- queries --------------------------------------------------------------------------------
     def bounds(self) -> tuple[F64, F64]:
@@ -371,6 +415,15 @@ class PointMap:
         a = np.asarray(lo, np.float32).reshape(3)
         b = np.asarray(hi, np.float32).reshape(3)
         return np.flatnonzero(np.all((self.points >= a) & (self.points <= b), axis=1))
+
+
+def _morton_order(p: F64, cell_m: float = 0.25) -> npt.NDArray[np.intp]:
+    q = (np.floor(p / cell_m).astype(np.int64) + 512) & 1023
+    code = np.zeros(p.shape[0], np.int64)
+    for bit in range(10):
+        for axis in range(3):
+            code |= ((q[:, axis] >> bit) & 1) << (3 * bit + axis)
+    return np.argsort(code, kind="stable")
 
 
 def _check_pose(T: F64) -> None:
