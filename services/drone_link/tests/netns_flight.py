@@ -415,21 +415,29 @@ def test_reconnects_after_the_drone_restarts(stack: Stack) -> None:
 
 
 def test_emergency_always_goes_through(stack: Stack) -> None:
-    link = stack.svc.links["0"]
+    link, port = stack.svc.links["0"], stack.port
     ack = cmd(stack, kind=K.KIND_TAKEOFF)
     assert ack.outcome == OUT.OUTCOME_OK, ack.error
-    # emergency while another command runs (a hover): refused for nothing, sent at once
-    hover = threading.Thread(target=lambda: cmd(stack, kind=K.KIND_HOVER, duration_s=5.0))
-    hover.start()
-    assert tbus.wait_until(lambda: link._busy.locked(), 2.0)
+    # emergency while a long move is flying (its exchange waits for the drone's ok): sent at once,
+    # and the move's wait ends; without that the move would end with ok and emergency come after
+    publish_pose(stack, 0.0, 0.0, 1.0, 0.0)
+    acks: list[drone_pb2.DroneCommandAck] = []
+    move = threading.Thread(
+        target=lambda: acks.append(cmd(stack, kind=K.KIND_MOVE, direction=K.DIRECTION_FORWARD, distance_m=3.0))
+    )
+    move.start()
+    assert tbus.wait_until(lambda: "forward 300" in port.sent, 3.0)
+    time.sleep(0.2)  # under way (a 3 m leg takes seconds)
     ack = cmd(stack, kind=K.KIND_EMERGENCY, operator="test")
     assert ack.outcome == OUT.OUTCOME_OK and ack.sent == "emergency"
-    hover.join(timeout=5.0)
-    assert not link.flying and list(stack.port.sent)[-1] == "emergency"
-    # the motors stopped: the drone falls to the floor
+    move.join(timeout=5.0)
+    assert acks and acks[0].outcome == OUT.OUTCOME_FAILED, acks
+    assert "interrupted by emergency" in acks[0].error
+    assert not link.flying and list(port.sent)[-2:] == ["forward 300", "emergency"]
+    # the motors stopped: the drone falls to the floor, short of the 3 m
     assert tbus.wait_until(lambda: stack.rec.last_state().height_m < 0.1, 5.0)
     # the link stays in step after emergency's (possible) extra ok
-    assert stack.port.control("command", 3.0).outcome == "ok"
+    assert port.control("command", 3.0).outcome == "ok"
 
 
 def test_without_keepalive_the_drone_lands_by_itself_and_moves_fail(stack: Stack) -> None:

@@ -49,7 +49,8 @@ MIN_COMMAND_GAP_S = 0.1  # the Tello drops commands sent closer together
 
 @dataclass(frozen=True)
 class Reply:
-    """The end of one exchange: ``outcome`` is "ok", "error" (the drone's text) or "timeout"."""
+    """The end of one exchange: ``outcome`` is "ok", "error" (the drone's text), "timeout" or
+    "interrupted" (``emergency`` was sent while it waited)."""
 
     outcome: str
     text: str
@@ -98,6 +99,10 @@ class TelloPort(Protocol):
     def stats(self) -> LinkStats: ...
 
     def close(self) -> None: ...
+
+
+class _Interrupted(Exception):
+    """The exchange in progress was cut short by ``emergency``."""
 
 
 class _ExceptionToText(logging.Filter):
@@ -160,6 +165,8 @@ class DjiTelloPort:
         self._tello: Any = Tello(host=self.host, vs_udp=video_port)
         self._tello.address = (self.host, self.port)
         self._lock = threading.Lock()  # one exchange at a time
+        self._send_lock = threading.Lock()  # socket writes (emergency does not wait for an exchange)
+        self._interrupt = threading.Event()  # set by emergency: the exchange in progress stops waiting
         self._stats_lock = threading.Lock()
         self._stats = LinkStats()
         self._resync = False
@@ -214,12 +221,13 @@ class DjiTelloPort:
             gap = MIN_COMMAND_GAP_S - (time.monotonic() - self._last_send)
             if gap > 0:
                 time.sleep(gap)
-            t0 = time.monotonic()
-            self._tello.send_command_without_return(text)
-            self.sent.append(text)
-            self._last_send = t0
+            self._interrupt.clear()
+            t0 = self._write(text)
             deadline = t0 + timeout_s
             while time.monotonic() < deadline and not self._closed.is_set():
+                if self._interrupt.is_set():
+                    self._resync = True  # its answer may still come
+                    raise _Interrupted(text)
                 if not responses:
                     time.sleep(0.005)
                     continue
@@ -237,8 +245,20 @@ class DjiTelloPort:
             self._resync = True
             return None, time.monotonic() - t0
 
+    def _write(self, text: str) -> float:
+        with self._send_lock:
+            t = time.monotonic()
+            self._tello.send_command_without_return(text)
+            self.sent.append(text)
+            self._last_send = t
+        return t
+
     def control(self, text: str, timeout_s: float) -> Reply:
-        reply, dt = self._exchange(text, timeout_s, lambda r: tello_text.is_ok(r) or tello_text.is_error(r))
+        t0 = time.monotonic()
+        try:
+            reply, dt = self._exchange(text, timeout_s, lambda r: tello_text.is_ok(r) or tello_text.is_error(r))
+        except _Interrupted:
+            return Reply("interrupted", "interrupted by emergency", text, time.monotonic() - t0)
         if reply is None:
             return Reply("timeout", f"no answer within {timeout_s:.1f} s", text, dt)
         if tello_text.is_ok(reply):
@@ -250,11 +270,10 @@ class DjiTelloPort:
         return Reply("error", reply, text, dt)
 
     def send_no_reply(self, text: str) -> None:
-        with self._lock:
-            self._tello.send_command_without_return(text)
-            self.sent.append(text)
-            self._last_send = time.monotonic()
+        """Send at once, even while an exchange waits for its answer; ``emergency`` ends that wait."""
+        self._write(text)
         if text == "emergency":
+            self._interrupt.set()
             self._tello.is_flying = False
 
     def read(self, text: str, parse: Callable[[str], float], timeout_s: float = 3.0) -> float | None:
@@ -266,7 +285,10 @@ class DjiTelloPort:
             return True
 
         for _ in range(2):  # reads are idempotent: one retry is safe
-            reply, _dt = self._exchange(text, timeout_s, ok)
+            try:
+                reply, _dt = self._exchange(text, timeout_s, ok)
+            except _Interrupted:
+                return None
             if reply is not None:
                 return parse(reply)
         return None

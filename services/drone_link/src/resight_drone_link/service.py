@@ -168,6 +168,8 @@ class DroneLink:
             return Outcome.OUTCOME_OK, "", reply.duration_s
         if reply.outcome == "timeout":
             return Outcome.OUTCOME_TIMEOUT, f"'{plan.text}': {reply.text}", reply.duration_s
+        if reply.outcome == "interrupted":
+            return Outcome.OUTCOME_FAILED, f"'{plan.text}': {reply.text}", reply.duration_s
         return Outcome.OUTCOME_FAILED, f"'{plan.text}': drone answered {reply.text!r}", reply.duration_s
 
     def _on_command(self, cmd: drone_pb2.DroneCommand, _key: str) -> drone_pb2.DroneCommandAck:
