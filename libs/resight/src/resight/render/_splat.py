@@ -174,15 +174,23 @@ def _splat(
                 ia = ncx * ifx * ic_
                 ib = ncy * ify * ic_
                 ic = (ncz - ncx * cx * ifx - ncy * cy * ify) * ic_
+            inv2qa = 0.5 / qa
             for vv in range(v0, v1 + 1):
                 dv = vv - v
                 row = ib * vv + ic
+                # the ellipse's span on this row: qa du² + qb dv du + qc dv² <= 1
                 lin = qb * dv
-                quad = qc * dv * dv
-                for uu in range(u0, u1 + 1):
-                    du = uu - u
-                    if (qa * du + lin) * du + quad > 1.0:
-                        continue
+                disc = lin * lin - 4.0 * qa * (qc * dv * dv - 1.0)
+                if disc < 0.0:
+                    continue
+                sq = np.sqrt(disc)
+                a = int(np.ceil(u + (-lin - sq) * inv2qa))
+                b = int(np.floor(u + (-lin + sq) * inv2qa))
+                if a < u0:
+                    a = u0
+                if b > u1:
+                    b = u1
+                for uu in range(a, b + 1):
                     iz = ia * uu + row
                     if iz < iz_lo:
                         iz = iz_lo
