@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+import serial
 from resight import geometry
 from resight.bus import keys
 from resight.bus.node import Node, RequestError
@@ -69,6 +70,7 @@ class RoverSensingService:
         self._drive_until = 0.0
         self._drive_wheels = (0.0, 0.0)
         self.keyframes_sent = 0
+        self._renderer_down_until = 0.0
 
     # -- lifecycle ------------------------------------------------------------------------------
     def start(self) -> None:
@@ -76,7 +78,7 @@ class RoverSensingService:
             self._source = self._make_source()
         if self._base is None and self.s.base == "serial":
             port = self.s.serial_port or str(rover_serial_link(self.rid))
-            self._base = UgvSerialBase(port, self.s.baudrate, max_wheel_mps=self.s.max_linear_mps)
+            self._base = self._open_base(port)
         self._rgbd_pub = self.node.publisher(keys.rover_rgbd(self.rid), rover_pb2.RgbdFrame)
         self._odom_pub = self.node.publisher(keys.rover_odom(self.rid), rover_pb2.WheelOdometry)
         self._pose_pub = self.node.publisher(keys.rover_pose(self.rid), rover_pb2.RoverPose)
@@ -89,6 +91,19 @@ class RoverSensingService:
             t = threading.Thread(target=fn, name=f"rover_sensing:{name}", daemon=True)
             t.start()
             self._threads.append(t)
+
+    def _open_base(self, port: str, timeout_s: float = 30.0) -> UgvSerialBase:
+        """Open the base's serial port, waiting for it to appear (the simulator may start later)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                return UgvSerialBase(port, self.s.baudrate, max_wheel_mps=self.s.max_linear_mps)
+            except (serial.SerialException, OSError) as exc:
+                if time.monotonic() > deadline:
+                    raise RuntimeError(
+                        f"rover base serial port {port} did not open within {timeout_s:.0f} s: {exc}"
+                    ) from None
+                time.sleep(0.5)
 
     def _make_source(self) -> RgbdSource:
         if self.s.source == "sim":
@@ -252,7 +267,12 @@ class RoverSensingService:
 
     def _render_fn(self, intr: common_pb2.CameraIntrinsics) -> Callable[[F64], View]:
         def fn(T: F64) -> View:
-            return render_remote_or_local(self.node, self.map, [T], intr, timeout_s=self.s.render_timeout_s)[0]
+            # after a renderer service did not answer, render locally for 10 s before asking again
+            node = self.node if time.monotonic() >= self._renderer_down_until else None
+            v = render_remote_or_local(node, self.map, [T], intr, timeout_s=self.s.render_timeout_s)[0]
+            if node is not None and v.source == "local":
+                self._renderer_down_until = time.monotonic() + 10.0
+            return v
 
         return fn
 
