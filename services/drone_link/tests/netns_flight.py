@@ -366,15 +366,19 @@ def test_garbage_and_extra_replies_are_skipped(stack: Stack) -> None:
 def test_bad_state_datagrams_do_not_stop_state(stack: Stack) -> None:
     port = stack.port
     bad0 = port.stats().bad_datagrams
+    restarts0 = port.stats().state_restarts
     inject(8890, b"\xff\xfe\xfd non-ascii state")  # kills djitellopy's state thread
-    time.sleep(0.5)
+    assert tbus.wait_until(lambda: port.stats().state_restarts > restarts0, 2.0)
+    t = time.monotonic()
+    assert tbus.wait_until(lambda: (st := port.latest_state()) is not None and st[1] > t, 2.0)  # back
     inject(8890, b"pitch:1;roll:")  # ASCII but truncated
-    time.sleep(0.5)
+    inject(8890, b"ok")  # djitellopy turns this into an empty dict
+    time.sleep(0.3)
     st = port.latest_state()
     assert st is not None and time.monotonic() - st[1] < 0.3  # state still arriving
-    assert port.stats().bad_datagrams >= bad0 + 2
+    assert port.stats().bad_datagrams >= bad0 + 3
     s = fresh_state(stack, time.time())
-    assert s.bad_datagrams >= bad0 + 2 and not s.stale
+    assert s.bad_datagrams >= bad0 + 3 and not s.stale
 
 
 def test_stale_state_reported_within_half_a_second(stack: Stack) -> None:
@@ -399,6 +403,7 @@ def test_reconnects_after_the_drone_restarts(stack: Stack) -> None:
     stack.emu.proc.wait(timeout=5)
     t_kill = time.monotonic()
     n_cmd = list(stack.port.sent).count("command")
+    n_streamon = list(stack.port.sent).count("streamon")
     # the same drone back on the same address; it needs seconds to come up, and stays silent until
     # it gets `command`
     stack.emu = start_emulator(stack.emu.port)
@@ -409,7 +414,7 @@ def test_reconnects_after_the_drone_restarts(stack: Stack) -> None:
     assert list(stack.port.sent).count("command") > n_cmd
     s = fresh_state(stack, time.time())
     assert not s.flying and s.height_m == pytest.approx(0.0, abs=0.05)
-    assert list(stack.port.sent)[-1] == "streamon"  # video asked for again
+    assert tbus.wait_until(lambda: list(stack.port.sent).count("streamon") > n_streamon, 6.0)  # video again
     seq = rec.video[-1].seq
     assert tbus.wait_until(lambda: rec.video[-1].seq > seq + 2, 20.0), "video did not resume"
 

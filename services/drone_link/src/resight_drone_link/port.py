@@ -101,6 +101,21 @@ class TelloPort(Protocol):
     def close(self) -> None: ...
 
 
+class _StateSlot(dict[str, Any]):
+    """djitellopy's per-drone record (``{"responses": [...], "state": {...}}``) that hands each state
+    dict to ``on_state`` the moment djitellopy's receiver stores it: no polling, so no datagram can be
+    overwritten by the next one unseen. ``on_state`` must not raise (it runs in djitellopy's thread)."""
+
+    def __init__(self, base: dict[str, Any], on_state: Callable[[object], None]) -> None:
+        super().__init__(base)  # the same responses list object
+        self._on_state = on_state
+
+    def __setitem__(self, key: str, value: Any) -> None:
+        super().__setitem__(key, value)
+        if key == "state":
+            self._on_state(value)
+
+
 class _Interrupted(Exception):
     """The exchange in progress was cut short by ``emergency``."""
 
@@ -164,6 +179,8 @@ class DjiTelloPort:
             Tello.LOGGER.setLevel(logging.WARNING)
         self._tello: Any = Tello(host=self.host, vs_udp=video_port)
         self._tello.address = (self.host, self.port)
+        module = self._tello_module()
+        module.drones[self.host] = _StateSlot(module.drones[self.host], self._on_state)
         self._lock = threading.Lock()  # one exchange at a time
         self._send_lock = threading.Lock()  # socket writes (emergency does not wait for an exchange)
         self._interrupt = threading.Event()  # set by emergency: the exchange in progress stops waiting
@@ -172,7 +189,6 @@ class DjiTelloPort:
         self._resync = False
         self._last_send = 0.0
         self._state: tuple[StateSample, float] | None = None
-        self._last_state_obj: object = None
         self._frame: tuple[int, npt.NDArray[np.uint8]] | None = None
         self._frame_seq = 0
         self._video_wanted = False
@@ -339,21 +355,24 @@ class DjiTelloPort:
             self._count("state_restarts", "state receiver restarted")
             log.warning("drone %s: djitellopy's state receiver stopped on a bad datagram; restarted", self.drone_id)
 
+    def _on_state(self, st: object) -> None:
+        """Each state dict djitellopy parsed (in its receiver thread): ours to convert, or count."""
+        if not isinstance(st, dict) or not st:  # {} = djitellopy's answer to an "ok" datagram
+            self._count("bad_datagrams", f"empty or unparsable state datagram: {st!r}")
+            log.warning("drone %s: skipped an empty state datagram", self.drone_id)
+            return
+        try:
+            self._state = (tello_text.state_from_fields(st), time.monotonic())
+        except TelloParseError as exc:
+            self._count("bad_datagrams", str(exc))
+            log.warning("drone %s: skipped a bad state datagram: %s", self.drone_id, exc)
+
     def _watch(self) -> None:
         restarter: threading.Thread | None = None
         while not self._closed.wait(0.01):
             udp = self._udp()
             if udp is None:
                 continue
-            st = udp.get("state")
-            if st is not self._last_state_obj:
-                self._last_state_obj = st
-                if isinstance(st, dict) and st:  # {} = djitellopy's initial value (or an "ok")
-                    try:
-                        self._state = (tello_text.state_from_fields(st), time.monotonic())
-                    except TelloParseError as exc:
-                        self._count("bad_datagrams", str(exc))
-                        log.warning("drone %s: skipped a bad state datagram: %s", self.drone_id, exc)
             if (restarter is None or not restarter.is_alive()) and not self._state_receiver_alive():
                 self._count("bad_datagrams", "state receiver died")
                 self._count("state_restarts", "state receiver restarted")
