@@ -39,7 +39,7 @@ F64 = npt.NDArray[np.float64]
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--voxel-m", type=float, default=0.01, help="surfel map voxel")
+    parser.add_argument("--voxel-m", type=float, default=0.015, help="surfel map voxel (1.5 cm: ~1.2 M surfels)")
     parser.add_argument("--tsdf-voxel-m", type=float, default=0.01, help="Open3D TSDF voxel")
     parser.add_argument("--views", type=int, default=12, help="held-out views to render")
     parser.add_argument("--repeats", type=int, default=3, help="timed renders per view and method")
