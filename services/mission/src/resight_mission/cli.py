@@ -40,18 +40,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         p.set_defaults(kind=kind)
 
 
-def _deck_error(truth: dict[str, sim_pb2.TruthPose], drone: str, rover: str) -> float:
+def _deck_error(truth: dict[str, sim_pb2.TruthPose], drone: str, rover: str) -> tuple[float, bool]:
+    """(error_m, on_the_deck) of the drone's centre against the deck's centre, from the truth."""
     from resight_sim import bodies  # present on a simulated stack only
 
     if f"drone/{drone}" not in truth or f"rover/{rover}" not in truth:
-        return math.nan
+        return math.nan, False
     T_deck = geometry.pose_to_T(truth[f"rover/{rover}"].T_world_body) @ bodies.T_base_deck()
     p = geometry.inv_T(T_deck) @ np.append(geometry.from_vec3(truth[f"drone/{drone}"].T_world_body.position_m), 1)
     err = float(np.hypot(p[0], p[1]))
+    if abs(p[0]) > bodies.DECK_SIZE_M / 2 or abs(p[1]) > bodies.DECK_SIZE_M / 2:
+        return err, False
     inner = bodies.DECK_SIZE_M / 2 - bodies.GUARD_THICK_M
     if abs(p[0]) + bodies.DRONE_SIZE_M[0] / 2 > inner or abs(p[1]) + bodies.DRONE_SIZE_M[1] / 2 > inner:
         err = max(err, 0.15)
-    return err
+    return err, True
 
 
 def run(args: argparse.Namespace) -> int:
@@ -79,8 +82,9 @@ def run(args: argparse.Namespace) -> int:
             if m.state in TERMINAL and m.mission_id:
                 done.set()
 
-        def on_truth(m: sim_pb2.TruthPose, _k: str) -> None:
-            truth[m.vehicle_id] = m
+        def on_truth(m: sim_pb2.TruthPose, key: str) -> None:
+            kind, vid = keys.parse_truth(key, bus.key_prefix)
+            truth[f"{kind}/{vid}"] = m
 
         node.subscribe(keys.MISSION_STATUS, mission_pb2.MissionStatus, on_status)
         node.subscribe(keys.SIM_TRUTH_ALL, sim_pb2.TruthPose, on_truth)
@@ -116,8 +120,10 @@ def run(args: argparse.Namespace) -> int:
         time.sleep(1.5)  # the drone settles; truth keeps coming
         last = next((s for s in reversed(status) if s.mission_id == ack.mission_id), None)
         states = [{"from": t.from_state, "to": t.to_state, "reason": t.reason} for t in last.history] if last else []
-        landed = bool(last and last.state == "LANDED")
-        err = _deck_error(truth, args.drone, args.rover) if landed else math.nan
+        down = bool(last and last.state == "LANDED")
+        err, on_deck = _deck_error(truth, args.drone, args.rover) if down else (math.nan, False)
+        # landed = on the rover's deck (a drone that came down on the floor has not landed on the rover)
+        landed = down and (on_deck or not truth)
         out = {
             "landed": landed,
             "landing_error_m": None if math.isnan(err) else err,
