@@ -127,8 +127,10 @@ class DroneTracker:
         self.motion = None
 
     def set_attitude(self, roll_rad: float, pitch_rad: float) -> None:
-        """Roll and pitch from the drone's ARS (DroneState), used for the predicted camera pose."""
-        self.roll_rad, self.pitch_rad = roll_rad, pitch_rad
+        """Roll and pitch from the drone's ARS (DroneState, the Tello's convention: pitch positive
+        nose up, roll positive right side down), used for the predicted camera pose. Our body frame
+        (x forward, y left, z up) has pitch positive nose down, so the pitch changes sign here."""
+        self.roll_rad, self.pitch_rad = roll_rad, -pitch_rad
 
     def _f(self) -> DroneFilter:
         if self.filter is None:
@@ -174,7 +176,12 @@ class DroneTracker:
         # the pure-rotation fallback's model is wrong while a translation is commanded
         translating = self.motion is not None and float(np.linalg.norm(self.motion.displacement_body_m)) > 0
         res = self.vo.step(
-            image, T_pred_wc, self.depth_provider, self.render_provider, allow_rotation_only=not translating
+            image,
+            T_pred_wc,
+            self.depth_provider,
+            self.render_provider,
+            allow_rotation_only=not translating,
+            sigma_pred_m=math.sqrt(float(max(np.linalg.eigvalsh(f.position_cov)))),
         )
         vo_used = False
         if res.T_world_camera is not None:

@@ -124,6 +124,8 @@ class Flight:
 
     def run(self, text: str, displacement: tuple[float, float, float], yaw: float) -> None:
         """Send one SDK command in lock-step, feeding the tracker a frame every 1/fps s."""
+        from resight_drone_link import tello_text
+
         self.tracker.command(self.sim.t_s, displacement, yaw)
         dt = 1.0 / 30.0
         every = max(1, round(30.0 / self.fps))
@@ -133,6 +135,8 @@ class Flight:
             steps[0] += 1
             if steps[0] % every:
                 return
+            st = tello_text.parse_state(sim.drone_state_string(self.drone_id).encode("ascii"))
+            self.tracker.set_attitude(st.roll_rad, st.pitch_rad)
             est = self.tracker.on_drone_frame(sim.t_s, self.image())
             self.frames += 1
             self.vo_frames += int(est.vo_used)

@@ -57,7 +57,7 @@ class VoParams:
     lk_win_px: int = 21
     lk_levels: int = 3
     fb_max_px: float = 1.0
-    min_pnp: int = 10
+    min_pnp: int = 20
     ransac_px: float = 2.0
     min_rotation_tracks: int = 12
     max_jump_m: float = 0.5  # a PnP pose this far from the prediction is refused
@@ -69,10 +69,11 @@ class VoParams:
     anchor_min_dist_px: int = 7
     anchor_blur_sigma_px: float = 0.8  # the surfel render is slightly blurrier than the live image
     anchor_patch_half_px: int = 7  # NCC patch (2·7+1)² of the rendered view ...
-    anchor_search_px: int = 16  # ... searched ± this far in the live image
+    anchor_search_px: int = 16  # ... searched ± this far in the half-resolution live image, then
+    anchor_fine_search_px: int = 4  # ± this far at full resolution around the coarse pose
     anchor_min_ncc: float = 0.8
-    anchor_min_inliers: int = 25
-    anchor_min_inlier_ratio: float = 0.35
+    anchor_min_inliers: int = 40
+    anchor_min_inlier_ratio: float = 0.5
     anchor_max_rms_px: float = 1.2
     anchor_max_jump_m: float = 0.3
     anchor_max_jump_rad: float = 0.15
@@ -148,23 +149,30 @@ def rotation_from_bearings(
 
 
 def ncc_match(
-    src: U8, dst: U8, pts: F32, half_px: int, search_px: int, min_score: float
+    src: U8, dst: U8, pts: F32, half_px: int, search_px: int, min_score: float, guess: F32 | None = None
 ) -> tuple[F32, npt.NDArray[np.bool_]]:
     """Where each patch of ``src`` around ``pts`` (N×2) is in ``dst``: normalised cross-correlation
     (gain- and offset-invariant: the surfel render's shading differs from the live camera's) over a
-    ±``search_px`` window, sub-pixel by a parabola through the peak. Returns (N×2, found)."""
+    ±``search_px`` window (around ``guess`` if given, else around ``pts``), sub-pixel by a parabola
+    through the peak. Returns (N×2, found)."""
     h, w = src.shape
     out = np.full((len(pts), 2), np.nan, np.float32)
     ok = np.zeros(len(pts), bool)
     m = half_px + search_px
-    for i, (x, y) in enumerate(pts):
+    g = pts if guess is None else guess
+    for i, ((x, y), (gx, gy)) in enumerate(zip(pts, g, strict=True)):
         xi, yi = int(round(float(x))), int(round(float(y)))
-        if xi - m < 0 or yi - m < 0 or xi + m >= w or yi + m >= h:
+        if not (math.isfinite(float(gx)) and math.isfinite(float(gy))):
+            continue
+        gxi, gyi = int(round(float(gx))), int(round(float(gy)))
+        if xi - half_px < 0 or yi - half_px < 0 or xi + half_px >= w or yi + half_px >= h:
+            continue
+        if gxi - m < 0 or gyi - m < 0 or gxi + m >= w or gyi + m >= h:
             continue
         tpl = src[yi - half_px : yi + half_px + 1, xi - half_px : xi + half_px + 1]
         if float(tpl.std()) < 2.0:
             continue
-        r = cv2.matchTemplate(dst[yi - m : yi + m + 1, xi - m : xi + m + 1], tpl, cv2.TM_CCOEFF_NORMED)
+        r = cv2.matchTemplate(dst[gyi - m : gyi + m + 1, gxi - m : gxi + m + 1], tpl, cv2.TM_CCOEFF_NORMED)
         _mn, mx, _l, loc = cv2.minMaxLoc(r)
         bx, by = loc
         if mx < min_score or not (0 < bx < r.shape[1] - 1 and 0 < by < r.shape[0] - 1):
@@ -176,7 +184,7 @@ def ncc_match(
             continue
         dx = (r[by, bx - 1] - r[by, bx + 1]) / (2 * (r[by, bx - 1] - 2 * r[by, bx] + r[by, bx + 1]) - 1e-9)
         dy = (r[by - 1, bx] - r[by + 1, bx]) / (2 * (r[by - 1, bx] - 2 * r[by, bx] + r[by + 1, bx]) - 1e-9)
-        out[i] = (xi + bx - search_px + np.clip(dx, -0.5, 0.5), yi + by - search_px + np.clip(dy, -0.5, 0.5))
+        out[i] = (gxi + bx - search_px + np.clip(dx, -0.5, 0.5), gyi + by - search_px + np.clip(dy, -0.5, 0.5))
         ok[i] = True
     return out, ok
 
@@ -284,6 +292,7 @@ class DroneVO:
         depth_provider: DepthProvider | None = None,
         render_provider: RenderProvider | None = None,
         allow_rotation_only: bool = True,
+        sigma_pred_m: float | None = None,
     ) -> VoResult:
         """Track into ``image``; ``T_world_camera_pred`` is the pose the commanded motion predicts.
 
@@ -295,7 +304,8 @@ class DroneVO:
         features then get no 3-D point from the depth at the (erroneous) estimate. Without one,
         ``depth_provider`` gives re-detected features their 3-D points (old behaviour).
         ``allow_rotation_only=False`` (a translation is commanded) turns off the pure-rotation
-        fallback, whose model is wrong while the drone translates."""
+        fallback, whose model is wrong while the drone translates. ``sigma_pred_m`` (the filter's
+        position σ) gates the anchor: it may move the pose at most 4σ + 3 cm."""
         p = self.params
         g = self._prep(image)
         if self.prev is None or self.T_world_camera is None:
@@ -353,13 +363,17 @@ class DroneVO:
                 self.X[bad] = np.nan
                 depth = np.linalg.norm(self.X[has3d][inl] - T_est[:3, 3], axis=1)
                 zmed = float(np.median(depth)) if len(depth) else 1.0
-                sigma = max(0.005, rms / self.K[0, 0] * zmed / math.sqrt(max(1, n_inl)) * 3.0)
+                sigma = max(0.005 * max(1.0, 60.0 / max(1, n_inl)),
+                            rms / self.K[0, 0] * zmed / math.sqrt(max(1, n_inl)) * 3.0)
         anchored = False
         self._since_anchor += 1
         if render_provider is not None and (
             self._since_anchor >= p.anchor_every or T_est is None or n_inl < p.anchor_below_inliers
         ):
-            a = self._anchor(g, T_est if T_est is not None else T_world_camera_pred, render_provider)
+            jump = p.anchor_max_jump_m
+            if sigma_pred_m is not None and math.isfinite(sigma_pred_m):
+                jump = min(jump, 4.0 * sigma_pred_m + 0.03)
+            a = self._anchor(g, T_est if T_est is not None else T_world_camera_pred, render_provider, jump)
             if a is not None:
                 T_est, pts_a, X_a, n_inl, rms, sigma = a
                 anchored = True
@@ -400,7 +414,7 @@ class DroneVO:
         return VoResult(T_est, rotation_only, len(self.pts), n_inl, rms, sigma, anchored)
 
     def _anchor(
-        self, g: U8, T_ref: F64, render_provider: RenderProvider
+        self, g: U8, T_ref: F64, render_provider: RenderProvider, max_jump_m: float | None = None
     ) -> tuple[F64, F32, F64, int, float, float] | None:
         """Map-anchored pose: (T_world_camera, live pixels, map points, inliers, rms px, σ m) of the
         inliers, or None when the rendered view does not give a pose that passes the gates."""
@@ -452,12 +466,28 @@ class DroneVO:
         live = g
         if p.anchor_blur_sigma_px > 0:
             live = np.asarray(cv2.GaussianBlur(g, (0, 0), p.anchor_blur_sigma_px), np.uint8)
-        nxt, good = ncc_match(gr, live, pr, p.anchor_patch_half_px, p.anchor_search_px, p.anchor_min_ncc)
+        # coarse: half resolution, ± 2·search px at full resolution; a first pose ...
+        gr2 = np.asarray(cv2.pyrDown(gr), np.uint8)
+        live2 = np.asarray(cv2.pyrDown(live), np.uint8)
+        c2, ok2 = ncc_match(gr2, live2, (pr - 0.5) / 2, max(3, p.anchor_patch_half_px - 2), p.anchor_search_px,
+                            p.anchor_min_ncc - 0.1)
+        if ok2.sum() < p.anchor_min_inliers:
+            log.debug("anchor: %d of %d features associated (coarse)", ok2.sum(), len(ok2))
+            return None
+        T1, n1, _rms1, _inl1 = self._pnp(X[ok2], (c2[ok2] * 2 + 0.5).astype(np.float32), T_ref, 2 * p.ransac_px)
+        if T1 is None:
+            log.debug("anchor: coarse PnP failed on %d pairs", ok2.sum())
+            return None
+        # ... fine: full resolution around the coarse pose's reprojections
+        guess, zg = project(X, self.K, T1)
+        guess[zg <= 0.05] = np.nan
+        nxt, good = ncc_match(gr, live, pr, p.anchor_patch_half_px, p.anchor_fine_search_px, p.anchor_min_ncc,
+                              guess.astype(np.float32))
         if good.sum() < p.anchor_min_inliers:
             log.debug("anchor: %d of %d features associated with the live image", good.sum(), len(good))
             return None
         uv, X = nxt[good].astype(np.float32), X[good]
-        T, n_inl, rms, inl = self._pnp(X, uv, T_ref)
+        T, n_inl, rms, inl = self._pnp(X, uv, T1)
         if T is None:
             log.debug("anchor: PnP failed on %d pairs", len(X))
             return None
@@ -469,7 +499,7 @@ class DroneVO:
             n_inl < p.anchor_min_inliers
             or ratio < p.anchor_min_inlier_ratio
             or not rms <= p.anchor_max_rms_px
-            or jump > p.anchor_max_jump_m
+            or jump > (p.anchor_max_jump_m if max_jump_m is None else max_jump_m)
             or ang > p.anchor_max_jump_rad
         ):
             log.debug("anchor refused: %d inliers (%.2f), rms %.2f px, jump %.3f m %.3f rad",
@@ -477,10 +507,12 @@ class DroneVO:
             return None
         depth = np.linalg.norm(X[inl] - T[:3, 3], axis=1)
         zmed = float(np.median(depth))
-        sigma = max(0.004, rms / self.K[0, 0] * zmed / math.sqrt(max(1, n_inl)) * 3.0)
+        sigma = max(0.004 * max(1.0, 80.0 / n_inl), rms / self.K[0, 0] * zmed / math.sqrt(max(1, n_inl)) * 3.0)
         return T, uv[inl], X[inl], n_inl, rms, sigma
 
-    def _pnp(self, X: F64, uv: F32, T_pred: F64) -> tuple[F64 | None, int, float, npt.NDArray[np.bool_]]:
+    def _pnp(
+        self, X: F64, uv: F32, T_pred: F64, ransac_px: float | None = None
+    ) -> tuple[F64 | None, int, float, npt.NDArray[np.bool_]]:
         p = self.params
         T_cw = geometry.inv_T(T_pred)
         rvec0, _ = cv2.Rodrigues(T_cw[:3, :3])
@@ -494,7 +526,7 @@ class DroneVO:
             tvec0.copy(),
             useExtrinsicGuess=True,
             iterationsCount=60,
-            reprojectionError=p.ransac_px,
+            reprojectionError=p.ransac_px if ransac_px is None else ransac_px,
             confidence=0.99,
             flags=cv2.SOLVEPNP_ITERATIVE,
         )
