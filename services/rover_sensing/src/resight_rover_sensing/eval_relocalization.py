@@ -91,7 +91,7 @@ def eval_tum(path: str, seed: int, voxel_m: float, offset_m: float, offset_deg: 
         def render_fn(T: F64, m: PointMap = m) -> View:
             return render(m, T, intr)
 
-        r = reloc.relocalize(render_fn, q.rgb, intr, T_claim)
+        r = reloc.relocalize(render_fn, q.rgb, intr, T_claim, q.depth_m)
         ms = (time.perf_counter() - t0) * 1e3
         e_raw, a_raw = pose_delta(T_true, T_claim)
         e_cor, a_cor = pose_delta(T_true, r.T_world_camera)

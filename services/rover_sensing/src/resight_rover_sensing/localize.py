@@ -92,12 +92,13 @@ class RoverLocalizer:
         render_fn: Callable[[F64], View] | None,
         rgb: npt.NDArray[np.uint8],
         intr: common_pb2.CameraIntrinsics,
+        depth_m: npt.NDArray[np.float32] | None = None,
     ) -> KeyframeDecision:
         """Relocalize one keyframe (``render_fn`` None = empty map) and say whether to fuse it."""
         T_claim_cam = self.T_world_camera
         if render_fn is None:
             return KeyframeDecision(self.T_world_base, T_claim_cam, True, None)
-        res = self.relocalizer.relocalize(render_fn, rgb, intr, T_claim_cam)
+        res = self.relocalizer.relocalize(render_fn, rgb, intr, T_claim_cam, depth_m)
         if res.accepted:
             T_base = res.T_world_camera @ inv_T(self.T_base_camera)
             if self.planar_base:

@@ -42,6 +42,10 @@ class RelocConfig:
     max_rms_px: float = 1.5
     max_jump_m: float = 0.5  # a correction larger than this is refused
     max_jump_rad: float = math.radians(25.0)
+    icp_iters: int = 4  # point-to-plane refinement with live depth (0 = off)
+    icp_min_pairs: int = 500
+    icp_max_step_m: float = 0.05  # ICP may move the PnP pose at most this much
+    icp_max_step_rad: float = math.radians(3.0)
 
 
 @dataclass
@@ -111,7 +115,10 @@ class Relocalizer:
         live_rgb: npt.NDArray[np.uint8],
         intr: common_pb2.CameraIntrinsics,
         T_claimed: F64,
+        live_depth_m: npt.NDArray[np.float32] | None = None,
     ) -> RelocResult:
+        """Relocalize; with ``live_depth_m`` (an RGB-D camera) an accepted PnP pose is refined by
+        projective point-to-plane ICP of the live depth against the rendered depth."""
         cfg = self.config
         K = K_of(intr)
         T_claimed = np.asarray(T_claimed, np.float64)
@@ -179,6 +186,74 @@ class Relocalizer:
                 f"{cfg.max_jump_m} m / {math.degrees(cfg.max_jump_rad):.0f} deg"
             )
         else:
+            if live_depth_m is not None and cfg.icp_iters > 0:
+                T_icp, n_icp, rms_icp = icp_refine(render_fn, live_depth_m, intr, T, cfg.icp_iters)
+                dm, da = pose_delta(T, T_icp)
+                icp_ok = n_icp >= cfg.icp_min_pairs and dm <= cfg.icp_max_step_m and da <= cfg.icp_max_step_rad
+                res.rounds.append(
+                    {
+                        "icp_pairs": float(n_icp),
+                        "icp_rms_m": rms_icp,
+                        "icp_step_m": dm,
+                        "icp_step_rad": da,
+                        "icp_used": float(icp_ok),
+                    }
+                )
+                if icp_ok:
+                    T = T_icp
+                    res.jump_m, res.jump_rad = pose_delta(T_claimed, T)
             res.accepted = True
             res.T_world_camera = T
         return res
+
+
+def icp_refine(
+    render_fn: RenderFn,
+    live_depth_m: npt.NDArray[np.float32],
+    intr: common_pb2.CameraIntrinsics,
+    T_world_camera: F64,
+    iters: int = 4,
+    step_px: int = 4,
+    max_residual_m: float = 0.05,
+) -> tuple[F64, int, float]:
+    """Projective point-to-plane ICP: (refined T_world_camera, pairs used, rms residual m).
+
+    Each iteration renders at the current estimate, so a live pixel pairs with the same rendered
+    pixel; the rendered surface's normals come from its depth image. Solves the linearised
+    min Σ (n·(ΔP − q))² for a small camera-frame motion Δ (rotation ω, translation t).
+    """
+    from resight.render import backproject
+
+    h, w = live_depth_m.shape
+    sub = np.zeros((h, w), bool)
+    sub[::step_px, ::step_px] = True
+    P_all, _, m_live = backproject(np.asarray(live_depth_m, np.float32), intr, max_depth_m=6.0)
+    T = np.asarray(T_world_camera, np.float64).copy()
+    n_used, rms = 0, float("nan")
+    live_idx = np.full((h, w), -1, np.int64)
+    live_idx[m_live] = np.arange(int(m_live.sum()))
+    for _ in range(iters):
+        view = render_fn(T)
+        Q_all, N_all, m_ren = backproject(view.depth_m, intr, max_depth_m=8.0)
+        ren_idx = np.full((h, w), -1, np.int64)
+        ren_idx[m_ren] = np.arange(int(m_ren.sum()))
+        both = sub & m_live & m_ren
+        if both.sum() < 50:
+            break
+        P = P_all[live_idx[both]].astype(np.float64)
+        Q = Q_all[ren_idx[both]].astype(np.float64)
+        N = N_all[ren_idx[both]].astype(np.float64)
+        r = np.einsum("ij,ij->i", N, P - Q)
+        keep = np.abs(r) < max_residual_m
+        if keep.sum() < 50:
+            break
+        P, N, r = P[keep], N[keep], r[keep]
+        J = np.hstack([np.cross(P, N), N])  # d r / d (ω, t)
+        x = np.linalg.solve(J.T @ J + 1e-9 * np.eye(6), -J.T @ r)
+        Rd, _ = cv2.Rodrigues(x[:3].reshape(3, 1))
+        delta = make_T(np.asarray(Rd, np.float64), x[3:])
+        T = T @ delta  # live camera → rendered camera → world
+        n_used, rms = int(keep.sum()), float(np.sqrt(np.mean(r**2)))
+        if np.linalg.norm(x[3:]) < 1e-4 and np.linalg.norm(x[:3]) < 1e-4:
+            break
+    return T, n_used, rms

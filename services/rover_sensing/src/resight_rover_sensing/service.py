@@ -281,7 +281,7 @@ class RoverSensingService:
         have_map = self.map is not None and len(self.map) > 0
         render_fn = self._render_fn(intr) if (self.s.relocalize and have_map) else None
         with self._lock:
-            dec = self.localizer.on_keyframe(render_fn, sample.rgb, intr)
+            dec = self.localizer.on_keyframe(render_fn, sample.rgb, intr, sample.depth_m)
             self._last_decision = dec
         if dec.reloc is not None and dec.reloc.accepted:
             self._spread_correction(dec)

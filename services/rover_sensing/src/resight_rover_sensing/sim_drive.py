@@ -71,7 +71,7 @@ def run(
             rgb, depth, _ = sim.rover_rgbd()
             t0 = time.perf_counter()
             fn = (lambda T: render(pmap, T, intr)) if len(pmap) else None
-            dec = loc.on_keyframe(fn, rgb, intr)
+            dec = loc.on_keyframe(fn, rgb, intr, depth)
             ms = (time.perf_counter() - t0) * 1e3
             if dec.fuse:
                 pmap.integrate(rgb, depth, intr, dec.T_world_camera, max_depth_m=5.0)
