@@ -34,7 +34,7 @@ class DetectStats:
     errors_m: list[float] = field(default_factory=list)
     depth_errors_m: list[float] = field(default_factory=list)  # along the optical axis, signed
     surface_gap_m: list[float] = field(default_factory=list)  # true centre depth − smallest depth
-    out_of_view: int = 0  # spots whose centre is outside the rover's image (not counted)
+    out_of_view: int = 0  # spots whose centre is outside the image (negatives when wholly outside)
     by_distance: dict[float, list[int]] = field(default_factory=dict)  # distance → [frames, hits]
 
     def summary(self) -> dict[str, Any]:
@@ -95,12 +95,18 @@ def evaluate(
     K = geometry.K_of(sim.rover_intrinsics)
     W, H = sim.rover_intrinsics.width, sim.rover_intrinsics.height
 
-    def in_view(truth: F64) -> bool:
+    def in_view(truth: F64) -> str:
+        """"in" (centre inside the image), "out" (the whole body outside) or "partial"."""
         Xc = (geometry.inv_T(sim.rover.T_world_camera) @ np.append(truth, 1.0))[:3]
         if Xc[2] <= 0.1:
-            return False
+            return "out"
         u, v = K[0, 0] * Xc[0] / Xc[2] + K[0, 2], K[1, 1] * Xc[1] / Xc[2] + K[1, 2]
-        return bool(15 <= u < W - 15 and 15 <= v < H - 15)
+        if 15 <= u < W - 15 and 15 <= v < H - 15:
+            return "in"
+        r = K[0, 0] * 0.08 / Xc[2]  # the body's half diagonal in pixels, with a margin
+        if u < -r or u > W + r or v < -r or v > H + r:
+            return "out"
+        return "partial"
 
     def frame(truth: F64 | None, yaw: float) -> None:
         rgb, depth, T_wc = sim.rover_rgbd()
@@ -133,9 +139,11 @@ def evaluate(
                 for k in range(frames_per_spot):
                     j = rng.normal(0, 0.02, 3)
                     truth = place(x0 + j[0] + 0.02 * k, y0 + j[1], h + j[2], yaw)
-                    if not in_view(truth):
+                    seen = in_view(truth)
+                    if seen != "in":
                         st.out_of_view += 1
-                        frame(None, yaw)  # in front of the rover but outside its image: a negative
+                        if seen == "out":
+                            frame(None, yaw)  # in front of the rover but outside its image: a negative
                         continue
                     tp0 = st.true_pos
                     frame(truth, yaw)

@@ -57,7 +57,7 @@ class VoParams:
     lk_win_px: int = 21
     lk_levels: int = 3
     fb_max_px: float = 1.0
-    min_pnp: int = 20
+    min_pnp: int = 15
     ransac_px: float = 2.0
     min_rotation_tracks: int = 12
     max_jump_m: float = 0.5  # a PnP pose this far from the prediction is refused
@@ -72,8 +72,8 @@ class VoParams:
     anchor_search_px: int = 16  # ... searched ± this far in the half-resolution live image, then
     anchor_fine_search_px: int = 4  # ± this far at full resolution around the coarse pose
     anchor_min_ncc: float = 0.8
-    anchor_min_inliers: int = 40
-    anchor_min_inlier_ratio: float = 0.5
+    anchor_min_inliers: int = 30
+    anchor_min_inlier_ratio: float = 0.4
     anchor_max_rms_px: float = 1.2
     anchor_max_jump_m: float = 0.3
     anchor_max_jump_rad: float = 0.15
@@ -305,7 +305,7 @@ class DroneVO:
         ``depth_provider`` gives re-detected features their 3-D points (old behaviour).
         ``allow_rotation_only=False`` (a translation is commanded) turns off the pure-rotation
         fallback, whose model is wrong while the drone translates. ``sigma_pred_m`` (the filter's
-        position σ) gates the anchor: it may move the pose at most 4σ + 3 cm."""
+        position σ) gates the anchor: it may move the pose at most 5σ + 8 cm."""
         p = self.params
         g = self._prep(image)
         if self.prev is None or self.T_world_camera is None:
@@ -372,7 +372,7 @@ class DroneVO:
         ):
             jump = p.anchor_max_jump_m
             if sigma_pred_m is not None and math.isfinite(sigma_pred_m):
-                jump = min(jump, 4.0 * sigma_pred_m + 0.03)
+                jump = min(jump, 5.0 * sigma_pred_m + 0.08)
             a = self._anchor(g, T_est if T_est is not None else T_world_camera_pred, render_provider, jump)
             if a is not None:
                 T_est, pts_a, X_a, n_inl, rms, sigma = a

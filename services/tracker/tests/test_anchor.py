@@ -1,0 +1,25 @@
+"""The map-anchored VO's association: NCC is gain/offset invariant and sub-pixel."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from resight_tracker.vo import ncc_match
+
+
+def test_ncc_match_recovers_subpixel_shift_under_gain_change() -> None:
+    rng = np.random.default_rng(7)
+    base = cv2.GaussianBlur(rng.uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 2.0)
+    base = cv2.normalize(base, None, 0, 255, cv2.NORM_MINMAX)
+    shift = np.array([3.4, -2.7])  # live = render moved by this many pixels
+    M = np.float32([[1, 0, shift[0]], [0, 1, shift[1]]])
+    live = cv2.warpAffine(base, M, (320, 240), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    render_u8 = np.clip(base, 0, 255).astype(np.uint8)
+    live_u8 = np.clip(0.7 * live + 30, 0, 255).astype(np.uint8)  # another camera's gain and offset
+    pts = np.stack(np.meshgrid(np.arange(40, 280, 30), np.arange(40, 200, 30)), axis=-1).reshape(-1, 2)
+    pts = pts.astype(np.float32)
+    uv, ok = ncc_match(render_u8, live_u8, pts, 7, 8, 0.8)
+    assert ok.mean() > 0.8
+    err = uv[ok] - (pts[ok] + shift)
+    assert np.median(np.abs(err)) < 0.2
+    assert np.max(np.abs(err)) < 0.6
