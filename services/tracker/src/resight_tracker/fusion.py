@@ -50,6 +50,7 @@ class FusionParams:
     command_rel_sigma: float = 0.15  # Table I: ~15 % per translation
     command_timing_sigma: float = 0.5  # the profile timing is a guess: sigma per step ∝ its increment
     yaw_command_rel_sigma: float = 0.10  # Table I: ~10 % per rotation
+    yaw_timing_sigma: float = 0.5  # the rotation profile's timing is a guess, as for translations
     yaw_rate_noise: float = 0.02  # rad/√s while hovering
     drift_sigma_mps: float = 0.03  # position random walk while hovering, m/√s
     # measurement noise
@@ -152,8 +153,8 @@ class DroneFilter:
             F[:3, 3:] = np.eye(3) * dt_s  # p̄ = p + v dt
             Q[:3, :3] += np.eye(3) * p.drift_sigma_mps**2 * dt_s
             self.kf.predict(F=F, Q=Q)
-        # yaw: ψ̄ = ψ + Δψ_cmd, σ̄² = σ² + (rel σ · |Δψ|)² + q_ψ dt
-        sy = p.yaw_command_rel_sigma * abs(command_yaw_rad)
+        # yaw: ψ̄ = ψ + Δψ_cmd, σ̄² = σ² + ((rel σ + timing σ) · |Δψ|)² + q_ψ dt
+        sy = (p.yaw_command_rel_sigma + p.yaw_timing_sigma) * abs(command_yaw_rad)
         self.yf.predict(
             u=np.array([[command_yaw_rad]]),
             B=np.array([[1.0]]),
