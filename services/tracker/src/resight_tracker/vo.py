@@ -149,12 +149,20 @@ def rotation_from_bearings(
 
 
 def ncc_match(
-    src: U8, dst: U8, pts: F32, half_px: int, search_px: int, min_score: float, guess: F32 | None = None
+    src: U8,
+    dst: U8,
+    pts: F32,
+    half_px: int,
+    search_px: int,
+    min_score: float,
+    guess: F32 | None = None,
+    unique: bool = True,
 ) -> tuple[F32, npt.NDArray[np.bool_]]:
     """Where each patch of ``src`` around ``pts`` (N×2) is in ``dst``: normalised cross-correlation
     (gain- and offset-invariant: the surfel render's shading differs from the live camera's) over a
     ±``search_px`` window (around ``guess`` if given, else around ``pts``), sub-pixel by a parabola
-    through the peak. Returns (N×2, found)."""
+    through the peak; ``unique``: refuse a match with a second peak nearly as good (wide searches;
+    a narrow search around a good guess has no room for one). Returns (N×2, found)."""
     h, w = src.shape
     out = np.full((len(pts), 2), np.nan, np.float32)
     ok = np.zeros(len(pts), bool)
@@ -178,10 +186,11 @@ def ncc_match(
         if mx < min_score or not (0 < bx < r.shape[1] - 1 and 0 < by < r.shape[0] - 1):
             continue
         # the best match must be unique: no second peak nearly as good further than 2 px away
-        r2 = r.copy()
-        r2[max(0, by - 2) : by + 3, max(0, bx - 2) : bx + 3] = -1
-        if float(r2.max()) > mx - 0.05:
-            continue
+        if unique:
+            r2 = r.copy()
+            r2[max(0, by - 2) : by + 3, max(0, bx - 2) : bx + 3] = -1
+            if float(r2.max()) > mx - 0.05:
+                continue
         dx = (r[by, bx - 1] - r[by, bx + 1]) / (2 * (r[by, bx - 1] - 2 * r[by, bx] + r[by, bx + 1]) - 1e-9)
         dy = (r[by - 1, bx] - r[by + 1, bx]) / (2 * (r[by - 1, bx] - 2 * r[by, bx] + r[by + 1, bx]) - 1e-9)
         out[i] = (gxi + bx - search_px + np.clip(dx, -0.5, 0.5), gyi + by - search_px + np.clip(dy, -0.5, 0.5))
@@ -482,7 +491,7 @@ class DroneVO:
         guess, zg = project(X, self.K, T1)
         guess[zg <= 0.05] = np.nan
         nxt, good = ncc_match(gr, live, pr, p.anchor_patch_half_px, p.anchor_fine_search_px, p.anchor_min_ncc,
-                              guess.astype(np.float32))
+                              guess.astype(np.float32), unique=False)
         if good.sum() < p.anchor_min_inliers:
             log.debug("anchor: %d of %d features associated with the live image", good.sum(), len(good))
             return None
