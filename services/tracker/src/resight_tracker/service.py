@@ -134,7 +134,13 @@ class DroneTrack:
             (intr.cx + 0.5) * tr.params.vo.scale - 0.5,
             (intr.cy + 0.5) * tr.params.vo.scale - 0.5,
         )
-        tr.depth_provider = lambda T: render(pm, T, scaled).depth_m
+        tr.depth_provider = lambda T: render(pm, T, scaled, want={"depth"}).depth_m
+
+        def rendered(T: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32]]:
+            v = render(pm, T, scaled, want={"color", "depth"})
+            return v.color, v.depth_m
+
+        tr.render_provider = rendered  # the map-anchored VO
         n3d = tr.handover(self.t_s(stamp_ns), self.latest_image, T_wb, view.depth_m)
         log.info("drone %s: hand-over with %d features on the rover's 3-D points", self.id, n3d)
         self.tracker = tr
