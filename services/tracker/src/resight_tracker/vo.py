@@ -478,8 +478,10 @@ class DroneVO:
         # coarse: half resolution, ± 2·search px at full resolution; a first pose ...
         gr2 = np.asarray(cv2.pyrDown(gr), np.uint8)
         live2 = np.asarray(cv2.pyrDown(live), np.uint8)
-        c2, ok2 = ncc_match(gr2, live2, ((pr - 0.5) / 2).astype(np.float32), max(3, p.anchor_patch_half_px - 2), p.anchor_search_px,
-                            p.anchor_min_ncc - 0.1)
+        pr2 = ((pr - 0.5) / 2).astype(np.float32)
+        c2, ok2 = ncc_match(
+            gr2, live2, pr2, max(3, p.anchor_patch_half_px - 2), p.anchor_search_px, p.anchor_min_ncc - 0.1
+        )
         if ok2.sum() < p.anchor_min_inliers:
             log.debug("anchor: %d of %d features associated (coarse)", ok2.sum(), len(ok2))
             return None
