@@ -9,6 +9,7 @@ A service's ``__main__`` is a few lines::
 
 from __future__ import annotations
 
+import faulthandler
 import logging
 import os
 import signal
@@ -108,6 +109,9 @@ def run_service(
 ) -> None:
     """Open the session, start the service with a heartbeat, wait for a stop signal, close."""
     logs.configure(name)
+    # `kill -USR1 <pid>` prints every thread's stack to stderr (the launcher prefixes it): a stuck
+    # service can be diagnosed in place
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     bus = bus or BusSettings()
     instance = instance or os.environ.get("RESIGHT_INSTANCE", "0")
     stop = stop or install_stop_signals()

@@ -408,6 +408,14 @@ class DjiTelloPort:
         if worker is not None and worker.ident is not None and not worker.is_alive():
             self._count("video_restarts", "video decoder stopped")
             log.warning("drone %s: video decoder stopped; reopening", self.drone_id)
+            # djitellopy's reader dies without closing its PyAV container, which keeps the video UDP
+            # port bound: close it here, or every reopen fails with "address already in use"
+            container = getattr(bfr, "container", None)
+            if container is not None:
+                try:
+                    container.close()
+                except Exception as exc:  # av raises its own error types on a half-open container
+                    log.debug("drone %s: closing the dead video container: %s", self.drone_id, exc)
             self._tello.background_frame_read = None
             threading.Thread(target=self._open_video, daemon=True).start()
             return

@@ -148,6 +148,7 @@ class LockstepMission:
             geometry.K_of(self.vo_intr), bodies.DRONE_CAMERA_IN_BODY_M, TrackerParams(), seed=cfg.seed
         )
         self.tracker.depth_provider = self._depth_at
+        self.tracker.render_provider = self._render_at
         self.detector = DroneDetector(geometry.K_of(self.sim.rover_intrinsics))
         self.machine = MissionMachine(cfg.mission or mission_config(cfg.profile))
         self.limits = safety.Limits(max_move_m=5.0)
@@ -203,6 +204,13 @@ class LockstepMission:
     @property
     def pmap(self) -> PointMap:
         return self.mapper.map
+
+    def _render_at(self, T_world_camera: F64) -> tuple[U8, npt.NDArray[np.float32]] | None:
+        """The rover's map seen from a pose (map-anchored VO: the drone borrows the rover's geometry)."""
+        if len(self.pmap) == 0:
+            return None
+        v = render(self.pmap, T_world_camera, self.vo_intr)
+        return v.color, v.depth_m
 
     def _depth_at(self, T_world_camera: F64) -> npt.NDArray[np.float32] | None:
         if len(self.pmap) == 0:
