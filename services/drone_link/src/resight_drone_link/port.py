@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import ipaddress
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -192,6 +193,8 @@ class DjiTelloPort:
         self._frame: tuple[int, npt.NDArray[np.uint8]] | None = None
         self._frame_seq = 0
         self._video_wanted = False
+        self._video_opening = False
+        self._video_retry_at = math.inf
         # every SDK text this port put on the socket, newest last (tests check "nothing was sent")
         self.sent: deque[str] = deque(maxlen=256)
         self._closed = threading.Event()
@@ -390,19 +393,28 @@ class DjiTelloPort:
     def start_video(self) -> None:
         """Start decoding (after a successful ``streamon``); frames appear in :meth:`latest_frame`."""
         self._video_wanted = True
+        self._video_opening = True
         threading.Thread(target=self._open_video, name=f"tello-video-{self.drone_id}", daemon=True).start()
 
     def _open_video(self) -> None:
+        self._video_opening = True
         try:
             self._tello.get_frame_read(with_queue=True, max_queue_len=2)
         except Exception as exc:  # djitellopy raises TelloException / av errors when no stream comes
             self._count("video_restarts", f"video open failed: {exc}")
-            log.warning("drone %s: video stream did not open: %s", self.drone_id, exc)
+            log.warning("drone %s: video stream did not open: %s; retrying", self.drone_id, exc)
             self._tello.background_frame_read = None
+            self._video_retry_at = time.monotonic() + 1.0
+        finally:
+            self._video_opening = False
 
     def _poll_video(self) -> None:
         bfr = self._tello.background_frame_read
         if bfr is None:
+            # the first open can fail while PyAV probes a stream that has not started yet: try again
+            if not self._video_opening and time.monotonic() >= self._video_retry_at:
+                self._video_retry_at = math.inf
+                threading.Thread(target=self._open_video, name=f"tello-video-{self.drone_id}", daemon=True).start()
             return
         worker = getattr(bfr, "worker", None)
         if worker is not None and worker.ident is not None and not worker.is_alive():
