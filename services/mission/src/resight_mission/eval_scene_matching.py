@@ -90,7 +90,14 @@ def run(args: argparse.Namespace) -> int:
         },
         "inlier_definition": "inliers: coordinate error <= 4 px (the same pixel in both images, IV.A); "
         "epipolar_inliers: fundamental-matrix RANSAC at 1.5 px",
-        "inlier_ratio": mean(("generated", "inliers")) / max(1.0, mean(("raw_view", "inliers"))),
+        # generated / raw; None when the raw view has no inlier at all (the ratio is unbounded)
+        "inlier_ratio": (
+            mean(("generated", "inliers")) / mean(("raw_view", "inliers"))
+            if mean(("raw_view", "inliers")) > 0
+            else None
+        ),
+        "epipolar_inlier_ratio": mean(("generated", "epipolar_inliers"))
+        / max(1.0, mean(("raw_view", "epipolar_inliers"))),
         "seat_error_m": max(r["seat_error_m"] for r in rows),
         "seat_error_deg": max(r["seat_error_deg"] for r in rows),
         "seat_error_mean_m": mean(("seat_error_m",)),
