@@ -126,13 +126,26 @@ def landing_score(sim: Simulation, drone_id: str) -> tuple[float, bool, bool, tu
 class LockstepMission:
     """One seeded mission run: build the rover's map, pre-flight, fly the machine, score."""
 
-    def __init__(self, cfg: RunConfig) -> None:
+    def __init__(
+        self,
+        cfg: RunConfig,
+        sim: Simulation | None = None,
+        drone_id: str = "0",
+        mapper: MapBuilder | None = None,
+        start_T_world_body: F64 | None = None,
+    ) -> None:
+        """One drone's mission. ``sim`` and ``mapper`` are shared when several drones take turns on
+        the same rover; ``start_T_world_body`` is where the drone is known to wait when it does not
+        start on the deck (the pre-flight search starts from there)."""
         self.cfg = cfg
-        self.sim = Simulation(SimConfig(seed=cfg.seed, drones=1))
-        self.drone_id = "0"
-        self.rng = np.random.default_rng([cfg.seed, 99])
-        self._place_by_hand()
-        self.mapper = MapBuilder(voxel_m=0.01)
+        own = sim is None
+        self.sim = sim if sim is not None else Simulation(SimConfig(seed=cfg.seed, drones=1))
+        self.drone_id = drone_id
+        self.rng = np.random.default_rng([cfg.seed, 99, int(drone_id)])
+        self.start_T_world_body = start_T_world_body
+        if own:
+            self._place_by_hand()
+        self.mapper = mapper if mapper is not None else MapBuilder(voxel_m=0.01)
         self.T_bc = T_body_camera()
         intr = self.sim.drone_intrinsics
         s = cfg.drone_image_scale
@@ -150,7 +163,7 @@ class LockstepMission:
         self.tracker.depth_provider = self._depth_at
         self.tracker.render_provider = self._render_at
         self.detector = DroneDetector(geometry.K_of(self.sim.rover_intrinsics))
-        self.machine = MissionMachine(cfg.mission or mission_config(cfg.profile))
+        self.machine = MissionMachine(cfg.mission or mission_config(cfg.profile), drone_id=drone_id)
         self.limits = safety.Limits(max_move_m=5.0)
         self.estimate: Estimate | None = None
         self._pending: str | None = None  # SDK text in flight
@@ -185,7 +198,7 @@ class LockstepMission:
 
     def build_map(self) -> None:
         intr = self.sim.rover_intrinsics
-        for i in range(self.cfg.map_frames):
+        for i in range(self.cfg.map_frames if len(self.mapper.map) == 0 else 0):
             rgb, depth, _ = self.sim.rover_rgbd()
             self.mapper.add(
                 Decoded(
@@ -224,7 +237,46 @@ class LockstepMission:
         return rgb
 
     def nominal_seat(self) -> F64:
+        """Where the drone is expected to be before take-off: its seat on the deck, or its known
+        waiting place on the floor."""
+        if self.start_T_world_body is not None:
+            return self.start_T_world_body
         return self.sim.rover.odom_T_world_base @ bodies.T_base_seat()
+
+    def fly(self, cmd: drone_pb2.DroneCommand, timeout_s: float = 60.0) -> str:
+        """Fly one command outside the mission machine (e.g. clearing the deck), tracking meanwhile."""
+        self.send(cmd)
+        t_end = self.sim.t_s + timeout_s
+        step = 0
+        while self.sim.t_s < t_end:
+            self.sim.step(self.cfg.dt_s)
+            step += 1
+            self._poll()
+            self._track(step)
+            if self._outcome is not None:
+                out, self._outcome = self._outcome, None
+                for _ in range(int(1.0 / self.cfg.dt_s)):  # settle, as the machine does
+                    self.sim.step(self.cfg.dt_s)
+                    step += 1
+                    self._track(step)
+                return out
+        return "timeout"
+
+    def park(self, x_m: float, y_m: float) -> bool:
+        """Clear the deck for the next drone: take off, fly to (x, y) on the floor, land there."""
+        mk = drone_pb2.DroneCommand
+        if self.fly(mk(drone_id=self.drone_id, kind=Kind.KIND_TAKEOFF)) != "ok":
+            return False
+        pos = self._position()
+        if pos is None:
+            return False
+        d = np.array([x_m, y_m, 0.8]) - pos
+        c, s = math.cos(self._yaw()), math.sin(self._yaw())
+        body = (c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2])
+        go = mk(drone_id=self.drone_id, kind=Kind.KIND_GO, speed_mps=0.5)
+        go.target_m.x, go.target_m.y, go.target_m.z = body
+        self.fly(go)
+        return self.fly(mk(drone_id=self.drone_id, kind=Kind.KIND_LAND)) == "ok"
 
     def do_preflight(self) -> PreflightResult:
         image = self.sim.drone_image(self.drone_id)
@@ -468,6 +520,62 @@ class LockstepMission:
 
 def run_mission(cfg: RunConfig) -> RunResult:
     return LockstepMission(cfg).run()
+
+
+# Where the second drone waits (someone put it on the floor beside the rover, facing the same way).
+WAIT_SPOT = (0.25, 0.75, 0.0)
+PARK_SPOT = (-0.7, 0.8)
+
+
+def run_two_drones(seed: int, profile: str = "short", dt_s: float = 1.0 / 15.0) -> dict[str, object]:
+    """The paper's future work: two drones take turns on one rover (lock-step, seeded).
+
+    Drone 0 flies its mission from the deck and lands on it, then clears the deck (parks on the
+    floor). Drone 1, waiting on the floor beside the rover, takes off, flies to the deck and lands
+    on it, then flies its own mission from the deck and lands back on it. Both take off from and
+    land back on the same rover, one after the other; each landing is scored from the truth.
+    """
+    sim = Simulation(SimConfig(seed=seed, drones=2))
+    rng = np.random.default_rng([seed, 77])
+    wx, wy, wyaw = WAIT_SPOT
+    T_wait_nominal = geometry.body_pose(wx, wy, bodies.DRONE_HALF_H_M, wyaw)
+    dx, dy = rng.normal(0.0, 0.015, 2)
+    sim.drone("1").place(wx + dx, wy + dy, 0.0, wyaw + float(rng.normal(0.0, math.radians(2.0))))
+    cfg = RunConfig(seed=seed, profile=profile, dt_s=dt_s)
+    m0 = LockstepMission(cfg, sim, "0")
+    m0._place_by_hand()
+    r0 = m0.run()
+    parked = bool(r0.landed) and m0.park(*PARK_SPOT)
+    to_deck = RunConfig(seed=seed, profile="none", dt_s=dt_s, mission=mission_config("none", start_on_deck=False))
+    r1a = (
+        LockstepMission(to_deck, sim, "1", mapper=m0.mapper, start_T_world_body=T_wait_nominal).run()
+        if parked
+        else None
+    )
+    r1b = LockstepMission(cfg, sim, "1", mapper=m0.mapper).run() if r1a is not None and r1a.landed else None
+
+    def summary(r: RunResult | None) -> dict[str, object] | None:
+        if r is None:
+            return None
+        return {
+            "landed": bool(r.landed),
+            "landing_error_m": None if math.isnan(r.landing_error_m) else r.landing_error_m,
+            "on_guard": bool(r.on_guard),
+            "final_state": r.states[-1]["to"] if r.states else "IDLE",
+            "refused": r.refused,
+            "sim_s": r.duration_s,
+        }
+
+    errs = [r.landing_error_m for r in (r0, r1b) if r is not None and r.landed]
+    return {
+        "seed": seed,
+        "drone0": summary(r0),
+        "drone0_parked": parked,
+        "drone1_to_deck": summary(r1a),
+        "drone1": summary(r1b),
+        "errors_m": errs,
+        "both_within_15cm": len(errs) == 2 and all(e <= 0.15 for e in errs),
+    }
 
 
 def seat_truth(sim: Simulation, drone_id: str = "0") -> F64:

@@ -115,6 +115,9 @@ class MissionConfig:
     max_corrections: int = 4
     max_sigma_m: float = 0.08  # fused position σ needed to leave the approach point
     explore_enabled: bool = True
+    # False: the drone starts on the floor beside the rover and flies to the deck (a second drone
+    # taking its turn: it lands on the rover first, then flies its own mission from the deck)
+    start_on_deck: bool = True
 
 
 @dataclass
@@ -212,7 +215,7 @@ class MissionMachine:
         if obs.flying:
             return "drone is flying, not on the deck"
         if not math.isfinite(obs.tof_m) or obs.tof_m > c.deck_tof_jump_m:
-            return f"drone not on the deck (ToF {obs.tof_m:.2f} m)"
+            return f"drone not on the deck (ToF {obs.tof_m:.2f} m)" if c.start_on_deck else "drone not landed"
         if obs.battery_pct < c.battery_min_takeoff_pct:
             return f"battery too low for a mission: {obs.battery_pct:.0f} % < {c.battery_min_takeoff_pct:.0f} %"
         return ""
@@ -361,6 +364,9 @@ class MissionMachine:
         if not obs.flying:
             return []
         self._tof_deck_m = obs.tof_m
+        if not self.config.start_on_deck:
+            self._go_to(State.APPROACH, obs, f"airborne from the floor (ToF {obs.tof_m:.2f} m): head for the rover")
+            return []
         self._go_to(State.LEAVE_ROVER, obs, f"airborne, ToF over the deck {obs.tof_m:.2f} m")
         return [
             self._cmd(
