@@ -46,9 +46,7 @@ def test_vo_recovers_known_motion(name: str, delta: tuple[float, float, float, f
     scene = PlaneScene(seed=3)
     steps = 12
     poses = [
-        geometry.body_pose(
-            delta[0] * i / steps, delta[1] * i / steps, 1.0 + delta[2] * i / steps, delta[3] * i / steps
-        )
+        geometry.body_pose(delta[0] * i / steps, delta[1] * i / steps, 1.0 + delta[2] * i / steps, delta[3] * i / steps)
         for i in range(steps + 1)
     ]
     _vo, out = fly(scene, poses, pred_noise=0.03, seed=1)

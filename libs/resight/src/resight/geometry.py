@@ -159,6 +159,18 @@ def intrinsics_from_hfov(width: int, height: int, hfov_rad: float) -> common_pb2
     return intrinsics(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
 
 
+def scaled_intrinsics(intr: common_pb2.CameraIntrinsics, s: float) -> common_pb2.CameraIntrinsics:
+    """The same camera at ``s`` times the resolution (pixel centres stay pixel centres)."""
+    return intrinsics(
+        round(intr.width * s),
+        round(intr.height * s),
+        intr.fx * s,
+        intr.fy * s,
+        (intr.cx + 0.5) * s - 0.5,
+        (intr.cy + 0.5) * s - 0.5,
+    )
+
+
 def check_intrinsics(intr: common_pb2.CameraIntrinsics, max_side: int = 8192) -> None:
     """Raise ValueError naming what is absurd about a set of intrinsics."""
     if not (0 < intr.width <= max_side and 0 < intr.height <= max_side):
@@ -174,8 +186,14 @@ def check_intrinsics(intr: common_pb2.CameraIntrinsics, max_side: int = 8192) ->
 
 
 # --- images -------------------------------------------------------------------------------
-_DTYPES = {"rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "mono8": (np.uint8, 1), "16UC1": (np.uint16, 1),
-           "32FC1": (np.float32, 1), "32SC1": (np.int32, 1)}
+_DTYPES = {
+    "rgb8": (np.uint8, 3),
+    "bgr8": (np.uint8, 3),
+    "mono8": (np.uint8, 1),
+    "16UC1": (np.uint16, 1),
+    "32FC1": (np.float32, 1),
+    "32SC1": (np.int32, 1),
+}
 
 
 def image_msg(array: npt.NDArray[np.generic], encoding: str) -> common_pb2.Image:
@@ -187,8 +205,7 @@ def image_msg(array: npt.NDArray[np.generic], encoding: str) -> common_pb2.Image
     if a.ndim not in (2, 3) or (a.shape[2] if a.ndim == 3 else 1) != channels:
         raise ValueError(f"{encoding} image needs {channels} channel(s), got shape {a.shape}")
     h, w = a.shape[:2]
-    return common_pb2.Image(width=w, height=h, encoding=encoding, step=w * channels * a.itemsize,
-                            data=a.tobytes())
+    return common_pb2.Image(width=w, height=h, encoding=encoding, step=w * channels * a.itemsize, data=a.tobytes())
 
 
 def image_array(msg: common_pb2.Image) -> npt.NDArray[np.generic]:
@@ -208,9 +225,7 @@ def image_array(msg: common_pb2.Image) -> npt.NDArray[np.generic]:
     dtype, channels = _DTYPES[msg.encoding]
     expected = msg.width * msg.height * channels * np.dtype(dtype).itemsize
     if len(msg.data) != expected or msg.width == 0 or msg.height == 0:
-        raise ValueError(
-            f"{msg.encoding} image {msg.width}x{msg.height} needs {expected} bytes, got {len(msg.data)}"
-        )
+        raise ValueError(f"{msg.encoding} image {msg.width}x{msg.height} needs {expected} bytes, got {len(msg.data)}")
     a = np.frombuffer(msg.data, dtype=dtype)
     shape = (msg.height, msg.width, channels) if channels > 1 else (msg.height, msg.width)
     return a.reshape(shape)

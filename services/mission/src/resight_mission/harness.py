@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 from resight import geometry
 from resight.render import PointMap, render
-from resight.v1 import common_pb2, drone_pb2, map_pb2, mission_pb2
+from resight.v1 import drone_pb2, map_pb2, mission_pb2
 from resight_drone_link import safety, tello_text
 from resight_map_store.mapping import Decoded, MapBuilder
 from resight_sim import bodies
@@ -149,14 +149,7 @@ class LockstepMission:
         self.T_bc = T_body_camera()
         intr = self.sim.drone_intrinsics
         s = cfg.drone_image_scale
-        self.vo_intr = geometry.intrinsics(
-            int(intr.width * s),
-            int(intr.height * s),
-            intr.fx * s,
-            intr.fy * s,
-            (intr.cx + 0.5) * s - 0.5,
-            (intr.cy + 0.5) * s - 0.5,
-        )
+        self.vo_intr = geometry.scaled_intrinsics(intr, s)
         self.tracker = DroneTracker(
             geometry.K_of(self.vo_intr), bodies.DRONE_CAMERA_IN_BODY_M, TrackerParams(), seed=cfg.seed
         )
@@ -580,14 +573,3 @@ def run_two_drones(seed: int, profile: str = "short", dt_s: float = 1.0 / 15.0) 
 
 def seat_truth(sim: Simulation, drone_id: str = "0") -> F64:
     return sim.drone(drone_id).T_world_body
-
-
-def intrinsics_scaled(intr: common_pb2.CameraIntrinsics, s: float) -> common_pb2.CameraIntrinsics:
-    return geometry.intrinsics(
-        int(intr.width * s),
-        int(intr.height * s),
-        intr.fx * s,
-        intr.fy * s,
-        (intr.cx + 0.5) * s - 0.5,
-        (intr.cy + 0.5) * s - 0.5,
-    )

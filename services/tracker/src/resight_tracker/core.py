@@ -203,6 +203,4 @@ class DroneTracker:
     def _estimate(self, res: VoResult | None, vo_used: bool, rover_used: bool) -> Estimate:
         f = self._f()
         T = self.predicted_T_world_body()
-        return Estimate(
-            self.t_s, f.position, f.yaw, f.position_cov, f.yaw_var, res, vo_used, rover_used, f.lost, T
-        )
+        return Estimate(self.t_s, f.position, f.yaw, f.position_cov, f.yaw_var, res, vo_used, rover_used, f.lost, T)

@@ -158,8 +158,6 @@ class DroneDetector:
             best = Detection((float(x), float(y), float(x + w - 1), float(y + h - 1)), dmin, Xc, Xw, score)
         # background learns where nothing moved and nothing was detected
         learn = ~(moving | diff)
-        self.bg = np.where(learn, (1 - p.background_rate) * self.bg + p.background_rate * g, self.bg).astype(
-            np.float32
-        )
+        self.bg = np.where(learn, (1 - p.background_rate) * self.bg + p.background_rate * g, self.bg).astype(np.float32)
         self.prev = g
         return best

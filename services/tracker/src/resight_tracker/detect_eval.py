@@ -96,7 +96,7 @@ def evaluate(
     W, H = sim.rover_intrinsics.width, sim.rover_intrinsics.height
 
     def in_view(truth: F64) -> str:
-        """"in" (centre inside the image), "out" (the whole body outside) or "partial"."""
+        """ "in" (centre inside the image), "out" (the whole body outside) or "partial"."""
         Xc = (geometry.inv_T(sim.rover.T_world_camera) @ np.append(truth, 1.0))[:3]
         if Xc[2] <= 0.1:
             return "out"

@@ -86,14 +86,7 @@ class Flight:
         settings = TrackerSettings()
         i = self.sim.drone_intrinsics
         # the drone camera rendered directly at the VO's working resolution (as the mission harness)
-        self.intr = geometry.intrinsics(
-            round(i.width * scale),
-            round(i.height * scale),
-            i.fx * scale,
-            i.fy * scale,
-            (i.cx + 0.5) * scale - 0.5,
-            (i.cy + 0.5) * scale - 0.5,
-        )
+        self.intr = geometry.scaled_intrinsics(i, scale)
         self.tracker = DroneTracker(geometry.K_of(self.intr), settings.camera_in_body_m, seed=seed)
         self.settings = settings
 

@@ -126,14 +126,7 @@ class DroneTrack:
         tr = DroneTracker(K, self.settings.camera_in_body_m)
         T_wb = T_wc_drone @ tr.T_camera_body
         intr = self.intrinsics
-        scaled = geometry.intrinsics(
-            round(intr.width * tr.params.vo.scale),
-            round(intr.height * tr.params.vo.scale),
-            intr.fx * tr.params.vo.scale,
-            intr.fy * tr.params.vo.scale,
-            (intr.cx + 0.5) * tr.params.vo.scale - 0.5,
-            (intr.cy + 0.5) * tr.params.vo.scale - 0.5,
-        )
+        scaled = geometry.scaled_intrinsics(intr, tr.params.vo.scale)
         tr.depth_provider = lambda T: render(pm, T, scaled, want={"depth"}).depth_m
 
         def rendered(T: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32]]:

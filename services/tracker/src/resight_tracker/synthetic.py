@@ -14,9 +14,7 @@ F64 = npt.NDArray[np.float64]
 class PlaneScene:
     """Walls at x = ``wall_x`` (front), y = ``side_y`` (left) and the floor z = 0, each textured."""
 
-    def __init__(
-        self, seed: int = 0, wall_x: float = 3.0, side_y: float = 2.5, tex_px_per_m: float = 200.0
-    ) -> None:
+    def __init__(self, seed: int = 0, wall_x: float = 3.0, side_y: float = 2.5, tex_px_per_m: float = 200.0) -> None:
         rng = np.random.default_rng(seed)
         self.wall_x, self.side_y, self.ppm = wall_x, side_y, tex_px_per_m
         self.textures = [self._texture(rng) for _ in range(3)]

@@ -234,15 +234,11 @@ class DroneVO:
         g = to_gray(image)
         s = self.scale
         if s != 1.0:
-            small = cv2.resize(
-                g, (round(g.shape[1] * s), round(g.shape[0] * s)), interpolation=cv2.INTER_AREA
-            )
+            small = cv2.resize(g, (round(g.shape[1] * s), round(g.shape[0] * s)), interpolation=cv2.INTER_AREA)
             return np.asarray(small, dtype=np.uint8)
         return np.asarray(g, dtype=np.uint8)
 
-    def _scaled_depth(
-        self, depth: npt.NDArray[np.float32], shape: tuple[int, ...]
-    ) -> npt.NDArray[np.float32]:
+    def _scaled_depth(self, depth: npt.NDArray[np.float32], shape: tuple[int, ...]) -> npt.NDArray[np.float32]:
         if depth.shape == shape[:2]:
             return depth
         d = np.where(np.isfinite(depth), depth, 0).astype(np.float32)
@@ -276,9 +272,7 @@ class DroneVO:
                 break
         return np.asarray(out, np.float32).reshape(-1, 2)
 
-    def start(
-        self, image: npt.NDArray[np.uint8], T_world_camera: F64, depth_m: npt.NDArray[np.float32]
-    ) -> int:
+    def start(self, image: npt.NDArray[np.uint8], T_world_camera: F64, depth_m: npt.NDArray[np.float32]) -> int:
         """Hand-over: features of the first drone image get their 3-D points from the rendered depth
         of the rover's map at the seat pose. Returns how many features have a 3-D point."""
         self._set_scale(image.shape[1])
@@ -372,8 +366,9 @@ class DroneVO:
                 self.X[bad] = np.nan
                 depth = np.linalg.norm(self.X[has3d][inl] - T_est[:3, 3], axis=1)
                 zmed = float(np.median(depth)) if len(depth) else 1.0
-                sigma = max(0.005 * max(1.0, 60.0 / max(1, n_inl)),
-                            rms / self.K[0, 0] * zmed / math.sqrt(max(1, n_inl)) * 3.0)
+                sigma = max(
+                    0.005 * max(1.0, 60.0 / max(1, n_inl)), rms / self.K[0, 0] * zmed / math.sqrt(max(1, n_inl)) * 3.0
+                )
         anchored = False
         self._since_anchor += 1
         if render_provider is not None and (
@@ -391,9 +386,7 @@ class DroneVO:
                 # the anchor's inliers are the new 3-D tracks; 2-D-only tracks stay for rotation
                 keep = ~np.isfinite(self.X[:, 0])
                 if keep.any() and len(pts_a):
-                    dmin = np.min(
-                        np.linalg.norm(self.pts[keep][:, None, :] - pts_a[None, :, :], axis=2), axis=1
-                    )
+                    dmin = np.min(np.linalg.norm(self.pts[keep][:, None, :] - pts_a[None, :, :], axis=2), axis=1)
                     idx = np.flatnonzero(keep)[dmin < p.long_min_dist_px]
                     keep[idx] = False
                 self.pts = np.vstack([pts_a, self.pts[keep]]).astype(np.float32)
@@ -447,7 +440,7 @@ class DroneVO:
         dmax = cv2.dilate(dz, k)
         dmin = cv2.erode(np.where(valid, d, 1e6).astype(np.float32), k)
         smooth = valid & (dmax - dmin < 0.04 * dz + 0.01)
-        mask = (smooth.astype(np.uint8) * 255)
+        mask = smooth.astype(np.uint8) * 255
         mask[:8, :] = 0
         mask[-8:, :] = 0
         mask[:, :8] = 0
@@ -492,8 +485,16 @@ class DroneVO:
         # ... fine: full resolution around the coarse pose's reprojections
         guess, zg = project(X, self.K, T1)
         guess[zg <= 0.05] = np.nan
-        nxt, good = ncc_match(gr, live, pr, p.anchor_patch_half_px, p.anchor_fine_search_px, p.anchor_min_ncc,
-                              guess.astype(np.float32), unique=False)
+        nxt, good = ncc_match(
+            gr,
+            live,
+            pr,
+            p.anchor_patch_half_px,
+            p.anchor_fine_search_px,
+            p.anchor_min_ncc,
+            guess.astype(np.float32),
+            unique=False,
+        )
         if good.sum() < p.anchor_min_inliers:
             log.debug("anchor: %d of %d features associated with the live image", good.sum(), len(good))
             return None
@@ -513,8 +514,9 @@ class DroneVO:
             or jump > (p.anchor_max_jump_m if max_jump_m is None else max_jump_m)
             or ang > p.anchor_max_jump_rad
         ):
-            log.debug("anchor refused: %d inliers (%.2f), rms %.2f px, jump %.3f m %.3f rad",
-                      n_inl, ratio, rms, jump, ang)
+            log.debug(
+                "anchor refused: %d inliers (%.2f), rms %.2f px, jump %.3f m %.3f rad", n_inl, ratio, rms, jump, ang
+            )
             return None
         depth = np.linalg.norm(X[inl] - T[:3, 3], axis=1)
         zmed = float(np.median(depth))
