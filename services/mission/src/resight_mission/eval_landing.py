@@ -31,6 +31,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="exploration between take-off and return (default: short)",
     )
     parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes")
+    parser.add_argument(
+        "--drones",
+        type=int,
+        default=1,
+        choices=(1, 2),
+        help="2: two drones take turns on the rover (work in progress, see harness.run_two_drones)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -89,7 +96,27 @@ def run_all(runs: int, seed: int, profile: str, jobs: int) -> dict[str, Any]:
     return summarise(rows)
 
 
+def run_two(runs: int, seed: int, profile: str) -> dict[str, Any]:
+    from resight_mission.harness import run_two_drones
+
+    rows = [run_two_drones(seed + i, profile) for i in tqdm(range(runs), desc="two drones", file=sys.stderr)]
+    return {
+        "runs": runs,
+        "drones": 2,
+        "both_within_15cm": sum(bool(r["both_within_15cm"]) for r in rows) / runs,
+        "per_run": rows,
+    }
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.drones == 2:
+        two = run_two(args.runs, args.seed, args.profile)
+        print(
+            json.dumps(two, default=str)
+            if args.json
+            else f"{two['runs']} runs: both drones within 15 cm in {two['both_within_15cm'] * 100:.0f} %"
+        )
+        return 0
     out = run_all(args.runs, args.seed, args.profile, args.jobs)
     if args.json:
         print(json.dumps(out))
