@@ -39,9 +39,7 @@ def main() -> int:
         log.error("dashboard: refusing to start: %s", exc)
         return 2
     if generated:
-        log.warning(
-            "RESIGHT_DASHBOARD_TOKEN is not set (development): controls need the generated token %s", token
-        )
+        log.warning("RESIGHT_DASHBOARD_TOKEN is not set (development): controls need the generated token %s", token)
     try:
         sock = bind(settings.host, settings.port)
     except OSError as exc:

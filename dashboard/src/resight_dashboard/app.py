@@ -89,9 +89,7 @@ class Drive(BaseModel):
     angular_radps: float = Field(
         default=0.0, ge=-10.0, le=10.0, description="turn rate, rad/s, counter-clockwise seen from above"
     )
-    duration_s: float = Field(
-        default=1.0, ge=0.0, le=10.0, description="how long; 0 = until the next command"
-    )
+    duration_s: float = Field(default=1.0, ge=0.0, le=10.0, description="how long; 0 = until the next command")
 
 
 class RecordStart(BaseModel):
@@ -218,9 +216,7 @@ bearer = HTTPBearer(auto_error=False, description="the dashboard token (RESIGHT_
 def require_operator(
     request: Request,
     creds: Annotated[HTTPAuthorizationCredentials | None, Security(bearer)],
-    x_operator: Annotated[
-        str | None, Header(pattern=OPERATOR_PATTERN, description="who is acting (logged)")
-    ] = None,
+    x_operator: Annotated[str | None, Header(pattern=OPERATOR_PATTERN, description="who is acting (logged)")] = None,
 ) -> str:
     """The operator's name when the bearer token is right; 401 otherwise."""
     dash = get_dash(request)
@@ -231,9 +227,7 @@ def require_operator(
         )
     if not hmac.compare_digest(creds.credentials.encode(), dash.token.encode()):
         dash.record(x_operator or "?", _peer(request), request.url.path, "-", "refused: wrong token")
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED, "wrong bearer token", headers={"WWW-Authenticate": "Bearer"}
-        )
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong bearer token", headers={"WWW-Authenticate": "Bearer"})
     return x_operator or "operator"
 
 
@@ -415,9 +409,7 @@ def create_app(
             uptime_s=round(time.monotonic() - dash.started_t, 1),
         )
 
-    @app.get(
-        "/api/vehicles", response_model=Vehicles, summary="Drone and rover ids (settings + seen on the bus)"
-    )
+    @app.get("/api/vehicles", response_model=Vehicles, summary="Drone and rover ids (settings + seen on the bus)")
     async def vehicles(dash: D) -> Vehicles:
         return Vehicles(**dash.vehicles())
 
@@ -662,9 +654,7 @@ def create_app(
         responses=CONTROL_RESPONSES,
         summary="Emergency stop: motors off at once",
     )
-    async def drone_emergency(
-        dash: D, request: Request, operator: Operator, drone_id: DroneId
-    ) -> JSONResponse:
+    async def drone_emergency(dash: D, request: Request, operator: Operator, drone_id: DroneId) -> JSONResponse:
         _need_vehicle(dash, "drone", drone_id)
         rid, msg = _drone_cmd(drone_pb2.DroneCommand.KIND_EMERGENCY, drone_id, operator)
         return await _control(
@@ -723,9 +713,7 @@ def create_app(
             duration_s=body.duration_s,
             operator=operator,
         )
-        action = (
-            f"rover.drive({body.linear_mps:+.2f} m/s, {body.angular_radps:+.2f} rad/s, {body.duration_s:g} s)"
-        )
+        action = f"rover.drive({body.linear_mps:+.2f} m/s, {body.angular_radps:+.2f} rad/s, {body.duration_s:g} s)"
         return await _control(
             dash,
             request,
@@ -775,9 +763,7 @@ def create_app(
         except RecorderError as exc:
             dash.record(operator, _peer(request), "recording.stop", "-", f"{exc.status}: {exc}")
             raise _recorder_error(exc) from None
-        dash.record(
-            operator, _peer(request), "recording.stop", str(res["name"]), f"stopped ({res['bytes']} bytes)"
-        )
+        dash.record(operator, _peer(request), "recording.stop", str(res["name"]), f"stopped ({res['bytes']} bytes)")
         return RecordingResult(ok=True, operator=operator, result=res)
 
     # -- live stream --------------------------------------------------------------------------

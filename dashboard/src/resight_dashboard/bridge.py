@@ -83,9 +83,7 @@ def to_dict(msg: Message) -> dict[str, Any]:
 
 
 def json_item(topic: str, data: dict[str, Any]) -> Item:
-    return Item(
-        topic, text=json.dumps({"topic": topic, "data": data}, separators=(",", ":"), allow_nan=False)
-    )
+    return Item(topic, text=json.dumps({"topic": topic, "data": data}, separators=(",", ":"), allow_nan=False))
 
 
 @dataclass
@@ -232,9 +230,7 @@ class Bridge:
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
         n = self.node
-        n.subscribe(
-            keys.vehicle_any("rover", "rgbd"), rover_pb2.RgbdFrame, self._on_rgbd, channel=RingChannel(2)
-        )
+        n.subscribe(keys.vehicle_any("rover", "rgbd"), rover_pb2.RgbdFrame, self._on_rgbd, channel=RingChannel(2))
         n.subscribe(
             keys.vehicle_any("drone", "video"),
             drone_pb2.DroneVideoFrame,
@@ -348,9 +344,7 @@ class Bridge:
         with self._lock:
             t = self._traj.get(name)
             if t is None:
-                t = self._traj[name] = Trajectory(
-                    self.settings.trajectory_points, self.settings.trajectory_spacing_m
-                )
+                t = self._traj[name] = Trajectory(self.settings.trajectory_points, self.settings.trajectory_spacing_m)
             if t.add(x, y):
                 self._traj_dirty = True
 
@@ -449,32 +443,25 @@ class Bridge:
         self._post_json(f"drone/{did}/pose", d, key)
 
     def _on_rover_pose(self, msg: rover_pb2.RoverPose, key: str) -> None:
-        v = self._vehicle(key)
-        if v is None:
-            return
-        _, rid, _ = v
-        d = to_dict(msg)
-        try:
-            T = geometry.pose_to_T(msg.T_world_base)
-            d["x_m"], d["y_m"], d["yaw_rad"] = finite(T[0, 3]), finite(T[1, 3]), finite(geometry.yaw_of(T))
-            self._trajectory(f"rover/{rid}/estimate", float(T[0, 3]), float(T[1, 3]))
-        except ValueError as exc:
-            self.node.warn_once(key, f"bad pose: {exc}")
-        self._post_json(f"rover/{rid}/pose", d, key)
+        self._rover_base_pose(msg, msg.T_world_base, key, "pose", "estimate")
 
     def _on_odom(self, msg: rover_pb2.WheelOdometry, key: str) -> None:
+        self._rover_base_pose(msg, msg.T_world_base, key, "odom", "odom")
+
+    def _rover_base_pose(self, msg: Message, pose: common_pb2.Pose, key: str, stream: str, track: str) -> None:
+        """A rover base pose (the estimate or the wheel odometry): panel JSON plus its trajectory."""
         v = self._vehicle(key)
         if v is None:
             return
         _, rid, _ = v
         d = to_dict(msg)
         try:
-            T = geometry.pose_to_T(msg.T_world_base)
+            T = geometry.pose_to_T(pose)
             d["x_m"], d["y_m"], d["yaw_rad"] = finite(T[0, 3]), finite(T[1, 3]), finite(geometry.yaw_of(T))
-            self._trajectory(f"rover/{rid}/odom", float(T[0, 3]), float(T[1, 3]))
+            self._trajectory(f"rover/{rid}/{track}", float(T[0, 3]), float(T[1, 3]))
         except ValueError as exc:
             self.node.warn_once(key, f"bad pose: {exc}")
-        self._post_json(f"rover/{rid}/odom", d, key)
+        self._post_json(f"rover/{rid}/{stream}", d, key)
 
     def _on_truth(self, msg: sim_pb2.TruthPose, key: str) -> None:
         try:
@@ -632,9 +619,7 @@ class Bridge:
             want_depth=False,
         )
 
-    def _render_one(
-        self, did: str, pose: tracker_pb2.TrackedPose, intr: common_pb2.CameraIntrinsics | None
-    ) -> None:
+    def _render_one(self, did: str, pose: tracker_pb2.TrackedPose, intr: common_pb2.CameraIntrinsics | None) -> None:
         topic = f"drone/{did}/render_status"
         key = self.bus_key(keys.RENDER_VIEW)
         if intr is None:
@@ -653,9 +638,7 @@ class Bridge:
             self._post_json(topic, {"ok": False, "error": str(exc)}, key)
             return
         if resp.error or not resp.views or not resp.views[0].color.data:
-            self._post_json(
-                topic, {"ok": False, "error": resp.error or "renderer returned no colour view"}, key
-            )
+            self._post_json(topic, {"ok": False, "error": resp.error or "renderer returned no colour view"}, key)
             return
         view = resp.views[0]
         rgb = np.asarray(geometry.image_array(view.color))
@@ -690,9 +673,7 @@ class Bridge:
                 self.fetch_map()
             except Exception:
                 log.exception("map fetch failed; continuing")
-            next_t = now + (
-                self.settings.map_period_s if version is not None else 5 * self.settings.map_period_s
-            )
+            next_t = now + (self.settings.map_period_s if version is not None else 5 * self.settings.map_period_s)
 
     def fetch_map(self) -> int:
         """Ask the map store for the points of the whole map; post the top-down view; its size."""
@@ -708,9 +689,7 @@ class Bridge:
         )
         key = self.bus_key(keys.MAP_QUERY)
         try:
-            ans = self.node.request(
-                keys.MAP_QUERY, q, map_pb2.MapAnswer, timeout_s=self.settings.query_timeout_s
-            )
+            ans = self.node.request(keys.MAP_QUERY, q, map_pb2.MapAnswer, timeout_s=self.settings.query_timeout_s)
         except RequestError as exc:
             self._post_json("map/status", {"ok": False, "error": str(exc)}, key)
             return 0

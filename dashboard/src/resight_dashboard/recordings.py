@@ -59,9 +59,7 @@ def bus_env(bus: BusSettings) -> dict[str, str]:
 class Recordings:
     """One recording at a time, run as a child process; files live in ``directory``."""
 
-    def __init__(
-        self, directory: Path, bus: BusSettings, stop_timeout_s: float = 10.0, enabled: bool = True
-    ) -> None:
+    def __init__(self, directory: Path, bus: BusSettings, stop_timeout_s: float = 10.0, enabled: bool = True) -> None:
         self.enabled = enabled
         self.ready_timeout_s = 10.0
         self.directory = directory
@@ -77,9 +75,7 @@ class Recordings:
         active = self._active.path if self._active is not None else None
         for p in sorted(self.directory.glob("*.mcap"), key=lambda q: q.stat().st_mtime, reverse=True):
             st = p.stat()
-            out.append(
-                {"name": p.name, "bytes": st.st_size, "modified_ns": st.st_mtime_ns, "recording": p == active}
-            )
+            out.append({"name": p.name, "bytes": st.st_size, "modified_ns": st.st_mtime_ns, "recording": p == active})
         return out
 
     def path_of(self, name: str) -> Path:

@@ -2,26 +2,16 @@
 
 from __future__ import annotations
 
-import re
 import secrets
 
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
-from resight.settings import EnvSettings
-
-_ID = re.compile(r"^[A-Za-z0-9_.-]+$")
+from resight.bus import keys
+from resight.settings import EnvSettings, split_list
 
 
 class UnsafeSettings(ValueError):
     """Settings that must not be used outside development."""
-
-
-def _split(value: object) -> object:
-    if isinstance(value, str):
-        return [part.strip() for part in value.split(",") if part.strip()]
-    if isinstance(value, int):
-        return [str(value)]
-    return value
 
 
 class DashboardSettings(BaseSettings):
@@ -70,17 +60,15 @@ class DashboardSettings(BaseSettings):
     @field_validator("drones", "rovers", mode="before")
     @classmethod
     def _parse_ids(cls, value: object) -> object:
-        return _split(value)
+        return split_list(value)
 
     @field_validator("drones", "rovers")
     @classmethod
     def _check_ids(cls, value: list[str], info: object) -> list[str]:
         name = str(getattr(info, "field_name", "ids")).upper()
         for v in value:
-            if not _ID.match(v):
-                raise ValueError(
-                    f"RESIGHT_DASHBOARD_{name}: invalid id {v!r} (letters, digits, '_', '-', '.')"
-                )
+            if not keys.is_id(v):
+                raise ValueError(f"RESIGHT_DASHBOARD_{name}: invalid id {v!r} (letters, digits, '_', '-', '.')")
         return value
 
     @field_validator("token")

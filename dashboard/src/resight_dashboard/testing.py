@@ -116,9 +116,7 @@ def run_dashboard(env: dict[str, str], workdir: Path, timeout_s: float = 30.0) -
         **env,
     }
     with open(log_path, "wb") as logf:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "resight_dashboard"], stdout=logf, stderr=logf, env=full
-        )
+        proc = subprocess.Popen([sys.executable, "-m", "resight_dashboard"], stdout=logf, stderr=logf, env=full)
     try:
         deadline = time.monotonic() + timeout_s
         url = None
@@ -130,9 +128,7 @@ def run_dashboard(env: dict[str, str], workdir: Path, timeout_s: float = 30.0) -
             if proc.poll() is not None:
                 raise RuntimeError(f"dashboard exited with {proc.returncode}: {log_path.read_text()[-2000:]}")
             if time.monotonic() > deadline:
-                raise RuntimeError(
-                    f"dashboard did not log its URL in {timeout_s:g} s: {log_path.read_text()[-2000:]}"
-                )
+                raise RuntimeError(f"dashboard did not log its URL in {timeout_s:g} s: {log_path.read_text()[-2000:]}")
             time.sleep(0.05)
         yield RunningDashboard(proc, url, log_path)
     finally:

@@ -17,26 +17,25 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
-_ENDPOINT = re.compile(
-    r"^(tcp|udp|tls|quic|ws|unixsock-stream)/(\[[0-9a-fA-F:.]+\]|[^/:\[\]]+):(\d{1,5})(#.*)?$"
-)
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/(\[[0-9a-fA-F:.]+\]|[^/:\[\]]+):(\d{1,5})(#.*)?$")
 
 
 def check_endpoint(text: str, setting: str) -> str:
     m = _ENDPOINT.match(text.strip())
     if not m or not 0 < int(m.group(3)) < 65536:
-        raise ValueError(
-            f"{setting}: unparsable Zenoh endpoint {text!r} (expected e.g. tcp/127.0.0.1:7447)"
-        )
+        raise ValueError(f"{setting}: unparsable Zenoh endpoint {text!r} (expected e.g. tcp/127.0.0.1:7447)")
     return text.strip()
 
 
-def _split(value: object) -> object:
+def split_list(value: object) -> object:
+    """A list setting from the environment: a JSON list or comma-separated text (a bare number is one item)."""
     if isinstance(value, str):
         text = value.strip()
         if text.startswith("["):
             return json.loads(text)
         return [part.strip() for part in text.split(",") if part.strip()]
+    if isinstance(value, int):
+        return [str(value)]
     return value
 
 
@@ -62,7 +61,7 @@ class BusSettings(BaseSettings):
     @field_validator("connect", "listen", mode="before")
     @classmethod
     def _parse_list(cls, value: object) -> object:
-        return _split(value)
+        return split_list(value)
 
     @field_validator("connect", "listen")
     @classmethod

@@ -18,6 +18,11 @@ class KeyError_(ValueError):
     """An id that would make an invalid or ambiguous key."""
 
 
+def is_id(value: str) -> bool:
+    """Whether ``value`` can be a vehicle, service or instance id in a key."""
+    return bool(_ID.match(value))
+
+
 def _id(kind: str, value: str) -> str:
     if not _ID.match(value):
         raise KeyError_(f"invalid {kind} {value!r}: use letters, digits, '_', '-', '.'")
@@ -149,7 +154,7 @@ def parse_vehicle(key: str, prefix: str = "") -> tuple[str, str, str]:
         head = prefix.rstrip("/") + "/"
         if not key.startswith(head):
             raise KeyError_(f"key {key!r} is not under prefix {prefix!r}")
-        key = key[len(head):]
+        key = key[len(head) :]
     parts = key.split("/")
     if len(parts) != 4 or parts[0] != ROOT or parts[1] not in _VEHICLE_TOPICS or not _ID.match(parts[2]):
         raise KeyError_(f"not a vehicle key: {key!r}")
@@ -162,7 +167,7 @@ def parse_truth(key: str, prefix: str = "") -> tuple[str, str]:
         head = prefix.rstrip("/") + "/"
         if not key.startswith(head):
             raise KeyError_(f"key {key!r} is not under prefix {prefix!r}")
-        key = key[len(head):]
+        key = key[len(head) :]
     parts = key.split("/")
     if len(parts) != 5 or parts[:3] != [ROOT, "sim", "truth"] or parts[3] not in ("rover", "drone"):
         raise KeyError_(f"not a truth key: {key!r}")
@@ -187,4 +192,4 @@ def without_prefix(prefix: str, key: str) -> str:
     """Undo :func:`with_prefix`: ``{prefix}/resight/...`` → ``resight/...`` (unchanged without a prefix
     or when the key is not under it)."""
     head = prefix.rstrip("/") + "/" if prefix else ""
-    return key[len(head):] if head and key.startswith(head) else key
+    return key[len(head) :] if head and key.startswith(head) else key
