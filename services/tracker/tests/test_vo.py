@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 from resight import geometry
@@ -86,3 +87,36 @@ def test_projection_roundtrip() -> None:
         depth[int(round(v)), int(round(u))] = zz
     Xb = backproject(np.round(uv).astype(np.float32), depth, K, T)
     assert np.allclose(Xb, X, atol=0.01)
+
+
+def test_tilt_prior_removes_the_pitch_height_ambiguity_of_a_planar_view() -> None:
+    """A small fronto-parallel patch leaves pitch and height nearly interchangeable for PnP; the
+    attitude sensor's tilt as a prior pins the height (the yaw / sideways valley stays, yaw is VO's)."""
+    from resight_tracker.vo import DOWN_WORLD, refine_with_tilt
+
+    Ks = geometry.K_of(geometry.intrinsics_from_hfov(480, 360, math.radians(82.6)))
+    free_dz, tilt_dz = [], []
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        Tc = geometry.camera_from_body(geometry.body_pose(0.0, 0.0, 0.8, 0.0, math.radians(2.0), 0.0))
+        X = np.c_[np.full(30, 1.5), rng.uniform(-0.25, 0.25, 30), 0.8 + rng.uniform(-0.25, 0.25, 30)]
+        uv, _ = project(X, Ks, Tc)
+        uv = uv + rng.normal(0.0, 0.7, uv.shape)
+        T_cw = geometry.inv_T(Tc)
+        r0, _ = cv2.Rodrigues(T_cw[:3, :3])
+        ok, rv, tv = cv2.solvePnP(X, uv, Ks, None, r0.copy(), T_cw[:3, 3].reshape(3, 1).copy(), useExtrinsicGuess=True)
+        assert ok
+        R, _ = cv2.Rodrigues(rv)
+        T_free = geometry.inv_T(geometry.make_T(R, tv.ravel()))
+        g_prior = Tc[:3, :3].T @ DOWN_WORLD
+        T_tilt = refine_with_tilt(X, uv, Ks, T_free, g_prior, 1.0, math.radians(1.0))
+        free_dz.append(abs(T_free[2, 3] - Tc[2, 3]))
+        tilt_dz.append(abs(T_tilt[2, 3] - Tc[2, 3]))
+        # the refined pose's gravity agrees with the prior within its σ (1°)
+        g = T_tilt[:3, :3].T @ DOWN_WORLD
+        assert math.degrees(math.acos(min(1.0, float(g @ g_prior)))) < 1.0
+        # and it still explains the pixels
+        proj, _ = project(X, Ks, T_tilt)
+        assert float(np.sqrt(np.mean(np.sum((proj - uv) ** 2, axis=1)))) < 1.5
+    assert max(tilt_dz) < 0.01, tilt_dz
+    assert np.mean(free_dz) > 3 * np.mean(tilt_dz), (free_dz, tilt_dz)

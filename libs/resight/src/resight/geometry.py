@@ -36,6 +36,12 @@ def inv_T(T: F64) -> F64:
     return out
 
 
+def skew(v: npt.ArrayLike) -> F64:
+    """The cross-product matrix: ``skew(a) @ b == np.cross(a, b)``."""
+    x, y, z = np.asarray(v, dtype=np.float64).reshape(3)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
 def rot_z(yaw_rad: float) -> F64:
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

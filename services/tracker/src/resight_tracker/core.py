@@ -89,6 +89,9 @@ class DroneTracker:
         self.t_s = 0.0
         self.pitch_rad = 0.0
         self.roll_rad = 0.0
+        self.attitude_known = False  # set_attitude() was called: roll/pitch are the ARS's, not 0
+        self._disagree: list[F64] = []  # consecutive rover detections far from the estimate
+        self.reseats = 0
         self.depth_provider: DepthProvider | None = None
         # the rover's map rendered at a camera pose: (colour, depth m); enables the map-anchored VO
         self.render_provider: RenderProvider | None = None
@@ -131,6 +134,7 @@ class DroneTracker:
         nose up, roll positive right side down), used for the predicted camera pose. Our body frame
         (x forward, y left, z up) has pitch positive nose down, so the pitch changes sign here."""
         self.roll_rad, self.pitch_rad = roll_rad, -pitch_rad
+        self.attitude_known = True
 
     def _f(self) -> DroneFilter:
         if self.filter is None:
@@ -182,6 +186,7 @@ class DroneTracker:
             self.render_provider,
             allow_rotation_only=not translating,
             sigma_pred_m=math.sqrt(float(max(np.linalg.eigvalsh(f.position_cov)))),
+            tilt_known=self.attitude_known,
         )
         vo_used = False
         if res.T_world_camera is not None:
@@ -197,7 +202,24 @@ class DroneTracker:
     def on_rover_detection(self, t_s: float, position_world_m: npt.ArrayLike, depth_m: float) -> Estimate:
         f = self._f()
         self._predict(t_s)
-        used = f.update_rover(position_world_m, depth_m)
+        z = np.asarray(position_world_m, dtype=np.float64).reshape(3)
+        fp = f.params
+        s = f.rover_sigma(depth_m)
+        far = float(np.linalg.norm(z - f.position)) > max(fp.vo_fault_sigmas * s, fp.vo_fault_min_m)
+        # the detections must agree with each other (one drone, moving slowly), not just be far
+        if far and (not self._disagree or float(np.linalg.norm(z - self._disagree[-1])) < 4.0 * s + 0.05):
+            self._disagree.append(z)
+        else:
+            self._disagree = [z] if far else []
+        if len(self._disagree) >= fp.vo_fault_detections:
+            # the estimate is confidently wrong (VO locked onto a wrong pose): re-seat it on the
+            # rover's detection and make VO re-anchor from there, dropping its biased 3-D tracks
+            self._disagree = []
+            f.reseat(z, s)
+            self.vo.forget_3d()
+            self.reseats += 1
+            return self._estimate(None, False, True)
+        used = f.update_rover(z, depth_m)
         return self._estimate(None, False, used)
 
     def _estimate(self, res: VoResult | None, vo_used: bool, rover_used: bool) -> Estimate:

@@ -62,6 +62,13 @@ class FusionParams:
     lost_sigma_m: float = 0.5
     # gate: a measurement further than this many sigmas from the prediction is rejected
     gate_sigmas: float = 5.0
+    # VO fault: VO's frame-to-frame noise is small but its error is not white (a wrong anchor in a
+    # repetitive texture is a bias it keeps). When this many rover detections in a row each lie
+    # further than ``vo_fault_sigmas`` of the rover's own σ (and at least ``vo_fault_min_m``) from
+    # the estimate, and agree with each other, the estimate is re-seated on the rover's detection.
+    vo_fault_detections: int = 3
+    vo_fault_sigmas: float = 2.5
+    vo_fault_min_m: float = 0.05
 
 
 class DroneFilter:
@@ -178,12 +185,24 @@ class DroneFilter:
         self.dead_reckoned_m = 0.0
         return True
 
+    def rover_sigma(self, depth_m: float) -> float:
+        return max(self.params.rover_sigma_min_m, self.params.rover_sigma_rel * depth_m**2)
+
     def update_rover(self, position_world_m: npt.ArrayLike | None, depth_m: float = 1.0) -> bool:
         """The rover's detection (eq. 5's x̄), with the depth camera's noise (eq. 1's Q) as R."""
         if position_world_m is None:
             return self._gated_update(None, np.eye(3))
-        s = max(self.params.rover_sigma_min_m, self.params.rover_sigma_rel * depth_m**2)
+        s = self.rover_sigma(depth_m)
         return self._gated_update(np.asarray(position_world_m, dtype=np.float64), np.eye(3) * s * s)
+
+    def reseat(self, position_world_m: npt.ArrayLike, sigma_m: float) -> None:
+        """Put the position on an absolute fix the estimate had drifted away from (eq. 5 alone:
+        x̄ = the rover's detection, P̄ = its noise); the velocity is kept."""
+        self.kf.x[:3, 0] = np.asarray(position_world_m, dtype=np.float64).reshape(3)
+        self.kf.P[:3, :] = 0.0
+        self.kf.P[:, :3] = 0.0
+        self.kf.P[:3, :3] = np.eye(3) * sigma_m**2
+        self.dead_reckoned_m = 0.0
 
     def update_vo(
         self,

@@ -10,6 +10,10 @@
   seeded with the predicted pose, then ``solvePnPRefineLM`` on the inliers. The 3-D points come from the
   pre-flight hand-over (the rendered view at the seat: depth / point ids) and, for re-detected short-term
   features, from a depth provider (the renderer at the current estimate) when there is one.
+- When the drone's attitude sensor gives roll and pitch (``gravity_camera``), every PnP pose is refined
+  with that tilt as a prior (MAP: reprojection error + the direction of gravity in the camera). A view
+  filled by one roughly fronto-parallel surface (a cabinet door) makes pitch and height nearly
+  interchangeable for PnP; the prior removes that ambiguity and leaves yaw to the images (III.B).
 - When too few features have a 3-D point (e.g. after a 90° turn into a part of the room the rover never
   saw), the rotation is still measured from 2-D tracks under the pure-rotation model (Kabsch on bearing
   vectors) and the position is left to the filter.
@@ -77,6 +81,10 @@ class VoParams:
     anchor_max_rms_px: float = 1.2
     anchor_max_jump_m: float = 0.3
     anchor_max_jump_rad: float = 0.15
+    # the attitude sensor's roll and pitch as a prior on every PnP pose (σ of the tilt, rad): a
+    # mostly planar view leaves pitch and height nearly interchangeable, the ARS is not ambiguous
+    tilt_sigma_rad: float = math.radians(1.0)
+    tilt_sigma_px: float = 1.0  # the reprojection error's σ the prior is weighed against
 
 
 @dataclass(frozen=True)
@@ -117,6 +125,53 @@ def project(X_world: F64, K: F64, T_world_camera: F64) -> tuple[F64, F64]:
     with np.errstate(divide="ignore", invalid="ignore"):
         uv = np.stack([K[0, 0] * Xc[:, 0] / z + K[0, 2], K[1, 1] * Xc[:, 1] / z + K[1, 2]], axis=1)
     return uv, z
+
+
+DOWN_WORLD: F64 = np.array([0.0, 0.0, -1.0])
+
+
+def refine_with_tilt(
+    X: F64, uv: F64, K: F64, T_world_camera: F64, gravity_camera: F64, sigma_px: float, sigma_tilt_rad: float
+) -> F64:
+    """MAP refinement of a PnP pose: reprojection residuals (σ_px) plus the attitude sensor's tilt,
+    the world's down direction seen in the camera (``gravity_camera``, unit) with σ_tilt.
+
+    Gauss–Newton on a left perturbation of ``T_camera_world`` (δθ, δt), analytic Jacobians; a few
+    iterations from the PnP pose converge (it is already close)."""
+    T_cw = geometry.inv_T(T_world_camera)
+    R, t = T_cw[:3, :3].copy(), T_cw[:3, 3].copy()
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    g_prior = np.asarray(gravity_camera, dtype=np.float64) / np.linalg.norm(gravity_camera)
+    n = len(X)
+    for _ in range(6):
+        Xc = X @ R.T + t
+        z = Xc[:, 2]
+        if np.any(z <= 1e-3):
+            break
+        iz = 1.0 / z
+        u = fx * Xc[:, 0] * iz + cx
+        v = fy * Xc[:, 1] * iz + cy
+        r = np.empty(2 * n + 3)
+        r[0 : 2 * n : 2] = (u - uv[:, 0]) / sigma_px
+        r[1 : 2 * n : 2] = (v - uv[:, 1]) / sigma_px
+        g = R @ DOWN_WORLD
+        r[2 * n :] = (g - g_prior) / sigma_tilt_rad
+        # d(proj)/d(Xc), Xc' = (I + [δθ]×) Xc + δt  ⇒  dXc/dδθ = −[Xc]×, dXc/dδt = I
+        J = np.zeros((2 * n + 3, 6))
+        du = np.stack([fx * iz, np.zeros(n), -fx * Xc[:, 0] * iz * iz], axis=1)
+        dv = np.stack([np.zeros(n), fy * iz, -fy * Xc[:, 1] * iz * iz], axis=1)
+        for row, dp in ((0, du), (1, dv)):
+            # dp · (−[Xc]× δθ) = (Xc × dp) · δθ
+            J[row : 2 * n : 2, :3] = np.cross(Xc, dp) / sigma_px
+            J[row : 2 * n : 2, 3:] = dp / sigma_px
+        J[2 * n :, :3] = -geometry.skew(g) / sigma_tilt_rad  # g' = (I + [δθ]×) g
+        delta = np.linalg.lstsq(J, -r, rcond=None)[0]
+        dR, _ = cv2.Rodrigues(delta[:3].reshape(3, 1))
+        R = np.asarray(dR, dtype=np.float64) @ R
+        t = np.asarray(dR, dtype=np.float64) @ t + delta[3:]
+        if float(np.linalg.norm(delta)) < 1e-7:
+            break
+    return geometry.inv_T(geometry.make_T(R, t))
 
 
 def _kabsch(a: F64, b: F64) -> F64:
@@ -214,6 +269,9 @@ class DroneVO:
         self.X: F64 = np.zeros((0, 3))
         self.long: npt.NDArray[np.bool_] = np.zeros(0, bool)
         self.T_world_camera: F64 | None = None
+        # the world's down direction in the current camera frame from the attitude sensor (roll,
+        # pitch), when known: the tilt prior of every PnP pose
+        self.gravity_camera: F64 | None = None
         self._fast: Any = cv2.FastFeatureDetector_create(threshold=self.params.fast_threshold)  # type: ignore[attr-defined]
 
     def _scaled_K(self, s: float) -> F64:
@@ -296,6 +354,7 @@ class DroneVO:
         render_provider: RenderProvider | None = None,
         allow_rotation_only: bool = True,
         sigma_pred_m: float | None = None,
+        tilt_known: bool = False,
     ) -> VoResult:
         """Track into ``image``; ``T_world_camera_pred`` is the pose the commanded motion predicts.
 
@@ -308,8 +367,11 @@ class DroneVO:
         ``depth_provider`` gives re-detected features their 3-D points (old behaviour).
         ``allow_rotation_only=False`` (a translation is commanded) turns off the pure-rotation
         fallback, whose model is wrong while the drone translates. ``sigma_pred_m`` (the filter's
-        position σ) gates the anchor: it may move the pose at most 5σ + 8 cm."""
+        position σ) gates the anchor: it may move the pose at most 5σ + 8 cm. ``tilt_known``: the
+        predicted pose's roll and pitch come from the attitude sensor; every PnP pose is refined with
+        them as a prior (σ ``tilt_sigma_rad``)."""
         p = self.params
+        self.gravity_camera = T_world_camera_pred[:3, :3].T @ DOWN_WORLD if tilt_known else None
         g = self._prep(image)
         if self.prev is None or self.T_world_camera is None:
             raise RuntimeError("DroneVO.step before start()")
@@ -414,6 +476,12 @@ class DroneVO:
         if len(self.pts) < p.redetect_below:
             self._replenish(g, None if render_provider is not None else depth_provider)
         return VoResult(T_est, rotation_only, len(self.pts), n_inl, rms, sigma, anchored)
+
+    def forget_3d(self) -> None:
+        """Drop every track's 3-D point (they came through a pose now known to be wrong): the next
+        step anchors on the map from the new prediction; 2-D tracks stay for the rotation."""
+        self.X[:] = np.nan
+        self._since_anchor = 10**6
 
     def _anchor(
         self, g: U8, T_ref: F64, render_provider: RenderProvider, max_jump_m: float | None = None
@@ -551,6 +619,16 @@ class DroneVO:
         R, _ = cv2.Rodrigues(rvec)
         T_cw_est = geometry.make_T(np.asarray(R, dtype=np.float64), np.asarray(tvec).ravel())
         T = geometry.inv_T(T_cw_est)
+        if self.gravity_camera is not None:
+            T = refine_with_tilt(
+                X[mask].astype(np.float64),
+                uv[mask].astype(np.float64),
+                self.K,
+                T,
+                self.gravity_camera,
+                p.tilt_sigma_px,
+                p.tilt_sigma_rad,
+            )
         if np.linalg.norm(T[:3, 3] - T_pred[:3, 3]) > p.max_jump_m:
             return None, 0, math.nan, np.zeros(len(X), bool)
         proj, _ = project(X[mask], self.K, T)
