@@ -40,3 +40,20 @@ def test_flight_through_drone_link_in_netns() -> None:
         timeout=180,
     )
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
+
+
+@pytest.mark.slow
+@pytest.mark.netns
+def test_two_drones_on_two_loopback_addresses_in_netns() -> None:
+    if not _netns_ok():
+        pytest.skip("unshare -rn (user + network namespaces) is not available here")
+    env = dict(os.environ, RESIGHT_NETNS="1")
+    inner = f"exec {sys.executable} -m pytest -q -x -p no:cacheprovider {HERE / 'netns_two_drones.py'}"
+    r = subprocess.run(
+        ["unshare", "-rn", "sh", "-c", f"ip link set lo up; {inner}"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]

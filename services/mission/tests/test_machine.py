@@ -271,3 +271,27 @@ def test_a_refused_land_is_sent_again_until_the_drone_is_down() -> None:
     assert refusals[0] == 2
     assert w.m.state == State.LANDED and not w.flying
     assert [c.kind for c in w.sent].count(Kind.KIND_LAND) == 3
+
+
+def test_overshooting_the_deck_is_corrected_without_giving_up() -> None:
+    """The go back over the deck overshoots by 19 cm and ends 3 cm above the target height (a go of
+    1.5 m overshoots by ~15 %, Table I): the correction must still be a valid go (one axis ≥ 20 cm),
+    not nothing until the machine gives up on the deck."""
+
+    class Overshoot(World):
+        done = False
+
+        def apply(self, cmd: drone_pb2.DroneCommand) -> None:
+            super().apply(cmd)
+            if cmd.kind == Kind.KIND_GO and self.m.state == State.OVER_DECK and not self.done:
+                self.done = True
+                self.pos = np.array([DECK[0] - 0.19, DECK[1] + 0.01, self.pos[2] + 0.03])
+
+    m = machine()
+    w = Overshoot(m)
+    assert m.request(MC.KIND_START, w.obs())[0]
+    w.run()
+    seq = [t.to_state for t in m.history]
+    assert w.done and State.HOVER_REACQUIRE not in seq, [(t.to_state, t.reason) for t in m.history]
+    assert seq[-3:] == [State.DESCEND, State.LANDING, State.LANDED]
+    assert np.hypot(*(w.pos[:2] - DECK[:2])) <= MissionConfig().land_tolerance_m + 1e-9

@@ -178,6 +178,7 @@ class DjiTelloPort:
             # warnings and errors through our logging instead.
             Tello.LOGGER.removeHandler(Tello.HANDLER)
             Tello.LOGGER.setLevel(logging.WARNING)
+        self.video_port = int(video_port)
         self._tello: Any = Tello(host=self.host, vs_udp=video_port)
         self._tello.address = (self.host, self.port)
         module = self._tello_module()
@@ -318,6 +319,12 @@ class DjiTelloPort:
         reply = self.control("command", 3.0)
         if reply.outcome != "ok":
             return reply
+        if self.video_port != self._Tello.VS_UDP_PORT:
+            # several drones on one host: each streams to its own port (Tello EDU SDK ``port``;
+            # djitellopy's own change_vs_udp sends the same text)
+            ported = self.control(f"port {self._Tello.STATE_UDP_PORT} {self.video_port}", 3.0)
+            if ported.outcome != "ok":
+                return ported
 
         def fresh() -> bool:
             st = self.latest_state()

@@ -32,6 +32,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--table1-runs", type=int, default=1, help="fused Table I repetitions per movement")
     parser.add_argument("--jobs", type=int, default=1, help="parallel landing runs")
     parser.add_argument("--sequence", type=Path, default=None, help="TUM folder for relocalization")
+    parser.add_argument("--two-drone-runs", type=int, default=2, help="two-drone sequences (0: skip)")
+    parser.add_argument(
+        "--reuse",
+        action="append",
+        default=[],
+        metavar="NAME=FILE",
+        help="take an experiment's result from a saved `resight eval … --json` output instead of running "
+        "it (e.g. landing=out/landing50.json); repeatable",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -184,11 +193,23 @@ def run(args: argparse.Namespace) -> int:
     ]
     if seq is not None:
         plan.insert(3, ("relocalization_tum", ["eval", "relocalization", "--sequence", str(seq)], 1200))
+    if args.two_drone_runs > 0:
+        plan.append(("two_drones", ["eval", "landing", "--drones", "2", "--runs", str(args.two_drone_runs)], 7200))
+    names = {name for name, _c, _t in plan}
+    reused: dict[str, Any] = {}
+    for spec in args.reuse:
+        name, sep, file = spec.partition("=")
+        if not sep or name not in names:
+            raise SystemExit(f"--reuse {spec!r}: expected NAME=FILE with NAME one of {', '.join(sorted(names))}")
+        try:
+            reused[name] = {**json.loads(Path(file).read_text()), "reused_from": file}
+        except (OSError, json.JSONDecodeError) as exc:
+            raise SystemExit(f"--reuse {spec!r}: cannot read a JSON result from {file}: {exc}") from None
     results: dict[str, Any] = {}
     bar = tqdm(total=len(plan) + 1, desc="eval all", unit="exp", file=sys.stderr)
     for name, cmd, timeout in plan:
         bar.set_postfix_str(name)
-        results[name] = _experiment(cmd, timeout)
+        results[name] = reused[name] if name in reused else _experiment(cmd, timeout)
         bar.update(1)
     bar.set_postfix_str("figures")
     try:
@@ -272,6 +293,27 @@ def _report(res: dict[str, Any], figures: list[str]) -> list[str]:
             f"| resight | {ld.get('runs')} | {_cm(ld.get('mean_m'))} | {_cm(ld.get('std_m'))} | "
             f"{_cm(ld.get('max_m'))} | {ld.get('success_rate', 0) * 100:.0f} % |",
         ]
+    two = res.get("two_drones")
+    if two:
+        L += ["", "## Two drones on one rover (the paper's future work)", ""]
+        if "error" in two and not two.get("runs"):
+            L.append(f"_failed: {two['error']}_")
+        else:
+            L += [
+                "Drone 0 flies its mission from the deck and lands on it, then parks on the floor; drone 1 "
+                "takes off from the floor beside the rover, lands on the deck, flies its own mission from "
+                "the deck and lands on it again.",
+                "",
+                "| seed | drone 0 landing | drone 1 to the deck | drone 1 landing | both within 15 cm |",
+                "|---|---|---|---|---|",
+            ]
+            for row in two.get("per_run", []):
+                cells = []
+                for k in ("drone0", "drone1_to_deck", "drone1"):
+                    d = row.get(k)
+                    cells.append("—" if not d else (_cm(d.get("landing_error_m")) if d.get("landed") else "missed"))
+                both = "yes" if row.get("both_within_15cm") else "no"
+                L.append(f"| {row.get('seed')} | {' | '.join(cells)} | {both} |")
     if figures:
         L += ["", "## Figures", ""]
         L += [f"![{f}]({f})" for f in figures]

@@ -273,7 +273,12 @@ class LockstepMission:
 
     def do_preflight(self) -> PreflightResult:
         image = self.sim.drone_image(self.drone_id)
-        res = preflight(image, self.pmap, self.nominal_seat(), self.T_bc, self.sim.drone_intrinsics)
+        # from the floor the drone's camera is 25 cm below the rover's: fewer of its features match the
+        # generated scene than on the seat, right behind the rover's camera; 15 still fix a pose
+        min_points = 30 if self.start_T_world_body is None else 15
+        res = preflight(
+            image, self.pmap, self.nominal_seat(), self.T_bc, self.sim.drone_intrinsics, min_points=min_points
+        )
         # scoring only: how far the recovered seat is from where the drone really sits
         self.seat_error_m = float(
             np.linalg.norm(res.T_world_body[:3, 3] - self.sim.drone(self.drone_id).T_world_body[:3, 3])

@@ -465,8 +465,11 @@ class MissionMachine:
         target = self._deck_frame(obs, 0.0, c.over_deck_height_m)
         d = target - obs.position_m
         act = self._go_body(d, obs.yaw_rad, "over the deck")
-        if act is None:  # nearly there but no jump yet: a small step up while correcting
-            act = self._go_body(d + np.array([0.0, 0.0, 0.21]), obs.yaw_rad, "over the deck")
+        if act is None:  # nearly there but no jump yet: a small step up while correcting (a Tello
+            # ``go`` needs one axis ≥ 20 cm: the climb supplies it whatever the height error is)
+            up = d.copy()
+            up[2] = max(d[2] + 0.21, 0.21)
+            act = self._go_body(up, obs.yaw_rad, "over the deck")
         return [act] if act is not None else []
 
     def _s_descend(self, obs: Observation) -> list[Action]:
