@@ -295,3 +295,46 @@ def test_overshooting_the_deck_is_corrected_without_giving_up() -> None:
     assert w.done and State.HOVER_REACQUIRE not in seq, [(t.to_state, t.reason) for t in m.history]
     assert seq[-3:] == [State.DESCEND, State.LANDING, State.LANDED]
     assert np.hypot(*(w.pos[:2] - DECK[:2])) <= MissionConfig().land_tolerance_m + 1e-9
+
+
+def test_rover_drive_is_asked_once_and_the_approach_waits_for_it() -> None:
+    import dataclasses
+
+    class Driving(World):
+        twists: list[tuple[float, float, float]] = []
+        moving_steps = 0
+        held = 0
+
+        def obs(self) -> Observation:
+            return dataclasses.replace(super().obs(), rover_moving=self.moving_steps > 0)
+
+        def run(self, steps: int = 400, dt: float = 0.5, hook: object = None) -> None:
+            for _ in range(steps):
+                acts = self.m.step(self.obs())
+                for a in acts:
+                    if a.kind == "rover" and a.rover_twist is not None:
+                        self.twists.append(a.rover_twist)
+                        self.moving_steps = 40  # 20 s: still driving when the drone is back
+                    elif a.kind == "drone" and a.command is not None:
+                        if self.moving_steps > 0 and self.m.state == State.APPROACH:
+                            assert a.command.kind == Kind.KIND_HOVER, "flew to a deck that is still moving"
+                            self.held += 1
+                        self.apply(a.command)
+                    elif a.kind == "preflight":
+                        self.preflight = True
+                    elif a.kind == "capture":
+                        self.scene = True
+                self.moving_steps = max(0, self.moving_steps - 1)
+                self.t += dt
+                if self.m.state in (State.LANDED, State.FAILED, State.ABORTED):
+                    return
+
+    m = machine(rover_drive_m=0.5)
+    w = Driving(m)
+    assert m.request(MC.KIND_START, w.obs())[0]
+    w.run()
+    assert len(w.twists) == 1
+    v, omega, duration = w.twists[0]
+    assert v * duration == pytest.approx(0.5) and omega == 0.0 and v == pytest.approx(0.15)
+    assert m.state == State.LANDED
+    assert w.held > 0  # it reached the approach while the rover still drove, and held

@@ -32,6 +32,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes")
     parser.add_argument(
+        "--rover-drive",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="the rover drives on this far (m) while the drone is away (III.C); default 0: it waits",
+    )
+    parser.add_argument(
         "--drones",
         type=int,
         default=1,
@@ -41,10 +48,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
-def one_run(seed: int, profile: str) -> dict[str, Any]:
-    from resight_mission.harness import RunConfig, run_mission
+def one_run(seed: int, profile: str, rover_drive_m: float = 0.0) -> dict[str, Any]:
+    from resight_mission.harness import LockstepMission, RunConfig, mission_config
 
-    r = run_mission(RunConfig(seed=seed, profile=profile))
+    m = LockstepMission(
+        RunConfig(seed=seed, profile=profile, mission=mission_config(profile, rover_drive_m=rover_drive_m))
+    )
+    start = m.sim.rover.T_world_base[:3, 3].copy()
+    r = m.run()
     err = [float(np.linalg.norm(s.est_m - s.truth_m)) for s in r.samples]
     return {
         "seed": seed,
@@ -59,6 +70,7 @@ def one_run(seed: int, profile: str) -> dict[str, Any]:
         "track_err_mean_m": float(np.mean(err)) if err else None,
         "track_err_max_m": float(np.max(err)) if err else None,
         "refused": r.refused,
+        "rover_moved_m": float(np.linalg.norm(m.sim.rover.T_world_base[:3, 3] - start)),
     }
 
 
@@ -79,18 +91,18 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def run_all(runs: int, seed: int, profile: str, jobs: int) -> dict[str, Any]:
+def run_all(runs: int, seed: int, profile: str, jobs: int, rover_drive_m: float = 0.0) -> dict[str, Any]:
     seeds = [seed + i for i in range(runs)]
     rows: list[dict[str, Any]] = []
     bar = tqdm(total=runs, desc="landing", unit="run", file=sys.stderr)
     if jobs > 1:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            for row in pool.map(one_run, seeds, [profile] * runs):
+            for row in pool.map(one_run, seeds, [profile] * runs, [rover_drive_m] * runs):
                 rows.append(row)
                 bar.update(1)
     else:
         for s in seeds:
-            rows.append(one_run(s, profile))
+            rows.append(one_run(s, profile, rover_drive_m))
             bar.update(1)
     bar.close()
     return summarise(rows)
@@ -117,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
             else f"{two['runs']} runs: both drones within 15 cm in {two['both_within_15cm'] * 100:.0f} %"
         )
         return 0
-    out = run_all(args.runs, args.seed, args.profile, args.jobs)
+    out = run_all(args.runs, args.seed, args.profile, args.jobs, args.rover_drive)
     if args.json:
         print(json.dumps(out))
     else:

@@ -170,6 +170,7 @@ class LockstepMission:
         self.scene_render_rgb: U8 | None = None
         self._rover_seen = False
         self.seat_error_m = float("nan")
+        self._rover_twist: tuple[float, float, float] | None = None  # (v, ω, until sim s)
 
     def _place_by_hand(self) -> None:
         """Scenario set-up: a person seats the drone near, not exactly at, its nominal seat."""
@@ -406,6 +407,7 @@ class LockstepMission:
             preflight_ok=None if self._preflight is None else self._preflight.ok,
             preflight_reason="" if self._preflight is None else self._preflight.reason,
             scene_sent=self._scene_sent,
+            rover_moving=self._rover_twist is not None,
         )
 
     def _apply(self, actions: list[Action]) -> None:
@@ -414,6 +416,9 @@ class LockstepMission:
                 self.do_preflight()
             elif a.kind == "capture":
                 self._scene_sent = self.capture()
+            elif a.kind == "rover" and a.rover_twist is not None:
+                v, w, duration = a.rover_twist
+                self._rover_twist = (v, w, self.sim.t_s + duration)
             elif a.kind == "drone" and a.command is not None:
                 if a.command.kind == Kind.KIND_EMERGENCY:
                     self.sim.drone_send(self.drone_id, "emergency")
@@ -464,6 +469,18 @@ class LockstepMission:
             )
         )
 
+    def _drive_rover(self) -> None:
+        """The rover's base carries out the drive (the UGV's speed command, renewed every step)."""
+        if self._rover_twist is None:
+            return
+        v, w, until = self._rover_twist
+        if self.sim.t_s < until:
+            self.sim.rover.set_twist(v, w)
+            return
+        self.sim.rover.set_twist(0.0, 0.0)
+        if abs(self.sim.rover.velocity_mps) < 1e-3 and abs(self.sim.rover.yaw_rate_radps) < 1e-3:
+            self._rover_twist = None
+
     def run(self, on_step: Callable[[LockstepMission], None] | None = None) -> RunResult:
         wall0 = time.perf_counter()
         self.build_map()
@@ -475,6 +492,7 @@ class LockstepMission:
             self.machine.state not in (State.LANDED, State.FAILED, State.ABORTED) and self.sim.t_s < self.cfg.max_sim_s
         ):
             self._apply(self.machine.step(self.observe()))
+            self._drive_rover()
             self.sim.step(self.cfg.dt_s)
             step += 1
             self._inject(self.sim.t_s)

@@ -118,6 +118,13 @@ class MissionConfig:
     # False: the drone starts on the floor beside the rover and flies to the deck (a second drone
     # taking its turn: it lands on the rover first, then flies its own mission from the deck)
     start_on_deck: bool = True
+    # III.C "the rover moves while carrying out the mission": once the drone has left the deck, the
+    # rover drives this far (m, forward; negative = back) and turns this much (rad) at
+    # ``rover_speed_mps``; the drone comes back to the deck where the rover's pose says it now is
+    rover_drive_m: float = 0.0
+    rover_turn_rad: float = 0.0
+    rover_speed_mps: float = 0.15
+    rover_turn_rate_radps: float = 0.3
 
 
 @dataclass
@@ -140,6 +147,7 @@ class Observation:
     preflight_ok: bool | None = None  # result of the pre-flight action, once done
     preflight_reason: str = ""
     scene_sent: bool | None = None  # result of the capture action, once done
+    rover_moving: bool = False  # the rover is carrying out a drive of ours
 
 
 @dataclass(frozen=True)
@@ -147,6 +155,8 @@ class Action:
     kind: str  # "drone" | "preflight" | "capture" | "rover"
     command: drone_pb2.DroneCommand | None = None
     reason: str = ""
+    # "rover": (linear m/s, angular rad/s, duration s) for the rover's base
+    rover_twist: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -384,12 +394,27 @@ class MissionMachine:
                 return self._land(obs, "ToF never showed the floor within 30 s: land")
             return [self._cmd(Kind.KIND_MOVE, direction=drone_pb2.DroneCommand.DIRECTION_FORWARD, distance_m=0.2)]
         reason = f"left the rover: ToF {self._tof_deck_m:.2f} → {obs.tof_m:.2f} m (floor below)"
+        if c.rover_drive_m != 0.0 or c.rover_turn_rad != 0.0:
+            reason += f"; the rover drives on {c.rover_drive_m:.2f} m"
         if c.explore_enabled and c.explore:
             self._go_to(State.EXPLORE, obs, reason)
             self._plan = list(c.explore)
         else:
             self._go_to(State.APPROACH, obs, reason + "; exploration off")
-        return []
+        return self._rover_drive()
+
+    def _rover_drive(self) -> list[Action]:
+        """The rover drives on while the drone is away (III.C), when the mission asks for it."""
+        c = self.config
+        if c.rover_drive_m == 0.0 and c.rover_turn_rad == 0.0:
+            return []
+        duration = max(abs(c.rover_drive_m) / c.rover_speed_mps, abs(c.rover_turn_rad) / c.rover_turn_rate_radps)
+        twist = (c.rover_drive_m / duration, c.rover_turn_rad / duration, duration)
+        why = (
+            f"rover drives on {c.rover_drive_m:.2f} m, turns {math.degrees(c.rover_turn_rad):.0f}° "
+            "while the drone is away"
+        )
+        return [Action("rover", reason=why, rover_twist=twist)]
 
     def _follow(self, obs: Observation, done: State, reason: str) -> list[Action]:
         while self._plan:
@@ -427,6 +452,9 @@ class MissionMachine:
     def _s_approach(self, obs: Observation) -> list[Action]:
         c = self.config
         assert obs.position_m is not None
+        if obs.rover_moving:  # the deck is not where it will be: wait for the rover to stop
+            self._entered_s = obs.t_s
+            return [self._cmd(Kind.KIND_HOVER, duration_s=0.5)]
         target = self._deck_frame(obs, c.approach_forward_m, c.approach_height_m)
         act, arrived = self._fly_to(Waypoint(*target, yaw_rad=obs.deck_yaw_rad), obs)
         if not arrived:

@@ -51,7 +51,9 @@ class _Latest:
 class MissionService:
     def __init__(self, node: Node, settings: MissionSettings) -> None:
         self.node, self.s = node, settings
-        self.machine = MissionMachine(mission_config(settings.profile), drone_id=settings.drone_id)
+        self.machine = MissionMachine(
+            mission_config(settings.profile, rover_drive_m=settings.rover_drive_m), drone_id=settings.drone_id
+        )
         self.mission_id = ""
         self._latest = _Latest()
         self._lock = threading.Lock()
@@ -60,6 +62,7 @@ class MissionService:
         self._outcome: str | None = None
         self._preflight: tuple[bool, str] | None = None
         self._scene: bool | None = None
+        self._rover_until = 0.0  # a drive of ours is under way until (monotonic s)
         self._t0 = time.monotonic()
         self._status = node.publisher(keys.MISSION_STATUS, mission_pb2.MissionStatus, sensor=False)
         self._thread = threading.Thread(target=self._loop, name="mission", daemon=True)
@@ -182,6 +185,7 @@ class MissionService:
             preflight_ok=None if pf is None else pf[0],
             preflight_reason="" if pf is None else pf[1],
             scene_sent=self._scene,
+            rover_moving=time.monotonic() < self._rover_until,
         )
 
     # -- acting ---------------------------------------------------------------------------------------
@@ -200,6 +204,30 @@ class MissionService:
             self._background("preflight", self._run_preflight)
         elif a.kind == "capture":
             self._background("capture", self._capture)
+        elif a.kind == "rover" and a.rover_twist is not None:
+            v, w, duration = a.rover_twist
+            self._rover_until = time.monotonic() + duration + 1.0  # + the base coming to rest
+            self._background("rover-cmd", lambda: self._drive(v, w, duration))
+
+    def _drive(self, linear_mps: float, angular_radps: float, duration_s: float) -> None:
+        """III.C: the rover drives on while the drone is away (RoverCommand to rover_sensing's base)."""
+        cmd = rover_pb2.RoverCommand(
+            header=common_pb2.Header(stamp_ns=time.time_ns()),
+            rover_id=self.s.rover_id,
+            request_id=uuid.uuid4().hex,
+            linear_mps=linear_mps,
+            angular_radps=angular_radps,
+            duration_s=duration_s,
+            operator="mission",
+        )
+        try:
+            ack = self.node.request(keys.rover_cmd(self.s.rover_id), cmd, rover_pb2.RoverCommandAck, timeout_s=5.0)
+            if not ack.accepted:
+                log.warning("rover refused the drive: %s", ack.error)
+                self._rover_until = 0.0
+        except RequestError as exc:
+            log.warning("rover drive: no answer from rover_sensing: %s", exc)
+            self._rover_until = 0.0
 
     def _send(self, cmd: drone_pb2.DroneCommand) -> None:
         cmd.header.stamp_ns = time.time_ns()

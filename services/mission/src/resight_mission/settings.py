@@ -16,6 +16,8 @@ class MissionSettings(BaseSettings):
     rover_id: str = "0"
     # Exploration: "poster" (up and over the cabinet, Fig. 14), "short" (out, up, scene, back), "none".
     profile: Literal["poster", "short", "none"] = "short"
+    # III.C: the rover drives on this far (m, forward) while the drone is away; 0 = it waits
+    rover_drive_m: float = Field(0.0, ge=-2.0, le=2.0)
     rate_hz: float = Field(10.0, gt=0, le=100)
     status_rate_hz: float = Field(1.0, gt=0, le=50)
     # The rover's geometry (base frame: x forward, y left, z up), metres. Defaults: the simulated rover.

@@ -49,6 +49,10 @@ class DetectParams:
     min_score: float = 0.35
     min_depth_m: float = 0.15
     max_depth_m: float = 6.0
+    # the background belongs to one camera pose: when the rover has moved more than this since it
+    # was learned, it is replaced by the current frame (and nothing is detected in that frame)
+    rebase_m: float = 0.02
+    rebase_rad: float = math.radians(1.0)
 
 
 @dataclass(frozen=True)
@@ -89,6 +93,8 @@ class DroneDetector:
         self.bg: F32 | None = None
         self.bg_depth: F32 | None = None
         self.prev: F32 | None = None
+        self.bg_T: F64 | None = None  # the rover camera's pose the background was seen from
+        self.rebases = 0
 
     def learn_background(self, rgb: U8, depth_m: F32) -> None:
         """Seed / refresh the background with a frame known not to contain the flying drone."""
@@ -100,6 +106,12 @@ class DroneDetector:
             self.bg = 0.5 * self.bg + 0.5 * g
             self.bg_depth = np.where(d > 0, d, self.bg_depth).astype(np.float32)
         self.prev = g
+
+    def _moved(self, T_a: F64, T_b: F64) -> bool:
+        p = self.params
+        dR = np.asarray(T_a[:3, :3]).T @ np.asarray(T_b[:3, :3])
+        ang = math.acos(max(-1.0, min(1.0, (float(np.trace(dR)) - 1.0) / 2.0)))
+        return bool(float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])) > p.rebase_m or ang > p.rebase_rad)
 
     def detect(
         self, rgb: U8, depth_m: F32, T_world_camera: F64, drone_yaw_rad: float | None = None
@@ -113,7 +125,17 @@ class DroneDetector:
         valid = _valid(depth, p)
         if self.bg is None or self.bg_depth is None or self.prev is None:
             self.learn_background(rgb, depth)
+            self.bg_T = np.asarray(T_world_camera, dtype=np.float64).copy()
             return None
+        if self.bg_T is not None and self._moved(T_world_camera, self.bg_T):
+            # the rover drove: the old background shows another view; this frame is the new one
+            self.bg, self.bg_depth, self.prev = None, None, None
+            self.learn_background(rgb, depth)
+            self.bg_T = np.asarray(T_world_camera, dtype=np.float64).copy()
+            self.rebases += 1
+            return None
+        if self.bg_T is None:
+            self.bg_T = np.asarray(T_world_camera, dtype=np.float64).copy()
         # 1. difference image (colour and depth)
         diff = np.abs(g - self.bg) > p.diff_threshold
         nearer = valid & (self.bg_depth > 0) & (depth < self.bg_depth - p.depth_diff_m)
