@@ -101,6 +101,7 @@ def _figures(out: Path, landing: dict[str, Any]) -> list[str]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
     from resight.render import render
     from resight_sim import bodies
 
@@ -143,10 +144,10 @@ def _figures(out: Path, landing: dict[str, Any]) -> list[str]:
     # landing scatter over the deck
     fig, ax = plt.subplots(figsize=(5, 5))
     h = bodies.DECK_SIZE_M / 2
-    ax.add_patch(plt.Rectangle((-h * 100, -h * 100), 2 * h * 100, 2 * h * 100, fill=False, lw=2))
+    ax.add_patch(Rectangle((-h * 100, -h * 100), 2 * h * 100, 2 * h * 100, fill=False, lw=2))
     g = h - bodies.GUARD_THICK_M
     ax.add_patch(
-        plt.Rectangle((-g * 100, -g * 100), 2 * g * 100, 2 * g * 100, fill=False, lw=1, ls="--", color="goldenrod")
+        Rectangle((-g * 100, -g * 100), 2 * g * 100, 2 * g * 100, fill=False, lw=1, ls="--", color="goldenrod")
     )
     for row in landing.get("per_run", []):
         if row.get("landed"):

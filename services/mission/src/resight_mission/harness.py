@@ -511,7 +511,7 @@ class LockstepMission:
         d = self.sim.drone(self.drone_id)
         landed = self.machine.state == State.LANDED and not d.flying
         err, guard, missed, off = landing_score(self.sim, self.drone_id) if landed else (math.nan, False, True, (0, 0))
-        states = [
+        states: list[dict[str, object]] = [
             {"t_s": round(t.t_s, 2), "from": t.from_state.value, "to": t.to_state.value, "reason": t.reason}
             for t in self.machine.history
         ]

@@ -239,7 +239,10 @@ class MissionMachine:
     def _cmd(self, kind: int, **fields: object) -> Action:
         self._seq += 1
         cmd = drone_pb2.DroneCommand(
-            drone_id=self.drone_id, request_id=f"mission-{self._seq}", kind=kind, operator="mission"
+            drone_id=self.drone_id,
+            request_id=f"mission-{self._seq}",
+            kind=drone_pb2.DroneCommand.Kind.ValueType(kind),
+            operator="mission",
         )
         for name, value in fields.items():
             if name == "target_m":
@@ -275,7 +278,7 @@ class MissionMachine:
 
     def _deck_frame(self, obs: Observation, forward_m: float, height_m: float) -> F64:
         c, s = math.cos(obs.deck_yaw_rad), math.sin(obs.deck_yaw_rad)
-        return obs.deck_m + np.array([c * forward_m, s * forward_m, height_m])
+        return np.asarray(obs.deck_m + np.array([c * forward_m, s * forward_m, height_m]), dtype=np.float64)
 
     # -- the step -----------------------------------------------------------------------------------
     def step(self, obs: Observation) -> list[Action]:
@@ -456,7 +459,8 @@ class MissionMachine:
             self._entered_s = obs.t_s
             return [self._cmd(Kind.KIND_HOVER, duration_s=0.5)]
         target = self._deck_frame(obs, c.approach_forward_m, c.approach_height_m)
-        act, arrived = self._fly_to(Waypoint(*target, yaw_rad=obs.deck_yaw_rad), obs)
+        wp = Waypoint(float(target[0]), float(target[1]), float(target[2]), yaw_rad=obs.deck_yaw_rad)
+        act, arrived = self._fly_to(wp, obs)
         if not arrived:
             return [act] if act is not None else []
         if obs.t_s - self._entered_s < c.approach_settle_s or obs.sigma_m > c.max_sigma_m:

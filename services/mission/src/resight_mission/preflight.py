@@ -68,12 +68,12 @@ _SIFT = None
 def sift() -> cv2.SIFT:
     global _SIFT  # noqa: PLW0603 - one detector object; cv2 objects are not picklable per call
     if _SIFT is None:
-        _SIFT = cv2.SIFT_create(nfeatures=2500)
-    return _SIFT
+        _SIFT = cv2.SIFT_create(nfeatures=2500)  # type: ignore[attr-defined]
+    return _SIFT  # type: ignore[no-any-return]
 
 
 def gray(rgb: U8) -> U8:
-    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
+    return np.asarray(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), dtype=np.uint8) if rgb.ndim == 3 else rgb
 
 
 def match_sift(
@@ -110,7 +110,7 @@ def two_sigma(pa: F32, pb: F32) -> npt.NDArray[np.bool_]:
     if keep.sum() > 8:
         e2 = err[keep]
         keep &= err <= e2.mean() + 2.0 * e2.std()
-    return keep
+    return np.asarray(keep, dtype=bool)
 
 
 def _project(X: F64, K: F64, T_world_camera: F64) -> tuple[F64, F64]:
@@ -194,7 +194,9 @@ def _refine(X: F64, uv: F64, K: F64, T_world_body: F64, T_body_camera: F64, tol_
     if not ok:
         return T_world_body
     R, _ = cv2.Rodrigues(rvec)
-    T_wb = geometry.inv_T(geometry.make_T(R, tvec.reshape(3))) @ geometry.inv_T(T_body_camera)
+    T_wb = geometry.inv_T(geometry.make_T(np.asarray(R, dtype=np.float64), tvec.reshape(3))) @ geometry.inv_T(
+        T_body_camera
+    )
     d = np.array(
         [
             T_wb[0, 3] - T_world_body[0, 3],
