@@ -338,3 +338,52 @@ def test_rover_drive_is_asked_once_and_the_approach_waits_for_it() -> None:
     assert v * duration == pytest.approx(0.5) and omega == 0.0 and v == pytest.approx(0.15)
     assert m.state == State.LANDED
     assert w.held > 0  # it reached the approach while the rover still drove, and held
+
+
+def test_too_uncertain_to_land_goes_back_to_the_rover_then_lands() -> None:
+    """VO lost over the deck: σ grows with the locomotion model alone. The machine does not land on
+    a guess; it flies back in front of the rover (whose camera fixes the position) and tries again."""
+    import dataclasses
+
+    class Uncertain(World):
+        approaches = 0
+
+        def obs(self) -> Observation:
+            o = super().obs()
+            # σ 20 cm over the deck on the first pass only
+            first_pass = self.approaches <= 1
+            if self.m.state in (State.DESCEND, State.OVER_DECK) and first_pass:
+                return dataclasses.replace(o, sigma_m=0.20)
+            return o
+
+    m = machine()
+    w = Uncertain(m)
+    assert m.request(MC.KIND_START, w.obs())[0]
+
+    def count(world: object) -> None:
+        assert isinstance(world, Uncertain)
+        world.approaches = sum(t.to_state == State.APPROACH for t in m.history)
+
+    w.run(hook=count)
+    seq = [t.to_state for t in m.history]
+    retry = [t for t in m.history if "too uncertain to land" in t.reason]
+    assert len(retry) == 1 and retry[0].from_state == State.DESCEND and retry[0].to_state == State.APPROACH
+    assert "σ 20 cm" in retry[0].reason
+    assert seq.count(State.APPROACH) == 2 and seq[-1] == State.LANDED
+    assert np.hypot(*(w.pos[:2] - DECK[:2])) <= MissionConfig().land_tolerance_m + 1e-9
+
+
+def test_still_uncertain_after_the_retries_lands_anyway() -> None:
+    import dataclasses
+
+    class Always(World):
+        def obs(self) -> Observation:
+            o = super().obs()
+            return dataclasses.replace(o, sigma_m=0.20) if self.m.state == State.DESCEND else o
+
+    m = machine(landing_retries=2)
+    w = Always(m)
+    assert m.request(MC.KIND_START, w.obs())[0]
+    w.run(steps=800)
+    assert sum("too uncertain to land" in t.reason for t in m.history) == 2
+    assert m.state == State.LANDED  # never hovering forever over the rover: it lands on its best guess

@@ -112,10 +112,14 @@ def run_two(runs: int, seed: int, profile: str) -> dict[str, Any]:
     from resight_mission.harness import run_two_drones
 
     rows = [run_two_drones(seed + i, profile) for i in tqdm(range(runs), desc="two drones", file=sys.stderr)]
+    errs = [float(e) for r in rows for e in r["errors_m"]]  # type: ignore[attr-defined]
     return {
         "runs": runs,
         "drones": 2,
-        "both_within_15cm": sum(bool(r["both_within_15cm"]) for r in rows) / runs,
+        "errors_m": errs,  # every landing after a mission from the deck (drone 0, then drone 1)
+        "mean_m": float(np.mean(errs)) if errs else None,
+        "max_m": float(np.max(errs)) if errs else None,
+        "both_within_15cm": sum(bool(r["both_within_15cm"]) for r in rows) / runs if runs else 0.0,
         "per_run": rows,
     }
 

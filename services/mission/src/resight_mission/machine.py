@@ -114,6 +114,11 @@ class MissionConfig:
     reacquire_timeout_s: float = 8.0
     max_corrections: int = 4
     max_sigma_m: float = 0.08  # fused position σ needed to leave the approach point
+    # fused position σ needed to land; above it (VO lost over the deck, the locomotion model alone:
+    # a 1.5 m go overshoots by ~15 %) the drone goes back in front of the rover, where the rover's
+    # camera fixes its position again, at most ``landing_retries`` times
+    land_max_sigma_m: float = 0.05
+    landing_retries: int = 2
     explore_enabled: bool = True
     # False: the drone starts on the floor beside the rover and flies to the deck (a second drone
     # taking its turn: it lands on the rover first, then flies its own mission from the deck)
@@ -185,6 +190,7 @@ class MissionMachine:
     _action_pending: bool = False  # pre-flight / capture in progress
     _entered_s: float = 0.0
     _land_sent: bool = False
+    _retries: int = 0  # landings given up for an uncertain position (back to the approach)
     last_land_error: str = ""
 
     # -- operator -------------------------------------------------------------------------------
@@ -313,6 +319,7 @@ class MissionMachine:
         if req == "start":
             self.history.clear()
             self._plan, self._corrections, self._tof_deck_m = [], 0, None
+            self._retries = 0
             self._go_to(State.PREFLIGHT, obs, "operator started the mission")
             self._action_pending = True
             return [Action("preflight", reason="render the map at the seat, SIFT, pose-offset search")]
@@ -510,6 +517,15 @@ class MissionMachine:
         err = obs.deck_m[:2] - obs.position_m[:2]
         h = obs.tof_m if math.isfinite(obs.tof_m) and obs.tof_m < 1.5 else obs.position_m[2] - obs.deck_m[2]
         e = float(np.hypot(*err))
+        if obs.sigma_m > c.land_max_sigma_m and self._retries < c.landing_retries:
+            self._retries += 1
+            self._go_to(
+                State.APPROACH,
+                obs,
+                f"position σ {obs.sigma_m * 100:.0f} cm too uncertain to land: back in front of the rover "
+                f"(retry {self._retries} of {c.landing_retries})",
+            )
+            return []
         if h <= c.land_height_m + 0.05 and (e <= c.land_tolerance_m or self._corrections >= c.max_corrections):
             return self._land(obs, f"{h:.2f} m above the deck, {e * 100:.1f} cm off its centre: land")
         if h > c.land_height_m + 0.05:
