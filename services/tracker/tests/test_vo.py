@@ -120,3 +120,29 @@ def test_tilt_prior_removes_the_pitch_height_ambiguity_of_a_planar_view() -> Non
         assert float(np.sqrt(np.mean(np.sum((proj - uv) ** 2, axis=1)))) < 1.5
     assert max(tilt_dz) < 0.01, tilt_dz
     assert np.mean(free_dz) > 3 * np.mean(tilt_dz), (free_dz, tilt_dz)
+
+
+def test_vo_recovers_after_every_track_was_lost() -> None:
+    """A blinded stretch (black frames) loses every track; the next real frame is anchored on the
+    rendered map at the prediction instead of staying lost forever."""
+    Ws, Hs = 480, 360
+    Ks = geometry.K_of(geometry.intrinsics_from_hfov(Ws, Hs, math.radians(82.6)))
+    scene = PlaneScene(seed=5)
+    T0 = geometry.camera_from_body(geometry.body_pose(0.0, 0.0, 1.0, 0.0))
+    vo = DroneVO(Ks, seed=2)
+    img, depth = scene.render(T0, Ks, Ws, Hs)
+    assert vo.start(img, T0, depth) > 100
+
+    def rendered(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return scene.render(T, Ks, Ws, Hs)
+
+    black = np.zeros_like(img)
+    for _ in range(3):
+        res = vo.step(black, T0, render_provider=rendered, sigma_pred_m=0.05)
+    assert res.T_world_camera is None
+    T1 = geometry.camera_from_body(geometry.body_pose(0.05, 0.02, 1.03, 0.01))  # drifted while blind
+    img1, _ = scene.render(T1, Ks, Ws, Hs)
+    res = vo.step(img1, T0, render_provider=rendered, sigma_pred_m=0.05)
+    assert res.T_world_camera is not None and res.anchored
+    assert float(np.linalg.norm(res.T_world_camera[:3, 3] - T1[:3, 3])) < 0.01
+    assert res.n_inliers >= 30

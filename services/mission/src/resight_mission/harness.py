@@ -171,6 +171,7 @@ class LockstepMission:
         self._rover_seen = False
         self.seat_error_m = float("nan")
         self._rover_twist: tuple[float, float, float] | None = None  # (v, ω, until sim s)
+        self._blind_until = -math.inf  # failsafe injection: the drone's camera sees nothing
 
     def _place_by_hand(self) -> None:
         """Scenario set-up: a person seats the drone near, not exactly at, its nominal seat."""
@@ -228,6 +229,8 @@ class LockstepMission:
     def drone_frame(self) -> U8:
         d = self.sim.drone(self.drone_id)
         rgb, _ = self.sim.world.render(d.T_world_camera, self.vo_intr, exclude=(d.name,))
+        if self.sim.t_s < self._blind_until:
+            return np.zeros_like(rgb)
         return rgb
 
     def nominal_seat(self) -> F64:
@@ -432,7 +435,9 @@ class LockstepMission:
                 if what == "link_silent":
                     self._link_ok = False
                 elif what == "lose_tracking" and self.tracker.filter is not None:
-                    # the estimate's uncertainty blows up (as after frames with nothing to track)
+                    # the camera is blinded for 2 s (a hand over the lens, a dark doorway): nothing to
+                    # track, and the estimate's uncertainty blown up as after a long blind stretch
+                    self._blind_until = t + 2.0
                     self.tracker.filter.kf.P[:3, :3] = np.eye(3) * 1.0
                 elif what == "battery_low":
                     self.sim.drone(self.drone_id).battery_pct = 20.0

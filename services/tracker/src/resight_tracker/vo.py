@@ -378,8 +378,25 @@ class DroneVO:
         h, w = g.shape
         n = len(self.pts)
         if n == 0:
+            # every track was lost (a blinded or featureless stretch): start again from the map
+            # (an anchor at the prediction) or, failing that, from fresh 2-D features of this frame
             self.prev = g
-            return VoResult(None, False, 0, 0, math.nan, math.inf)
+            self.T_world_camera = T_world_camera_pred.copy()
+            if render_provider is not None:
+                jump = p.anchor_max_jump_m
+                if sigma_pred_m is not None and math.isfinite(sigma_pred_m):
+                    jump = min(jump, 5.0 * sigma_pred_m + 0.08)
+                a = self._anchor(g, T_world_camera_pred, render_provider, jump)
+                if a is not None:
+                    T_a, pts_a, X_a, n_a, rms_a, sigma_a = a
+                    self.pts, self.X = pts_a.astype(np.float32), X_a
+                    self.long = np.ones(len(pts_a), bool)
+                    self.T_world_camera = T_a
+                    self._since_anchor = 0
+                    self.n_anchored += 1
+                    return VoResult(T_a, False, len(self.pts), n_a, rms_a, sigma_a, True)
+            self._replenish(g, None if render_provider is not None else depth_provider)
+            return VoResult(None, False, len(self.pts), 0, math.nan, math.inf)
         # Fig. 7: predicted tracks as the initial guess
         guess = self.pts.astype(np.float64).copy()
         has3d = np.isfinite(self.X[:, 0])
