@@ -67,6 +67,14 @@ def _experiment(args: list[str], timeout_s: float) -> dict[str, Any]:
     return out
 
 
+def _reused(file: Path) -> dict[str, Any]:
+    try:
+        out: dict[str, Any] = json.loads(file.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        return {"error": f"--reuse: cannot read a JSON result from {file}: {exc}"}
+    return {**out, "reused_from": str(file)}
+
+
 def _pct(v: Any) -> str:
     return "—" if v is None else f"{float(v):.1f} %"
 
@@ -197,20 +205,18 @@ def run(args: argparse.Namespace) -> int:
     if args.two_drone_runs > 0:
         plan.append(("two_drones", ["eval", "landing", "--drones", "2", "--runs", str(args.two_drone_runs)], 7200))
     names = {name for name, _c, _t in plan}
-    reused: dict[str, Any] = {}
+    reuse: dict[str, Path] = {}
     for spec in args.reuse:
         name, sep, file = spec.partition("=")
         if not sep or name not in names:
             raise SystemExit(f"--reuse {spec!r}: expected NAME=FILE with NAME one of {', '.join(sorted(names))}")
-        try:
-            reused[name] = {**json.loads(Path(file).read_text()), "reused_from": file}
-        except (OSError, json.JSONDecodeError) as exc:
-            raise SystemExit(f"--reuse {spec!r}: cannot read a JSON result from {file}: {exc}") from None
+        reuse[name] = Path(file)
     results: dict[str, Any] = {}
     bar = tqdm(total=len(plan) + 1, desc="eval all", unit="exp", file=sys.stderr)
     for name, cmd, timeout in plan:
         bar.set_postfix_str(name)
-        results[name] = reused[name] if name in reused else _experiment(cmd, timeout)
+        # a reused result is read when its turn comes (it may still be being written when we start)
+        results[name] = _reused(reuse[name]) if name in reuse else _experiment(cmd, timeout)
         bar.update(1)
     bar.set_postfix_str("figures")
     try:
@@ -323,4 +329,7 @@ def _report(res: dict[str, Any], figures: list[str]) -> list[str]:
         "Raw results: `results.json`. Wall time per experiment: "
         + ", ".join(f"{k} {v.get('wall_s', 0):.0f} s" for k, v in res.items() if isinstance(v, dict)),
     ]
+    reused = [f"{k} from `{v['reused_from']}`" for k, v in res.items() if isinstance(v, dict) and "reused_from" in v]
+    if reused:
+        L += ["", "Taken from saved `resight eval … --json` outputs (--reuse): " + ", ".join(reused) + "."]
     return L
