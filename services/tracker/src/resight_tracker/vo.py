@@ -383,10 +383,7 @@ class DroneVO:
             self.prev = g
             self.T_world_camera = T_world_camera_pred.copy()
             if render_provider is not None:
-                jump = p.anchor_max_jump_m
-                if sigma_pred_m is not None and math.isfinite(sigma_pred_m):
-                    jump = min(jump, 5.0 * sigma_pred_m + 0.08)
-                a = self._anchor(g, T_world_camera_pred, render_provider, jump)
+                a = self._anchor(g, T_world_camera_pred, render_provider, self._anchor_jump(sigma_pred_m))
                 if a is not None:
                     T_a, pts_a, X_a, n_a, rms_a, sigma_a = a
                     self.pts, self.X = pts_a.astype(np.float32), X_a
@@ -453,10 +450,8 @@ class DroneVO:
         if render_provider is not None and (
             self._since_anchor >= p.anchor_every or T_est is None or n_inl < p.anchor_below_inliers
         ):
-            jump = p.anchor_max_jump_m
-            if sigma_pred_m is not None and math.isfinite(sigma_pred_m):
-                jump = min(jump, 5.0 * sigma_pred_m + 0.08)
-            a = self._anchor(g, T_est if T_est is not None else T_world_camera_pred, render_provider, jump)
+            T_ref = T_est if T_est is not None else T_world_camera_pred
+            a = self._anchor(g, T_ref, render_provider, self._anchor_jump(sigma_pred_m))
             if a is not None:
                 T_est, pts_a, X_a, n_inl, rms, sigma = a
                 anchored = True
@@ -493,6 +488,13 @@ class DroneVO:
         if len(self.pts) < p.redetect_below:
             self._replenish(g, None if render_provider is not None else depth_provider)
         return VoResult(T_est, rotation_only, len(self.pts), n_inl, rms, sigma, anchored)
+
+    def _anchor_jump(self, sigma_pred_m: float | None) -> float:
+        """How far an anchor may move the pose: min(anchor_max_jump_m, 5σ + 8 cm) of the filter's σ."""
+        jump = self.params.anchor_max_jump_m
+        if sigma_pred_m is not None and math.isfinite(sigma_pred_m):
+            jump = min(jump, 5.0 * sigma_pred_m + 0.08)
+        return jump
 
     def forget_3d(self) -> None:
         """Drop every track's 3-D point (they came through a pose now known to be wrong): the next
