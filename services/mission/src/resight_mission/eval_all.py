@@ -273,8 +273,8 @@ def _report(res: dict[str, Any], figures: list[str]) -> list[str]:
             )
     sm = res.get("scene_matching", {})
     L += ["", "## Scene generation and matching (IV.A, Fig. 10 vs 11)", ""]
-    if "error" in sm:
-        L.append(f"_failed: {sm['error']}_")
+    if not sm or "raw_view" not in sm:
+        L.append(f"_failed: {sm.get('error', 'not run')}_")
     else:
         L += [
             "| | SIFT matches | inliers (same pixel, ≤ 4 px) | epipolar inliers |",
