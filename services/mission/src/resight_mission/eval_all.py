@@ -41,6 +41,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="take an experiment's result from a saved `resight eval … --json` output instead of running "
         "it (e.g. landing=out/landing50.json); repeatable",
     )
+    parser.add_argument(
+        "--report-only",
+        action="store_true",
+        help="run nothing: rebuild DIR/report.md and the figures from DIR/results.json (and --reuse)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -212,6 +217,13 @@ def run(args: argparse.Namespace) -> int:
             raise SystemExit(f"--reuse {spec!r}: expected NAME=FILE with NAME one of {', '.join(sorted(names))}")
         reuse[name] = Path(file)
     results: dict[str, Any] = {}
+    if args.report_only:
+        # re-render DIR/report.md (and the figures) from DIR/results.json, --reuse replacing entries
+        try:
+            results = json.loads((out / "results.json").read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise SystemExit(f"--report-only: no readable {out / 'results.json'}: {exc}") from None
+        plan = [(n, c, t) for n, c, t in plan if n in reuse]
     bar = tqdm(total=len(plan) + 1, desc="eval all", unit="exp", file=sys.stderr)
     for name, cmd, timeout in plan:
         bar.set_postfix_str(name)
