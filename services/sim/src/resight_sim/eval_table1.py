@@ -93,7 +93,7 @@ def evaluate(runs: int, seed: int = 0, dt_s: float = 1 / 30, world: World | None
         "seed": seed,
         "movements": movements,
         "max_abs_diff_pp": round(float(worst), 2),
-        "error": "|flown - commanded| / commanded (truth; translation projected on the commanded "
+        "metric": "|flown - commanded| / commanded (truth; translation projected on the commanded "
         "direction, rotation = change of yaw), mean over runs",
     }
 
