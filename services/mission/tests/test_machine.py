@@ -157,11 +157,31 @@ def test_impossible_missions_are_refused_with_the_reason(change: dict[str, objec
     assert m.state == State.IDLE
 
 
-def test_tracking_lost_hovers_then_lands_when_it_does_not_come_back() -> None:
+def test_tracking_lost_away_from_the_map_flies_home_blind_and_lands_on_the_deck() -> None:
+    """Lost while exploring where the rover never mapped: re-acquiring there cannot work, so after the
+    timeout the drone flies the way home on the locomotion model, and the track comes back near the
+    rover (the map, the rover's camera); it lands on the deck, not behind the cabinet."""
     w = started(reacquire_timeout_s=3.0)
 
     def lose(world: World) -> None:
         if world.m.state == State.EXPLORE:
+            world.lost = True
+        if world.m.state == State.APPROACH:
+            world.lost = False  # the rover's camera sees it again
+
+    w.run(hook=lose)
+    tr = [(t.from_state, t.to_state, t.reason) for t in w.m.history]
+    home = [t for t in tr if "fly home on the locomotion model" in t[2]]
+    assert home and home[0][0] == State.HOVER_REACQUIRE and home[0][1] == State.RETURN
+    assert w.m.state == State.LANDED
+    assert np.hypot(*(w.pos[:2] - DECK[:2])) <= MissionConfig().land_tolerance_m + 1e-9
+
+
+def test_tracking_lost_hovers_then_lands_when_it_does_not_come_back() -> None:
+    w = started(reacquire_timeout_s=3.0)
+
+    def lose(world: World) -> None:
+        if world.m.state == State.LEAVE_ROVER:
             world.lost = True
 
     w.run(hook=lose)

@@ -438,7 +438,7 @@ class LockstepMission:
                     # the camera is blinded for 2 s (a hand over the lens, a dark doorway): nothing to
                     # track, and the estimate's uncertainty blown up as after a long blind stretch
                     self._blind_until = t + 2.0
-                    self.tracker.filter.kf.P[:3, :3] = np.eye(3) * 1.0
+                    self.tracker.filter.kf.P[:3, :3] = np.eye(3) * 4.0
                 elif what == "battery_low":
                     self.sim.drone(self.drone_id).battery_pct = 20.0
                 elif what.startswith("operator_"):

@@ -112,6 +112,7 @@ class MissionConfig:
     battery_min_takeoff_pct: float = 30.0
     link_silence_s: float = 2.0
     reacquire_timeout_s: float = 8.0
+    blind_return_timeout_s: float = 90.0  # flying home unfixed this long → land
     max_corrections: int = 4
     max_sigma_m: float = 0.08  # fused position σ needed to leave the approach point
     # fused position σ needed to land; above it (VO lost over the deck, the locomotion model alone:
@@ -191,6 +192,7 @@ class MissionMachine:
     _entered_s: float = 0.0
     _land_sent: bool = False
     _retries: int = 0  # landings given up for an uncertain position (back to the approach)
+    _blind_since_s: float | None = None  # flying home on the locomotion model since
     last_land_error: str = ""
 
     # -- operator -------------------------------------------------------------------------------
@@ -320,6 +322,7 @@ class MissionMachine:
             self.history.clear()
             self._plan, self._corrections, self._tof_deck_m = [], 0, None
             self._retries = 0
+            self._blind_since_s = None
             self._go_to(State.PREFLIGHT, obs, "operator started the mission")
             self._action_pending = True
             return [Action("preflight", reason="render the map at the seat, SIFT, pose-offset search")]
@@ -341,6 +344,15 @@ class MissionMachine:
         c = self.config
         if not obs.link_ok:
             return self._land(obs, f"drone link silent for more than {c.link_silence_s:g} s: land")
+        if self._blind_since_s is not None:
+            # flying home on the locomotion model: not "lost" until the rover's camera or the map fix it
+            if obs.position_m is not None and not obs.tracking_lost and obs.sigma_m <= c.max_sigma_m:
+                self._blind_since_s = None
+            elif obs.t_s - self._blind_since_s > c.blind_return_timeout_s:
+                self._blind_since_s = None
+                return self._land(obs, f"not re-acquired within {c.blind_return_timeout_s:g} s of flying home: land")
+            elif obs.position_m is not None:
+                return None
         if obs.tracking_lost or obs.position_m is None:
             if self.state != State.HOVER_REACQUIRE:
                 self._resume = self.state
@@ -349,6 +361,19 @@ class MissionMachine:
                 return [] if obs.command_busy else [self._cmd(Kind.KIND_HOVER, duration_s=1.0)]
             assert self._lost_since_s is not None
             if obs.t_s - self._lost_since_s > c.reacquire_timeout_s:
+                if self._resume in (State.EXPLORE, State.CAPTURE, State.RETURN) and obs.position_m is not None:
+                    # out where the rover never mapped: nothing here to re-acquire on. Fly the way
+                    # home on the locomotion model (its overshoots out and back largely cancel); the
+                    # map near the rover and the rover's camera fix the position again there
+                    self._blind_since_s = obs.t_s
+                    self._go_to(
+                        State.RETURN,
+                        obs,
+                        f"tracking not re-acquired within {c.reacquire_timeout_s:g} s away from the map: "
+                        "fly home on the locomotion model",
+                    )
+                    self._plan = list(c.return_path)
+                    return []
                 return self._land(obs, f"tracking not re-acquired within {c.reacquire_timeout_s:g} s: land in place")
             return [] if (obs.command_busy or self._waiting) else [self._cmd(Kind.KIND_HOVER, duration_s=1.0)]
         if self.state == State.HOVER_REACQUIRE:

@@ -59,7 +59,7 @@ class FusionParams:
     rover_sigma_rel: float = 0.02  # depth noise ∝ depth (RGB-D camera)
     rover_sigma_min_m: float = 0.03
     # the track is lost when the position's standard deviation exceeds this
-    lost_sigma_m: float = 0.5
+    lost_sigma_m: float = 1.0
     # gate: a measurement further than this many sigmas from the prediction is rejected
     gate_sigmas: float = 5.0
     # VO fault: VO's frame-to-frame noise is small but its error is not white (a wrong anchor in a
