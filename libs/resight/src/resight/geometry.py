@@ -42,6 +42,12 @@ def skew(v: npt.ArrayLike) -> F64:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+def rotation_angle(R: npt.ArrayLike) -> float:
+    """The angle (rad, 0..π) of a rotation matrix: how far ``R`` turns, whatever the axis."""
+    c = (float(np.trace(np.asarray(R, dtype=np.float64)[:3, :3])) - 1.0) / 2.0
+    return math.acos(max(-1.0, min(1.0, c)))
+
+
 def rot_z(yaw_rad: float) -> F64:
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -38,8 +38,7 @@ def evaluate(seed: int) -> dict[str, Any]:
     res = preflight(drone_rgb, m.pmap, m.nominal_seat(), m.T_bc, m.sim.drone_intrinsics)
     truth = m.sim.drone(m.drone_id).T_world_body
     err_m = float(np.linalg.norm(res.T_world_body[:3, 3] - truth[:3, 3]))
-    R = res.T_world_body[:3, :3].T @ truth[:3, :3]
-    err_deg = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1) / 2))))
+    err_deg = math.degrees(geometry.rotation_angle(res.T_world_body[:3, :3].T @ truth[:3, :3]))
     nominal_err_m = float(np.linalg.norm(m.nominal_seat()[:3, 3] - truth[:3, 3]))
     nominal_err_deg = math.degrees(abs(geometry.wrap_angle(geometry.yaw_of(m.nominal_seat()) - geometry.yaw_of(truth))))
     return {

@@ -227,10 +227,10 @@ class LockstepMission:
 
     # -- the drone's side --------------------------------------------------------------------------
     def drone_frame(self) -> U8:
+        if self.sim.t_s < self._blind_until:
+            return np.zeros((self.vo_intr.height, self.vo_intr.width, 3), np.uint8)
         d = self.sim.drone(self.drone_id)
         rgb, _ = self.sim.world.render(d.T_world_camera, self.vo_intr, exclude=(d.name,))
-        if self.sim.t_s < self._blind_until:
-            return np.zeros_like(rgb)
         return rgb
 
     def nominal_seat(self) -> F64:

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import numpy.typing as npt
-from resight.geometry import K_of, inv_T, make_T
+from resight.geometry import K_of, inv_T, make_T, rotation_angle
 from resight.render import View, lift
 from resight.v1 import common_pb2
 
@@ -66,7 +66,7 @@ class RelocResult:
 def pose_delta(T_a: F64, T_b: F64) -> tuple[float, float]:
     """(translation m, rotation rad) between two poses."""
     D = inv_T(T_a) @ T_b
-    ang = math.acos(max(-1.0, min(1.0, (np.trace(D[:3, :3]) - 1.0) / 2.0)))
+    ang = rotation_angle(D)
     return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])), ang
 
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import numpy.typing as npt
+from resight import geometry
 
 F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
@@ -109,8 +110,7 @@ class DroneDetector:
 
     def _moved(self, T_a: F64, T_b: F64) -> bool:
         p = self.params
-        dR = np.asarray(T_a[:3, :3]).T @ np.asarray(T_b[:3, :3])
-        ang = math.acos(max(-1.0, min(1.0, (float(np.trace(dR)) - 1.0) / 2.0)))
+        ang = geometry.rotation_angle(np.asarray(T_a[:3, :3]).T @ np.asarray(T_b[:3, :3]))
         return bool(float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])) > p.rebase_m or ang > p.rebase_rad)
 
     def detect(

@@ -591,8 +591,7 @@ class DroneVO:
             log.debug("anchor: PnP failed on %d pairs", len(X))
             return None
         ratio = n_inl / len(X)
-        dR = T[:3, :3].T @ T_ref[:3, :3]
-        ang = math.acos(max(-1.0, min(1.0, (float(np.trace(dR)) - 1) / 2)))
+        ang = geometry.rotation_angle(T[:3, :3].T @ T_ref[:3, :3])
         jump = float(np.linalg.norm(T[:3, 3] - T_ref[:3, 3]))
         if (
             n_inl < p.anchor_min_inliers
