@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
-from resight.geometry import intrinsics, intrinsics_from_hfov
+from resight.geometry import intrinsics, intrinsics_from_hfov, make_T, rot_z
 from resight.v1 import common_pb2
 
 from resight_sim import bodies
@@ -147,6 +147,31 @@ class Simulation:
             return self._drones[str(drone_id)]
         except KeyError:
             raise KeyError(f"no drone {drone_id!r} (drones: {', '.join(self.drone_ids) or 'none'})") from None
+
+    def seat_by_hand(
+        self,
+        drone_id: str | int,
+        seed: int,
+        sigma_m: float = 0.012,
+        sigma_rad: float = math.radians(1.5),
+        dt_s: float = 1 / 15,
+    ) -> F64:
+        """Scenario set-up (paper IV.A): a person seats the drone near, not exactly at, its nominal
+        seat — x, y ~ N(0, ``sigma_m``), yaw ~ N(0, ``sigma_rad``) from ``default_rng([seed, 99,
+        drone])`` — then the world steps once by ``dt_s``. The one placement the lock-step evaluation
+        and the live simulator's reset both use. Returns the seat pose in the rover base frame."""
+        d = self.drone(drone_id)
+        if not d.drone_id.isdigit():
+            raise ValueError(f"seat_by_hand needs a numeric drone id, got {d.drone_id!r}")
+        if seed < 0:
+            raise ValueError(f"seed must be >= 0, got {seed}")
+        rng = np.random.default_rng([seed, 99, int(d.drone_id)])
+        dx, dy = rng.normal(0.0, sigma_m, 2)
+        dyaw = float(rng.normal(0.0, sigma_rad))
+        T: F64 = bodies.T_base_seat() @ make_T(rot_z(dyaw), (dx, dy, 0.0))
+        d.seat_on(self.rover.name, T)
+        self.step(dt_s)
+        return T
 
     def drone_snapshot(self, drone_id: str | int) -> Snapshot:
         return self.drone(drone_id).T_world_camera, self.world.body_poses()

@@ -1,6 +1,10 @@
 """Real-time driver of a lock-step :class:`Simulation`: one thread steps it by wall-clock time
 times a time scale, runs periodic tasks on simulated time, and guards it with one lock that the
 protocol endpoints (Tello UDP, UGV serial) take to read or command it.
+
+The world can be replaced while everything runs (:meth:`RealtimeRunner.swap`, a reset over the
+bus): the endpoints read ``runner.sim`` under the lock on every call, never keep it, and a thread
+waiting for simulated time passes :attr:`RealtimeRunner.generation` to hear of the swap.
 """
 
 from __future__ import annotations
@@ -42,14 +46,26 @@ class RealtimeRunner:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.steps = 0
+        self.generation = 0  # counts swaps of the world
+
+    def swap(self, sim: Simulation) -> Simulation:
+        """Replace the world (under the lock) and return the old one; periodic tasks restart on the
+        new world's clock."""
+        with self.lock:
+            old, self.sim = self.sim, sim
+            for task in self._tasks:
+                task.next_s = sim.t_s
+            self.generation += 1
+        return old
 
     def every(self, name: str, period_sim_s: float, fn: Callable[[Simulation], None]) -> None:
         """Run ``fn(sim)`` (under the lock) every ``period_sim_s`` of simulated time."""
         self._tasks.append(_Task(name, period_sim_s, fn, self.sim.t_s))
 
-    def wait_sim_time(self, t_s: float, stop: threading.Event) -> bool:
-        """Block until simulated time reaches ``t_s``; False when ``stop`` (or the runner) stopped."""
-        while self.sim.t_s + 1e-9 < t_s:
+    def wait_sim_time(self, t_s: float, stop: threading.Event, generation: int | None = None) -> bool:
+        """Block until simulated time reaches ``t_s`` (or, given ``generation``, until the world is
+        swapped: its clock starts again); False when ``stop`` (or the runner) stopped."""
+        while self.sim.t_s + 1e-9 < t_s and (generation is None or generation == self.generation):
             if stop.wait(0.003) or self._stop.is_set():
                 return False
         return not stop.is_set()

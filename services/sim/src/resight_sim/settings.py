@@ -25,3 +25,6 @@ class SimSettings(BaseSettings):
     drone_render_hz: float = Field(15.0, gt=0.0, le=30.0)  # fresh drone-camera renders per second
     ugv_hz: float = Field(20.0, gt=0.0, le=100.0)  # UGV feedback
     serial: bool = True  # create the UGV pty and its link
+    # seat drone "0" by hand at start (the seed's placement error, as the lock-step evaluation and a
+    # reset over the bus do), so the stack's first world is reproducible too; off = the nominal seat
+    seat_by_hand: bool = False

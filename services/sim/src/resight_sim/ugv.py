@@ -91,22 +91,22 @@ class UgvBase:
 
     def _apply(self, msg: dict[str, object]) -> bool:
         t = msg.get("T")
-        rover = self.runner.sim.rover
+        # the rover is looked up under the lock on every command: a reset may have replaced the world
         if t == 1:
             left, right = self._num(msg, "L"), self._num(msg, "R")
             if left is None or right is None:
                 return False
             with self.runner.lock:
-                rover.set_wheel_speeds(left, right)
+                self.runner.sim.rover.set_wheel_speeds(left, right)
         elif t == 13:
             x, z = self._num(msg, "X"), self._num(msg, "Z")
             if x is None or z is None:
                 return False
             with self.runner.lock:
-                rover.set_twist(x, z)
+                self.runner.sim.rover.set_twist(x, z)
         elif t == 0:
             with self.runner.lock:
-                rover.set_wheel_speeds(0.0, 0.0)
+                self.runner.sim.rover.set_wheel_speeds(0.0, 0.0)
         else:
             return False
         self.commands += 1

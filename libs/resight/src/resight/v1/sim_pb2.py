@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from resight.v1 import common_pb2 as resight_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x14resight/v1/sim.proto\x12\nresight.v1\x1a\x17resight/v1/common.proto\"\xcd\x01\n\tTruthPose\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.resight.v1.Header\x12\x12\n\nvehicle_id\x18\x02 \x01(\t\x12&\n\x0cT_world_body\x18\x03 \x01(\x0b\x32\x10.resight.v1.Pose\x12&\n\x0cvelocity_mps\x18\x04 \x01(\x0b\x32\x10.resight.v1.Vec3\x12(\n\x0eT_world_camera\x18\x05 \x01(\x0b\x32\x10.resight.v1.Pose\x12\x0e\n\x06\x66lying\x18\x06 \x01(\x08\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x14resight/v1/sim.proto\x12\nresight.v1\x1a\x17resight/v1/common.proto\"\xcd\x01\n\tTruthPose\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.resight.v1.Header\x12\x12\n\nvehicle_id\x18\x02 \x01(\t\x12&\n\x0cT_world_body\x18\x03 \x01(\x0b\x32\x10.resight.v1.Pose\x12&\n\x0cvelocity_mps\x18\x04 \x01(\x0b\x32\x10.resight.v1.Vec3\x12(\n\x0eT_world_camera\x18\x05 \x01(\x0b\x32\x10.resight.v1.Pose\x12\x0e\n\x06\x66lying\x18\x06 \x01(\x08\"\xab\x01\n\nSimControl\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.resight.v1.Header\x12\x12\n\nrequest_id\x18\x02 \x01(\t\x12)\n\x04kind\x18\x03 \x01(\x0e\x32\x1b.resight.v1.SimControl.Kind\x12\x0c\n\x04seed\x18\x04 \x01(\x03\",\n\x04Kind\x12\x14\n\x10KIND_UNSPECIFIED\x10\x00\x12\x0e\n\nKIND_RESET\x10\x01\"|\n\rSimControlAck\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.resight.v1.Header\x12\x12\n\nrequest_id\x18\x02 \x01(\t\x12\x10\n\x08\x61\x63\x63\x65pted\x18\x03 \x01(\x08\x12\r\n\x05\x65rror\x18\x04 \x01(\t\x12\x12\n\nsim_time_s\x18\x05 \x01(\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -34,4 +34,10 @@ if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_TRUTHPOSE']._serialized_start=62
   _globals['_TRUTHPOSE']._serialized_end=267
+  _globals['_SIMCONTROL']._serialized_start=270
+  _globals['_SIMCONTROL']._serialized_end=441
+  _globals['_SIMCONTROL_KIND']._serialized_start=397
+  _globals['_SIMCONTROL_KIND']._serialized_end=441
+  _globals['_SIMCONTROLACK']._serialized_start=443
+  _globals['_SIMCONTROLACK']._serialized_end=567
 # @@protoc_insertion_point(module_scope)

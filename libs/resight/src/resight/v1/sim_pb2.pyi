@@ -5,6 +5,7 @@ isort:skip_file
 
 from google.protobuf import descriptor as _descriptor
 from google.protobuf import message as _message
+from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
 from resight.v1 import common_pb2 as _common_pb2
 import builtins as _builtins
 import sys
@@ -61,3 +62,92 @@ class TruthPose(_message.Message):
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
 Global___TruthPose: _TypeAlias = TruthPose  # noqa: Y015
+
+@_typing.final
+class SimControl(_message.Message):
+    """Control the simulator. Query key: resight/sim/control (reply: SimControlAck)."""
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    class _Kind:
+        ValueType = _typing.NewType("ValueType", _builtins.int)
+        V: _TypeAlias = ValueType  # noqa: Y015
+
+    class _KindEnumTypeWrapper(_enum_type_wrapper._EnumTypeWrapper[SimControl._Kind.ValueType], _builtins.type):
+        DESCRIPTOR: _descriptor.EnumDescriptor
+        KIND_UNSPECIFIED: SimControl._Kind.ValueType  # 0
+        KIND_RESET: SimControl._Kind.ValueType  # 1
+        """Rebuild the world for `seed` exactly as the lock-step evaluation builds it (rover at the
+        origin, drone "0" seated on the deck by hand with the seed's placement error). The Tello
+        emulators, the UGV base and the truth streams keep running; the base's odometers restart
+        from 0 and simulated time from (almost) 0, stamps keep counting forward.
+        """
+
+    class Kind(_Kind, metaclass=_KindEnumTypeWrapper): ...
+    KIND_UNSPECIFIED: SimControl.Kind.ValueType  # 0
+    KIND_RESET: SimControl.Kind.ValueType  # 1
+    """Rebuild the world for `seed` exactly as the lock-step evaluation builds it (rover at the
+    origin, drone "0" seated on the deck by hand with the seed's placement error). The Tello
+    emulators, the UGV base and the truth streams keep running; the base's odometers restart
+    from 0 and simulated time from (almost) 0, stamps keep counting forward.
+    """
+
+    HEADER_FIELD_NUMBER: _builtins.int
+    REQUEST_ID_FIELD_NUMBER: _builtins.int
+    KIND_FIELD_NUMBER: _builtins.int
+    SEED_FIELD_NUMBER: _builtins.int
+    request_id: _builtins.str
+    kind: Global___SimControl.Kind.ValueType
+    seed: _builtins.int
+    """>= 0"""
+    @_builtins.property
+    def header(self) -> _common_pb2.Header: ...
+    def __init__(
+        self,
+        *,
+        header: _common_pb2.Header | None = ...,
+        request_id: _builtins.str = ...,
+        kind: Global___SimControl.Kind.ValueType = ...,
+        seed: _builtins.int = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _typing.Literal["header", b"header"]  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["header", b"header", "kind", b"kind", "request_id", b"request_id", "seed", b"seed"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___SimControl: _TypeAlias = SimControl  # noqa: Y015
+
+@_typing.final
+class SimControlAck(_message.Message):
+    DESCRIPTOR: _descriptor.Descriptor
+
+    HEADER_FIELD_NUMBER: _builtins.int
+    REQUEST_ID_FIELD_NUMBER: _builtins.int
+    ACCEPTED_FIELD_NUMBER: _builtins.int
+    ERROR_FIELD_NUMBER: _builtins.int
+    SIM_TIME_S_FIELD_NUMBER: _builtins.int
+    request_id: _builtins.str
+    accepted: _builtins.bool
+    error: _builtins.str
+    """why a request was refused"""
+    sim_time_s: _builtins.float
+    """simulated time of the world after the request"""
+    @_builtins.property
+    def header(self) -> _common_pb2.Header: ...
+    def __init__(
+        self,
+        *,
+        header: _common_pb2.Header | None = ...,
+        request_id: _builtins.str = ...,
+        accepted: _builtins.bool = ...,
+        error: _builtins.str = ...,
+        sim_time_s: _builtins.float = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _typing.Literal["header", b"header"]  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["accepted", b"accepted", "error", b"error", "header", b"header", "request_id", b"request_id", "sim_time_s", b"sim_time_s"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___SimControlAck: _TypeAlias = SimControlAck  # noqa: Y015

@@ -171,8 +171,9 @@ class TelloEmulator:
                 encoder = H264Encoder(fps=self.video_fps, gop=self.video_fps)
             if frame is None or n % render_every == 0:
                 with self.runner.lock:  # snapshot under the lock, render outside it
-                    snap = self.runner.sim.drone_snapshot(self.drone_id)
-                frame = self.runner.sim.drone_image(self.drone_id, snap)
+                    sim = self.runner.sim  # the same world for both (a reset may swap it in between)
+                    snap = sim.drone_snapshot(self.drone_id)
+                frame = sim.drone_image(self.drone_id, snap)
             au = encoder.encode(frame)
             n += 1
             addr = (self._client_ip, self._video_port)
