@@ -16,6 +16,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 from resight.bus import keys
+from resight.bus.channels import FifoChannel
 from resight.bus.node import Node, RequestError
 from resight.geometry import T_to_pose, image_msg, intrinsics, make_T
 from resight.settings import BusSettings
@@ -244,3 +245,84 @@ def _ping(node: Node) -> bool:
         return True
     except RequestError:
         return False
+
+
+def _reset(node: Node, reason: str = "test") -> map_pb2.MapResetAck:
+    return node.request(keys.MAP_RESET, map_pb2.MapReset(request_id="r1", reason=reason), map_pb2.MapResetAck)
+
+
+def test_reset_forgets_everything_also_after_a_restart(
+    make_node: Callable[..., Node], tmp_path: Path
+) -> None:
+    settings = MapStoreSettings(db=tmp_path / "map.sqlite", voxel_m=0.02, stats_period_s=0.2)
+    store = MapStoreService(make_node(), settings)
+    store.start()
+    client = make_node()
+    published: list[map_pb2.MapStats] = []
+    client.subscribe(keys.MAP_STATS, map_pb2.MapStats, lambda m, _k: published.append(m), channel=FifoChannel(1000))
+    try:
+        for i in range(3):
+            kf = plane_keyframe(f"k{i}", make_T(np.eye(3), (i, 0, 0)), seed=i)
+            assert client.request(keys.MAP_KEYFRAME, kf, map_pb2.KeyframeAck).stored
+        _wait(lambda: _stats(client).keyframes == 3)
+        before = _stats(client)
+        assert before.points > 1000
+        ack = _reset(client)
+        assert ack.done and not ack.error and ack.request_id == "r1"
+        assert ack.map_version > before.map_version  # copies notice the change
+        after = _stats(client)
+        assert after.points == 0 and after.keyframes == 0 and after.rover_keyframes == 0
+        assert after.map_version == ack.map_version
+        assert store.db.count() == 0
+        # the stats went out at once (not at the next period)
+        _wait(lambda: any(m.map_version == ack.map_version and m.points == 0 for m in published), 1.0)
+        # the store keeps working: a new keyframe goes into the new map
+        assert client.request(keys.MAP_KEYFRAME, plane_keyframe("n0", np.eye(4)), map_pb2.KeyframeAck).stored
+        _wait(lambda: _stats(client).keyframes == 1)
+        assert _stats(client).map_version > ack.map_version
+        assert _reset(client, "again").done
+    finally:
+        store.close()
+    # a restart on the same database finds nothing
+    with sqlite3.connect(tmp_path / "map.sqlite") as con:
+        assert con.execute("SELECT COUNT(*) FROM keyframes").fetchone()[0] == 0
+    again = MapStoreService(make_node(), settings)
+    again.start()
+    try:
+        assert again.db.count() == 0
+        time.sleep(0.5)  # the start-up rebuild ran
+        s = _stats(client)
+        assert s.keyframes == 0 and s.points == 0
+    finally:
+        again.close()
+
+
+def test_a_keyframe_queued_before_a_reset_never_comes_back(
+    store: MapStoreService, make_node: Callable[..., Node], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    client = make_node()
+    _wait(lambda: _ping(client))
+    # hold the integrator inside a rebuild, so the next keyframe waits in its queue over the reset
+    go, holding = threading.Event(), threading.Event()
+    rebuild = store._rebuild
+
+    def held_rebuild() -> None:
+        holding.set()
+        go.wait(10.0)
+        rebuild()
+
+    monkeypatch.setattr(store, "_rebuild", held_rebuild)
+    store._work.put("rebuild")
+    assert holding.wait(5.0)
+    old = plane_keyframe("old", make_T(np.eye(3), (3, 0, 0)))
+    assert client.request(keys.MAP_KEYFRAME, old, map_pb2.KeyframeAck).stored  # acked, still queued
+    assert not store._work.empty()
+    assert _reset(client).done
+    new = plane_keyframe("new", np.eye(4), seed=1)
+    assert client.request(keys.MAP_KEYFRAME, new, map_pb2.KeyframeAck).stored
+    go.set()
+    _wait(lambda: _stats(client).keyframes >= 1)  # "new" was integrated, so "old" (before it) was seen
+    time.sleep(0.3)
+    s = _stats(client)
+    assert s.keyframes == 1 and store.db.ids() == ["new"]
+    assert s.max_corner_m.x < 1.5  # the plane of "old" spans x ≈ 1.9 … 4.1 m: nothing of it is left

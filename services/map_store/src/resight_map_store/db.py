@@ -92,6 +92,18 @@ class KeyframeDb:
                 raise
         return found
 
+    def clear(self) -> int:
+        """Delete every keyframe in one committed transaction; returns how many there were."""
+        with self._lock:
+            self._con.execute("BEGIN IMMEDIATE")
+            try:
+                n = int(self._con.execute("DELETE FROM keyframes").rowcount)
+                self._con.execute("COMMIT")
+            except BaseException:
+                self._con.execute("ROLLBACK")
+                raise
+        return n
+
     def count(self) -> int:
         with self._lock:
             return int(self._con.execute("SELECT COUNT(*) FROM keyframes").fetchone()[0])

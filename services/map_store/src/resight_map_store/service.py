@@ -6,6 +6,9 @@
 - subscriber ``keys.MAP_CORRECTION`` (PoseCorrection): rewrites the poses in one transaction and
   re-integrates the map from the stored keyframes with their corrected poses.
 - queryable ``keys.MAP_QUERY`` (MapQuery → MapAnswer): visible points, region, stats.
+- queryable ``keys.MAP_RESET`` (MapReset → MapResetAck): deletes every stored keyframe and empties the
+  map (``map_version`` keeps counting up, so copies notice); stats are published at once. Ordered with
+  the integrator: a keyframe acknowledged before the reset never comes back.
 - publisher ``keys.MAP_STATS`` (MapStats): every ``stats_period_s`` and after each change.
 On start the map is rebuilt from the database.
 """
@@ -16,6 +19,7 @@ import logging
 import queue
 import threading
 import time
+from dataclasses import dataclass
 
 from resight.bus import keys
 from resight.bus.channels import FifoChannel
@@ -24,12 +28,20 @@ from resight.geometry import pose_to_T
 from resight.v1 import common_pb2, map_pb2
 
 from resight_map_store.db import KeyframeDb
-from resight_map_store.mapping import MapBuilder, decode_keyframe
+from resight_map_store.mapping import Decoded, MapBuilder, decode_keyframe
 from resight_map_store.settings import MapStoreSettings
 
 log = logging.getLogger(__name__)
 
 _REBUILD = "rebuild"
+
+
+@dataclass(frozen=True)
+class _Queued:
+    """A keyframe waiting for the integrator, from the map's ``generation`` (a reset starts a new one)."""
+
+    generation: int
+    decoded: Decoded
 
 
 class MapStoreService:
@@ -39,6 +51,11 @@ class MapStoreService:
         self.db = KeyframeDb(settings.db_path())
         self.builder = MapBuilder(settings.voxel_m, settings.max_depth_m, settings.drone_color_weight)
         self._map_lock = threading.RLock()
+        # taken around "store a keyframe + queue it" and around a reset, so a reset falls between
+        # two keyframes, never inside one
+        self._ingest_lock = threading.Lock()
+        self.generation = 0  # counts resets; read and moved under _map_lock
+        self.resets = 0
         self._work: queue.Queue[object] = queue.Queue()
         self._stop = threading.Event()
         self._changed = threading.Event()
@@ -51,6 +68,7 @@ class MapStoreService:
         self._stats_pub = self.node.publisher(keys.MAP_STATS, map_pb2.MapStats, sensor=False)
         self.node.queryable(keys.MAP_KEYFRAME, map_pb2.MapKeyframe, self._on_keyframe, capacity=256)
         self.node.queryable(keys.MAP_QUERY, map_pb2.MapQuery, self._on_query)
+        self.node.queryable(keys.MAP_RESET, map_pb2.MapReset, self._on_reset, capacity=8)
         self.node.subscribe(
             keys.MAP_CORRECTION, map_pb2.PoseCorrection, self._on_correction, channel=FifoChannel(256)
         )
@@ -77,12 +95,38 @@ class MapStoreService:
             ack.error = f"keyframe {kf.keyframe_id!r} refused: {exc}"
             log.warning("%s", ack.error)
             return ack
-        new = self.db.insert(kf)  # committed (fsynced) when this returns
+        with self._ingest_lock:
+            new = self.db.insert(kf)  # committed (fsynced) when this returns
+            if new:
+                with self._map_lock:
+                    generation = self.generation
+                self._work.put(_Queued(generation, decoded))
         ack.stored = True
-        if new:
-            self._work.put(decoded)
         ack.map_version = self.builder.map.version
         return ack
+
+    def _on_reset(self, req: map_pb2.MapReset, _key: str) -> map_pb2.MapResetAck:
+        """Forget everything: the database first (so a restart finds nothing), then the map. A keyframe
+        still queued for the integrator belongs to the old generation and is dropped there."""
+        with self._ingest_lock:
+            n = self.db.clear()
+            with self._map_lock:
+                self.generation += 1
+                self.resets += 1
+                self.builder.reset()
+                stats = self.builder.stats()
+        why = req.reason or "no reason given"
+        log.info("map reset (%s): %d keyframes deleted, map version %d", why, n, stats.map_version)
+        try:
+            self._stats_pub.put(stats)
+        except Exception as exc:  # the session is closing
+            log.debug("stats put failed: %s", exc)
+        return map_pb2.MapResetAck(
+            header=common_pb2.Header(stamp_ns=time.time_ns()),
+            request_id=req.request_id,
+            done=True,
+            map_version=int(stats.map_version),
+        )
 
     def _on_correction(self, msg: map_pb2.PoseCorrection, _key: str) -> None:
         if len(msg.keyframe_ids) != len(msg.T_world_camera):
@@ -154,16 +198,21 @@ class MapStoreService:
                 rebuild = rebuild or nxt == _REBUILD
                 pending.append(nxt)
             if rebuild:
-                self._rebuild()
+                self._rebuild()  # every keyframe in the database (a reset emptied it)
             else:
                 with self._map_lock:
-                    for d in pending:
-                        self.builder.add(d)  # type: ignore[arg-type]
+                    for q in pending:
+                        assert isinstance(q, _Queued)
+                        if q.generation == self.generation:  # else stored before a reset: gone
+                            self.builder.add(q.decoded)
             self._changed.set()
 
     def stats(self) -> map_pb2.MapStats:
         with self._map_lock:
             return self.builder.stats()
+
+    def health_counters(self) -> dict[str, float]:
+        return {"map_store.resets": float(self.resets)}
 
     def _stats_loop(self) -> None:
         while not self._stop.is_set():

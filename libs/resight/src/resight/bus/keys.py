@@ -82,6 +82,7 @@ MAP_KEYFRAME = f"{ROOT}/map/keyframe"
 MAP_QUERY = f"{ROOT}/map/query"
 MAP_STATS = f"{ROOT}/map/stats"
 MAP_CORRECTION = f"{ROOT}/map/correction"
+MAP_RESET = f"{ROOT}/map/reset"  # query: forget every keyframe (MapReset → MapResetAck)
 
 # --- mission -----------------------------------------------------------------------------
 MISSION_CMD = f"{ROOT}/mission/cmd"
