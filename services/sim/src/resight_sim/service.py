@@ -215,4 +215,4 @@ class SimService:
         log.info("world reset to seed %d (reset %d)", seed, self.resets)
 
     def health_counters(self) -> dict[str, float]:
-        return {"seed": float(self.seed), "resets": float(self.resets)}
+        return {"sim.seed": float(self.seed), "sim.resets": float(self.resets)}
