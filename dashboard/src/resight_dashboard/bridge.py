@@ -23,7 +23,7 @@ import numpy as np
 import zenoh
 from google.protobuf import json_format
 from google.protobuf.message import Message
-from resight import geometry
+from resight import geometry, vehicles
 from resight.bus import keys
 from resight.bus.channels import RingChannel
 from resight.bus.node import Node, RequestError
@@ -45,7 +45,6 @@ from resight_dashboard.settings import DashboardSettings
 
 log = logging.getLogger(__name__)
 
-DECK_SIZE_M = 0.30
 MAX_SERVICES = 128
 
 
@@ -225,7 +224,7 @@ class Bridge:
             panels[f"drone/{d}/state"] = self.bus_key(keys.drone_state(d))
             panels[f"drone/{d}/pose"] = self.bus_key(keys.drone_pose(d))
             panels[f"drone/{d}/link"] = self.bus_key(keys.drone_link(d))
-        return {**v, "panels": panels, "deck_size_m": DECK_SIZE_M, "depth_max_m": self.settings.depth_max_m}
+        return {**v, "panels": panels, "deck_size_m": vehicles.DECK_SIZE_M, "depth_max_m": self.settings.depth_max_m}
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:

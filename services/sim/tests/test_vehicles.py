@@ -9,8 +9,6 @@ import numpy as np
 import pytest
 from resight.geometry import wrap_angle
 from resight_sim import bodies
-from resight_sim.drone import TABLE_I_PCT
-from resight_sim.eval_table1 import MOVEMENTS, evaluate
 from resight_sim.lockstep import SimConfig, Simulation
 from resight_sim.rover import DepthParams, RoverModel, rgbd_noise
 from resight_sim.world import World
@@ -135,20 +133,6 @@ def test_forward_overshoots_backward_undershoots(world: World) -> None:
         assert d.last_move is not None and d.last_move["flown"] > d.last_move["commanded"]
         sim.drone_run("0", "back 50")
         assert d.last_move["flown"] < d.last_move["commanded"]
-
-
-@pytest.mark.slow
-def test_table1_statistics(world: World) -> None:
-    result = evaluate(runs=6, seed=11, world=world)
-    movements = result["movements"]
-    assert isinstance(movements, list) and len(movements) == 14
-    for m, (name, word, _, paper) in zip(movements, MOVEMENTS, strict=True):
-        assert m["name"] == name and m["paper_pct"] == paper
-        assert abs(m["raw_pct"] - paper) <= 2.0, m
-        assert word in TABLE_I_PCT
-    trans = [m["raw_pct"] for m in movements[:8]]
-    yaw = [m["raw_pct"] for m in movements[8:]]
-    assert 10.0 < min(trans) and max(trans) < 17.0 and 6.5 < min(yaw) and max(yaw) < 11.0
 
 
 def test_lockstep_is_deterministic(world: World) -> None:

@@ -48,6 +48,17 @@ def rotation_angle(R: npt.ArrayLike) -> float:
     return math.acos(max(-1.0, min(1.0, c)))
 
 
+def position_sigma_m(covariance_m2: npt.ArrayLike) -> float:
+    """The σ of a position estimate: the square root of its 3 × 3 covariance's largest eigenvalue
+    (the standard deviation along its worst direction), m. A covariance that is not 3 × 3 or not
+    finite gives ∞. The one definition the tracker, the mission and the evaluations use."""
+    P = np.asarray(covariance_m2, dtype=np.float64)
+    if P.size != 9 or not np.all(np.isfinite(P)):
+        return math.inf
+    P = P.reshape(3, 3)
+    return math.sqrt(max(0.0, float(np.max(np.linalg.eigvalsh((P + P.T) / 2)))))
+
+
 def rot_z(yaw_rad: float) -> F64:
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

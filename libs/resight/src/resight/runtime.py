@@ -17,7 +17,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable
-from typing import Protocol
+from typing import Protocol, cast
 
 import psutil
 
@@ -36,11 +36,18 @@ class Service(Protocol):
     def close(self) -> None: ...
 
 
+class HasCounters(Protocol):
+    def health_counters(self) -> dict[str, float]: ...
+
+
 class Heartbeat:
     """Declares ``resight/alive/{service}/{instance}`` and publishes ServiceHealth at 1 Hz."""
 
-    def __init__(self, node: Node, service: str, instance: str, period_s: float = 1.0) -> None:
+    def __init__(
+        self, node: Node, service: str, instance: str, period_s: float = 1.0, counters: HasCounters | None = None
+    ) -> None:
         self.node, self.service, self.instance, self.period_s = node, service, instance, period_s
+        self.counters = counters  # a service's own counts, sent with every heartbeat
         self.status = "ok"
         self._t0 = time.monotonic()
         self._proc = psutil.Process()
@@ -72,6 +79,7 @@ class Heartbeat:
             rss_mb=mem,
             rates=rates,
             status=self.status,
+            counters=self.counters.health_counters() if self.counters is not None else {},
         )
 
     def _run(self) -> None:
@@ -121,7 +129,8 @@ def run_service(
     try:
         service = factory(node)
         service.start()
-        heartbeat = Heartbeat(node, name, instance)
+        counters = cast(HasCounters, service) if hasattr(service, "health_counters") else None
+        heartbeat = Heartbeat(node, name, instance, counters=counters)
         heartbeat.start()
         log.info("%s/%s started (pid %d)", name, instance, os.getpid())
         stop.wait()

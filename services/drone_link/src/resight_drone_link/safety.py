@@ -16,10 +16,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from resight.commands import DIRECTIONS
 from resight.v1 import drone_pb2
 
 Kind = drone_pb2.DroneCommand.Kind
-Direction = drone_pb2.DroneCommand.Direction
 
 # SDK ranges (Tello SDK 2.0)
 SDK_MOVE_CM = (20, 500)
@@ -27,17 +27,6 @@ SDK_ROTATE_DEG = (1, 360)
 SDK_GO_CM = 500
 SDK_GO_MIN_CM = 20
 SDK_SPEED_CMPS = (10, 100)
-
-# Body-frame unit vector of each direction (x forward, y left, z up) and its SDK word.
-DIRECTIONS: dict[int, tuple[str, tuple[float, float, float]]] = {
-    Direction.DIRECTION_FORWARD: ("forward", (1.0, 0.0, 0.0)),
-    Direction.DIRECTION_BACK: ("back", (-1.0, 0.0, 0.0)),
-    Direction.DIRECTION_LEFT: ("left", (0.0, 1.0, 0.0)),
-    Direction.DIRECTION_RIGHT: ("right", (0.0, -1.0, 0.0)),
-    Direction.DIRECTION_UP: ("up", (0.0, 0.0, 1.0)),
-    Direction.DIRECTION_DOWN: ("down", (0.0, 0.0, -1.0)),
-}
-
 
 class Rejected(ValueError):
     """A command refused before anything was sent; the message names the limit."""

@@ -19,15 +19,13 @@ import threading
 import time
 from collections.abc import Callable
 
-import cv2
 import numpy as np
-from resight import geometry
 from resight.bus import keys
 from resight.bus.channels import FifoChannel
 from resight.bus.node import Node
 from resight.v1 import common_pb2, drone_pb2, mission_pb2, tracker_pb2
 
-from resight_drone_link import camera, safety
+from resight_drone_link import camera, pipeline, safety
 from resight_drone_link.port import DjiTelloPort, TelloPort
 from resight_drone_link.settings import DroneLinkSettings, DroneSpec
 
@@ -160,17 +158,8 @@ class DroneLink:
         finally:
             self._in_motion = False
             self._last_send_s = time.monotonic()
-        if reply.outcome == "ok":
-            if plan.text == "takeoff":
-                self.flying = True
-            elif plan.text == "land":
-                self.flying = False
-            return Outcome.OUTCOME_OK, "", reply.duration_s
-        if reply.outcome == "timeout":
-            return Outcome.OUTCOME_TIMEOUT, f"'{plan.text}': {reply.text}", reply.duration_s
-        if reply.outcome == "interrupted":
-            return Outcome.OUTCOME_FAILED, f"'{plan.text}': {reply.text}", reply.duration_s
-        return Outcome.OUTCOME_FAILED, f"'{plan.text}': drone answered {reply.text!r}", reply.duration_s
+        outcome, error, self.flying = pipeline.outcome_of(plan, reply.outcome, reply.text, self.flying)
+        return outcome, error, reply.duration_s
 
     def _on_command(self, cmd: drone_pb2.DroneCommand, _key: str) -> drone_pb2.DroneCommandAck:
         self._last_mission_s = time.monotonic()
@@ -218,24 +207,20 @@ class DroneLink:
     def state_message(self) -> drone_pb2.DroneState:
         now = time.monotonic()
         st = self.port.latest_state()
-        stats = self.port.stats()
-        msg = drone_pb2.DroneState(drone_id=self.id, flying=self.flying, bad_datagrams=stats.bad_datagrams)
-        msg.header.frame_id = f"drone/{self.id}/body"
-        msg.header.stamp_ns = time.time_ns()
+        bad = self.port.stats().bad_datagrams
         if st is None:
-            msg.stale = True
-            msg.tof_m = msg.height_m = msg.baro_m = msg.temperature_c = math.nan
-            msg.flight_time_s = msg.battery_pct = math.nan
-            return msg
+            return pipeline.state_message(
+                self.id, None, flying=self.flying, stale=True, stamp_ns=time.time_ns(), bad_datagrams=bad
+            )
         s, t = st
-        msg.header.stamp_ns = time.time_ns() - int((now - t) * 1e9)  # time of the datagram
-        msg.stale = now - t > self.settings.stale_after_s
-        msg.pitch_rad, msg.roll_rad, msg.yaw_rad = s.pitch_rad, s.roll_rad, s.yaw_rad
-        msg.velocity_mps.CopyFrom(geometry.vec3(s.velocity_mps))
-        msg.acceleration_mps2.CopyFrom(geometry.vec3(s.acceleration_mps2))
-        msg.tof_m, msg.height_m, msg.battery_pct = s.tof_m, s.height_m, s.battery_pct
-        msg.baro_m, msg.flight_time_s, msg.temperature_c = s.baro_m, s.flight_time_s, s.temperature_c
-        return msg
+        return pipeline.state_message(
+            self.id,
+            s,
+            flying=self.flying,
+            stale=now - t > self.settings.stale_after_s,
+            stamp_ns=time.time_ns() - int((now - t) * 1e9),  # time of the datagram
+            bad_datagrams=bad,
+        )
 
     def link_message(self) -> drone_pb2.DroneLinkStatus:
         st = self.port.latest_state()
@@ -362,24 +347,16 @@ class DroneLink:
             self._video_pub.put(self.video_message(last_seq, rgb))
 
     def video_message(self, seq: int, rgb: np.ndarray) -> drone_pb2.DroneVideoFrame:
-        msg = drone_pb2.DroneVideoFrame(drone_id=self.id, seq=seq)
-        msg.header.stamp_ns = time.time_ns()
-        msg.header.frame_id = f"drone/{self.id}/camera"
         h, w = rgb.shape[:2]
-        intr = camera.intrinsics_from_dfov(w, h, math.radians(self.settings.camera_dfov_deg))
-        msg.intrinsics.CopyFrom(intr)
-        if self.settings.video_encoding == "jpeg":
-            ok, buf = cv2.imencode(
-                ".jpg",
-                cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
-                [cv2.IMWRITE_JPEG_QUALITY, self.settings.jpeg_quality],
-            )
-            if not ok:
-                raise ValueError("JPEG encoding failed")
-            msg.image.CopyFrom(common_pb2.Image(width=w, height=h, encoding="jpeg", data=buf.tobytes()))
-        else:
-            msg.image.CopyFrom(geometry.image_msg(rgb, "rgb8"))
-        return msg
+        return pipeline.video_message(
+            self.id,
+            seq,
+            rgb,
+            camera.intrinsics_from_dfov(w, h, math.radians(self.settings.camera_dfov_deg)),
+            stamp_ns=time.time_ns(),
+            encoding=self.settings.video_encoding,
+            jpeg_quality=self.settings.jpeg_quality,
+        )
 
 
 class DroneLinkService:

@@ -15,8 +15,7 @@ import threading
 import time
 import uuid
 
-import numpy as np
-from resight import geometry
+from resight import geometry, vehicles
 from resight.bus import keys
 from resight.bus.node import Node, RequestError
 from resight.settings import BusSettings
@@ -41,20 +40,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _deck_error(truth: dict[str, sim_pb2.TruthPose], drone: str, rover: str) -> tuple[float, bool]:
-    """(error_m, on_the_deck) of the drone's centre against the deck's centre, from the truth."""
-    from resight_sim import bodies  # present on a simulated stack only
-
+    """(error_m, on_the_deck) of the drone's centre against the deck's centre, from the truth
+    (:func:`resight.vehicles.deck_landing`: a guard counts 0.15 m)."""
     if f"drone/{drone}" not in truth or f"rover/{rover}" not in truth:
         return math.nan, False
-    T_deck = geometry.pose_to_T(truth[f"rover/{rover}"].T_world_body) @ bodies.T_base_deck()
-    p = geometry.inv_T(T_deck) @ np.append(geometry.from_vec3(truth[f"drone/{drone}"].T_world_body.position_m), 1)
-    err = float(np.hypot(p[0], p[1]))
-    if abs(p[0]) > bodies.DECK_SIZE_M / 2 or abs(p[1]) > bodies.DECK_SIZE_M / 2:
-        return err, False
-    inner = bodies.DECK_SIZE_M / 2 - bodies.GUARD_THICK_M
-    if abs(p[0]) + bodies.DRONE_SIZE_M[0] / 2 > inner or abs(p[1]) + bodies.DRONE_SIZE_M[1] / 2 > inner:
-        err = max(err, 0.15)
-    return err, True
+    T_deck = geometry.pose_to_T(truth[f"rover/{rover}"].T_world_body) @ vehicles.T_base_deck()
+    s = vehicles.deck_landing(T_deck, geometry.from_vec3(truth[f"drone/{drone}"].T_world_body.position_m))
+    return s.error_m, s.on_deck
 
 
 def run(args: argparse.Namespace) -> int:

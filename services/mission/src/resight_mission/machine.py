@@ -585,3 +585,21 @@ def _mission_kinds() -> dict[str, int]:
 
     K = mission_pb2.MissionCommand.Kind
     return {n.removeprefix("KIND_"): K.Value(n) for n in K.keys()}
+
+
+# Exploration profiles. "poster": up and over the tall cabinet to see the poster (Fig. 14);
+# "short": out, up, take a scene, back (the landing experiment's sequence, Fig. 12); "none".
+PROFILES: dict[str, tuple[tuple[Waypoint, ...], tuple[Waypoint, ...]]] = {
+    "poster": (MissionConfig().explore, MissionConfig().return_path),
+    "short": ((Waypoint(1.3, 0.0, 1.5, 0.0, capture=True),), ()),
+    "none": ((), ()),
+}
+
+
+def mission_config(profile: str, **overrides: object) -> MissionConfig:
+    if profile not in PROFILES:
+        raise ValueError(f"unknown exploration profile {profile!r} (choose from {', '.join(PROFILES)})")
+    explore, back = PROFILES[profile]
+    fields: dict[str, object] = {"explore": explore, "return_path": back, "explore_enabled": bool(explore)}
+    fields.update(overrides)
+    return MissionConfig(**fields)  # type: ignore[arg-type]

@@ -6,6 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
+from resight import vehicles
 from resight.settings import BusSettings
 
 
@@ -21,9 +22,9 @@ class MissionSettings(BaseSettings):
     rate_hz: float = Field(10.0, gt=0, le=100)
     status_rate_hz: float = Field(1.0, gt=0, le=50)
     # The rover's geometry (base frame: x forward, y left, z up), metres. Defaults: the simulated rover.
-    deck_in_base_m: tuple[float, float, float] = (-0.0525, 0.0, 0.24)
-    seat_in_base_m: tuple[float, float, float] = (0.0365, 0.0, 0.2605)
-    drone_camera_in_body_m: tuple[float, float, float] = (0.0505, 0.0, 0.0)
+    deck_in_base_m: tuple[float, float, float] = vehicles.DECK_CENTER_IN_BASE_M
+    seat_in_base_m: tuple[float, float, float] = vehicles.SEAT_IN_BASE_M
+    drone_camera_in_body_m: tuple[float, float, float] = vehicles.DRONE_CAMERA_IN_BODY_M
     # Fresh-enough inputs
     state_timeout_s: float = Field(2.0, gt=0)
     pose_timeout_s: float = Field(1.0, gt=0)

@@ -7,6 +7,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+from resight import vehicles
 
 
 class RoverSensingSettings(BaseSettings):
@@ -19,8 +20,8 @@ class RoverSensingSettings(BaseSettings):
     base: Literal["serial", "none"] = "serial"
     serial_port: str | None = None  # default: resight.paths.rover_serial_link(id)
     baudrate: int = 115200
-    track_m: float = Field(0.26, gt=0.0)  # wheel track, metres
-    camera_in_base_m: tuple[float, float, float] = (0.197, 0.0, 0.2205)  # camera origin on the base, metres
+    track_m: float = Field(vehicles.ROVER_TRACK_M, gt=0.0)  # wheel track, metres
+    camera_in_base_m: tuple[float, float, float] = vehicles.ROVER_CAMERA_IN_BASE_M  # camera origin on the base, metres
     max_linear_mps: float = Field(0.8, gt=0.0)
     max_angular_radps: float = Field(3.0, gt=0.0)
     keyframe_distance_m: float = Field(0.3, gt=0.0)

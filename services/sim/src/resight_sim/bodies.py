@@ -1,60 +1,62 @@
-"""Geometry of the dynamic bodies: the rover (chassis, wheels, camera, landing deck with guards)
-and the drone (a Tello-sized body with propeller plates), in their own body frames.
+"""Meshes of the dynamic bodies: the rover (chassis, wheels, camera, landing deck with guards) and
+the drone (a Tello-sized body with propeller plates), in their own body frames.
 
-Body frames: x forward, y left, z up. The rover's base frame sits on the ground midway between
-its wheels; the drone's body frame at the centre of its body box.
-
-Seat (paper IV.A, "(0 cm, 4 cm, 11 cm) compared to the camera"): we read the three numbers as
-(lateral, up, back) from the rover camera — the drone camera is 0 cm to the side, 4 cm above and
-11 cm behind the rover camera, looking the same way (in the rover camera's OpenCV frame:
-x = 0, y = -0.04, z = -0.11).
+Their dimensions are :mod:`resight.vehicles` (the one definition the tracker, the mission and the
+dashboard read too), re-exported here for the simulator's modules.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
-from resight.geometry import make_T
+from resight.vehicles import (
+    DECK_CENTER_IN_BASE_M,
+    DECK_FRONT_X_M,
+    DECK_SIZE_M,
+    DECK_TOP_M,
+    DRONE_CAMERA_IN_BODY_M,
+    DRONE_HALF_H_M,
+    DRONE_SIZE_M,
+    GUARD_HEIGHT_M,
+    GUARD_THICK_M,
+    ROVER_CAMERA_IN_BASE_M,
+    ROVER_CAMERA_Z_M,
+    ROVER_RADIUS_M,
+    ROVER_TRACK_M,
+    SEAT_IN_BASE_M,
+    SEAT_OFFSET_FROM_CAMERA_M,
+    TOF_IN_BODY_M,
+    T_base_deck,
+    T_base_seat,
+)
 
 from resight_sim import textures
 from resight_sim.meshing import Quad, TextureFn, box_quads
 
 F64 = npt.NDArray[np.float64]
 
-# --- drone ----------------------------------------------------------------------------------
-DRONE_SIZE_M = (0.098, 0.093, 0.041)
-DRONE_HALF_H_M = DRONE_SIZE_M[2] / 2
-DRONE_CAMERA_IN_BODY_M = (DRONE_SIZE_M[0] / 2 + 0.0015, 0.0, 0.0)  # just in front of the nose
-TOF_IN_BODY_M = (0.0, 0.0, -DRONE_HALF_H_M)  # the belly, looking down
-
-# --- rover ----------------------------------------------------------------------------------
-DECK_SIZE_M = 0.30
-DECK_TOP_M = 0.24
-GUARD_HEIGHT_M = 0.01
-GUARD_THICK_M = 0.01
-SEAT_OFFSET_FROM_CAMERA_M = (-0.11, 0.0, 0.04)  # base axes: back, left, up
-ROVER_CAMERA_Z_M = DECK_TOP_M + DRONE_HALF_H_M - SEAT_OFFSET_FROM_CAMERA_M[2]
-ROVER_CAMERA_IN_BASE_M = (0.197, 0.0, ROVER_CAMERA_Z_M)
-SEAT_IN_BASE_M = (
-    ROVER_CAMERA_IN_BASE_M[0] + SEAT_OFFSET_FROM_CAMERA_M[0] - DRONE_CAMERA_IN_BODY_M[0],
-    0.0,
-    DECK_TOP_M + DRONE_HALF_H_M,
-)
-# The deck's front guard sits just under the seated drone's nose, out of its camera's view.
-DECK_FRONT_X_M = SEAT_IN_BASE_M[0] + DRONE_SIZE_M[0] / 2 + 0.002 + GUARD_THICK_M
-DECK_CENTER_IN_BASE_M = (DECK_FRONT_X_M - DECK_SIZE_M / 2, 0.0, DECK_TOP_M)
-ROVER_TRACK_M = 0.26  # distance between the left and right wheels
-ROVER_RADIUS_M = 0.26  # bounding sphere radius around (0, 0, 0.15)
-
-
-def T_base_seat() -> F64:
-    """Nominal pose of the seated drone's body in the rover base frame."""
-    return make_T(np.eye(3), SEAT_IN_BASE_M)
-
-
-def T_base_deck() -> F64:
-    """Deck centre (top surface) in the rover base frame, z up."""
-    return make_T(np.eye(3), DECK_CENTER_IN_BASE_M)
+__all__ = [
+    "DECK_CENTER_IN_BASE_M",
+    "DECK_FRONT_X_M",
+    "DECK_SIZE_M",
+    "DECK_TOP_M",
+    "DRONE_CAMERA_IN_BODY_M",
+    "DRONE_HALF_H_M",
+    "DRONE_SIZE_M",
+    "GUARD_HEIGHT_M",
+    "GUARD_THICK_M",
+    "ROVER_CAMERA_IN_BASE_M",
+    "ROVER_CAMERA_Z_M",
+    "ROVER_RADIUS_M",
+    "ROVER_TRACK_M",
+    "SEAT_IN_BASE_M",
+    "SEAT_OFFSET_FROM_CAMERA_M",
+    "TOF_IN_BODY_M",
+    "T_base_deck",
+    "T_base_seat",
+    "drone_quads",
+    "rover_quads",
+]
 
 
 def rover_quads(rng: np.random.Generator, texel_m: float) -> list[Quad]:

@@ -24,6 +24,7 @@ from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
+from resight import vehicles
 from resight.geometry import body_pose, inv_T, make_T, rpy_to_R, wrap_angle
 
 from resight_sim import bodies
@@ -61,7 +62,7 @@ class DroneParams:
     yaw_accel_radps2: float = math.radians(200.0)
     settle_s: float = 0.35
     takeoff_spinup_s: float = 1.2
-    takeoff_height_m: float = 0.8
+    takeoff_height_m: float = vehicles.DRONE_TAKEOFF_HEIGHT_M
     takeoff_speed_mps: float = 0.5
     land_speed_mps: float = 0.4
     alpha_rad_per_mps2: float = 0.10  # tilt = α · MA(acceleration)

@@ -17,7 +17,7 @@ import numpy.typing as npt
 from resight import geometry
 
 from resight_tracker.fusion import DroneFilter, FusionParams
-from resight_tracker.vo import DepthProvider, DroneVO, RenderProvider, VoParams, VoResult
+from resight_tracker.vo import DepthProvider, DroneVO, RenderedView, RenderProvider, VoParams, VoResult
 
 F64 = npt.NDArray[np.float64]
 
@@ -98,14 +98,48 @@ class DroneTracker:
 
     # -- set-up ---------------------------------------------------------------------------------
     def handover(
-        self, t_s: float, image: npt.NDArray[np.uint8], T_world_body: F64, depth_m: npt.NDArray[np.float32]
+        self,
+        t_s: float,
+        image: npt.NDArray[np.uint8],
+        T_world_body: F64,
+        depth_m: npt.NDArray[np.float32],
+        sigma_m: float = 0.02,
+        yaw_sigma_rad: float = 0.01,
     ) -> int:
-        """Pre-flight: the seat pose and the rendered depth of the rover's map at the drone camera."""
+        """Pre-flight: the seat pose (σ of its position and yaw) and the rendered depth of the rover's
+        map at the drone camera."""
         T_wc = T_world_body @ self.T_body_camera
         n3d = self.vo.start(image, T_wc, depth_m)
-        self.filter = DroneFilter(T_world_body[:3, 3], geometry.yaw_of(T_world_body), self.params.fusion)
+        self.filter = DroneFilter(
+            T_world_body[:3, 3], geometry.yaw_of(T_world_body), self.params.fusion, sigma_m, yaw_sigma_rad
+        )
         self.t_s = t_s
         return n3d
+
+    # -- asynchronous renders of the map (the renderer service) -----------------------------------
+    @property
+    def asynchronous_renders(self) -> bool:
+        return self.vo.asynchronous
+
+    @asynchronous_renders.setter
+    def asynchronous_renders(self, on: bool) -> None:
+        """On: the VO's map anchors come from renders asked with :meth:`take_render_request` and
+        answered with :meth:`deliver_render` (applied at the frame after the answer)."""
+        self.vo.asynchronous = on
+
+    def take_render_request(self) -> F64 | None:
+        """The camera pose the VO wants the map rendered at (once; then it waits for the answer)."""
+        T, self.vo.render_wanted = self.vo.render_wanted, None
+        if T is not None:
+            self.vo.render_outstanding = True
+        return T
+
+    def deliver_render(self, view: RenderedView | None) -> None:
+        """The answer to the request taken last (None: it failed; a later frame asks again)."""
+        if view is None:
+            self.vo.render_failed()
+        else:
+            self.vo.deliver(view)
 
     def command(
         self,
@@ -185,7 +219,7 @@ class DroneTracker:
             self.depth_provider,
             self.render_provider,
             allow_rotation_only=not translating,
-            sigma_pred_m=math.sqrt(float(max(np.linalg.eigvalsh(f.position_cov)))),
+            sigma_pred_m=geometry.position_sigma_m(f.position_cov),
             tilt_known=self.attitude_known,
         )
         vo_used = False
@@ -221,6 +255,10 @@ class DroneTracker:
             return self._estimate(None, False, True)
         used = f.update_rover(z, depth_m)
         return self._estimate(None, False, used)
+
+    def estimate(self) -> Estimate:
+        """The current estimate (no new measurement)."""
+        return self._estimate(None, False, False)
 
     def _estimate(self, res: VoResult | None, vo_used: bool, rover_used: bool) -> Estimate:
         f = self._f()

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 from filterpy.kalman import KalmanFilter
+from resight import geometry
 
 F64 = npt.NDArray[np.float64]
 
@@ -124,7 +125,7 @@ class DroneFilter:
 
     @property
     def lost(self) -> bool:
-        return bool(math.sqrt(max(np.linalg.eigvalsh(self.position_cov))) > self.params.lost_sigma_m)
+        return geometry.position_sigma_m(self.position_cov) > self.params.lost_sigma_m
 
     # -- predict --------------------------------------------------------------------------------
     def predict(

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-from pydantic import field_validator
+from typing import Literal
+
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+from resight import vehicles
 from resight.bus import keys
+from resight.settings import split_list
 
 
 class TrackerSettings(BaseSettings):
@@ -12,17 +16,22 @@ class TrackerSettings(BaseSettings):
 
     drone_ids: list[str] = ["0"]
     rover_id: str = "0"
-    # The seated drone's camera in the rover camera's frame (OpenCV axes): 0 cm lateral, 4 cm up,
-    # 11 cm behind (paper IV.A), m.
-    seat_in_rover_camera_m: tuple[float, float, float] = (0.0, -0.04, -0.11)
     # The drone camera in the drone body frame (x forward, y left, z up), m.
-    camera_in_body_m: tuple[float, float, float] = (0.0505, 0.0, 0.0)
-    takeoff_height_m: float = 0.8
+    camera_in_body_m: tuple[float, float, float] = vehicles.DRONE_CAMERA_IN_BODY_M
+    takeoff_height_m: float = vehicles.DRONE_TAKEOFF_HEIGHT_M
+    # Where the map is rendered for the VO's anchors and the hand-over: "service" asks the renderer
+    # service (falling back to a local render of the tracker's copy of the map when it misses
+    # ``render_deadline_s``); "local" always renders the copy here.
+    render: Literal["service", "local"] = "service"
+    render_deadline_s: float = Field(0.5, gt=0.0, le=10.0)
+    # after a missed deadline, render locally this long before asking the service again, s
+    render_retry_s: float = Field(5.0, ge=0.0)
+    map_sync_period_s: float = Field(2.0, ge=0.0)  # at most one pull of the map copy per period, s
 
     @field_validator("drone_ids", mode="before")
     @classmethod
     def _split(cls, v: object) -> object:
-        return [p.strip() for p in v.split(",") if p.strip()] if isinstance(v, str) else v
+        return split_list(v) if isinstance(v, str) else v
 
     @field_validator("drone_ids")
     @classmethod

@@ -45,7 +45,17 @@ resolution or the VO's working resolution (resized to the working resolution).""
 RenderProvider = Callable[[F64], tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32]] | None]
 """T_world_camera → (colour or grey image, depth in m with 0 = nothing) of the rover's map rendered
 there (``resight.render.render(pmap, T, intr)``), same aspect as the drone camera; any resolution
-(resized to the VO's working resolution). Used for the map-anchored pose."""
+(resized to the VO's working resolution). Used for the map-anchored pose, synchronously."""
+
+
+@dataclass(frozen=True)
+class RenderedView:
+    """The rover's map rendered at ``T_world_camera``: colour (or grey) and depth (m, 0 = nothing),
+    same aspect as the drone camera, any resolution."""
+
+    color: npt.NDArray[np.uint8]
+    depth_m: npt.NDArray[np.float32]
+    T_world_camera: F64
 
 
 @dataclass(frozen=True)
@@ -272,6 +282,12 @@ class DroneVO:
         # the world's down direction in the current camera frame from the attitude sensor (roll,
         # pitch), when known: the tilt prior of every PnP pose
         self.gravity_camera: F64 | None = None
+        # asynchronous anchors (no render provider): the pose a render is wanted at, the one asked
+        # for and not answered yet, and an answer delivered for the next step
+        self.asynchronous = False
+        self.render_wanted: F64 | None = None
+        self.render_outstanding = False
+        self._delivered: RenderedView | None = None
         self._fast: Any = cv2.FastFeatureDetector_create(threshold=self.params.fast_threshold)  # type: ignore[attr-defined]
 
     def _scaled_K(self, s: float) -> F64:
@@ -344,7 +360,31 @@ class DroneVO:
         self.prev = g
         self.T_world_camera = T_world_camera.copy()
         self._since_anchor = 10**6  # anchor on the first step
+        self.render_wanted, self.render_outstanding, self._delivered = None, False, None
         return int(np.isfinite(self.X[:, 0]).sum())
+
+    def deliver(self, view: RenderedView) -> None:
+        """An asynchronous render came back: the next step anchors on it (whatever pose it was
+        rendered at; the match starts from the estimate of that step)."""
+        self._delivered = view
+        self.render_outstanding = False
+
+    def render_failed(self) -> None:
+        """An asynchronous render will not come back: a later step asks again."""
+        self.render_outstanding = False
+
+    def _view(self, T_ref: F64, render_provider: RenderProvider | None) -> RenderedView | None:
+        """The map rendered for an anchor at ``T_ref``: from the provider now, or (asynchronous) the
+        view delivered since the last step, else a request for one at ``T_ref``."""
+        if render_provider is not None:
+            out = render_provider(T_ref)
+            return None if out is None else RenderedView(out[0], out[1], T_ref)
+        if not self.asynchronous:
+            return None
+        view, self._delivered = self._delivered, None
+        if view is None and not self.render_outstanding:
+            self.render_wanted = T_ref.copy()
+        return view
 
     def step(
         self,
@@ -382,8 +422,9 @@ class DroneVO:
             # (an anchor at the prediction) or, failing that, from fresh 2-D features of this frame
             self.prev = g
             self.T_world_camera = T_world_camera_pred.copy()
-            if render_provider is not None:
-                a = self._anchor(g, T_world_camera_pred, render_provider, self._anchor_jump(sigma_pred_m))
+            view = self._view(T_world_camera_pred, render_provider)
+            if view is not None:
+                a = self._anchor(g, view, T_world_camera_pred, self._anchor_jump(sigma_pred_m))
                 if a is not None:
                     T_a, pts_a, X_a, n_a, rms_a, sigma_a = a
                     self.pts, self.X = pts_a.astype(np.float32), X_a
@@ -392,7 +433,7 @@ class DroneVO:
                     self._since_anchor = 0
                     self.n_anchored += 1
                     return VoResult(T_a, False, len(self.pts), n_a, rms_a, sigma_a, True)
-            self._replenish(g, None if render_provider is not None else depth_provider)
+            self._replenish(g, None if self._map_anchored(render_provider) else depth_provider)
             return VoResult(None, False, len(self.pts), 0, math.nan, math.inf)
         # Fig. 7: predicted tracks as the initial guess
         guess = self.pts.astype(np.float64).copy()
@@ -447,11 +488,12 @@ class DroneVO:
                 )
         anchored = False
         self._since_anchor += 1
-        if render_provider is not None and (
+        if self._map_anchored(render_provider) and (
             self._since_anchor >= p.anchor_every or T_est is None or n_inl < p.anchor_below_inliers
         ):
             T_ref = T_est if T_est is not None else T_world_camera_pred
-            a = self._anchor(g, T_ref, render_provider, self._anchor_jump(sigma_pred_m))
+            view = self._view(T_ref, render_provider)
+            a = None if view is None else self._anchor(g, view, T_ref, self._anchor_jump(sigma_pred_m))
             if a is not None:
                 T_est, pts_a, X_a, n_inl, rms, sigma = a
                 anchored = True
@@ -486,8 +528,12 @@ class DroneVO:
         else:
             self.T_world_camera = T_world_camera_pred.copy()
         if len(self.pts) < p.redetect_below:
-            self._replenish(g, None if render_provider is not None else depth_provider)
+            self._replenish(g, None if self._map_anchored(render_provider) else depth_provider)
         return VoResult(T_est, rotation_only, len(self.pts), n_inl, rms, sigma, anchored)
+
+    def _map_anchored(self, render_provider: RenderProvider | None) -> bool:
+        """The pose is anchored on renders of the map (synchronous provider or asynchronous)."""
+        return render_provider is not None or self.asynchronous
 
     def _anchor_jump(self, sigma_pred_m: float | None) -> float:
         """How far an anchor may move the pose: min(anchor_max_jump_m, 5σ + 8 cm) of the filter's σ."""
@@ -503,15 +549,15 @@ class DroneVO:
         self._since_anchor = 10**6
 
     def _anchor(
-        self, g: U8, T_ref: F64, render_provider: RenderProvider, max_jump_m: float | None = None
+        self, g: U8, view: RenderedView, T_ref: F64, max_jump_m: float | None = None
     ) -> tuple[F64, F32, F64, int, float, float] | None:
-        """Map-anchored pose: (T_world_camera, live pixels, map points, inliers, rms px, σ m) of the
-        inliers, or None when the rendered view does not give a pose that passes the gates."""
+        """Map-anchored pose of the live image ``g``: (T_world_camera, live pixels, map points,
+        inliers, rms px, σ m) of the inliers, or None when the rendered view does not give a pose
+        that passes the gates. ``view`` may have been rendered at another pose than the estimate
+        ``T_ref`` (an asynchronous render for an earlier frame): its features' map points come
+        through the pose it was rendered at, the search for them starts where ``T_ref`` projects them."""
         p = self.params
-        out = render_provider(T_ref)
-        if out is None:
-            return None
-        rgb_r, depth_r = out
+        rgb_r, depth_r, T_render = view.color, view.depth_m, view.T_world_camera
         h, w = g.shape
         gr = to_gray(np.asarray(rgb_r, dtype=np.uint8))
         if gr.shape != g.shape:
@@ -549,9 +595,17 @@ class DroneVO:
         Kinv = np.linalg.inv(self.K)
         rays = np.c_[pr.astype(np.float64), np.ones(len(pr))] @ Kinv.T
         Xc = rays * z[:, None]
-        X = Xc @ T_ref[:3, :3].T + T_ref[:3, 3]
+        X = Xc @ T_render[:3, :3].T + T_render[:3, 3]
         okz = z > 0.05
         pr, X = pr[okz], X[okz]
+        # where the live image should show them: through the estimate (the render pose itself when
+        # the view was rendered for this frame)
+        if T_render is T_ref or np.array_equal(T_render, T_ref):
+            at = pr
+        else:
+            at_f, zg0 = project(X, self.K, T_ref)
+            keep = (zg0 > 0.05) & np.isfinite(at_f).all(axis=1)
+            pr, X, at = pr[keep], X[keep], at_f[keep].astype(np.float32)
         live = g
         if p.anchor_blur_sigma_px > 0:
             live = np.asarray(cv2.GaussianBlur(g, (0, 0), p.anchor_blur_sigma_px), np.uint8)
@@ -559,8 +613,15 @@ class DroneVO:
         gr2 = np.asarray(cv2.pyrDown(gr), np.uint8)
         live2 = np.asarray(cv2.pyrDown(live), np.uint8)
         pr2 = ((pr - 0.5) / 2).astype(np.float32)
+        at2 = ((at - 0.5) / 2).astype(np.float32)
         c2, ok2 = ncc_match(
-            gr2, live2, pr2, max(3, p.anchor_patch_half_px - 2), p.anchor_search_px, p.anchor_min_ncc - 0.1
+            gr2,
+            live2,
+            pr2,
+            max(3, p.anchor_patch_half_px - 2),
+            p.anchor_search_px,
+            p.anchor_min_ncc - 0.1,
+            None if at is pr else at2,
         )
         if ok2.sum() < p.anchor_min_inliers:
             log.debug("anchor: %d of %d features associated (coarse)", ok2.sum(), len(ok2))

@@ -50,6 +50,11 @@ def rover_detection(rover_id: str) -> str:
     return f"{ROOT}/rover/{_id('rover id', rover_id)}/detection"
 
 
+def rover_reset(rover_id: str) -> str:
+    """Query key: the rover was put back at a known pose (RoverReset → RoverResetAck)."""
+    return f"{ROOT}/rover/{_id('rover id', rover_id)}/reset"
+
+
 # --- drone -------------------------------------------------------------------------------
 def drone_state(drone_id: str) -> str:
     return f"{ROOT}/drone/{_id('drone id', drone_id)}/state"
@@ -74,6 +79,11 @@ def drone_link(drone_id: str) -> str:
 def drone_pose(drone_id: str) -> str:
     """The tracker's fused pose of a drone."""
     return f"{ROOT}/drone/{_id('drone id', drone_id)}/pose"
+
+
+def drone_handover(drone_id: str) -> str:
+    """The pre-flight's seat estimate the tracker starts a drone's track from."""
+    return f"{ROOT}/drone/{_id('drone id', drone_id)}/handover"
 
 
 # --- renderer and map --------------------------------------------------------------------
@@ -138,7 +148,7 @@ def with_prefix(prefix: str, key: str) -> str:
 # --- wildcards over vehicles (dashboard, recorder) -----------------------------------------
 _VEHICLE_TOPICS = {
     "rover": ("rgbd", "odom", "pose", "cmd", "detection"),
-    "drone": ("state", "video", "cmd", "ack", "link", "pose"),
+    "drone": ("state", "video", "cmd", "ack", "link", "pose", "handover"),
 }
 
 

@@ -184,6 +184,9 @@ class Node:
                     continue
                 try:
                     handler(msg, key)
+                except ValueError as exc:  # bad input the handler refused: dropped, named once
+                    counter.rejected += 1
+                    self.warn_once(key, str(exc))
                 except Exception:
                     log.exception("handler for %s failed on one message; continuing", key)
 

@@ -30,16 +30,16 @@ GROUPS: dict[str, dict[str, str]] = {
     "bench": {
         "bus": "resight.bus.bench",
         "sim": "resight_sim.bench",
-        "render": "resight_renderer.bench",
+        "render": "resight_evals.bench_render",
         "tracker": "resight_tracker.bench",
     },
     "eval": {
-        "table1-sim": "resight_sim.eval_table1",
-        "table1": "resight_tracker.eval_table1",
-        "relocalization": "resight_rover_sensing.eval_relocalization",
-        "scene-matching": "resight_mission.eval_scene_matching",
-        "landing": "resight_mission.eval_landing",
-        "all": "resight_mission.eval_all",
+        "table1-sim": "resight_evals.table1_sim",
+        "table1": "resight_evals.table1",
+        "relocalization": "resight_evals.relocalization",
+        "scene-matching": "resight_evals.scene_matching",
+        "landing": "resight_evals.landing",
+        "all": "resight_evals.all",
     },
 }
 

@@ -25,15 +25,19 @@ _sym_db = _symbol_database.Default()
 from resight.v1 import common_pb2 as resight_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17resight/v1/health.proto\x12\nresight.v1\x1a\x17resight/v1/common.proto\"|\n\tTopicRate\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\x10\n\x08outgoing\x18\x02 \x01(\x08\x12\x0f\n\x07rate_hz\x18\x03 \x01(\x01\x12\r\n\x05\x63ount\x18\x04 \x01(\x04\x12\r\n\x05\x62ytes\x18\x05 \x01(\x04\x12\x0f\n\x07\x64ropped\x18\x06 \x01(\x04\x12\x10\n\x08rejected\x18\x07 \x01(\x04\"\xda\x01\n\rServiceHealth\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.resight.v1.Header\x12\x0f\n\x07service\x18\x02 \x01(\t\x12\x10\n\x08instance\x18\x03 \x01(\t\x12\x0b\n\x03pid\x18\x04 \x01(\x05\x12\x0c\n\x04host\x18\x05 \x01(\t\x12\x10\n\x08uptime_s\x18\x06 \x01(\x01\x12\x0f\n\x07\x63pu_pct\x18\x07 \x01(\x01\x12\x0e\n\x06rss_mb\x18\x08 \x01(\x01\x12$\n\x05rates\x18\t \x03(\x0b\x32\x15.resight.v1.TopicRate\x12\x0e\n\x06status\x18\n \x01(\tb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17resight/v1/health.proto\x12\nresight.v1\x1a\x17resight/v1/common.proto\"|\n\tTopicRate\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\x10\n\x08outgoing\x18\x02 \x01(\x08\x12\x0f\n\x07rate_hz\x18\x03 \x01(\x01\x12\r\n\x05\x63ount\x18\x04 \x01(\x04\x12\r\n\x05\x62ytes\x18\x05 \x01(\x04\x12\x0f\n\x07\x64ropped\x18\x06 \x01(\x04\x12\x10\n\x08rejected\x18\x07 \x01(\x04\"\xc6\x02\n\rServiceHealth\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.resight.v1.Header\x12\x0f\n\x07service\x18\x02 \x01(\t\x12\x10\n\x08instance\x18\x03 \x01(\t\x12\x0b\n\x03pid\x18\x04 \x01(\x05\x12\x0c\n\x04host\x18\x05 \x01(\t\x12\x10\n\x08uptime_s\x18\x06 \x01(\x01\x12\x0f\n\x07\x63pu_pct\x18\x07 \x01(\x01\x12\x0e\n\x06rss_mb\x18\x08 \x01(\x01\x12$\n\x05rates\x18\t \x03(\x0b\x32\x15.resight.v1.TopicRate\x12\x0e\n\x06status\x18\n \x01(\t\x12\x39\n\x08\x63ounters\x18\x0b \x03(\x0b\x32\'.resight.v1.ServiceHealth.CountersEntry\x1a/\n\rCountersEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'resight.v1.health_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
+  _globals['_SERVICEHEALTH_COUNTERSENTRY']._loaded_options = None
+  _globals['_SERVICEHEALTH_COUNTERSENTRY']._serialized_options = b'8\001'
   _globals['_TOPICRATE']._serialized_start=64
   _globals['_TOPICRATE']._serialized_end=188
   _globals['_SERVICEHEALTH']._serialized_start=191
-  _globals['_SERVICEHEALTH']._serialized_end=409
+  _globals['_SERVICEHEALTH']._serialized_end=517
+  _globals['_SERVICEHEALTH_COUNTERSENTRY']._serialized_start=470
+  _globals['_SERVICEHEALTH_COUNTERSENTRY']._serialized_end=517
 # @@protoc_insertion_point(module_scope)

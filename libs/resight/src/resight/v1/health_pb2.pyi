@@ -65,6 +65,26 @@ class ServiceHealth(_message.Message):
 
     DESCRIPTOR: _descriptor.Descriptor
 
+    @_typing.final
+    class CountersEntry(_message.Message):
+        DESCRIPTOR: _descriptor.Descriptor
+
+        KEY_FIELD_NUMBER: _builtins.int
+        VALUE_FIELD_NUMBER: _builtins.int
+        key: _builtins.str
+        value: _builtins.float
+        def __init__(
+            self,
+            *,
+            key: _builtins.str = ...,
+            value: _builtins.float = ...,
+        ) -> None: ...
+        _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
+        def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+        _ClearFieldArgType: _TypeAlias = _typing.Literal["key", b"key", "value", b"value"]  # noqa: Y015
+        def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+        def WhichOneof(self, oneof_group: _Never) -> None: ...
+
     HEADER_FIELD_NUMBER: _builtins.int
     SERVICE_FIELD_NUMBER: _builtins.int
     INSTANCE_FIELD_NUMBER: _builtins.int
@@ -75,6 +95,7 @@ class ServiceHealth(_message.Message):
     RSS_MB_FIELD_NUMBER: _builtins.int
     RATES_FIELD_NUMBER: _builtins.int
     STATUS_FIELD_NUMBER: _builtins.int
+    COUNTERS_FIELD_NUMBER: _builtins.int
     service: _builtins.str
     instance: _builtins.str
     pid: _builtins.int
@@ -88,6 +109,10 @@ class ServiceHealth(_message.Message):
     def header(self) -> _common_pb2.Header: ...
     @_builtins.property
     def rates(self) -> _containers.RepeatedCompositeFieldContainer[Global___TopicRate]: ...
+    @_builtins.property
+    def counters(self) -> _containers.ScalarMap[_builtins.str, _builtins.float]:
+        """service-specific counts, e.g. "tracker.local_renders" """
+
     def __init__(
         self,
         *,
@@ -101,10 +126,11 @@ class ServiceHealth(_message.Message):
         rss_mb: _builtins.float = ...,
         rates: _abc.Iterable[Global___TopicRate] | None = ...,
         status: _builtins.str = ...,
+        counters: _abc.Mapping[_builtins.str, _builtins.float] | None = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["header", b"header"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["cpu_pct", b"cpu_pct", "header", b"header", "host", b"host", "instance", b"instance", "pid", b"pid", "rates", b"rates", "rss_mb", b"rss_mb", "service", b"service", "status", b"status", "uptime_s", b"uptime_s"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["counters", b"counters", "cpu_pct", b"cpu_pct", "header", b"header", "host", b"host", "instance", b"instance", "pid", b"pid", "rates", b"rates", "rss_mb", b"rss_mb", "service", b"service", "status", b"status", "uptime_s", b"uptime_s"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 

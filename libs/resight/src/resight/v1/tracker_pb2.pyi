@@ -97,6 +97,8 @@ class TrackedPose(_message.Message):
     VO_FEATURES_FIELD_NUMBER: _builtins.int
     LOST_FIELD_NUMBER: _builtins.int
     VO_POSITION_M_FIELD_NUMBER: _builtins.int
+    HANDOVER_ID_FIELD_NUMBER: _builtins.int
+    VO_ANCHORED_FIELD_NUMBER: _builtins.int
     drone_id: _builtins.str
     yaw_rad: _builtins.float
     yaw_var_rad2: _builtins.float
@@ -107,6 +109,10 @@ class TrackedPose(_message.Message):
     vo_features: _builtins.int
     lost: _builtins.bool
     """neither VO nor the rover saw the drone for too long"""
+    handover_id: _builtins.str
+    """the Handover this track started from"""
+    vo_anchored: _builtins.bool
+    """the VO pose of this update is anchored on a render of the map"""
     @_builtins.property
     def header(self) -> _common_pb2.Header:
         """frame_id: "world" """
@@ -138,11 +144,65 @@ class TrackedPose(_message.Message):
         vo_features: _builtins.int = ...,
         lost: _builtins.bool = ...,
         vo_position_m: _common_pb2.Vec3 | None = ...,
+        handover_id: _builtins.str = ...,
+        vo_anchored: _builtins.bool = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["T_world_body", b"T_world_body", "header", b"header", "position_m", b"position_m", "vo_position_m", b"vo_position_m"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["T_world_body", b"T_world_body", "covariance", b"covariance", "drone_id", b"drone_id", "header", b"header", "lost", b"lost", "position_m", b"position_m", "rover_used", b"rover_used", "vo_features", b"vo_features", "vo_position_m", b"vo_position_m", "vo_used", b"vo_used", "yaw_rad", b"yaw_rad", "yaw_var_rad2", b"yaw_var_rad2"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["T_world_body", b"T_world_body", "covariance", b"covariance", "drone_id", b"drone_id", "handover_id", b"handover_id", "header", b"header", "lost", b"lost", "position_m", b"position_m", "rover_used", b"rover_used", "vo_anchored", b"vo_anchored", "vo_features", b"vo_features", "vo_position_m", b"vo_position_m", "vo_used", b"vo_used", "yaw_rad", b"yaw_rad", "yaw_var_rad2", b"yaw_var_rad2"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
 Global___TrackedPose: _TypeAlias = TrackedPose  # noqa: Y015
+
+@_typing.final
+class Handover(_message.Message):
+    """The pre-flight's seat estimate: where the tracker starts the drone's track (paper IV.A).
+    Key: resight/drone/{id}/handover. Published by the mission before take-off.
+    """
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    HEADER_FIELD_NUMBER: _builtins.int
+    DRONE_ID_FIELD_NUMBER: _builtins.int
+    HANDOVER_ID_FIELD_NUMBER: _builtins.int
+    T_WORLD_BODY_FIELD_NUMBER: _builtins.int
+    COVARIANCE_FIELD_NUMBER: _builtins.int
+    YAW_VAR_RAD2_FIELD_NUMBER: _builtins.int
+    MATCHED_POINTS_FIELD_NUMBER: _builtins.int
+    drone_id: _builtins.str
+    handover_id: _builtins.str
+    """unique; echoed by every TrackedPose of the track it starts"""
+    yaw_var_rad2: _builtins.float
+    matched_points: _builtins.int
+    """SIFT matches lifted to the map's 3-D points"""
+    @_builtins.property
+    def header(self) -> _common_pb2.Header:
+        """frame_id: "world" """
+
+    @_builtins.property
+    def T_world_body(self) -> _common_pb2.Pose:
+        """the drone body on its seat (or wherever the pre-flight found it)"""
+
+    @_builtins.property
+    def covariance(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]:
+        """3x3 row-major covariance of the position, m²."""
+
+    def __init__(
+        self,
+        *,
+        header: _common_pb2.Header | None = ...,
+        drone_id: _builtins.str = ...,
+        handover_id: _builtins.str = ...,
+        T_world_body: _common_pb2.Pose | None = ...,
+        covariance: _abc.Iterable[_builtins.float] | None = ...,
+        yaw_var_rad2: _builtins.float = ...,
+        matched_points: _builtins.int = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _typing.Literal["T_world_body", b"T_world_body", "header", b"header"]  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["T_world_body", b"T_world_body", "covariance", b"covariance", "drone_id", b"drone_id", "handover_id", b"handover_id", "header", b"header", "matched_points", b"matched_points", "yaw_var_rad2", b"yaw_var_rad2"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___Handover: _TypeAlias = Handover  # noqa: Y015

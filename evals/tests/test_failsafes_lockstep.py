@@ -8,7 +8,7 @@ import re
 
 import numpy as np
 import pytest
-from resight_mission.harness import LockstepMission, RunConfig, RunResult
+from resight_evals.harness import LockstepMission, RunConfig, RunResult
 from resight_mission.machine import State
 
 pytestmark = pytest.mark.slow

@@ -115,10 +115,10 @@ def _figures(out: Path, landing: dict[str, Any]) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
+    from resight import vehicles
     from resight.render import render
-    from resight_sim import bodies
 
-    from resight_mission.harness import LockstepMission, RunConfig
+    from resight_evals.harness import LockstepMission, RunConfig
 
     figs: list[str] = []
     m = LockstepMission(RunConfig(seed=1000, profile="poster"))
@@ -156,9 +156,9 @@ def _figures(out: Path, landing: dict[str, Any]) -> list[str]:
     figs.append(p.name)
     # landing scatter over the deck
     fig, ax = plt.subplots(figsize=(5, 5))
-    h = bodies.DECK_SIZE_M / 2
+    h = vehicles.DECK_SIZE_M / 2
     ax.add_patch(Rectangle((-h * 100, -h * 100), 2 * h * 100, 2 * h * 100, fill=False, lw=2))
-    g = h - bodies.GUARD_THICK_M
+    g = h - vehicles.GUARD_THICK_M
     ax.add_patch(
         Rectangle((-g * 100, -g * 100), 2 * g * 100, 2 * g * 100, fill=False, lw=1, ls="--", color="goldenrod")
     )

@@ -18,7 +18,6 @@ from typing import Any
 import numpy as np
 from resight.geometry import yaw_of
 from resight.render import PointMap, render
-
 from resight_rover_sensing.localize import RoverLocalizer, keyframe_due, yaw_error_rad
 
 log = logging.getLogger(__name__)
@@ -112,7 +111,7 @@ def run(
                 y_cor,
                 "accepted" if r and r.accepted else (r.reason if r else "first"),
             )
-    from resight_rover_sensing.eval_relocalization import summarize
+    from resight_evals.relocalization import summarize
 
     return {
         "mode": "sim",

@@ -4,7 +4,7 @@ front of the rover is found and placed by eq. 5 within a few cm; frames without 
 from __future__ import annotations
 
 import pytest
-from resight_tracker.detect_eval import evaluate
+from resight_evals.detection import evaluate
 
 
 @pytest.mark.slow

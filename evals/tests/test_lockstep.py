@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from resight_mission.harness import RunConfig, run_mission
+from resight_evals.harness import RunConfig, run_mission
 from resight_mission.machine import State
 
 pytestmark = pytest.mark.slow
@@ -32,7 +32,8 @@ def test_short_mission_lands_on_the_deck() -> None:
 def test_rover_drives_on_while_the_drone_is_away_and_the_drone_lands_on_it_there() -> None:
     """III.C: the rover moves while the drone carries out its mission; the drone comes back to the
     deck where the rover's odometry says it now is."""
-    from resight_mission.harness import LockstepMission, mission_config
+    from resight_evals.harness import LockstepMission
+    from resight_mission.machine import mission_config
 
     cfg = RunConfig(
         seed=4, profile="short", dt_s=1 / 10, rover_every=2, mission=mission_config("short", rover_drive_m=0.4)
@@ -45,6 +46,6 @@ def test_rover_drives_on_while_the_drone_is_away_and_the_drone_lands_on_it_there
     explore = next(s for s in r.states if s["to"] == State.EXPLORE)
     assert "rover drives on 0.40 m" in str(explore["reason"])
     # the rover's detector threw its background away while its camera moved, then saw the drone again
-    assert m.detector.rebases > 0 and any(s.rover_used for s in r.samples if s.state == State.APPROACH)
+    assert m.detector_rebases > 0 and any(s.rover_used for s in r.samples if s.state == State.APPROACH)
     assert r.landed and not r.missed
     assert r.landing_error_m <= 0.15

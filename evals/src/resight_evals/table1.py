@@ -72,7 +72,6 @@ class Flight:
 
     def __init__(self, seed: int, fps: float, scale: float = 0.5, anchor: bool = True) -> None:
         from resight_sim.lockstep import SimConfig, Simulation
-
         from resight_tracker.core import DroneTracker
         from resight_tracker.settings import TrackerSettings
 
@@ -101,7 +100,11 @@ class Flight:
         rover = self.sim.rover_rgbd()
         rgb, depth, T_wc_rover = _rover_tuple(rover)
         pm = PointMap.from_rgbd(rgb, depth, self.sim.rover_intrinsics, T_wc_rover)
-        T_wc_drone = T_wc_rover @ geometry.make_T(np.eye(3), self.settings.seat_in_rover_camera_m)
+        from resight import vehicles
+
+        # the seated drone's camera (its nominal seat, paper IV.A), seen from where the rover thinks it is
+        T_world_base = T_wc_rover @ np.linalg.inv(vehicles.T_base_camera())
+        T_wc_drone = T_world_base @ vehicles.T_base_seat() @ vehicles.T_body_camera(self.settings.camera_in_body_m)
         view = render(pm, T_wc_drone, self.intr)
         intr = self.intr
         self.tracker.depth_provider = lambda T: render(pm, T, intr, want={"depth"}).depth_m

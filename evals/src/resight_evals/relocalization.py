@@ -21,7 +21,6 @@ import cv2
 import numpy as np
 from resight.geometry import make_T
 from resight.render import PointMap, View, render
-
 from resight_rover_sensing.relocalize import F64, Relocalizer, pose_delta
 from resight_rover_sensing.tum import TumFolder
 
@@ -132,7 +131,7 @@ def eval_tum(path: str, seed: int, voxel_m: float, offset_m: float, offset_deg: 
 
 
 def eval_sim(seed: int, voxel_m: float, distance_m: float) -> dict[str, Any]:
-    from resight_rover_sensing import sim_drive
+    from resight_evals import rover_drive as sim_drive
 
     return sim_drive.run(seed=seed, voxel_m=voxel_m, distance_m=distance_m)
 

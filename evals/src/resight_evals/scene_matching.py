@@ -27,8 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def evaluate(seed: int) -> dict[str, Any]:
-    from resight_mission.harness import LockstepMission, RunConfig
     from resight_mission.preflight import preflight, raw_view_stats
+
+    from resight_evals.harness import LockstepMission, RunConfig
 
     m = LockstepMission(RunConfig(seed=seed))
     m.build_map()

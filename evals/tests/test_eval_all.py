@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 import pytest
-from resight_mission import eval_all
+from resight_evals import all as eval_all
 
 
 @pytest.mark.slow

@@ -49,7 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def one_run(seed: int, profile: str, rover_drive_m: float = 0.0) -> dict[str, Any]:
-    from resight_mission.harness import LockstepMission, RunConfig, mission_config
+    from resight_mission.machine import mission_config
+
+    from resight_evals.harness import LockstepMission, RunConfig
 
     m = LockstepMission(
         RunConfig(seed=seed, profile=profile, mission=mission_config(profile, rover_drive_m=rover_drive_m))
@@ -109,7 +111,7 @@ def run_all(runs: int, seed: int, profile: str, jobs: int, rover_drive_m: float 
 
 
 def run_two(runs: int, seed: int, profile: str) -> dict[str, Any]:
-    from resight_mission.harness import run_two_drones
+    from resight_evals.harness import run_two_drones
 
     rows = [run_two_drones(seed + i, profile) for i in tqdm(range(runs), desc="two drones", file=sys.stderr)]
     errs = [float(e) for r in rows for e in r["errors_m"]]  # type: ignore[attr-defined]

@@ -1,5 +1,5 @@
 """Precision / recall of :class:`~resight_tracker.detect.DroneDetector` on simulated rover frames and
-the eq. 5 position error against the simulator's truth (``python -m resight_tracker.detect_eval``).
+the eq. 5 position error against the simulator's truth (``python -m resight_evals.detection``).
 
 The rover stands still; the detector learns its background with the drone seated on the deck (out of
 the rover camera's view). The drone is then put at known positions in front of the rover (distance
@@ -18,7 +18,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-
 from resight_tracker.detect import DroneDetector
 
 F64 = npt.NDArray[np.float64]
@@ -73,8 +72,7 @@ def evaluate(
     tp_radius_m: float = 0.15,
     use_yaw: bool = False,
 ) -> DetectStats:
-    from resight import geometry
-    from resight_sim import bodies
+    from resight import geometry, vehicles
     from resight_sim.lockstep import SimConfig, Simulation
 
     sim: Any = Simulation(SimConfig(seed=seed, drones=1))
@@ -88,7 +86,7 @@ def evaluate(
 
     def place(x_b: float, y_b: float, z: float, yaw: float) -> F64:
         p = T_wb_rover @ np.array([x_b, y_b, 0.0, 1.0])
-        drone.place(float(p[0]), float(p[1]), z - bodies.DRONE_HALF_H_M, yaw)
+        drone.place(float(p[0]), float(p[1]), z - vehicles.DRONE_HALF_H_M, yaw)
         sim._sync_world()  # noqa: SLF001 (a static scene: no time step wanted)
         return np.asarray(drone.T_world_body[:3, 3], dtype=np.float64)
 
@@ -129,7 +127,7 @@ def evaluate(
         else:
             st.false_pos += 1
 
-    cam_x = float(bodies.ROVER_CAMERA_IN_BASE_M[0])
+    cam_x = float(vehicles.ROVER_CAMERA_IN_BASE_M[0])
     for dist in distances_m:
         for h in heights_m:
             for lat in laterals_m:

@@ -6,7 +6,7 @@ is scored from the simulator's truth."""
 from __future__ import annotations
 
 import pytest
-from resight_mission.harness import run_two_drones
+from resight_evals.harness import run_two_drones
 
 pytestmark = pytest.mark.slow
 

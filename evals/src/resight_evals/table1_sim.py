@@ -18,7 +18,6 @@ import sys
 
 import numpy as np
 from resight.geometry import wrap_angle
-
 from resight_sim.drone import TABLE_I_PCT
 from resight_sim.lockstep import SimConfig, Simulation
 from resight_sim.world import World

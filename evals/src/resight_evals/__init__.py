@@ -1,0 +1,1 @@
+"""resight's evaluations and benchmarks that span services (reached through ``resight eval`` / ``resight bench``)."""

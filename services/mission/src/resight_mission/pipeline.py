@@ -1,0 +1,318 @@
+"""The mission's one composition: messages in, actions and messages out, no bus (the live service and
+the lock-step evaluation both drive this object).
+
+Inputs: ``DroneState``, ``TrackedPose`` (the tracker's fused pose), ``DroneVideoFrame`` (the pre-flight
+match, the scene capture), ``RoverPose`` (where the deck is), ``DroneDetection``, ``MapStats``, operator
+``MissionCommand`` s, and the outcome of what it asked for (a drone command's answer, the rover map
+for the pre-flight, whether the captured scene was stored). Times are the caller's clock in seconds
+(monotonic live, simulated in lock-step).
+
+Outputs, from :meth:`MissionPipeline.step`: :class:`Action` s of the state machine (drone commands,
+the pre-flight, the capture, a rover drive); :meth:`preflight` turns the rover's map and the drone's
+image into the seat estimate and the ``Handover`` the tracker starts from — the pre-flight counts as
+done once a ``TrackedPose`` of that hand-over arrives; :meth:`capture` the scene keyframe;
+:meth:`status` the ``MissionStatus``.
+"""
+
+from __future__ import annotations
+
+import math
+import uuid
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+from resight import geometry, vehicles
+from resight.render import PointMap
+from resight.v1 import common_pb2, drone_pb2, map_pb2, mission_pb2, rover_pb2, tracker_pb2
+
+from resight_mission.machine import Action, MissionConfig, MissionMachine, Observation, State
+from resight_mission.preflight import PreflightResult, preflight
+
+F64 = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class MissionSetup:
+    drone_id: str = "0"
+    rover_id: str = "0"
+    T_base_deck: F64 = field(default_factory=vehicles.T_base_deck)
+    T_base_seat: F64 = field(default_factory=vehicles.T_base_seat)
+    T_body_camera: F64 = field(default_factory=vehicles.T_body_camera)
+    state_timeout_s: float = 2.0  # no fresh drone state this long: the link is silent
+    pose_timeout_s: float = 1.0  # a tracked pose older than this does not count
+    handover_timeout_s: float = 10.0  # the tracker starts the track within this after the hand-over
+    # Where the drone waits when it does not start on the deck (world T_world_body); None: the seat.
+    start_T_world_body: F64 | None = None
+    # seat placement by hand: the σ the hand-over's covariance starts from (position m, yaw rad)
+    seat_sigma_m: float = 0.01
+    seat_sigma_rad: float = math.radians(1.0)
+
+
+@dataclass(frozen=True)
+class PreflightInputs:
+    image: npt.NDArray[np.uint8]
+    intrinsics: common_pb2.CameraIntrinsics
+    T_world_body_nominal: F64
+    T_body_camera: F64
+    min_points: int
+
+    def run(self, pmap: PointMap) -> PreflightResult:
+        """Scene generation at the nominal seat, SIFT, the 2σ rule and the pose-offset search (pure)."""
+        return preflight(
+            self.image, pmap, self.T_world_body_nominal, self.T_body_camera, self.intrinsics, min_points=self.min_points
+        )
+
+
+@dataclass
+class _Latest:
+    state: drone_pb2.DroneState | None = None
+    fresh_state_t: float = -math.inf  # last state that was not stale
+    pose: tracker_pb2.TrackedPose | None = None
+    pose_t: float = -math.inf
+    video: drone_pb2.DroneVideoFrame | None = None
+    rover: rover_pb2.RoverPose | None = None
+    detection_t: float = -math.inf
+    map_points: int = 0
+
+
+class MissionPipeline:
+    def __init__(self, config: MissionConfig, setup: MissionSetup | None = None) -> None:
+        self.setup = setup or MissionSetup()
+        self.machine = MissionMachine(config, drone_id=self.setup.drone_id)
+        self.mission_id = ""
+        self.latest = _Latest()
+        self.busy = False  # a drone command is in flight
+        self.rover_until = -math.inf  # a drive of ours is under way until
+        self.last_preflight: PreflightResult | None = None
+        self._outcome: str | None = None
+        self._preflight: tuple[bool, str] | None = None
+        self._handover: tuple[str, float, str] | None = None  # (id, sent at, reason) awaiting its pose
+        self._scene: bool | None = None
+        self._seen = 0
+
+    # -- inputs -------------------------------------------------------------------------------
+    def on_state(self, m: drone_pb2.DroneState, now: float) -> None:
+        self.latest.state = m
+        if not m.stale:
+            self.latest.fresh_state_t = now
+
+    def on_pose(self, m: tracker_pb2.TrackedPose, now: float) -> None:
+        self.latest.pose, self.latest.pose_t = m, now
+        h = self._handover
+        if h is not None and m.handover_id == h[0]:
+            self._handover = None
+            self._preflight = (True, h[2])
+
+    def on_video(self, m: drone_pb2.DroneVideoFrame) -> None:
+        self.latest.video = m
+
+    def on_rover(self, m: rover_pb2.RoverPose) -> None:
+        self.latest.rover = m
+
+    def on_detection(self, m: tracker_pb2.DroneDetection, now: float) -> None:
+        if m.detected:
+            self.latest.detection_t = now
+
+    def on_stats(self, m: map_pb2.MapStats) -> None:
+        self.latest.map_points = int(m.points)
+
+    def command(self, cmd: mission_pb2.MissionCommand, now: float) -> mission_pb2.MissionCommandAck:
+        """An operator's MissionCommand; ValueError names a command for a drone this mission does not fly."""
+        d = self.setup.drone_id
+        if cmd.drone_ids and d not in cmd.drone_ids:
+            raise ValueError(f"unknown drone id(s) {list(cmd.drone_ids)}: this mission flies drone {d}")
+        ok, why = self.machine.request(cmd.kind, self.observe(now, consume=False))
+        if ok and cmd.kind == mission_pb2.MissionCommand.KIND_START:
+            self.mission_id = uuid.uuid4().hex[:12]
+            self._preflight, self._scene, self._handover = None, None, None
+        return mission_pb2.MissionCommandAck(
+            header=common_pb2.Header(),
+            request_id=cmd.request_id,
+            accepted=ok,
+            error=why,
+            mission_id=self.mission_id,
+        )
+
+    def command_sent(self) -> None:
+        self.busy = True
+
+    def command_done(self, outcome: str) -> None:
+        """A drone command of ours ended: "ok" or the error text."""
+        self._outcome, self.busy = outcome, False
+
+    def drive_started(self, duration_s: float, now: float) -> None:
+        self.rover_until = now + duration_s + 1.0  # + the base coming to rest
+
+    def drive_failed(self) -> None:
+        self.rover_until = -math.inf
+
+    # -- observation --------------------------------------------------------------------------------
+    def deck(self) -> tuple[F64, float]:
+        """The deck centre (world) and the rover's heading, from the rover's pose."""
+        rover = self.latest.rover
+        T_wb = (
+            geometry.pose_to_T(rover.T_world_base)
+            if rover is not None and rover.HasField("T_world_base")
+            else np.eye(4)
+        )
+        T = T_wb @ self.setup.T_base_deck
+        return T[:3, 3].copy(), geometry.yaw_of(T)
+
+    def observe(self, now: float, consume: bool = True) -> Observation:
+        L, s = self.latest, self.setup
+        st = L.state
+        pose = L.pose if now - L.pose_t < s.pose_timeout_s else None
+        deck, deck_yaw = self.deck()
+        pos, yaw, sigma, lost = None, 0.0, math.inf, pose is None
+        if pose is not None:
+            pos = geometry.from_vec3(pose.position_m)
+            yaw = pose.yaw_rad
+            sigma = geometry.position_sigma_m(pose.covariance)
+            lost = pose.lost
+        outcome = self._outcome
+        if consume:
+            self._outcome = None
+        self._check_handover(now)
+        pf = self._preflight
+        return Observation(
+            t_s=now,
+            flying=bool(st.flying) if st is not None else False,
+            tof_m=float(st.tof_m) if st is not None else math.nan,
+            battery_pct=float(st.battery_pct) if st is not None else 0.0,
+            link_ok=now - L.fresh_state_t < s.state_timeout_s,
+            position_m=pos,
+            yaw_rad=yaw,
+            sigma_m=sigma,
+            tracking_lost=lost,
+            deck_m=deck,
+            deck_yaw_rad=deck_yaw,
+            command_busy=self.busy,
+            last_outcome=outcome,
+            rover_sees_drone=now - L.detection_t < 1.0,
+            map_points=L.map_points,
+            preflight_ok=None if pf is None else pf[0],
+            preflight_reason="" if pf is None else pf[1],
+            scene_sent=self._scene,
+            rover_moving=now < self.rover_until,
+        )
+
+    def _check_handover(self, now: float) -> None:
+        h = self._handover
+        if h is not None and now - h[1] > self.setup.handover_timeout_s:
+            self._handover = None
+            self._preflight = (
+                False,
+                f"the tracker did not start the track from hand-over {h[0]} within {self.setup.handover_timeout_s:g} s",
+            )
+
+    def step(self, now: float) -> tuple[list[Action], bool]:
+        """The machine's actions now, and whether a transition happened (publish the status)."""
+        actions = self.machine.step(self.observe(now))
+        changed = len(self.machine.history) != self._seen
+        self._seen = len(self.machine.history)
+        for a in actions:
+            if a.kind == "drone" and a.command is not None and a.command.kind != drone_pb2.DroneCommand.KIND_EMERGENCY:
+                self.command_sent()
+            elif a.kind == "rover" and a.rover_twist is not None:
+                self.drive_started(a.rover_twist[2], now)
+        return actions, changed
+
+    # -- the pre-flight and the capture ---------------------------------------------------------------
+    def nominal_seat(self) -> F64:
+        """Where the drone is expected before take-off: its seat on the deck (from the rover's pose) or
+        its known waiting place."""
+        if self.setup.start_T_world_body is not None:
+            return self.setup.start_T_world_body
+        rover = self.latest.rover
+        T_wb = geometry.pose_to_T(rover.T_world_base) if rover is not None else np.eye(4)
+        return T_wb @ self.setup.T_base_seat
+
+    def preflight_inputs(self) -> PreflightInputs | None:
+        """What the pre-flight works on, taken now: the drone's latest frame and the nominal seat
+        (None, and the pre-flight fails, when there is no frame yet)."""
+        video = self.latest.video
+        if video is None:
+            self._preflight = (False, "no drone video frame yet")
+            return None
+        image = np.asarray(geometry.image_array(video.image), dtype=np.uint8)
+        # from the floor the drone's camera is 25 cm below the rover's: fewer of its features match the
+        # generated scene than on the seat, right behind the rover's camera; 15 still fix a pose
+        min_points = 30 if self.setup.start_T_world_body is None else 15
+        return PreflightInputs(image, video.intrinsics, self.nominal_seat(), self.setup.T_body_camera, min_points)
+
+    def preflight_done(self, res: PreflightResult, now: float) -> tracker_pb2.Handover | None:
+        """The search's result: the Handover to publish (the pre-flight is done once the tracker's
+        pose of it arrives), or None when the pre-flight failed (its reason goes to the machine)."""
+        self.last_preflight = res
+        if not res.ok:
+            self._preflight = (False, res.reason)
+            return None
+        s = self.setup
+        # the hand-over's uncertainty: the re-projection residual at the points' depth, never below
+        # half the seat's placement σ (what is left after the search)
+        zmed = float(np.median(np.linalg.norm(res.points_world - res.T_world_body[:3, 3], axis=1)))
+        video = self.latest.video
+        fx = float(video.intrinsics.fx) if video is not None and video.intrinsics.fx > 0 else 700.0
+        sigma = max(0.5 * s.seat_sigma_m, res.score_px / fx * zmed)
+        hid = f"{s.drone_id}-{self.mission_id or 'x'}-{uuid.uuid4().hex[:8]}"
+        self._handover = (hid, now, res.reason)
+        return tracker_pb2.Handover(
+            header=common_pb2.Header(frame_id="world"),
+            drone_id=s.drone_id,
+            handover_id=hid,
+            T_world_body=geometry.T_to_pose(res.T_world_body),
+            covariance=[float(v) for v in (np.eye(3) * sigma * sigma).ravel()],
+            yaw_var_rad2=(0.5 * s.seat_sigma_rad) ** 2,
+            matched_points=int(res.points_world.shape[0]),
+        )
+
+    def preflight(self, pmap: PointMap, now: float) -> tracker_pb2.Handover | None:
+        """:meth:`preflight_inputs` → the search (paper IV.A) → :meth:`preflight_done`, in one call."""
+        inputs = self.preflight_inputs()
+        return None if inputs is None else self.preflight_done(inputs.run(pmap), now)
+
+    def preflight_failed(self, reason: str) -> None:
+        self._preflight = (False, reason)
+
+    def capture(self) -> map_pb2.MapKeyframe | None:
+        """Paper Fig. 14: the drone's latest image at its fused pose, as a keyframe for the map store."""
+        video, pose = self.latest.video, self.latest.pose
+        if video is None or pose is None:
+            return None
+        T_wc = geometry.pose_to_T(pose.T_world_body) @ self.setup.T_body_camera
+        return map_pb2.MapKeyframe(
+            header=common_pb2.Header(stamp_ns=video.header.stamp_ns, frame_id="world"),
+            keyframe_id=f"drone-{self.setup.drone_id}-{self.mission_id}-{video.header.stamp_ns}",
+            vehicle_id=f"drone/{self.setup.drone_id}",
+            source=map_pb2.MapKeyframe.SOURCE_DRONE,
+            T_world_camera=geometry.T_to_pose(T_wc),
+            intrinsics=video.intrinsics,
+            color=video.image,
+        )
+
+    def capture_done(self, stored: bool) -> None:
+        self._scene = stored
+
+    def status(self, stamp_ns: int) -> mission_pb2.MissionStatus:
+        m = self.machine
+        return mission_pb2.MissionStatus(
+            header=common_pb2.Header(stamp_ns=stamp_ns),
+            mission_id=self.mission_id,
+            state=m.state.value,
+            reason=m.history[-1].reason if m.history else "",
+            active=m.state not in (State.IDLE, State.LANDED, State.FAILED, State.ABORTED),
+            history=[
+                mission_pb2.MissionTransition(
+                    stamp_ns=int(t.t_s * 1e9),
+                    from_state=t.from_state.value,
+                    to_state=t.to_state.value,
+                    reason=t.reason,
+                    drone_id=m.drone_id,
+                )
+                for t in m.history
+            ],
+            drone_id=m.drone_id,
+            landed=m.state == State.LANDED,
+            landing_error_m=math.nan,
+        )

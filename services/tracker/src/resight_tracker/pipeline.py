@@ -1,0 +1,335 @@
+"""The tracker's one composition: messages in, messages out, no bus (the live service and the lock-step
+evaluation both drive this object).
+
+Per drone ``{id}``:
+- ``Handover`` (the pre-flight's seat estimate) → a render of the rover's map at the seat camera for
+  the first features' 3-D points → the track starts there (:meth:`DroneTracker.handover`);
+- ``DroneVideoFrame`` → VO + filter → ``TrackedPose``; the VO's map anchors are renders asked for the
+  pose of one frame and applied at the first frame after the answer (:class:`RenderAsk` out,
+  :meth:`TrackerPipeline.on_render` in), the VO carrying the estimate forward in between;
+- ``DroneState`` → roll/pitch (the ARS tilt prior);
+- ``DroneCommand`` sent by drone_link → the locomotion model; its ``DroneCommandAck`` → the motion ends.
+Per rover: ``RgbdFrame`` → the drone detector → ``DroneDetection`` (eq. 5) → the nearest track.
+
+Bad input (a hand-over for a drone this tracker does not track, a render answer for a request that is
+no longer wanted, an acknowledgement of a command the tracker never saw, a malformed image) raises
+``ValueError`` naming what was wrong; nothing else changes.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+from resight import commands, geometry, vehicles
+from resight.v1 import common_pb2, drone_pb2, rover_pb2, tracker_pb2
+
+from resight_tracker.core import DroneTracker, Estimate, TrackerParams
+from resight_tracker.detect import DroneDetector
+from resight_tracker.vo import RenderedView
+
+log = logging.getLogger(__name__)
+
+F64 = npt.NDArray[np.float64]
+U8 = npt.NDArray[np.uint8]
+F32 = npt.NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    drone_ids: tuple[str, ...] = ("0",)
+    rover_id: str = "0"
+    camera_in_body_m: tuple[float, float, float] = vehicles.DRONE_CAMERA_IN_BODY_M
+    takeoff_height_m: float = vehicles.DRONE_TAKEOFF_HEIGHT_M
+    params: TrackerParams = field(default_factory=TrackerParams)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class RenderAsk:
+    """A view of the rover's map the tracker needs: colour and depth at ``T_world_camera`` with
+    ``intrinsics`` (the VO's working resolution). Answer it with :meth:`TrackerPipeline.on_render`."""
+
+    request_id: str
+    drone_id: str
+    purpose: str  # "handover" | "anchor"
+    T_world_camera: F64
+    intrinsics: common_pb2.CameraIntrinsics
+
+
+@dataclass
+class Outputs:
+    poses: list[tracker_pb2.TrackedPose] = field(default_factory=list)
+    detections: list[tracker_pb2.DroneDetection] = field(default_factory=list)
+    renders: list[RenderAsk] = field(default_factory=list)
+
+    def extend(self, other: Outputs) -> Outputs:
+        self.poses += other.poses
+        self.detections += other.detections
+        self.renders += other.renders
+        return self
+
+
+def rgbd_arrays(msg: rover_pb2.RgbdFrame) -> tuple[U8, F32, F64]:
+    """(rgb, depth in metres, T_world_camera) of an RgbdFrame; ValueError naming what is wrong."""
+    rgb = np.asarray(geometry.image_array(msg.color), dtype=np.uint8)
+    raw = geometry.image_array(msg.depth)
+    if msg.depth.encoding == "16UC1":
+        if msg.depth_scale <= 0:
+            raise ValueError(f"RgbdFrame depth_scale must be > 0, got {msg.depth_scale}")
+        depth = raw.astype(np.float32) / np.float32(msg.depth_scale)
+    elif msg.depth.encoding == "32FC1":
+        depth = raw.astype(np.float32)
+    else:
+        raise ValueError(f"RgbdFrame depth encoding {msg.depth.encoding!r} is not 16UC1 or 32FC1")
+    if rgb.shape[:2] != depth.shape[:2]:
+        raise ValueError(f"RgbdFrame colour {rgb.shape[:2]} and depth {depth.shape[:2]} differ in size")
+    if not msg.HasField("odom_T_world_camera"):
+        raise ValueError("RgbdFrame has no odom_T_world_camera (the camera pose is needed)")
+    return rgb, depth, geometry.pose_to_T(msg.odom_T_world_camera)
+
+
+class DroneTrackPipeline:
+    """One drone's track: the hand-over, its :class:`DroneTracker`, the renders it waits for."""
+
+    def __init__(self, drone_id: str, config: TrackerConfig, ids: itertools.count[int]) -> None:
+        self.id, self.config = drone_id, config
+        self.tracker: DroneTracker | None = None
+        self.handover_id = ""
+        self.latest_image: U8 | None = None
+        self.intrinsics: common_pb2.CameraIntrinsics | None = None
+        self._ids = ids
+        self._t0_ns: int | None = None
+        self._handover: tracker_pb2.Handover | None = None  # waiting for its render
+        self._asked: dict[str, str] = {}  # request id → purpose, of renders not answered yet
+        self._seen: set[str] = set()  # request ids of commands drone_link sent
+        self._motion_request = ""  # the command whose motion the locomotion model follows
+        self.anchor_renders = 0
+
+    # -- time ---------------------------------------------------------------------------------
+    def t_s(self, stamp_ns: int) -> float:
+        if self._t0_ns is None:
+            self._t0_ns = stamp_ns
+        return (stamp_ns - self._t0_ns) * 1e-9
+
+    def work_intrinsics(self) -> common_pb2.CameraIntrinsics:
+        """The drone camera at the VO's working resolution (what the renders are asked at)."""
+        assert self.intrinsics is not None
+        vo = self.config.params.vo
+        width = int(self.intrinsics.width)
+        scale = max(vo.scale, min(1.0, vo.min_width_px / max(1, width)))
+        return geometry.scaled_intrinsics(self.intrinsics, scale)
+
+    def _ask(self, purpose: str, T_world_camera: F64) -> RenderAsk:
+        rid = f"{self.id}-{purpose}-{next(self._ids)}"
+        self._asked[rid] = purpose
+        return RenderAsk(rid, self.id, purpose, T_world_camera, self.work_intrinsics())
+
+    # -- inputs -------------------------------------------------------------------------------
+    def on_handover(self, msg: tracker_pb2.Handover) -> Outputs:
+        T = geometry.pose_to_T(msg.T_world_body)
+        if not np.all(np.isfinite(T)):
+            raise ValueError(f"hand-over {msg.handover_id!r}: T_world_body is not finite")
+        self._handover = msg
+        # whatever was asked for the previous track is of no use to this one
+        self._asked = {k: v for k, v in self._asked.items() if v != "anchor"}
+        return self._ask_handover_render()
+
+    def _ask_handover_render(self) -> Outputs:
+        out = Outputs()
+        h = self._handover
+        if h is None or self.intrinsics is None or "handover" in self._asked.values():
+            return out
+        T_wc = geometry.pose_to_T(h.T_world_body) @ vehicles.T_body_camera(self.config.camera_in_body_m)
+        out.renders.append(self._ask("handover", T_wc))
+        return out
+
+    def on_video(self, msg: drone_pb2.DroneVideoFrame) -> Outputs:
+        img = np.asarray(geometry.image_array(msg.image), dtype=np.uint8)
+        if img.ndim != 3 or img.shape[2] != 3:
+            raise ValueError(f"drone video frame must be RGB, got shape {img.shape}")
+        geometry.check_intrinsics(msg.intrinsics)
+        first = self.intrinsics is None
+        self.latest_image, self.intrinsics = img, msg.intrinsics
+        out = self._ask_handover_render() if first else Outputs()
+        tr = self.tracker
+        if tr is None:
+            return out
+        est = tr.on_drone_frame(self.t_s(msg.header.stamp_ns), img)
+        out.poses.append(self.pose_msg(est, msg.header.stamp_ns))
+        T = tr.take_render_request()
+        if T is not None:
+            out.renders.append(self._ask("anchor", T))
+            self.anchor_renders += 1
+        return out
+
+    def on_state(self, msg: drone_pb2.DroneState) -> None:
+        if self.tracker is not None and not msg.stale:
+            self.tracker.set_attitude(msg.roll_rad, msg.pitch_rad)
+
+    def on_cmd_sent(self, msg: drone_pb2.DroneCommand) -> None:
+        if msg.request_id:
+            self._seen.add(msg.request_id)
+        motion = commands.commanded_motion(msg, self.config.takeoff_height_m)
+        if self.tracker is None or self.tracker.filter is None or motion is None:
+            return
+        self._motion_request = msg.request_id
+        self.tracker.command(
+            self.t_s(msg.header.stamp_ns), motion.displacement_body_m, motion.yaw_rad, duration_s=motion.duration_s
+        )
+
+    def on_ack(self, msg: drone_pb2.DroneCommandAck) -> None:
+        if not msg.sent or msg.kind not in commands.MOTION_KINDS:
+            return  # nothing that moves the drone was sent (a hover, a refusal, the video)
+        if msg.request_id not in self._seen:
+            raise ValueError(f"ack for a command the tracker never saw: request {msg.request_id!r} ({msg.sent!r})")
+        self._seen.discard(msg.request_id)
+        if self.tracker is not None and msg.request_id == self._motion_request:
+            self.tracker.motion_done()
+            self._motion_request = ""
+
+    def on_render(self, request_id: str, view: RenderedView | None) -> Outputs:
+        purpose = self._asked.pop(request_id, None)
+        if purpose is None:
+            raise ValueError(f"render answer for a stale request: {request_id!r} is not wanted any more")
+        out = Outputs()
+        if purpose == "anchor":
+            if self.tracker is not None:
+                self.tracker.deliver_render(view)
+            return out
+        h = self._handover
+        if h is None or self.latest_image is None or self.intrinsics is None:
+            return out
+        if view is None:  # the render failed: ask again
+            return self._ask_handover_render()
+        self._handover = None
+        tr = DroneTracker(
+            geometry.K_of(self.intrinsics), self.config.camera_in_body_m, self.config.params, seed=self.config.seed
+        )
+        tr.asynchronous_renders = True
+        cov = np.asarray(h.covariance, dtype=np.float64)
+        sigma = geometry.position_sigma_m(cov) if cov.size == 9 else 0.02
+        yaw_sigma = math.sqrt(h.yaw_var_rad2) if h.yaw_var_rad2 > 0 else 0.01
+        stamp = h.header.stamp_ns
+        n3d = tr.handover(
+            self.t_s(stamp),
+            self.latest_image,
+            geometry.pose_to_T(h.T_world_body),
+            view.depth_m,
+            sigma_m=max(sigma, 1e-3),
+            yaw_sigma_rad=max(yaw_sigma, 1e-3),
+        )
+        log.info("drone %s: hand-over %s with %d features on the rover's 3-D points", self.id, h.handover_id, n3d)
+        self.tracker, self.handover_id = tr, h.handover_id
+        self._seen.clear()
+        self._motion_request = ""
+        est = tr.estimate()
+        out.poses.append(self.pose_msg(est, stamp))
+        return out
+
+    def on_detection(self, det_world: F64, depth_m: float, stamp_ns: int) -> Outputs:
+        out = Outputs()
+        if self.tracker is None or self.tracker.filter is None:
+            return out
+        est = self.tracker.on_rover_detection(self.t_s(stamp_ns), det_world, depth_m)
+        out.poses.append(self.pose_msg(est, stamp_ns))
+        return out
+
+    # -- outputs ------------------------------------------------------------------------------
+    def pose_msg(self, est: Estimate, stamp_ns: int) -> tracker_pb2.TrackedPose:
+        msg = tracker_pb2.TrackedPose(
+            header=common_pb2.Header(stamp_ns=stamp_ns, frame_id="world"),
+            drone_id=self.id,
+            position_m=geometry.vec3(est.position_m),
+            yaw_rad=est.yaw_rad,
+            T_world_body=geometry.T_to_pose(est.T_world_body),
+            covariance=[float(v) for v in est.covariance.ravel()],
+            yaw_var_rad2=est.yaw_var,
+            vo_used=est.vo_used,
+            rover_used=est.rover_used,
+            vo_features=est.vo.n_inliers if est.vo is not None else 0,
+            lost=est.lost,
+            handover_id=self.handover_id,
+            vo_anchored=bool(est.vo is not None and est.vo.anchored),
+        )
+        tr = self.tracker
+        if est.vo is not None and est.vo.T_world_camera is not None and tr is not None:
+            msg.vo_position_m.CopyFrom(geometry.vec3((est.vo.T_world_camera @ tr.T_camera_body)[:3, 3]))
+        return msg
+
+
+class TrackerPipeline:
+    """Every configured drone's track and the rover-side drone detector."""
+
+    def __init__(self, config: TrackerConfig | None = None) -> None:
+        self.config = config or TrackerConfig()
+        ids = itertools.count(1)
+        self.drones = {d: DroneTrackPipeline(d, self.config, ids) for d in self.config.drone_ids}
+        self.detector: DroneDetector | None = None
+        self.rover_intrinsics: common_pb2.CameraIntrinsics | None = None
+
+    def drone(self, drone_id: str) -> DroneTrackPipeline:
+        try:
+            return self.drones[drone_id]
+        except KeyError:
+            raise ValueError(
+                f"unknown drone {drone_id!r}: this tracker tracks {', '.join(self.drones) or 'none'}"
+            ) from None
+
+    def on_handover(self, msg: tracker_pb2.Handover, drone_id: str | None = None) -> Outputs:
+        """``drone_id``: the drone the key names (the message's own id when None)."""
+        did = drone_id if drone_id is not None else msg.drone_id
+        if msg.drone_id and msg.drone_id != did:
+            raise ValueError(f"hand-over names drone {msg.drone_id!r} but came for drone {did!r}")
+        return self.drone(did).on_handover(msg)
+
+    def on_video(self, drone_id: str, msg: drone_pb2.DroneVideoFrame) -> Outputs:
+        return self.drone(drone_id).on_video(msg)
+
+    def on_state(self, drone_id: str, msg: drone_pb2.DroneState) -> None:
+        self.drone(drone_id).on_state(msg)
+
+    def on_cmd_sent(self, drone_id: str, msg: drone_pb2.DroneCommand) -> None:
+        self.drone(drone_id).on_cmd_sent(msg)
+
+    def on_ack(self, drone_id: str, msg: drone_pb2.DroneCommandAck) -> None:
+        self.drone(drone_id).on_ack(msg)
+
+    def on_render(self, ask: RenderAsk, view: RenderedView | None) -> Outputs:
+        return self.drone(ask.drone_id).on_render(ask.request_id, view)
+
+    def on_rgbd(self, msg: rover_pb2.RgbdFrame) -> Outputs:
+        rgb, depth, T = rgbd_arrays(msg)
+        geometry.check_intrinsics(msg.intrinsics)
+        if self.detector is None or self.rover_intrinsics != msg.intrinsics:
+            self.detector = DroneDetector(geometry.K_of(msg.intrinsics))
+            self.rover_intrinsics = msg.intrinsics
+        det = self.detector.detect(rgb, depth, T)
+        out = Outputs()
+        d = tracker_pb2.DroneDetection(
+            header=common_pb2.Header(stamp_ns=msg.header.stamp_ns, frame_id="world"),
+            rover_id=msg.rover_id or self.config.rover_id,
+            detected=det is not None,
+        )
+        out.detections.append(d)
+        if det is None:
+            return out
+        d.u_min, d.v_min, d.u_max, d.v_max = det.box
+        d.depth_m, d.score = det.depth_m, det.score
+        d.position_world_m.CopyFrom(geometry.vec3(det.position_world_m))
+        d.position_camera_m.CopyFrom(geometry.vec3(det.position_camera_m))
+        # one rover sees one drone at a time here: it is the nearest track's
+        best, best_d = None, math.inf
+        for track in self.drones.values():
+            if track.tracker is None or track.tracker.filter is None:
+                continue
+            dist = float(np.linalg.norm(track.tracker.filter.position - det.position_world_m))
+            if dist < best_d:
+                best, best_d = track, dist
+        if best is not None:
+            out.extend(best.on_detection(det.position_world_m, det.depth_m, msg.header.stamp_ns))
+        return out
