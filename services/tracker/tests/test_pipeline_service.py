@@ -1,0 +1,186 @@
+"""The tracker pipeline with asynchronous renders, and the tracker service on the bus: the hand-over,
+renders through the renderer service, the local fallback, and bad input named and dropped."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+from resight import geometry, vehicles
+from resight.bus import keys
+from resight.bus.node import Node
+from resight.render import PointMap
+from resight.v1 import common_pb2, drone_pb2, tracker_pb2
+from resight_renderer.service import RendererService
+from resight_renderer.settings import RendererSettings
+from resight_tracker.pipeline import RenderAsk, TrackerConfig, TrackerPipeline
+from resight_tracker.service import TrackerService
+from resight_tracker.settings import TrackerSettings
+from resight_tracker.synthetic import PlaneScene
+from resight_tracker.vo import RenderedView
+
+W, H = 480, 360
+INTR = geometry.intrinsics(W, H, 340.0, 340.0, (W - 1) / 2, (H - 1) / 2)
+K = geometry.K_of(INTR)
+SCENE = PlaneScene(seed=3)
+T_BC = vehicles.T_body_camera()
+
+
+def body(x: float) -> np.ndarray:
+    return geometry.body_pose(x, 0.1, 0.9, 0.05)
+
+
+def frame(T_wb: np.ndarray, stamp_ns: int, seq: int) -> drone_pb2.DroneVideoFrame:
+    rgb, _ = SCENE.render(T_wb @ T_BC, K, W, H)
+    return drone_pb2.DroneVideoFrame(
+        header=common_pb2.Header(stamp_ns=stamp_ns),
+        drone_id="0",
+        seq=seq,
+        image=geometry.image_msg(rgb, "rgb8"),
+        intrinsics=INTR,
+    )
+
+
+def scene_view(ask: RenderAsk) -> RenderedView:
+    k = geometry.K_of(ask.intrinsics)
+    rgb, depth = SCENE.render(ask.T_world_camera, k, ask.intrinsics.width, ask.intrinsics.height)
+    return RenderedView(rgb, depth, ask.T_world_camera)
+
+
+def handover_msg(T_wb: np.ndarray, hid: str = "h1", drone: str = "0") -> tracker_pb2.Handover:
+    return tracker_pb2.Handover(
+        header=common_pb2.Header(stamp_ns=1),
+        drone_id=drone,
+        handover_id=hid,
+        T_world_body=geometry.T_to_pose(T_wb),
+        covariance=list((np.eye(3) * 0.01**2).ravel()),
+        yaw_var_rad2=0.0001,
+    )
+
+
+def test_asynchronous_anchors_answered_late_pull_a_biased_track_back_to_the_truth() -> None:
+    """The drone flies 0.6 m forward while the locomotion model is told 0.8 m (Table I's overshoot,
+    exaggerated); renders come back two frames after they were asked, rendered at the pose of the
+    frame that asked. The anchors carry the estimate to the truth regardless."""
+    p = TrackerPipeline(TrackerConfig(seed=1))
+    p.on_video("0", frame(body(0.0), 0, 0))
+    asks = p.on_handover(handover_msg(body(0.0))).renders
+    assert [a.purpose for a in asks] == ["handover"]
+    out = p.on_render(asks[0], scene_view(asks[0]))
+    assert out.poses and out.poses[0].handover_id == "h1"
+    cmd = drone_pb2.DroneCommand(
+        header=common_pb2.Header(stamp_ns=0),
+        request_id="m1",
+        kind=drone_pb2.DroneCommand.KIND_MOVE,
+        direction=drone_pb2.DroneCommand.DIRECTION_FORWARD,
+        distance_m=0.8,
+    )
+    p.on_cmd_sent("0", cmd)
+    waiting: list[tuple[int, RenderAsk]] = []
+    anchored = 0
+    est = None
+    n = 45
+    for i in range(1, n + 1):
+        x = 0.6 * min(1.0, i / 30)
+        for due, ask in [w for w in waiting if w[0] <= i]:
+            p.on_render(ask, scene_view(ask))
+            waiting.remove((due, ask))
+        out = p.on_video("0", frame(body(x), int(i * 1e9 / 15), i))
+        waiting += [(i + 2, a) for a in out.renders]
+        est = out.poses[-1]
+        anchored += est.vo_anchored
+    assert est is not None
+    assert anchored >= 5
+    assert abs(est.position_m.x - 0.6) < 0.02, est.position_m
+    assert est.handover_id == "h1" and not est.lost
+
+
+def test_bad_input_is_named_and_dropped() -> None:
+    p = TrackerPipeline(TrackerConfig())
+    with pytest.raises(ValueError, match="unknown drone '7'"):
+        p.on_handover(handover_msg(body(0.0), drone="7"))
+    ack = drone_pb2.DroneCommandAck(request_id="never", kind=drone_pb2.DroneCommand.KIND_MOVE, sent="forward 50")
+    with pytest.raises(ValueError, match="ack for a command the tracker never saw"):
+        p.on_ack("0", ack)
+    stale = RenderAsk("0-anchor-99", "0", "anchor", np.eye(4), INTR)
+    with pytest.raises(ValueError, match="render answer for a stale request"):
+        p.on_render(stale, None)
+    # a hover's ack (nothing flown) is no error
+    p.on_ack("0", drone_pb2.DroneCommandAck(request_id="h", kind=drone_pb2.DroneCommand.KIND_HOVER))
+
+
+def _wait(pred: Callable[[], bool], timeout_s: float = 20.0) -> bool:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return pred()
+
+
+def scene_map() -> PointMap:
+    pm = PointMap(voxel_m=0.01)
+    for x in (-0.3, 0.0, 0.3):
+        T = body(x) @ T_BC
+        rgb, depth = SCENE.render(T, K, W, H)
+        pm.integrate(rgb, depth, INTR, T)
+    return pm
+
+
+@pytest.mark.parametrize("renderer_up", [True, False])
+def test_the_service_hands_over_through_the_renderer_or_renders_locally(
+    make_node: Callable[..., Node], renderer_up: bool, caplog: pytest.LogCaptureFixture
+) -> None:
+    pm = scene_map()
+    renderer = RendererService(make_node(), RendererSettings(), pmap=pm)
+    if renderer_up:
+        renderer.start()
+    tracker = TrackerService(make_node(), TrackerSettings(render_deadline_s=0.5))
+    tracker.map.set_map(pm)  # its copy of the map store's map (no map store in this test)
+    tracker.start()
+    client = make_node()
+    poses: list[tracker_pb2.TrackedPose] = []
+    got = threading.Event()
+
+    def on_pose(m: tracker_pb2.TrackedPose, _k: str) -> None:
+        poses.append(m)
+        if m.handover_id == "h1":
+            got.set()
+
+    client.subscribe(keys.drone_pose("0"), tracker_pb2.TrackedPose, on_pose)
+    video = client.publisher(keys.drone_video("0"), drone_pb2.DroneVideoFrame)
+    handover = client.publisher(keys.drone_handover("0"), tracker_pb2.Handover, sensor=False)
+    other = client.publisher(keys.drone_handover("7"), tracker_pb2.Handover, sensor=False)
+    time.sleep(0.5)  # the subscriptions reach the router
+    with caplog.at_level(logging.WARNING):
+        other.put(handover_msg(body(0.0), drone="7"))
+        for i in range(3):
+            video.put(frame(body(0.0), time.time_ns(), i))
+            time.sleep(0.1)
+        handover.put(handover_msg(body(0.0)))
+        i = 3
+        while not got.is_set() and i < 100:
+            video.put(frame(body(0.0), time.time_ns(), i))
+            i += 1
+            time.sleep(0.1)
+        assert got.is_set(), "no TrackedPose of the hand-over"
+        for _ in range(10):  # a few frames on the track: the anchors ask for renders too
+            video.put(frame(body(0.0), time.time_ns(), i))
+            i += 1
+            time.sleep(0.1)
+        assert _wait(lambda: tracker.remote_renders + tracker.local_renders >= 2)
+    c = tracker.health_counters()
+    if renderer_up:
+        assert c["tracker.remote_renders"] >= 2 and c["tracker.local_renders"] == 0
+    else:
+        assert c["tracker.local_renders"] >= 2 and c["tracker.remote_renders"] == 0
+        assert sum("rendering locally" in r.getMessage() for r in caplog.records) == 1  # logged once
+    assert any("unknown drone '7'" in r.getMessage() and "handover" in r.getMessage() for r in caplog.records)
+    p = [m for m in poses if m.handover_id == "h1"][-1]
+    assert abs(p.position_m.x) < 0.02 and abs(p.position_m.y - 0.1) < 0.02
+    tracker.close()
+    renderer.close()
