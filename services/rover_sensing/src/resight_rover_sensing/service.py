@@ -1,7 +1,8 @@
 """rover_sensing on the bus.
 
 Inputs: an ``RgbdSource`` (simulator ``keys.sim_camera``, a TUM folder, or a RealSense); the rover
-base over serial (``RoverBasePort``); queryable ``keys.rover_cmd(id)`` (RoverCommand → RoverCommandAck).
+base over serial (``RoverBasePort``); queryable ``keys.rover_cmd(id)`` (RoverCommand → RoverCommandAck);
+queryable ``keys.rover_reset(id)`` (RoverReset → RoverResetAck: the rover was put back at a known pose).
 Outputs: ``RgbdFrame`` on ``keys.rover_rgbd(id)`` (with ``odom_T_world_camera`` = the current
 estimate and ``is_keyframe``), ``WheelOdometry`` on ``keys.rover_odom(id)``, ``RoverPose`` on
 ``keys.rover_pose(id)``; keyframes as ``MapKeyframe`` queries to ``keys.MAP_KEYFRAME``; accepted
@@ -22,14 +23,14 @@ import serial
 from resight import geometry
 from resight.bus import keys
 from resight.bus.node import Node, RequestError
-from resight.geometry import T_to_pose, image_msg, make_T, rot_z, yaw_of
+from resight.geometry import T_to_pose, image_msg, make_T, pose_to_T, rot_z, yaw_of
 from resight.paths import rover_serial_link
 from resight.render import PointMap, View
 from resight.render.client import render_remote_or_local
 from resight.v1 import common_pb2, map_pb2, rover_pb2
 
 from resight_rover_sensing.base import RoverBasePort, UgvSerialBase
-from resight_rover_sensing.localize import KeyframeDecision, RoverLocalizer, keyframe_due
+from resight_rover_sensing.localize import KeyframeDecision, RoverLocalizer, keyframe_due, planar
 from resight_rover_sensing.odometry import WheelOdometer, twist_to_wheels
 from resight_rover_sensing.relocalize import F64
 from resight_rover_sensing.settings import RoverSensingSettings
@@ -59,7 +60,11 @@ class RoverSensingService:
         planar = settings.planar_base if settings.planar_base is not None else settings.base == "serial"
         self.localizer = RoverLocalizer(T_base_camera, planar_base=planar)
         self.map = PointMap(voxel_m=settings.voxel_m) if settings.local_map else None
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the estimate, the odometer, the keyframe state
+        # held over one frame's whole processing (up to its keyframe's ack) and by a reset, so a reset
+        # falls between two frames: no keyframe of the old state reaches the map store after it
+        self._frame_lock = threading.Lock()
+        self.resets = 0
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._seq = 0
@@ -84,6 +89,7 @@ class RoverSensingService:
         self._pose_pub = self.node.publisher(keys.rover_pose(self.rid), rover_pb2.RoverPose)
         self._corr_pub = self.node.publisher(keys.MAP_CORRECTION, map_pb2.PoseCorrection, sensor=False)
         self.node.queryable(keys.rover_cmd(self.rid), rover_pb2.RoverCommand, self._on_command)
+        self.node.queryable(keys.rover_reset(self.rid), rover_pb2.RoverReset, self._on_reset, capacity=8)
         loops = [("frames", self._frame_loop)]
         if self._base is not None:
             loops += [("odometry", self._odom_loop), ("drive", self._drive_loop)]
@@ -149,6 +155,53 @@ class RoverSensingService:
         ack.accepted = True
         return ack
 
+    def _on_reset(self, req: rover_pb2.RoverReset, _key: str) -> rover_pb2.RoverResetAck:
+        ack = rover_pb2.RoverResetAck(header=common_pb2.Header(stamp_ns=time.time_ns()), request_id=req.request_id)
+        if req.rover_id and req.rover_id != self.rid:
+            ack.error = f"unknown rover {req.rover_id!r}: this rover_sensing is rover {self.rid!r}"
+            return ack
+        try:
+            T = pose_to_T(req.T_world_base) if req.HasField("T_world_base") else np.eye(4)
+        except ValueError as exc:
+            ack.error = f"T_world_base: {exc}"
+            return ack
+        self.reset(T)
+        ack.accepted = True
+        return ack
+
+    def reset(self, T_world_base: F64) -> None:
+        """The rover was put back at ``T_world_base`` (an operator's initial pose): the estimate and
+        the wheel odometer restart there, the next base feedback is the odometers' new baseline (a
+        simulator reset restarts them from 0: that jump is not motion), the next camera frame is a
+        keyframe, the local map is emptied, pending corrections and any timed drive are dropped."""
+        if self.localizer.planar_base:
+            T_world_base = planar(T_world_base)
+        with self._frame_lock, self._lock:
+            self._odometer = WheelOdometer(
+                self.s.track_m, float(T_world_base[0, 3]), float(T_world_base[1, 3]), yaw_of(T_world_base)
+            )
+            self.localizer.reset(T_world_base)
+            self._T_last_kf = None
+            self._since_correction = []
+            self._last_decision = None
+            if self.map is not None:
+                self.map = PointMap(voxel_m=self.s.voxel_m, version=self.map.version + 1)
+            self._drive_until, self._drive_wheels = 0.0, (0.0, 0.0)
+            self.resets += 1
+            T_est = self.localizer.T_world_base.copy()
+        if self._base is not None:
+            self._base.stop()
+        log.info(
+            "rover reset to (%.3f, %.3f) m, yaw %.1f°",
+            T_est[0, 3],
+            T_est[1, 3],
+            math.degrees(yaw_of(T_est)),
+        )
+        self._publish_pose(common_pb2.Header(stamp_ns=time.time_ns(), frame_id="world"), T_est, None)
+
+    def health_counters(self) -> dict[str, float]:
+        return {"rover_sensing.resets": float(self.resets), "rover_sensing.keyframes_sent": float(self.keyframes_sent)}
+
     def _drive_loop(self) -> None:
         """Renew a command with a duration every 0.2 s (the base stops after 1 s without one)."""
         assert self._base is not None
@@ -172,8 +225,8 @@ class RoverSensingService:
             if fb is None:
                 continue
             last = fb.stamp_ns
-            T_odom = self._odometer.update(fb.left_distance_m, fb.right_distance_m)
-            with self._lock:
+            with self._lock:  # with the estimate: a reset replaces the odometer between two updates
+                T_odom = self._odometer.update(fb.left_distance_m, fb.right_distance_m)
                 T_est = self.localizer.on_odometry(T_odom)
                 dec = self._last_decision
             hdr = common_pb2.Header(stamp_ns=fb.stamp_ns, frame_id="world")
@@ -226,7 +279,8 @@ class RoverSensingService:
             if sample is None:
                 continue
             try:
-                self._on_frame(sample)
+                with self._frame_lock:
+                    self._on_frame(sample)
             except RequestError as exc:
                 log.warning("keyframe not stored (map store unavailable?): %s", exc)
             if period:

@@ -285,3 +285,69 @@ class RoverCommandAck(_message.Message):
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
 Global___RoverCommandAck: _TypeAlias = RoverCommandAck  # noqa: Y015
+
+@_typing.final
+class RoverReset(_message.Message):
+    """The rover was put back at a known pose (as an operator gives an initial pose): localization and
+    wheel odometry restart there, the next feedback is the odometers' new baseline, the next camera
+    frame a keyframe. Query key: resight/rover/{id}/reset (reply: RoverResetAck).
+    """
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    HEADER_FIELD_NUMBER: _builtins.int
+    REQUEST_ID_FIELD_NUMBER: _builtins.int
+    ROVER_ID_FIELD_NUMBER: _builtins.int
+    T_WORLD_BASE_FIELD_NUMBER: _builtins.int
+    request_id: _builtins.str
+    rover_id: _builtins.str
+    @_builtins.property
+    def header(self) -> _common_pb2.Header: ...
+    @_builtins.property
+    def T_world_base(self) -> _common_pb2.Pose:
+        """unset = the world origin"""
+
+    def __init__(
+        self,
+        *,
+        header: _common_pb2.Header | None = ...,
+        request_id: _builtins.str = ...,
+        rover_id: _builtins.str = ...,
+        T_world_base: _common_pb2.Pose | None = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _typing.Literal["T_world_base", b"T_world_base", "header", b"header"]  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["T_world_base", b"T_world_base", "header", b"header", "request_id", b"request_id", "rover_id", b"rover_id"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___RoverReset: _TypeAlias = RoverReset  # noqa: Y015
+
+@_typing.final
+class RoverResetAck(_message.Message):
+    DESCRIPTOR: _descriptor.Descriptor
+
+    HEADER_FIELD_NUMBER: _builtins.int
+    REQUEST_ID_FIELD_NUMBER: _builtins.int
+    ACCEPTED_FIELD_NUMBER: _builtins.int
+    ERROR_FIELD_NUMBER: _builtins.int
+    request_id: _builtins.str
+    accepted: _builtins.bool
+    error: _builtins.str
+    @_builtins.property
+    def header(self) -> _common_pb2.Header: ...
+    def __init__(
+        self,
+        *,
+        header: _common_pb2.Header | None = ...,
+        request_id: _builtins.str = ...,
+        accepted: _builtins.bool = ...,
+        error: _builtins.str = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _typing.Literal["header", b"header"]  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["accepted", b"accepted", "error", b"error", "header", b"header", "request_id", b"request_id"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___RoverResetAck: _TypeAlias = RoverResetAck  # noqa: Y015
