@@ -55,11 +55,6 @@ def rover_reset(rover_id: str) -> str:
     return f"{ROOT}/rover/{_id('rover id', rover_id)}/reset"
 
 
-def rover_reset(rover_id: str) -> str:
-    """Query key: the rover was put back at a known pose (RoverReset → RoverResetAck)."""
-    return f"{ROOT}/rover/{_id('rover id', rover_id)}/reset"
-
-
 # --- drone -------------------------------------------------------------------------------
 def drone_state(drone_id: str) -> str:
     return f"{ROOT}/drone/{_id('drone id', drone_id)}/state"
