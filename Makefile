@@ -49,8 +49,8 @@ test: install proto-check
 	$(BIN)/python -m pytest -q
 
 lint: install
-	$(BIN)/ruff check libs services dashboard tests
-	$(BIN)/mypy libs/resight/src services/*/src dashboard/src
+	$(BIN)/ruff check libs services dashboard evals tests
+	$(BIN)/mypy libs/resight/src services/*/src dashboard/src evals/src
 
 PROTO_OUT := libs/resight/src
 proto: install

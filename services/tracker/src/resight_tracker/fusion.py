@@ -36,7 +36,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from filterpy.kalman import KalmanFilter
 from resight import geometry
 
 F64 = npt.NDArray[np.float64]
@@ -72,6 +71,13 @@ class FusionParams:
     vo_fault_min_m: float = 0.05
 
 
+def preload() -> None:
+    """Import filterpy now. Its package loads scipy.stats (≈ 1.8 s on a 2-core machine), so it is
+    imported when the first filter is made, not with this module; a service calls this on a
+    background thread at start so the first hand-over does not wait for it."""
+    import filterpy.kalman  # noqa: F401
+
+
 class DroneFilter:
     """Position/velocity Kalman filter (filterpy) plus a scalar yaw filter."""
 
@@ -83,6 +89,8 @@ class DroneFilter:
         p0_sigma_m: float = 0.02,
         yaw0_sigma_rad: float = 0.01,
     ) -> None:
+        from filterpy.kalman import KalmanFilter
+
         self.params = params or FusionParams()
         kf = KalmanFilter(dim_x=6, dim_z=3)
         kf.x = np.zeros((6, 1))

@@ -26,11 +26,12 @@ import numpy as np
 from resight.bus import keys
 from resight.bus.channels import Closed, FifoChannel
 from resight.bus.node import Node
-from resight.render import render
+from resight.render import render, warmup
 from resight.render.client import RendererUnavailable, render_remote
 from resight.render.follow import MapFollower
 from resight.v1 import drone_pb2, rover_pb2, tracker_pb2
 
+from resight_tracker import fusion
 from resight_tracker.pipeline import Outputs, RenderAsk, TrackerConfig, TrackerPipeline
 from resight_tracker.settings import TrackerSettings
 from resight_tracker.vo import RenderedView
@@ -66,6 +67,7 @@ class TrackerService:
 
     def start(self) -> None:
         n = self.node
+        threading.Thread(target=self._preload, name="tracker:preload", daemon=True).start()
         self.map.start()
         for d in self.settings.drone_ids:
             n.subscribe(keys.drone_video(d), drone_pb2.DroneVideoFrame, self._per_drone(d, self.pipeline.on_video))
@@ -87,6 +89,13 @@ class TrackerService:
         )
         n.subscribe(keys.rover_rgbd(self.settings.rover_id), rover_pb2.RgbdFrame, self._on_rgbd)
         self._render_thread.start()
+
+    @staticmethod
+    def _preload() -> None:
+        """What the first hand-over needs, loaded while nothing waits for it: filterpy (scipy.stats)
+        and the render kernels (the local fallback)."""
+        fusion.preload()
+        warmup()
 
     def close(self) -> None:
         self._renders.close()

@@ -32,6 +32,7 @@ GROUPS: dict[str, dict[str, str]] = {
         "sim": "resight_sim.bench",
         "render": "resight_evals.bench_render",
         "tracker": "resight_tracker.bench",
+        "imports": "resight_evals.bench_imports",
     },
     "eval": {
         "table1-sim": "resight_evals.table1_sim",

@@ -312,3 +312,8 @@ def _fill(
                 color_out[vv, uu, 1] = 0
                 color_out[vv, uu, 2] = 0
     return int(count.sum())
+
+
+def threads() -> int:
+    """How many threads the kernels run on (numba's setting)."""
+    return int(nb.get_num_threads())

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Sequence
 from dataclasses import dataclass
+from types import ModuleType
 
-import numba
 import numpy as np
 import numpy.typing as npt
 
 from resight.geometry import check_intrinsics
-from resight.render import _splat
 from resight.render.pointmap import F64, PointMap, _check_pose, world_to_camera
 from resight.v1 import common_pb2
 
@@ -71,7 +71,8 @@ def render(
     n = len(pmap)
     if n and not (pmap.points.flags.writeable and pmap.normals.flags.writeable and pmap.radii.flags.writeable):
         raise ValueError("map arrays must be writable (build maps with PointMap.from_arrays, which copies)")
-    nchunks = max(1, numba.get_num_threads()) if n >= 4096 else 1
+    _splat = _kernels()
+    nchunks = max(1, _splat.threads()) if n >= 4096 else 1
     zbufs = np.zeros((nchunks, h, w), np.float32)  # inverse depth, 0 = empty
     ibufs = np.full((nchunks, h, w), -1, np.int32)
     depth = np.empty((h, w), np.float32)
@@ -130,6 +131,12 @@ def render(
         T_world_camera=T,
         map_version=pmap.version,
     )
+
+
+def _kernels() -> ModuleType:
+    """The numba kernels, imported at the first render (numba's import alone takes ~0.6 s: a service
+    that imports the renderer library without rendering yet does not pay it; :func:`warmup` does)."""
+    return importlib.import_module("resight.render._splat")
 
 
 def render_batch(
