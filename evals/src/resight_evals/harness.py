@@ -17,21 +17,27 @@ later, as the renderer service answers the live tracker. Truth is read only to s
 from __future__ import annotations
 
 import math
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 from resight import geometry, vehicles
-from resight.render import PointMap, render
-from resight.v1 import common_pb2, drone_pb2, map_pb2, mission_pb2, rover_pb2, tracker_pb2
+from resight.render import PointMap, View, render
+from resight.v1 import common_pb2, drone_pb2, mission_pb2, rover_pb2, tracker_pb2
 from resight_drone_link import camera, pipeline, safety, tello_text
-from resight_map_store.mapping import MapBuilder, decode_keyframe
+from resight_map_store.db import KeyframeDb
+from resight_map_store.mapping import MapBuilder
+from resight_map_store.pipeline import MapStorePipeline
 from resight_mission.machine import Action, MissionConfig, State, mission_config
 from resight_mission.pipeline import MissionPipeline, MissionSetup
 from resight_mission.preflight import PreflightResult
-from resight_sim import bodies
+from resight_rover_sensing.base import BaseFeedback
+from resight_rover_sensing.pipeline import RoverSensingPipeline, RoverSetup
+from resight_rover_sensing.tum import RgbdSample
 from resight_sim.lockstep import SimConfig, Simulation
 from resight_tracker.pipeline import Outputs, RenderAsk, TrackerConfig, TrackerPipeline
 from resight_tracker.vo import RenderedView
@@ -107,6 +113,59 @@ def ns(t_s: float) -> int:
     return int(round(t_s * 1e9))
 
 
+class RoverSide:
+    """The rover's services in lock-step: rover_sensing's pipeline on the simulated base's odometers
+    and camera, its keyframes into the map store's pipeline (a SQLite log in a temporary folder, as
+    the service keeps it), relocalization rendering the map store's map (what the renderer service
+    holds). Shared by the drones that take turns on the rover."""
+
+    def __init__(self, sim: Simulation) -> None:
+        self.sim = sim
+        self.sensing = RoverSensingPipeline(RoverSetup(rover_id=sim.rover.rover_id))
+        self._dir = tempfile.TemporaryDirectory(prefix="resight-lockstep-")
+        self.store = MapStorePipeline(KeyframeDb(Path(self._dir.name) / "map.sqlite"), MapBuilder(voxel_m=0.01))
+        self.pose: rover_pb2.RoverPose | None = None
+
+    @property
+    def pmap(self) -> PointMap:
+        return self.store.builder.map
+
+    def feedback(self) -> rover_pb2.RoverPose:
+        """The base's feedback (its encoders' odometers) through rover_sensing: the rover's pose."""
+        r = self.sim.rover
+        fb = BaseFeedback(
+            ns(self.sim.t_s), r.v_left, r.v_right, r.odometer_left_m, r.odometer_right_m, 0.0, 0.0, r.yaw, r.battery_v
+        )
+        _odom, self.pose = self.sensing.on_feedback(fb)
+        return self.pose
+
+    def _render(self, T: F64) -> View:
+        intr = self.sim.rover_intrinsics
+        return render(self.pmap, T, intr)
+
+    def frame(self) -> rover_pb2.RgbdFrame:
+        """The rover camera's frame through rover_sensing (stamped with its estimate); a keyframe is
+        relocalized against the map store's map, stored, and its correction applied."""
+        rgb, depth, _ = self.sim.rover_rgbd()
+        raw = np.clip(np.round(depth * 1000.0), 0, 65535).astype(np.uint16)
+        sample = RgbdSample(self.sim.t_s, rgb, raw.astype(np.float32) / 1000.0, raw, 1000.0, self.sim.rover_intrinsics)
+        stamp = ns(self.sim.t_s)
+        out = self.sensing.frame(sample, stamp)
+        if out.frame.is_keyframe:
+            self.sensing.keyframe(sample, stamp, self._render, out)
+            if out.correction is not None and self.store.correction(out.correction):
+                self.store.rebuild()
+            if out.pose is not None:
+                self.pose = out.pose
+            if out.keyframe is not None:
+                ack, decoded = self.store.keyframe(out.keyframe)
+                if decoded is not None:
+                    self.store.add(decoded)
+                if ack.stored:
+                    self.sensing.keyframe_stored(out.keyframe)
+        return out.frame
+
+
 class LockstepMission:
     """One seeded mission run: build the rover's map, pre-flight, fly the pipelines, score."""
 
@@ -115,21 +174,20 @@ class LockstepMission:
         cfg: RunConfig,
         sim: Simulation | None = None,
         drone_id: str = "0",
-        mapper: MapBuilder | None = None,
+        rover: RoverSide | None = None,
         start_T_world_body: F64 | None = None,
     ) -> None:
-        """One drone's mission. ``sim`` and ``mapper`` are shared when several drones take turns on
+        """One drone's mission. ``sim`` and ``rover`` are shared when several drones take turns on
         the same rover; ``start_T_world_body`` is where the drone is known to wait when it does not
         start on the deck (the pre-flight search starts from there)."""
         self.cfg = cfg
         own = sim is None
         self.sim = sim if sim is not None else Simulation(SimConfig(seed=cfg.seed, drones=1))
         self.drone_id = drone_id
-        self.rng = np.random.default_rng([cfg.seed, 99, int(drone_id)])
         self.start_T_world_body = start_T_world_body
         if own:
             self._place_by_hand()
-        self.mapper = mapper if mapper is not None else MapBuilder(voxel_m=0.01)
+        self.rover = rover if rover is not None else RoverSide(self.sim)
         self.T_bc = T_body_camera()
         full = camera.intrinsics_from_dfov(960, 720, math.radians(camera.TELLO_DFOV_DEG))
         self.drone_intr = full  # what drone_link says the camera is
@@ -158,67 +216,33 @@ class LockstepMission:
         self._blind_until = -math.inf  # failsafe injection: the drone's camera sees nothing
 
     def _place_by_hand(self) -> None:
-        """Scenario set-up: a person seats the drone near, not exactly at, its nominal seat."""
-        dx, dy = self.rng.normal(0.0, self.cfg.seat_sigma_m, 2)
-        dyaw = float(self.rng.normal(0.0, self.cfg.seat_sigma_rad))
-        T = bodies.T_base_seat() @ geometry.make_T(geometry.rot_z(dyaw), (dx, dy, 0.0))
-        self.sim.drone(self.drone_id).seat_on(self.sim.rover.name, T)
-        self.sim.step(self.cfg.dt_s)
+        """Scenario set-up: a person seats the drone near, not exactly at, its nominal seat (the
+        simulator's own placement, which its reset over the bus uses too)."""
+        c = self.cfg
+        self.sim.seat_by_hand(self.drone_id, c.seed, c.seat_sigma_m, c.seat_sigma_rad, c.dt_s)
 
     # -- the rover's side ------------------------------------------------------------------------
-    def rover_camera_estimate(self) -> F64:
-        """Where the rover believes its camera is: wheel odometry ∘ the camera's mounting."""
-        return self.sim.rover.odom_T_world_base @ vehicles.T_base_camera()
-
-    def rover_pose_msg(self) -> rover_pb2.RoverPose:
-        T = self.sim.rover.odom_T_world_base
-        return rover_pb2.RoverPose(
-            header=common_pb2.Header(stamp_ns=ns(self.sim.t_s), frame_id="world"),
-            rover_id=self.sim.rover.rover_id,
-            T_world_base=geometry.T_to_pose(T),
-            T_world_camera=geometry.T_to_pose(T @ vehicles.T_base_camera()),
-        )
-
-    def rgbd_msg(self) -> rover_pb2.RgbdFrame:
-        """The rover camera's frame as rover_sensing publishes it (its pose: the odometry's)."""
-        rgb, depth, _ = self.sim.rover_rgbd()
-        return rover_pb2.RgbdFrame(
-            header=common_pb2.Header(stamp_ns=ns(self.sim.t_s), frame_id=f"rover/{self.sim.rover.rover_id}/camera"),
-            rover_id=self.sim.rover.rover_id,
-            intrinsics=self.sim.rover_intrinsics,
-            color=geometry.image_msg(rgb, "rgb8"),
-            depth=geometry.image_msg(np.clip(np.round(depth * 1000.0), 0, 65535).astype(np.uint16), "16UC1"),
-            depth_scale=1000.0,
-            odom_T_world_camera=geometry.T_to_pose(self.rover_camera_estimate()),
-        )
-
     def build_map(self) -> None:
-        """The rover's keyframes, as MapKeyframe messages, into the map store's builder."""
-        for i in range(self.cfg.map_frames if len(self.mapper.map) == 0 else 0):
-            f = self.rgbd_msg()
-            kf = map_pb2.MapKeyframe(
-                header=f.header,
-                keyframe_id=f"rover-{i}",
-                vehicle_id=f"rover/{f.rover_id}",
-                source=map_pb2.MapKeyframe.SOURCE_ROVER,
-                T_world_camera=f.odom_T_world_camera,
-                intrinsics=f.intrinsics,
-                color=f.color,
-                depth=f.depth,
-                depth_scale=f.depth_scale,
-            )
-            self.mapper.add(decode_keyframe(kf))
+        """The rover looks before the mission: ``map_frames`` frames through rover_sensing (the
+        first is a keyframe: the map store's map)."""
+        for _ in range(self.cfg.map_frames if len(self.pmap) == 0 else 0):
+            self.rover.feedback()
+            self.rover.frame()
             self.sim.step(self.cfg.dt_s)
-        self.mission.on_stats(self.mapper.stats())
-        self.mission.on_rover(self.rover_pose_msg())
+        self.mission.on_stats(self.rover.store.builder.stats())
+        self.mission.on_rover(self.rover.feedback())
+
+    @property
+    def mapper(self) -> MapBuilder:
+        return self.rover.store.builder
 
     @property
     def pmap(self) -> PointMap:
-        return self.mapper.map
+        return self.rover.pmap
 
     def nominal_seat(self) -> F64:
         """Where the drone is expected to be before take-off (the mission pipeline's nominal seat)."""
-        self.mission.on_rover(self.rover_pose_msg())
+        self.mission.on_rover(self.rover.feedback())
         return self.mission.nominal_seat()
 
     # -- the drone's side --------------------------------------------------------------------------
@@ -375,7 +399,7 @@ class LockstepMission:
                 pass
 
     def do_preflight(self) -> PreflightResult | None:
-        self.mission.on_rover(self.rover_pose_msg())
+        self.mission.on_rover(self.rover.feedback())
         self.mission.on_video(self.video_msg(full=True))
         handover = self.mission.preflight(self.pmap, self.sim.t_s)
         res = self.mission.last_preflight
@@ -394,14 +418,12 @@ class LockstepMission:
         kf = self.mission.capture()
         stored = False
         if kf is not None:
-            try:
-                d = decode_keyframe(kf)
-                self.mapper.add(d)
-                stored = True
+            ack, d = self.rover.store.keyframe(kf)
+            stored = ack.stored
+            if d is not None:
+                self.rover.store.add(d)
                 self.scene_rgb = d.rgb
                 self.scene_render_rgb = render(self.pmap, d.T_world_camera, d.intr).color
-            except ValueError:
-                stored = False
         self.mission.capture_done(stored)
 
     # -- the loop ----------------------------------------------------------------------------------
@@ -444,9 +466,10 @@ class LockstepMission:
         self.tracker.on_state(self.drone_id, st)
         self._answer_renders()
         self._emit(self.tracker.on_video(self.drone_id, self.video_msg()))
+        self.mission.on_rover(self.rover.feedback())
         if step % self.cfg.rover_every == 0:
-            self.mission.on_rover(self.rover_pose_msg())
-            self._emit(self.tracker.on_rgbd(self.rgbd_msg()))
+            self._emit(self.tracker.on_rgbd(self.rover.frame()))
+            self.mission.on_stats(self.rover.store.builder.stats())
         p = self._pose
         if p is not None and self.tracker.drone(self.drone_id).tracker is not None:
             d = self.sim.drone(self.drone_id)
@@ -565,11 +588,11 @@ def run_two_drones(seed: int, profile: str = "short", dt_s: float = 1.0 / 15.0) 
     parked = bool(r0.landed) and m0.park(*PARK_SPOT)
     to_deck = RunConfig(seed=seed, profile="none", dt_s=dt_s, mission=mission_config("none", start_on_deck=False))
     r1a = (
-        LockstepMission(to_deck, sim, "1", mapper=m0.mapper, start_T_world_body=T_wait_nominal).run()
+        LockstepMission(to_deck, sim, "1", rover=m0.rover, start_T_world_body=T_wait_nominal).run()
         if parked
         else None
     )
-    r1b = LockstepMission(cfg, sim, "1", mapper=m0.mapper).run() if r1a is not None and r1a.landed else None
+    r1b = LockstepMission(cfg, sim, "1", rover=m0.rover).run() if r1a is not None and r1a.landed else None
 
     def summary(r: RunResult | None) -> dict[str, object] | None:
         if r is None:

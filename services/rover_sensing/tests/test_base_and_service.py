@@ -103,6 +103,10 @@ def test_service_publishes_frames_and_stores_keyframes(make_node: Callable[..., 
         )
         assert not ack.accepted and "no base" in ack.error
         assert svc.map is not None and len(svc.map) > 1000
+        # the store commits before it answers: the service counts a keyframe once the answer is back
+        t0 = time.monotonic()
+        while svc.keyframes_sent < store.db.count() and time.monotonic() - t0 < 10:
+            time.sleep(0.05)
         np.testing.assert_equal(svc.keyframes_sent, store.db.count())
     finally:
         svc.close()

@@ -154,7 +154,7 @@ def test_reset_restarts_estimate_odometer_and_keyframes(
     _wait(lambda: svc.keyframes_sent == 1)
     assert last_frame().is_keyframe and svc.map is not None and len(svc.map) > 0
     version = svc.map.version
-    assert len(svc._since_correction) == 1
+    assert len(svc.pipeline._since_correction) == 1
 
     # put it back next to where it was, turned by 5°
     T0 = make_T(rot_z(math.radians(5.0)), (1.05, 0.0, 0.0))
@@ -165,7 +165,7 @@ def test_reset_restarts_estimate_odometer_and_keyframes(
     assert ack.accepted and not ack.error and ack.request_id == "x"
     _wait(lambda: pose() == pytest.approx((1.05, 0.0, math.radians(5.0)), abs=1e-9))  # published at once
     assert len(svc.map) == 0 and svc.map.version > version  # the local map is emptied
-    assert svc._since_correction == [] and base.stops >= 1
+    assert svc.pipeline._since_correction == [] and base.stops >= 1
 
     # the simulator restarted its odometers: 1 m → 0 is not motion
     base.feed(0.0, 0.0)

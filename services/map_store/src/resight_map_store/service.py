@@ -24,11 +24,11 @@ from dataclasses import dataclass
 from resight.bus import keys
 from resight.bus.channels import FifoChannel
 from resight.bus.node import Node
-from resight.geometry import pose_to_T
 from resight.v1 import common_pb2, map_pb2
 
 from resight_map_store.db import KeyframeDb
-from resight_map_store.mapping import Decoded, MapBuilder, decode_keyframe
+from resight_map_store.mapping import Decoded, MapBuilder
+from resight_map_store.pipeline import MapStorePipeline
 from resight_map_store.settings import MapStoreSettings
 
 log = logging.getLogger(__name__)
@@ -50,6 +50,7 @@ class MapStoreService:
         self.settings = settings
         self.db = KeyframeDb(settings.db_path())
         self.builder = MapBuilder(settings.voxel_m, settings.max_depth_m, settings.drone_color_weight)
+        self.pipeline = MapStorePipeline(self.db, self.builder)
         self._map_lock = threading.RLock()
         # taken around "store a keyframe + queue it" and around a reset, so a reset falls between
         # two keyframes, never inside one
@@ -86,23 +87,13 @@ class MapStoreService:
 
     # -- handlers -------------------------------------------------------------------------------
     def _on_keyframe(self, kf: map_pb2.MapKeyframe, _key: str) -> map_pb2.KeyframeAck:
-        ack = map_pb2.KeyframeAck(
-            header=common_pb2.Header(stamp_ns=time.time_ns()), keyframe_id=kf.keyframe_id
-        )
-        try:
-            decoded = decode_keyframe(kf)
-        except ValueError as exc:
-            ack.error = f"keyframe {kf.keyframe_id!r} refused: {exc}"
-            log.warning("%s", ack.error)
-            return ack
         with self._ingest_lock:
-            new = self.db.insert(kf)  # committed (fsynced) when this returns
-            if new:
-                with self._map_lock:
-                    generation = self.generation
-                self._work.put(_Queued(generation, decoded))
-        ack.stored = True
-        ack.map_version = self.builder.map.version
+            # committed (fsynced) when this returns; the generation moves only under _ingest_lock, so
+            # it is read here without waiting for the integrator's map lock
+            ack, decoded = self.pipeline.keyframe(kf)
+            if decoded is not None:
+                self._work.put(_Queued(self.generation, decoded))
+        ack.header.stamp_ns = time.time_ns()
         return ack
 
     def _on_reset(self, req: map_pb2.MapReset, _key: str) -> map_pb2.MapResetAck:
@@ -129,29 +120,7 @@ class MapStoreService:
         )
 
     def _on_correction(self, msg: map_pb2.PoseCorrection, _key: str) -> None:
-        if len(msg.keyframe_ids) != len(msg.T_world_camera):
-            log.warning(
-                "pose correction from %s has %d ids but %d poses; ignored",
-                msg.vehicle_id,
-                len(msg.keyframe_ids),
-                len(msg.T_world_camera),
-            )
-            return
-        poses: dict[str, common_pb2.Pose] = {}
-        for kid, pose in zip(msg.keyframe_ids, msg.T_world_camera, strict=True):
-            try:
-                pose_to_T(pose)
-            except ValueError as exc:
-                log.warning("pose correction for keyframe %s ignored: %s", kid, exc)
-                continue
-            poses[kid] = pose
-        found = self.db.update_poses(poses)
-        missing = set(poses) - set(found)
-        if missing:
-            log.warning(
-                "pose correction names %d unknown keyframes (e.g. %s)", len(missing), sorted(missing)[0]
-            )
-        if found:
+        if self.pipeline.correction(msg):
             self._work.put(_REBUILD)
 
     def _on_query(self, q: map_pb2.MapQuery, _key: str) -> map_pb2.MapAnswer:
@@ -164,14 +133,7 @@ class MapStoreService:
     def _rebuild(self) -> None:
         t0 = time.monotonic()
         with self._map_lock:
-            self.builder.reset()
-            n = 0
-            for kf in self.db.iter_keyframes():
-                try:
-                    self.builder.add(decode_keyframe(kf))
-                    n += 1
-                except ValueError as exc:  # stored before a validation rule changed
-                    log.warning("stored keyframe %s skipped in rebuild: %s", kf.keyframe_id, exc)
+            n = self.pipeline.rebuild()
         log.info(
             "map rebuilt from %d keyframes: %d surfels in %.1f s",
             n,
@@ -204,7 +166,7 @@ class MapStoreService:
                     for q in pending:
                         assert isinstance(q, _Queued)
                         if q.generation == self.generation:  # else stored before a reset: gone
-                            self.builder.add(q.decoded)
+                            self.pipeline.add(q.decoded)
             self._changed.set()
 
     def stats(self) -> map_pb2.MapStats:

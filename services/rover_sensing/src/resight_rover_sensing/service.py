@@ -23,15 +23,16 @@ import serial
 from resight import geometry
 from resight.bus import keys
 from resight.bus.node import Node, RequestError
-from resight.geometry import T_to_pose, image_msg, make_T, pose_to_T, rot_z, yaw_of
+from resight.geometry import pose_to_T, yaw_of
 from resight.paths import rover_serial_link
 from resight.render import PointMap, View
 from resight.render.client import render_remote_or_local
 from resight.v1 import common_pb2, map_pb2, rover_pb2
 
 from resight_rover_sensing.base import RoverBasePort, UgvSerialBase
-from resight_rover_sensing.localize import KeyframeDecision, RoverLocalizer, keyframe_due, planar
-from resight_rover_sensing.odometry import WheelOdometer, twist_to_wheels
+from resight_rover_sensing.localize import RoverLocalizer
+from resight_rover_sensing.odometry import twist_to_wheels
+from resight_rover_sensing.pipeline import RoverSensingPipeline, RoverSetup
 from resight_rover_sensing.relocalize import F64
 from resight_rover_sensing.settings import RoverSensingSettings
 from resight_rover_sensing.sources import RealSenseSource, RgbdSample, RgbdSource, SimCameraSource, TumFolder
@@ -54,12 +55,22 @@ class RoverSensingService:
         self.vehicle = f"rover/{self.rid}"
         self._source = source
         self._base = base
-        self._odometer = WheelOdometer(settings.track_m)
-        T_base_camera = geometry.camera_from_body(np.eye(4), settings.camera_in_base_m)
         # a base on wheels stays on the floor (corrections keep x, y, yaw); a recorded sequence need not
         planar = settings.planar_base if settings.planar_base is not None else settings.base == "serial"
-        self.localizer = RoverLocalizer(T_base_camera, planar_base=planar)
-        self.map = PointMap(voxel_m=settings.voxel_m) if settings.local_map else None
+        self.pipeline = RoverSensingPipeline(
+            RoverSetup(
+                rover_id=settings.rover_id,
+                track_m=settings.track_m,
+                camera_in_base_m=settings.camera_in_base_m,
+                planar_base=planar,
+                keyframe_distance_m=settings.keyframe_distance_m,
+                keyframe_angle_rad=math.radians(settings.keyframe_angle_deg),
+                relocalize=settings.relocalize,
+                local_map=settings.local_map,
+                voxel_m=settings.voxel_m,
+                poses_from_source=base is None and settings.base == "none",
+            )
+        )
         self._lock = threading.Lock()  # the estimate, the odometer, the keyframe state
         # held over one frame's whole processing (up to its keyframe's ack) and by a reset, so a reset
         # falls between two frames: no keyframe of the old state reaches the map store after it
@@ -67,15 +78,21 @@ class RoverSensingService:
         self.resets = 0
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._seq = 0
-        self._kf_seq = 0
-        self._T_last_kf: F64 | None = None
-        self._since_correction: list[tuple[str, F64]] = []  # (keyframe id, T_world_camera) fused
-        self._last_decision: KeyframeDecision | None = None
         self._drive_until = 0.0
         self._drive_wheels = (0.0, 0.0)
-        self.keyframes_sent = 0
         self._renderer_down_until = 0.0
+
+    @property
+    def localizer(self) -> RoverLocalizer:
+        return self.pipeline.localizer
+
+    @property
+    def map(self) -> PointMap | None:
+        return self.pipeline.map
+
+    @property
+    def keyframes_sent(self) -> int:
+        return self.pipeline.keyframes_stored
 
     # -- lifecycle ------------------------------------------------------------------------------
     def start(self) -> None:
@@ -174,30 +191,15 @@ class RoverSensingService:
         the wheel odometer restart there, the next base feedback is the odometers' new baseline (a
         simulator reset restarts them from 0: that jump is not motion), the next camera frame is a
         keyframe, the local map is emptied, pending corrections and any timed drive are dropped."""
-        if self.localizer.planar_base:
-            T_world_base = planar(T_world_base)
         with self._frame_lock, self._lock:
-            self._odometer = WheelOdometer(
-                self.s.track_m, float(T_world_base[0, 3]), float(T_world_base[1, 3]), yaw_of(T_world_base)
-            )
-            self.localizer.reset(T_world_base)
-            self._T_last_kf = None
-            self._since_correction = []
-            self._last_decision = None
-            if self.map is not None:
-                self.map = PointMap(voxel_m=self.s.voxel_m, version=self.map.version + 1)
+            pose = self.pipeline.reset(T_world_base, time.time_ns())
             self._drive_until, self._drive_wheels = 0.0, (0.0, 0.0)
             self.resets += 1
-            T_est = self.localizer.T_world_base.copy()
         if self._base is not None:
             self._base.stop()
-        log.info(
-            "rover reset to (%.3f, %.3f) m, yaw %.1f°",
-            T_est[0, 3],
-            T_est[1, 3],
-            math.degrees(yaw_of(T_est)),
-        )
-        self._publish_pose(common_pb2.Header(stamp_ns=time.time_ns(), frame_id="world"), T_est, None)
+        T_est = geometry.pose_to_T(pose.T_world_base)
+        log.info("rover reset to (%.3f, %.3f) m, yaw %.1f°", T_est[0, 3], T_est[1, 3], math.degrees(yaw_of(T_est)))
+        self._pose_pub.put(pose)
 
     def health_counters(self) -> dict[str, float]:
         return {"rover_sensing.resets": float(self.resets), "rover_sensing.keyframes_sent": float(self.keyframes_sent)}
@@ -226,42 +228,9 @@ class RoverSensingService:
                 continue
             last = fb.stamp_ns
             with self._lock:  # with the estimate: a reset replaces the odometer between two updates
-                T_odom = self._odometer.update(fb.left_distance_m, fb.right_distance_m)
-                T_est = self.localizer.on_odometry(T_odom)
-                dec = self._last_decision
-            hdr = common_pb2.Header(stamp_ns=fb.stamp_ns, frame_id="world")
-            self._odom_pub.put(
-                rover_pb2.WheelOdometry(
-                    header=hdr,
-                    rover_id=self.rid,
-                    left_speed_mps=fb.left_mps,
-                    right_speed_mps=fb.right_mps,
-                    left_distance_m=fb.left_distance_m,
-                    right_distance_m=fb.right_distance_m,
-                    T_world_base=T_to_pose(T_odom),
-                    roll_rad=fb.roll_rad,
-                    pitch_rad=fb.pitch_rad,
-                    yaw_rad=fb.yaw_rad,
-                    battery_v=fb.battery_v,
-                )
-            )
-            self._publish_pose(hdr, T_est, dec)
-
-    def _publish_pose(self, hdr: common_pb2.Header, T_est: F64, dec: KeyframeDecision | None) -> None:
-        msg = rover_pb2.RoverPose(
-            header=hdr,
-            rover_id=self.rid,
-            T_world_base=T_to_pose(T_est),
-            T_world_camera=T_to_pose(T_est @ self.localizer.T_base_camera),
-            source=rover_pb2.RoverPose.SOURCE_RELOCALIZED
-            if self.localizer.corrections
-            else rover_pb2.RoverPose.SOURCE_ODOMETRY,
-        )
-        if dec is not None and dec.reloc is not None and dec.reloc.accepted:
-            msg.inliers = dec.reloc.inliers
-            msg.correction_m = dec.correction_m
-            msg.correction_rad = dec.correction_rad
-        self._pose_pub.put(msg)
+                odom, pose = self.pipeline.on_feedback(fb)
+            self._odom_pub.put(odom)
+            self._pose_pub.put(pose)
 
     # -- frames ---------------------------------------------------------------------------------
     def _frame_loop(self) -> None:
@@ -287,37 +256,31 @@ class RoverSensingService:
                 self._stop.wait(period)
 
     def _on_frame(self, sample: RgbdSample) -> None:
-        if self._base is None and sample.T_world_camera_truth is not None:
-            # a recorded sequence without a base: its poses stand in for odometry
-            T_base = sample.T_world_camera_truth @ geometry.inv_T(self.localizer.T_base_camera)
-            with self._lock:
-                if self._seq == 0:
-                    self.localizer.reset(T_base)
-                self.localizer.on_odometry(T_base)
-        with self._lock:
-            T_est = self.localizer.T_world_base.copy()
-        is_kf = keyframe_due(
-            self._T_last_kf, T_est, self.s.keyframe_distance_m, math.radians(self.s.keyframe_angle_deg)
-        )
-        self._seq += 1
         stamp_ns = int(sample.stamp_s * 1e9) if sample.stamp_s > 0 else time.time_ns()
-        intr = sample.intrinsics
-        frame = rover_pb2.RgbdFrame(
-            header=common_pb2.Header(stamp_ns=stamp_ns, frame_id=f"rover/{self.rid}/camera"),
-            rover_id=self.rid,
-            seq=self._seq,
-            intrinsics=intr,
-            color=image_msg(sample.rgb, "rgb8"),
-            depth=image_msg(sample.depth_raw, "16UC1"),
-            depth_scale=sample.depth_scale,
-            odom_T_world_camera=T_to_pose(T_est @ self.localizer.T_base_camera),
-            is_keyframe=is_kf,
-        )
-        self._rgbd_pub.put(frame)
-        if not is_kf:
+        with self._lock:
+            out = self.pipeline.frame(sample, stamp_ns)
+        self._rgbd_pub.put(out.frame)
+        if not out.frame.is_keyframe:
             return
-        self._T_last_kf = T_est
-        self._keyframe(sample, stamp_ns)
+        with self._lock:
+            self.pipeline.keyframe(sample, stamp_ns, self._render_fn(sample.intrinsics), out)
+        dec = out.decision
+        if out.correction is not None:
+            out.correction.header.stamp_ns = time.time_ns()
+            self._corr_pub.put(out.correction)
+        if out.pose is not None:
+            self._pose_pub.put(out.pose)
+        elif dec is not None and dec.reloc is not None and not dec.reloc.accepted:
+            log.debug("relocalization refused: %s", dec.reloc.reason)
+        kf = out.keyframe
+        if kf is None:
+            return
+        ack = self.node.request(keys.MAP_KEYFRAME, kf, map_pb2.KeyframeAck, timeout_s=self.s.store_timeout_s)
+        if not ack.stored:
+            log.warning("map store refused keyframe %s: %s", kf.keyframe_id, ack.error)
+            return
+        with self._lock:
+            self.pipeline.keyframe_stored(kf)
 
     def _render_fn(self, intr: common_pb2.CameraIntrinsics) -> Callable[[F64], View]:
         def fn(T: F64) -> View:
@@ -329,64 +292,3 @@ class RoverSensingService:
             return v
 
         return fn
-
-    def _keyframe(self, sample: RgbdSample, stamp_ns: int) -> None:
-        intr = sample.intrinsics
-        have_map = self.map is not None and len(self.map) > 0
-        render_fn = self._render_fn(intr) if (self.s.relocalize and have_map) else None
-        with self._lock:
-            dec = self.localizer.on_keyframe(render_fn, sample.rgb, intr, sample.depth_m)
-            self._last_decision = dec
-        if dec.reloc is not None and dec.reloc.accepted:
-            self._spread_correction(dec)
-            self._publish_pose(common_pb2.Header(stamp_ns=stamp_ns, frame_id="world"), dec.T_world_base, dec)
-        elif dec.reloc is not None:
-            log.debug("relocalization refused: %s", dec.reloc.reason)
-        if not dec.fuse:
-            return
-        self._kf_seq += 1
-        kid = f"{self.vehicle.replace('/', '-')}-{stamp_ns}-{self._kf_seq}"
-        kf = map_pb2.MapKeyframe(
-            header=common_pb2.Header(stamp_ns=stamp_ns, frame_id="world"),
-            keyframe_id=kid,
-            vehicle_id=self.vehicle,
-            source=map_pb2.MapKeyframe.SOURCE_ROVER,
-            T_world_camera=T_to_pose(dec.T_world_camera),
-            intrinsics=intr,
-            color=image_msg(sample.rgb, "rgb8"),
-            depth=image_msg(sample.depth_raw, "16UC1"),
-            depth_scale=sample.depth_scale,
-        )
-        if self.map is not None:
-            self.map.integrate(sample.rgb, sample.depth_m, intr, dec.T_world_camera, max_depth_m=6.0)
-        ack = self.node.request(keys.MAP_KEYFRAME, kf, map_pb2.KeyframeAck, timeout_s=self.s.store_timeout_s)
-        if not ack.stored:
-            log.warning("map store refused keyframe %s: %s", kid, ack.error)
-            return
-        self.keyframes_sent += 1
-        self._since_correction.append((kid, dec.T_world_camera))
-
-    def _spread_correction(self, dec: KeyframeDecision) -> None:
-        """Share an accepted jump among the keyframes fused since the last one (linearly in x, y, yaw)."""
-        pending, self._since_correction = self._since_correction, []
-        if not pending or dec.correction_m < 1e-4 and dec.correction_rad < 1e-4:
-            return
-        # the jump in the world frame: T_new = D · T_old for the current camera
-        assert dec.reloc is not None
-        D = dec.T_world_camera @ geometry.inv_T(dec.reloc.T_claimed)
-        dx, dy, dyaw = D[0, 3], D[1, 3], yaw_of(D)
-        ids, poses = [], []
-        n = len(pending)
-        for k, (kid, T) in enumerate(pending, start=1):
-            a = k / (n + 1)
-            Dk = make_T(rot_z(a * dyaw), (a * dx, a * dy, 0.0))
-            ids.append(kid)
-            poses.append(T_to_pose(Dk @ T))
-        self._corr_pub.put(
-            map_pb2.PoseCorrection(
-                header=common_pb2.Header(stamp_ns=time.time_ns(), frame_id="world"),
-                vehicle_id=self.vehicle,
-                keyframe_ids=ids,
-                T_world_camera=poses,
-            )
-        )
