@@ -36,7 +36,7 @@ from resight_mission.machine import Action, MissionConfig, State, mission_config
 from resight_mission.pipeline import MissionPipeline, MissionSetup
 from resight_mission.preflight import PreflightResult
 from resight_rover_sensing.base import BaseFeedback
-from resight_rover_sensing.pipeline import RoverSensingPipeline, RoverSetup
+from resight_rover_sensing.pipeline import FrameOut, RoverSensingPipeline, RoverSetup
 from resight_rover_sensing.tum import RgbdSample
 from resight_sim.lockstep import SimConfig, Simulation
 from resight_tracker.pipeline import Outputs, RenderAsk, TrackerConfig, TrackerPipeline
@@ -119,11 +119,11 @@ class RoverSide:
     the service keeps it), relocalization rendering the map store's map (what the renderer service
     holds). Shared by the drones that take turns on the rover."""
 
-    def __init__(self, sim: Simulation) -> None:
+    def __init__(self, sim: Simulation, setup: RoverSetup | None = None, voxel_m: float = 0.01) -> None:
         self.sim = sim
-        self.sensing = RoverSensingPipeline(RoverSetup(rover_id=sim.rover.rover_id))
+        self.sensing = RoverSensingPipeline(setup or RoverSetup(rover_id=sim.rover.rover_id))
         self._dir = tempfile.TemporaryDirectory(prefix="resight-lockstep-")
-        self.store = MapStorePipeline(KeyframeDb(Path(self._dir.name) / "map.sqlite"), MapBuilder(voxel_m=0.01))
+        self.store = MapStorePipeline(KeyframeDb(Path(self._dir.name) / "map.sqlite"), MapBuilder(voxel_m=voxel_m))
         self.pose: rover_pb2.RoverPose | None = None
 
     @property
@@ -143,7 +143,7 @@ class RoverSide:
         intr = self.sim.rover_intrinsics
         return render(self.pmap, T, intr)
 
-    def frame(self) -> rover_pb2.RgbdFrame:
+    def frame(self) -> FrameOut:
         """The rover camera's frame through rover_sensing (stamped with its estimate); a keyframe is
         relocalized against the map store's map, stored, and its correction applied."""
         rgb, depth, _ = self.sim.rover_rgbd()
@@ -163,7 +163,7 @@ class RoverSide:
                     self.store.add(decoded)
                 if ack.stored:
                     self.sensing.keyframe_stored(out.keyframe)
-        return out.frame
+        return out
 
 
 class LockstepMission:
@@ -468,7 +468,7 @@ class LockstepMission:
         self._emit(self.tracker.on_video(self.drone_id, self.video_msg()))
         self.mission.on_rover(self.rover.feedback())
         if step % self.cfg.rover_every == 0:
-            self._emit(self.tracker.on_rgbd(self.rover.frame()))
+            self._emit(self.tracker.on_rgbd(self.rover.frame().frame))
             self.mission.on_stats(self.rover.store.builder.stats())
         p = self._pose
         if p is not None and self.tracker.drone(self.drone_id).tracker is not None:

@@ -1,9 +1,10 @@
 """Lock-step drive in the simulator: wheel odometry with drift vs render-and-compare corrections.
 
 The rover drives a rectangular loop (twice round a 2.8 x 1.4 m rectangle by default, >= 10 m)
-open-loop (timed twist commands, so the truth path does not depend on the estimate). Keyframes
-are selected by travelled distance / turned angle on the estimate; each is relocalized against
-the map built so far (the same :class:`RoverLocalizer` the service runs) and fused when sound.
+open-loop (timed twist commands, so the truth path does not depend on the estimate). The base's
+odometers and the camera (5 Hz) go through rover_sensing's pipeline, as the service runs it:
+keyframes selected by travelled distance / turned angle on the estimate, each relocalized against
+the map store's map built so far and stored when sound, corrections applied by the map store.
 Errors of raw odometry and of the corrected estimate against the simulator's truth are taken
 at every keyframe (base position in the floor plane, yaw).
 """
@@ -17,8 +18,7 @@ from typing import Any
 
 import numpy as np
 from resight.geometry import yaw_of
-from resight.render import PointMap, render
-from resight_rover_sensing.localize import RoverLocalizer, keyframe_due, yaw_error_rad
+from resight_rover_sensing.localize import yaw_error_rad
 
 log = logging.getLogger(__name__)
 
@@ -47,33 +47,40 @@ def run(
     kf_distance_m: float = 0.3,
     kf_angle_rad: float = math.radians(12.0),
 ) -> dict[str, Any]:
+    from resight_rover_sensing.pipeline import RoverSetup
     from resight_sim.lockstep import SimConfig, Simulation
+
+    from resight_evals.harness import RoverSide
 
     sim = Simulation(SimConfig(seed=seed, drones=0))
     rover = sim.rover
-    intr = sim.rover_intrinsics
-    loc = RoverLocalizer(rover.T_base_camera, rover.odom_T_world_base)
-    pmap = PointMap(voxel_m=voxel_m)
-    T_last_kf = None
+    # rover_sensing's own pipeline (keyframing, relocalization, the keyframes it stores) on the
+    # simulated odometers and camera; the map is the map store's (what the renderer service holds)
+    side = RoverSide(
+        sim,
+        RoverSetup(rover_id=rover.rover_id, keyframe_distance_m=kf_distance_m, keyframe_angle_rad=kf_angle_rad),
+        voxel_m=voxel_m,
+    )
+    frame_every = max(1, round(0.2 / dt_s))  # the camera at 5 Hz of simulated time
     per: list[dict[str, Any]] = []
     raw_e, raw_y, cor_e, cor_y = [], [], [], []
     t_wall = time.perf_counter()
+    step = 0
     for lin, ang, dur in loop_plan(distance_m):
         n = max(1, int(round(dur / dt_s)))
         for _ in range(n):
             rover.set_twist(lin, ang)
             sim.step(dt_s)
-            loc.on_odometry(rover.odom_T_world_base)
-            if not keyframe_due(T_last_kf, loc.T_world_base, kf_distance_m, kf_angle_rad):
+            step += 1
+            side.feedback()
+            if step % frame_every:
                 continue
-            T_last_kf = loc.T_world_base.copy()
-            rgb, depth, _ = sim.rover_rgbd()
             t0 = time.perf_counter()
-            fn = (lambda T: render(pmap, T, intr)) if len(pmap) else None
-            dec = loc.on_keyframe(fn, rgb, intr, depth)
+            out = side.frame()
+            dec = out.decision
+            if dec is None:
+                continue
             ms = (time.perf_counter() - t0) * 1e3
-            if dec.fuse:
-                pmap.integrate(rgb, depth, intr, dec.T_world_camera, max_depth_m=5.0)
             truth = rover.T_world_base
             odom = rover.odom_T_world_base
             e_raw = float(np.linalg.norm(odom[:2, 3] - truth[:2, 3]))
@@ -98,7 +105,7 @@ def run(
                     "raw_yaw_deg": y_raw,
                     "corrected_m": e_cor,
                     "corrected_yaw_deg": y_cor,
-                    "reloc_ms": ms,
+                    "keyframe_ms": ms,
                 }
             )
             log.info(
@@ -111,6 +118,7 @@ def run(
                 y_cor,
                 "accepted" if r and r.accepted else (r.reason if r else "first"),
             )
+    pmap = side.pmap
     from resight_evals.relocalization import summarize
 
     return {

@@ -1,9 +1,9 @@
 """Table I of the paper in the lock-step simulator (``resight eval table1 --runs N --json``).
 
-Each movement starts from a take-off with the rover's 3-D points: the rover's RGB-D frame becomes a
-point map (``resight.render.PointMap``), rendered at the seat camera pose with the drone's intrinsics
-(the hand-over); the drone takes off, performs one action, and we compare, against the simulator's
-truth, the single action's
+Each movement starts from a take-off with the rover's 3-D points, through the lock-step mission's
+own pipelines: the rover's map (rover_sensing → map store), the pre-flight's hand-over (mission),
+the tracker started from it; the drone takes off, performs one action (drone_link's planner), and we
+compare, against the simulator's truth, the single action's
 
 - ``raw_pct``: command-only odometry (the action as commanded), and
 - ``fused_pct``: the tracker's estimate (VO on the drone's frames + Kalman filter; the rover's
@@ -21,11 +21,12 @@ import logging
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 from resight import geometry
+from resight.commands import DIRECTIONS
+from resight.v1 import drone_pb2
 
 log = logging.getLogger(__name__)
 
@@ -67,109 +68,62 @@ class Outcome:
     frames: int
 
 
-class Flight:
-    """One lock-step simulation with a tracker fed at ``fps``."""
-
-    def __init__(self, seed: int, fps: float, scale: float = 0.5, anchor: bool = True) -> None:
-        from resight_sim.lockstep import SimConfig, Simulation
-        from resight_tracker.core import DroneTracker
-        from resight_tracker.settings import TrackerSettings
-
-        self.sim: Any = Simulation(SimConfig(seed=seed, drones=1))
-        self.drone_id = "0"
-        self.fps = fps
-        self.t_s = 0.0
-        self.frames = 0
-        self.vo_frames = 0
-        self.anchor = anchor
-        settings = TrackerSettings()
-        i = self.sim.drone_intrinsics
-        # the drone camera rendered directly at the VO's working resolution (as the mission harness)
-        self.intr = geometry.scaled_intrinsics(i, scale)
-        self.tracker = DroneTracker(geometry.K_of(self.intr), settings.camera_in_body_m, seed=seed)
-        self.settings = settings
-
-    def image(self) -> npt.NDArray[np.uint8]:
-        d = self.sim.drone(self.drone_id)
-        rgb, _ = self.sim.world.render(d.T_world_camera, self.intr, exclude=(d.name,))
-        return np.asarray(rgb, dtype=np.uint8)
-
-    def handover(self) -> int:
-        from resight.render import PointMap, render
-
-        rover = self.sim.rover_rgbd()
-        rgb, depth, T_wc_rover = _rover_tuple(rover)
-        pm = PointMap.from_rgbd(rgb, depth, self.sim.rover_intrinsics, T_wc_rover)
-        from resight import vehicles
-
-        # the seated drone's camera (its nominal seat, paper IV.A), seen from where the rover thinks it is
-        T_world_base = T_wc_rover @ np.linalg.inv(vehicles.T_base_camera())
-        T_wc_drone = T_world_base @ vehicles.T_base_seat() @ vehicles.T_body_camera(self.settings.camera_in_body_m)
-        view = render(pm, T_wc_drone, self.intr)
-        intr = self.intr
-        self.tracker.depth_provider = lambda T: render(pm, T, intr, want={"depth"}).depth_m
-        if self.anchor:
-
-            def rendered(T: F64) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32]]:
-                v = render(pm, T, intr, want={"color", "depth"})
-                return v.color, v.depth_m
-
-            self.tracker.render_provider = rendered
-        T_wb = T_wc_drone @ self.tracker.T_camera_body
-        return self.tracker.handover(0.0, self.image(), T_wb, view.depth_m)
-
-    def run(self, text: str, displacement: tuple[float, float, float], yaw: float) -> None:
-        """Send one SDK command in lock-step, feeding the tracker a frame every 1/fps s."""
-        from resight_drone_link import tello_text
-
-        self.tracker.command(self.sim.t_s, displacement, yaw)
-        dt = 1.0 / 30.0
-        every = max(1, round(30.0 / self.fps))
-        steps = [0]
-
-        def on_step(sim: Any) -> None:
-            steps[0] += 1
-            if steps[0] % every:
-                return
-            st = tello_text.parse_state(sim.drone_state_string(self.drone_id).encode("ascii"))
-            self.tracker.set_attitude(st.roll_rad, st.pitch_rad)
-            est = self.tracker.on_drone_frame(sim.t_s, self.image())
-            self.frames += 1
-            self.vo_frames += int(est.vo_used)
-
-        reply = self.sim.drone_run(self.drone_id, text, dt, on_step)
-        self.tracker.motion_done()
-        if str(reply).strip().lower() != "ok":
-            raise RuntimeError(f"simulated drone answered {reply!r} to {text!r}")
-
-    def truth(self) -> F64:
-        return np.asarray(self.sim.drone(self.drone_id).T_world_body, dtype=np.float64)
-
-
-def _rover_tuple(rover: Any) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32], F64]:
-    if isinstance(rover, tuple):
-        rgb, depth, T = rover[:3]
-    else:
-        rgb, depth, T = rover.rgb, rover.depth_m, rover.T_world_camera
-    return np.asarray(rgb, np.uint8), np.asarray(depth, np.float32), np.asarray(T, np.float64)
+def command_for(text: str, disp: tuple[float, float, float], yaw: float) -> drone_pb2.DroneCommand:
+    """The DroneCommand a movement of the table is (drone_link turns it back into ``text``)."""
+    D = drone_pb2.DroneCommand
+    if yaw:
+        return D(request_id=text, kind=D.KIND_ROTATE, angle_rad=yaw)
+    word = text.split()[0]
+    direction = next(k for k, (w, _u) in DIRECTIONS.items() if w == word)
+    return D(
+        request_id=text,
+        kind=D.KIND_MOVE,
+        direction=D.Direction.ValueType(direction),
+        distance_m=float(np.linalg.norm(disp)),
+    )
 
 
 def one(index: int, seed: int, fps: float, anchor: bool = True) -> Outcome:
+    """One movement: the rover's map, the pre-flight's hand-over, take-off, the movement — the lock-step
+    mission's own pipelines (rover_sensing, map store, mission pre-flight, tracker, drone_link) with
+    the tracker fed ``fps`` frames per second; scored against the simulator's truth."""
+    from resight_evals.harness import LockstepMission, RunConfig
+
     name, _paper, text, disp, yaw = MOVEMENTS[index]
-    f = Flight(seed, fps, anchor=anchor)
-    n3d = f.handover()
-    log.info("%s (seed %d): hand-over with %d 3-D features", name, seed, n3d)
-    r = f.sim.drone_run(f.drone_id, "command")
-    if r.strip().lower() != "ok":
-        raise RuntimeError(f"simulated drone answered {r!r} to 'command'")
-    f.run("takeoff", (0.0, 0.0, f.settings.takeoff_height_m), 0.0)
-    T0 = f.truth()
-    est0 = f.tracker.filter.position.copy() if f.tracker.filter else np.zeros(3)
-    yaw_est0 = f.tracker.filter.yaw if f.tracker.filter else 0.0
-    f.run(text, disp, yaw)
-    T1 = f.truth()
-    assert f.tracker.filter is not None
-    est1, yaw_est1 = f.tracker.filter.position, f.tracker.filter.yaw
+    m = LockstepMission(RunConfig(seed=seed, dt_s=1.0 / fps, rover_every=max(1, round(fps / 5))))
+    m.build_map()
+    m._track(0)
+    res = m.do_preflight()
+    if res is None or not res.ok:
+        raise RuntimeError(f"{name}: pre-flight failed: {res.reason if res else 'no video'}")
+    for step in range(1, 10):  # the hand-over's render comes back, the track starts
+        m.sim.step(m.cfg.dt_s)
+        m._track(step)
+        if m.tracker.drone(m.drone_id).tracker is not None:
+            break
+    track = m.tracker.drone(m.drone_id).tracker
+    if track is None:
+        raise RuntimeError(f"{name}: the tracker did not start from the hand-over")
+    track.asynchronous_renders = anchor
+    log.info("%s (seed %d): hand-over, %s", name, seed, res.reason)
+    D = drone_pb2.DroneCommand
+    if m.fly(D(request_id="takeoff", kind=D.KIND_TAKEOFF)) != "ok":
+        raise RuntimeError(f"{name}: take-off failed")
+
+    def estimate() -> tuple[F64, float]:
+        p = m._pose
+        assert p is not None
+        return geometry.from_vec3(p.position_m), p.yaw_rad
+
+    T0 = m.sim.drone(m.drone_id).T_world_body.copy()
+    est0, yaw_est0 = estimate()
+    n0 = len(m.samples)
+    reply = m.fly(command_for(text, disp, yaw))
+    if reply != "ok":
+        raise RuntimeError(f"{name}: the drone answered {reply!r} to {text!r}")
+    T1 = m.sim.drone(m.drone_id).T_world_body.copy()
+    est1, yaw_est1 = estimate()
+    during = m.samples[n0:]
     if yaw == 0.0:
         c, s = math.cos(geometry.yaw_of(T0)), math.sin(geometry.yaw_of(T0))
         d = np.asarray(disp)
@@ -182,7 +136,7 @@ def one(index: int, seed: int, fps: float, anchor: bool = True) -> Outcome:
         true_dyaw = geometry.wrap_angle(geometry.yaw_of(T1) - geometry.yaw_of(T0))
         raw = abs(geometry.wrap_angle(yaw - true_dyaw)) / abs(yaw) * 100
         fused = abs(geometry.wrap_angle((yaw_est1 - yaw_est0) - true_dyaw)) / abs(yaw) * 100
-    return Outcome(raw, fused, f.vo_frames, f.frames)
+    return Outcome(raw, fused, sum(s.vo_used for s in during), len(during))
 
 
 def run(args: argparse.Namespace) -> int:
