@@ -3,7 +3,8 @@
 Runs (each as ``resight eval <name> --json`` in its own process, so one failing experiment is
 reported and the others still run): Table I of the simulated drone (table1-sim), Table I raw vs
 fused (table1), relocalization (simulated drift and the shared ICL-NUIM frames), scene matching
-(IV.A) and the landing test (IV.C). Then one mission run for the figures: the estimated versus true
+(IV.A) and the landing test (IV.C), in lock-step and on the live multi-process stack on the same
+seeds (``resight eval landing --live``). Then one mission run for the figures: the estimated versus true
 trajectory (like Fig. 15), the landing scatter over the deck, and the rendered-versus-real image
 pairs (like Fig. 11 and Fig. 14). A progress bar on stderr; the report path on stdout (or one
 JSON object with ``--json``).
@@ -31,6 +32,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--landing-runs", type=int, default=10, help="landing runs (paper: 10; aim: 50)")
     parser.add_argument("--table1-runs", type=int, default=1, help="fused Table I repetitions per movement")
     parser.add_argument("--jobs", type=int, default=1, help="parallel landing runs")
+    parser.add_argument(
+        "--live-runs",
+        type=int,
+        default=10,
+        help="landing runs on the live stack, seeds 0.. as the lock-step ones (0: skip)",
+    )
     parser.add_argument("--sequence", type=Path, default=None, help="TUM folder for relocalization")
     parser.add_argument("--two-drone-runs", type=int, default=2, help="two-drone sequences (0: skip)")
     parser.add_argument(
@@ -207,6 +214,10 @@ def run(args: argparse.Namespace) -> int:
     ]
     if seq is not None:
         plan.insert(3, ("relocalization_tum", ["eval", "relocalization", "--sequence", str(seq)], 1200))
+    if args.live_runs > 0:
+        runs = str(args.live_runs)
+        live_cmd = ["eval", "landing", "--live", "--runs", runs, "--seed", "0"]
+        plan.append(("landing_live", live_cmd, 600 * args.live_runs))
     if args.two_drone_runs > 0:
         plan.append(("two_drones", ["eval", "landing", "--drones", "2", "--runs", str(args.two_drone_runs)], 7200))
     names = {name for name, _c, _t in plan}
@@ -253,8 +264,9 @@ def _report(res: dict[str, Any], figures: list[str]) -> list[str]:
     L = [
         "# resight — the paper's experiments, reproduced",
         "",
-        "Lock-step simulation, seeded; the same cores as the live services. Truth from the simulator "
-        "(Open3D ray casting of the world mesh, independent of resight's renderer).",
+        "Lock-step simulation, seeded, driving the services' own pipelines; the landing test also on the live "
+        "multi-process stack (`resight up --profile sim`, the same launcher as `make run`). Truth from the "
+        "simulator (Open3D ray casting of the world mesh, independent of resight's renderer).",
         "",
     ]
     L += ["## Table I — error rate on single locomotion", ""]
@@ -309,9 +321,26 @@ def _report(res: dict[str, Any], figures: list[str]) -> list[str]:
             "| | runs | mean | σ | max | success |",
             "|---|---|---|---|---|---|",
             "| paper | 10 | 13.2 cm | 5.1 cm | — | — |",
-            f"| resight | {ld.get('runs')} | {_cm(ld.get('mean_m'))} | {_cm(ld.get('std_m'))} | "
+            f"| resight, lock-step | {ld.get('runs')} | {_cm(ld.get('mean_m'))} | {_cm(ld.get('std_m'))} | "
             f"{_cm(ld.get('max_m'))} | {ld.get('success_rate', 0) * 100:.0f} % |",
         ]
+        live = res.get("landing_live")
+        if live and "error" in live and not live.get("runs"):
+            L.append(f"| resight, live stack | failed: {live['error']} | | | | |")
+        elif live:
+            L.append(
+                f"| resight, live stack | {live.get('runs')} | {_cm(live.get('mean_m'))} | "
+                f"{_cm(live.get('std_m'))} | {_cm(live.get('max_m'))} | {live.get('success_rate', 0) * 100:.0f} % |"
+            )
+            if ld.get("mean_m") is not None and live.get("mean_m") is not None:
+                d = abs(float(live["mean_m"]) - float(ld["mean_m"]))
+                L += [
+                    "",
+                    f"Live and lock-step on the same seeds: the means differ by {d * 100:.1f} cm. The live stack is "
+                    "every service as its own process on the bus, djitellopy on the emulated Tello's UDP and "
+                    "H.264, the rover base on its serial line; the lock-step run feeds the same pipelines the "
+                    "messages the bus would carry.",
+                ]
     two = res.get("two_drones")
     if two:
         L += ["", "## Two drones on one rover (the paper's future work)", ""]

@@ -19,7 +19,7 @@ from resight import geometry, vehicles
 from resight.bus import keys
 from resight.bus.node import Node, RequestError
 from resight.settings import BusSettings
-from resight.v1 import common_pb2, mission_pb2, sim_pb2
+from resight.v1 import mission_pb2, sim_pb2
 
 TERMINAL = {"LANDED", "FAILED", "ABORTED"}
 
@@ -29,6 +29,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     run = sub.add_parser("run", help="start a mission and wait for it to end")
     run.add_argument("--json", action="store_true", help="print one JSON object")
     run.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")
+    run.add_argument(
+        "--wait-ready",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="while the mission refuses to start (no map yet, no drone video yet, ...), ask again for this long",
+    )
     run.add_argument("--drone", default="0")
     run.add_argument("--rover", default="0")
     run.add_argument("--connect", default=None, help="router endpoint (default: RESIGHT_BUS_CONNECT)")
@@ -81,23 +88,28 @@ def run(args: argparse.Namespace) -> int:
         node.subscribe(keys.MISSION_STATUS, mission_pb2.MissionStatus, on_status)
         node.subscribe(keys.SIM_TRUTH_ALL, sim_pb2.TruthPose, on_truth)
         t0 = time.monotonic()
-        try:
-            ack = node.request(
-                keys.MISSION_CMD,
-                mission_pb2.MissionCommand(
-                    header=common_pb2.Header(stamp_ns=time.time_ns()),
-                    request_id=uuid.uuid4().hex,
-                    kind=mission_pb2.MissionCommand.KIND_START,
-                    drone_ids=[args.drone],
-                    rover_id=args.rover,
-                    operator="cli",
-                ),
-                mission_pb2.MissionCommandAck,
-                timeout_s=10.0,
-            )
-        except RequestError as exc:
-            print(f"resight mission run: no mission service answered: {exc}", file=sys.stderr)
-            return 1
+        start = mission_pb2.MissionCommand(
+            request_id=uuid.uuid4().hex,
+            kind=mission_pb2.MissionCommand.KIND_START,
+            drone_ids=[args.drone],
+            rover_id=args.rover,
+            operator="cli",
+        )
+        waited = False
+        while True:
+            start.header.stamp_ns = time.time_ns()
+            try:
+                ack = node.request(keys.MISSION_CMD, start, mission_pb2.MissionCommandAck, timeout_s=10.0)
+            except RequestError as exc:
+                print(f"resight mission run: no mission service answered: {exc}", file=sys.stderr)
+                return 1
+            if ack.accepted or time.monotonic() - t0 > args.wait_ready:
+                break
+            if not waited:  # a stack that is still coming up: its first frames, its first map
+                print(f"resight mission run: waiting for the stack: {ack.error}", file=sys.stderr)
+                waited = True
+            time.sleep(1.0)
+        t0 = time.monotonic()
         if not ack.accepted:
             out = {
                 "landed": False,

@@ -122,7 +122,11 @@ class MissionPipeline:
         d = self.setup.drone_id
         if cmd.drone_ids and d not in cmd.drone_ids:
             raise ValueError(f"unknown drone id(s) {list(cmd.drone_ids)}: this mission flies drone {d}")
-        ok, why = self.machine.request(cmd.kind, self.observe(now, consume=False))
+        startable = self.machine.state in (State.IDLE, State.LANDED, State.FAILED)
+        if cmd.kind == mission_pb2.MissionCommand.KIND_START and startable and self.latest.video is None:
+            ok, why = False, "no drone video frame yet: the pre-flight needs the drone's camera"
+        else:
+            ok, why = self.machine.request(cmd.kind, self.observe(now, consume=False))
         if ok and cmd.kind == mission_pb2.MissionCommand.KIND_START:
             self.mission_id = uuid.uuid4().hex[:12]
             self._preflight, self._scene, self._handover = None, None, None
