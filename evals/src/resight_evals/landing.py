@@ -6,6 +6,9 @@ the rover, flies over the deck (ToF jump) and lands. The landing error is the ho
 from the drone's centre to the deck's centre, from the simulator's truth; a drone whose footprint
 overlaps a guard counts as 0.15 m (the paper's rule), one off the deck is a failure.
 Paper: 13.2 cm mean, σ 5.1 cm over 10 runs.
+
+``--live`` flies the same seeds on the real multi-process stack instead, each run from a world reset
+over the bus (:mod:`resight_evals.landing_live`): the same keys plus ``durations_s`` and ``mode: "live"``.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import json
 import math
 import sys
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -44,6 +48,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=1,
         choices=(1, 2),
         help="2: two drones take turns on the rover (work in progress, see harness.run_two_drones)",
+    )
+    parser.add_argument(
+        "--live",
+        action="store_true",
+        help="fly the runs on the real multi-process stack (resight up --profile sim), each from a world "
+        "reset over the bus (see resight_evals.landing_live)",
+    )
+    parser.add_argument(
+        "--timeout", type=float, default=300.0, help="--live: seconds a mission may take (default 300)"
+    )
+    parser.add_argument(
+        "--live-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="--live: keep the stack's run and data folders and its log (stack.log) here (default: a temporary folder)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -127,6 +147,8 @@ def run_two(runs: int, seed: int, profile: str) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.live and args.drones == 2:
+        raise SystemExit("resight eval landing --live: one drone only (--drones 2 is lock-step)")
     if args.drones == 2:
         two = run_two(args.runs, args.seed, args.profile)
         print(
@@ -135,7 +157,21 @@ def run(args: argparse.Namespace) -> int:
             else f"{two['runs']} runs: both drones within 15 cm in {two['both_within_15cm'] * 100:.0f} %"
         )
         return 0
-    out = run_all(args.runs, args.seed, args.profile, args.jobs, args.rover_drive)
+    if args.live:
+        from resight_evals.landing_live import LiveConfig, LiveError, run_live
+
+        if args.rover_drive or args.jobs != 1:
+            raise SystemExit("resight eval landing --live: --rover-drive and --jobs are lock-step options")
+        cfg = LiveConfig(
+            runs=args.runs, seed=args.seed, profile=args.profile, mission_timeout_s=args.timeout, workdir=args.live_dir
+        )
+        try:
+            out = run_live(cfg)
+        except (LiveError, ValueError) as exc:
+            print(f"resight eval landing --live: {exc}", file=sys.stderr)
+            return 1
+    else:
+        out = run_all(args.runs, args.seed, args.profile, args.jobs, args.rover_drive)
     if args.json:
         print(json.dumps(out))
     else:
