@@ -465,7 +465,9 @@ class LockstepMission:
         self.mission.on_state(st, self.sim.t_s)
         self.tracker.on_state(self.drone_id, st)
         self._answer_renders()
-        self._emit(self.tracker.on_video(self.drone_id, self.video_msg()))
+        video = self.video_msg()
+        self.mission.on_video(video)  # as the live mission subscribes to the drone's video too
+        self._emit(self.tracker.on_video(self.drone_id, video))
         self.mission.on_rover(self.rover.feedback())
         if step % self.cfg.rover_every == 0:
             self._emit(self.tracker.on_rgbd(self.rover.frame().frame))

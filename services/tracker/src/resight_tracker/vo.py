@@ -85,7 +85,7 @@ class VoParams:
     anchor_patch_half_px: int = 7  # NCC patch (2·7+1)² of the rendered view ...
     anchor_search_px: int = 16  # ... searched ± this far in the half-resolution live image, then
     anchor_fine_search_px: int = 4  # ± this far at full resolution around the coarse pose
-    anchor_min_ncc: float = 0.8
+    anchor_min_ncc: float = 0.7  # 0.8 refused most fine matches on a one-keyframe map (seed 5: 60 vs 236 anchors)
     anchor_min_inliers: int = 30
     anchor_min_inlier_ratio: float = 0.4
     anchor_max_rms_px: float = 1.2
@@ -434,6 +434,7 @@ class DroneVO:
                     self.n_anchored += 1
                     return VoResult(T_a, False, len(self.pts), n_a, rms_a, sigma_a, True)
             self._replenish(g, None if self._map_anchored(render_provider) else depth_provider)
+            self._prefetch(True)
             return VoResult(None, False, len(self.pts), 0, math.nan, math.inf)
         # Fig. 7: predicted tracks as the initial guess
         guess = self.pts.astype(np.float64).copy()
@@ -529,7 +530,23 @@ class DroneVO:
             self.T_world_camera = T_world_camera_pred.copy()
         if len(self.pts) < p.redetect_below:
             self._replenish(g, None if self._map_anchored(render_provider) else depth_provider)
+        due_next = self._since_anchor + 1 >= p.anchor_every or T_est is None or n_inl < p.anchor_below_inliers
+        self._prefetch(due_next)
         return VoResult(T_est, rotation_only, len(self.pts), n_inl, rms, sigma, anchored)
+
+    def _prefetch(self, due_next: bool) -> None:
+        """Asynchronous anchors: when the next frame will want an anchor, ask for its render now (at
+        this frame's pose), so it is there when that frame comes — an anchor can then be tried on
+        every frame, as with a synchronous renderer, one frame's motion late."""
+        if (
+            due_next
+            and self.asynchronous
+            and self.T_world_camera is not None
+            and not self.render_outstanding
+            and self._delivered is None
+            and self.render_wanted is None
+        ):
+            self.render_wanted = self.T_world_camera.copy()
 
     def _map_anchored(self, render_provider: RenderProvider | None) -> bool:
         """The pose is anchored on renders of the map (synchronous provider or asynchronous)."""
