@@ -29,6 +29,7 @@ from resight import geometry, vehicles
 from resight.render import PointMap, View, render
 from resight.v1 import common_pb2, drone_pb2, mission_pb2, rover_pb2, tracker_pb2
 from resight_drone_link import camera, pipeline, safety, tello_text
+from resight_drone_link.settings import DroneLinkSettings
 from resight_map_store.db import KeyframeDb
 from resight_map_store.mapping import MapBuilder
 from resight_map_store.pipeline import MapStorePipeline
@@ -200,7 +201,7 @@ class LockstepMission:
             MissionSetup(drone_id=drone_id, rover_id=self.sim.rover.rover_id, start_T_world_body=start_T_world_body),
         )
         self.machine = self.mission.machine
-        self.limits = safety.Limits(max_move_m=5.0)
+        self.limits = DroneLinkSettings().limits()  # drone_link's own limits, as the live service reads them
         self.flying = False  # drone_link's belief
         self._pending: tuple[drone_pb2.DroneCommand, safety.Plan] | None = None  # SDK text in flight
         self._hover_until: tuple[drone_pb2.DroneCommand, float] | None = None

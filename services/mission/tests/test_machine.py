@@ -407,3 +407,20 @@ def test_still_uncertain_after_the_retries_lands_anyway() -> None:
     w.run(steps=800)
     assert sum("too uncertain to land" in t.reason for t in m.history) == 2
     assert m.state == State.LANDED  # never hovering forever over the rover: it lands on its best guess
+
+
+def test_a_far_waypoint_is_flown_in_legs_no_longer_than_max_leg_m() -> None:
+    """drone_link refuses a move beyond its max_move_m: a 4.4 m leg goes out as 2.5 m + the rest."""
+    m = MissionMachine(MissionConfig(max_leg_m=2.5))
+    obs = World(m).obs()
+    obs.position_m = np.array([0.0, 0.0, 1.0])
+    act, arrived = m._fly_to(Waypoint(4.0, 0.0, 2.8), obs)
+    assert not arrived and act is not None and act.command is not None
+    t = act.command.target_m
+    assert math.hypot(t.x, t.y, t.z) == pytest.approx(2.5, abs=1e-9)
+    assert t.z / t.x == pytest.approx(1.8 / 4.0)  # the leg points at the waypoint
+    obs.position_m = np.array([2.3, 0.0, 1.77])  # after the first leg: the rest fits in one
+    act, _ = m._fly_to(Waypoint(4.0, 0.0, 2.8), obs)
+    assert act is not None and act.command is not None
+    t = act.command.target_m
+    assert (t.x, t.y, t.z) == pytest.approx((1.7, 0.0, 1.03))

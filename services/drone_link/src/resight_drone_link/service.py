@@ -147,6 +147,8 @@ class DroneLink:
             duration_s=duration_s,
         )
         self._ack_pub.put(ack)
+        if outcome != Outcome.OUTCOME_OK:  # a refused or failed command, with its reason (about 1 Hz at most)
+            log.info("drone %s: %s %s: %s", self.id, Kind.Name(cmd.kind), Outcome.Name(outcome), error)  # type: ignore[arg-type]
         return ack
 
     def _send(self, plan: safety.Plan) -> tuple[int, str, float]:

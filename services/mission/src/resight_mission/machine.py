@@ -105,6 +105,9 @@ class MissionConfig:
     waypoint_tolerance_m: float = 0.20
     yaw_tolerance_rad: float = math.radians(4.0)
     cruise_speed_mps: float = 0.5
+    # the longest leg of one ``go`` (drone_link refuses moves beyond its max_move_m, 3 m by default):
+    # a farther waypoint is flown in legs, each re-planned from the estimate
+    max_leg_m: float = 2.5
     settle_s: float = 1.2  # wait after each motion for the estimate to settle
     approach_settle_s: float = 2.5  # hover in front of the rover so its observation is fused
     deck_tof_jump_m: float = 0.12  # ToF change that means "deck below" vs "floor below"
@@ -265,7 +268,9 @@ class MissionMachine:
         """A ``go`` for a world displacement, or None when it is too small for the SDK."""
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)
         body = np.array([c * d_world[0] + s * d_world[1], -s * d_world[0] + c * d_world[1], d_world[2]])
-        body = np.clip(body, -5.0, 5.0)
+        n = float(np.linalg.norm(body))
+        if n > self.config.max_leg_m:
+            body = body * (self.config.max_leg_m / n)
         if np.all(np.abs(body) < 0.205):
             return None
         return self._cmd(Kind.KIND_GO, target_m=body, speed_mps=self.config.cruise_speed_mps)
