@@ -63,6 +63,25 @@ class LiveError(RuntimeError):
     """The stack or a run could not go on; the message says what was waited for."""
 
 
+def failed_row(seed: int, error: str) -> dict[str, Any]:
+    """A run that never got to fly (the stack not ready after the reset, a refused reset): a failure."""
+    return {
+        "seed": seed,
+        "landed": False,
+        "landing_error_m": None,
+        "on_guard": False,
+        "missed": True,
+        "offset_m": None,
+        "final_state": "NOT_RUN",
+        "states": [],
+        "duration_s": 0.0,
+        "timed_out": False,
+        "mission_id": "",
+        "refused": "",
+        "error": error,
+    }
+
+
 @dataclass(frozen=True)
 class LiveConfig:
     runs: int = 10
@@ -471,7 +490,12 @@ def run_live(cfg: LiveConfig) -> dict[str, Any]:
             for i in range(cfg.runs):
                 seed = cfg.seed + i
                 bar.set_postfix_str(f"seed {seed}")
-                rows.append(runner.one_run(seed))
+                try:
+                    rows.append(runner.one_run(seed))
+                except LiveError as exc:  # this run could not be flown; the next world may be
+                    stack.check()  # ... unless the stack itself is gone
+                    log.warning("seed %d: %s", seed, exc)
+                    rows.append(failed_row(seed, str(exc)))
                 bar.update(1)
         finally:
             bar.close()

@@ -87,4 +87,6 @@ def outcome_of(plan: safety.Plan, reply_outcome: str, reply_text: str, flying: b
         return Outcome.OUTCOME_TIMEOUT, f"'{plan.text}': {reply_text}", flying
     if reply_outcome == "interrupted":
         return Outcome.OUTCOME_FAILED, f"'{plan.text}': {reply_text}", flying
+    if "motor stop" in reply_text.lower():
+        flying = False  # the Tello's answer to a command while its motors are off: it is on the ground
     return Outcome.OUTCOME_FAILED, f"'{plan.text}': drone answered {reply_text!r}", flying
