@@ -184,3 +184,18 @@ def test_the_service_hands_over_through_the_renderer_or_renders_locally(
     assert abs(p.position_m.x) < 0.02 and abs(p.position_m.y - 0.1) < 0.02
     tracker.close()
     renderer.close()
+
+
+def test_a_map_copy_older_than_the_stores_last_reset_is_not_rendered(make_node: Callable[..., Node]) -> None:
+    """After a map reset (another world: the simulator was reset), a renderer still holding the old
+    copy must not give the tracker its views: the follower knows the reset's version."""
+    from resight.render.follow import MapFollower
+    from resight.v1 import map_pb2
+
+    f = MapFollower(make_node())
+    assert f.current(0)  # nothing announced yet
+    f._on_stats(map_pb2.MapStats(points=5000, map_version=6), "k")
+    assert f.current(3)  # an older copy of the same world is fine (it lacks a scene or two)
+    f._on_stats(map_pb2.MapStats(points=0, map_version=7), "k")  # the store was reset
+    f._on_stats(map_pb2.MapStats(points=4000, map_version=8), "k")
+    assert not f.current(6) and f.current(7) and f.current(8)

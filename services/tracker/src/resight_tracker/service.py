@@ -62,6 +62,7 @@ class TrackerService:
         self.remote_renders = 0
         self.local_renders = 0
         self.failed_renders = 0
+        self.stale_renders = 0
         self._pose_pubs = {d: node.publisher(keys.drone_pose(d), tracker_pb2.TrackedPose) for d in settings.drone_ids}
         self._det_pub = node.publisher(keys.rover_detection(settings.rover_id), tracker_pb2.DroneDetection)
 
@@ -107,6 +108,7 @@ class TrackerService:
             "tracker.remote_renders": float(self.remote_renders),
             "tracker.local_renders": float(self.local_renders),
             "tracker.failed_renders": float(self.failed_renders),
+            "tracker.stale_renders": float(self.stale_renders),
             "tracker.map_points": float(len(self.map.map)),
         }
 
@@ -169,11 +171,15 @@ class TrackerService:
         T = ask.T_world_camera
         if self.settings.render == "service" and time.monotonic() >= self._service_down_until:
             try:
-                v = render_remote(self.node, [T], ask.intrinsics, want=WANT, timeout_s=self.settings.render_deadline_s)[
-                    0
-                ]
+                deadline = self.settings.render_deadline_s
+                v = render_remote(self.node, [T], ask.intrinsics, want=WANT, timeout_s=deadline)[0]
                 self.remote_renders += 1
-                return RenderedView(v.color, v.depth_m, T)
+                if self.map.current(v.map_version):
+                    return RenderedView(v.color, v.depth_m, T)
+                # the renderer's copy predates the map store's last reset (another world): not that
+                self.stale_renders += 1
+                time.sleep(0.1)  # it pulls the new map within its sync period; ask again then
+                return None
             except RendererUnavailable as exc:
                 self._service_down_until = time.monotonic() + self.settings.render_retry_s
                 if not self._warned_local:
@@ -189,7 +195,7 @@ class TrackerService:
                 self.failed_renders += 1
                 return None
         pmap = self.map.map
-        if len(pmap) == 0:
+        if len(pmap) == 0 or not self.map.current(pmap.version):
             self.failed_renders += 1
             return None
         v = render(pmap, np.asarray(T, np.float64), ask.intrinsics, want=WANT)

@@ -35,11 +35,18 @@ class MapFollower:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.pulls = 0
+        # the map_version of the last empty map the store announced (a reset): a copy older than that
+        # shows a world that is gone (after a simulator reset, another room)
+        self.reset_version = -1
 
     @property
     def map(self) -> PointMap:
         with self._lock:
             return self._map
+
+    def current(self, version: int) -> bool:
+        """Whether a map of ``version`` is of the world the store holds now (not older than its last reset)."""
+        return version >= self.reset_version
 
     def set_map(self, pmap: PointMap) -> None:
         with self._lock:
@@ -58,6 +65,8 @@ class MapFollower:
             self._thread.join(timeout=5.0)
 
     def _on_stats(self, stats: map_pb2.MapStats, _key: str) -> None:
+        if stats.points == 0:
+            self.reset_version = max(self.reset_version, int(stats.map_version))
         if stats.map_version != self.map.version:
             self._sync_needed.set()
 
