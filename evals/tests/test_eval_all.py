@@ -45,9 +45,14 @@ def test_report_from_reused_results(tmp_path: Path) -> None:
             }
         ],
     }
-    lines = eval_all._report({"landing": {**landing, "reused_from": str(f)}, "two_drones": two}, [])
+    live = {"runs": 20, "mean_m": 0.025, "std_m": 0.01, "max_m": 0.04, "success_rate": 0.95, "mode": "live"}
+    lines = eval_all._report(
+        {"landing": {**landing, "reused_from": str(f)}, "landing_live": live, "two_drones": two}, []
+    )
     text = "\n".join(lines)
-    assert "| resight | 50 | 1.5 cm | 0.5 cm | 2.0 cm | 100 % |" in text
+    assert "| resight, lock-step | 50 | 1.5 cm | 0.5 cm | 2.0 cm | 100 % |" in text
+    assert "| resight, live stack | 20 | 2.5 cm | 1.0 cm | 4.0 cm | 95 % |" in text
+    assert "the means differ by 1.0 cm" in text
     assert "| 0 | 1.2 cm | 2.0 cm | missed | no |" in text
     assert f"landing from `{f}`" in text
 
@@ -60,6 +65,7 @@ def test_reuse_names_must_be_experiments(tmp_path: Path) -> None:
         jobs=1,
         sequence=None,
         two_drone_runs=0,
+        live_runs=0,
         reuse=["nope=x"],
         json=True,
     )
