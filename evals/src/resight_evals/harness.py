@@ -285,19 +285,9 @@ class LockstepMission:
 
     def _ack(self, cmd: drone_pb2.DroneCommand, outcome: int, error: str, sent: str) -> None:
         """drone_link's acknowledgement: to the mission (the command's outcome) and the tracker."""
-        ack = drone_pb2.DroneCommandAck(
-            header=common_pb2.Header(stamp_ns=ns(self.sim.t_s)),
-            drone_id=self.drone_id,
-            request_id=cmd.request_id,
-            kind=cmd.kind,
-            outcome=outcome,  # type: ignore[arg-type]
-            error=error,
-            sent=sent,
-        )
+        ack = pipeline.ack_message(self.drone_id, cmd, outcome, stamp_ns=ns(self.sim.t_s), error=error, sent=sent)
         self.tracker.on_ack(self.drone_id, ack)
-        Outcome = drone_pb2.DroneCommandAck.Outcome
-        name = Outcome.Name(outcome)  # type: ignore[arg-type]
-        self.mission.command_done("ok" if outcome == Outcome.OUTCOME_OK else f"{name}: {error}")
+        self.mission.command_acked(ack)
 
     def send(self, cmd: drone_pb2.DroneCommand) -> None:
         """drone_link's command path: plan (safety limits), tell the tracker what is sent, send."""

@@ -63,8 +63,8 @@ class LiveError(RuntimeError):
     """The stack or a run could not go on; the message says what was waited for."""
 
 
-def failed_row(seed: int, error: str) -> dict[str, Any]:
-    """A run that never got to fly (the stack not ready after the reset, a refused reset): a failure."""
+def blank_row(seed: int, final_state: str = "IDLE", **fields: Any) -> dict[str, Any]:
+    """A run's row before (or without) its flight: not landed, missed."""
     return {
         "seed": seed,
         "landed": False,
@@ -72,13 +72,13 @@ def failed_row(seed: int, error: str) -> dict[str, Any]:
         "on_guard": False,
         "missed": True,
         "offset_m": None,
-        "final_state": "NOT_RUN",
+        "final_state": final_state,
         "states": [],
         "duration_s": 0.0,
-        "timed_out": False,
+        "timed_out": False,  # not over within mission_timeout_s: told to land now
         "mission_id": "",
         "refused": "",
-        "error": error,
+        **fields,
     }
 
 
@@ -419,20 +419,7 @@ class LiveRunner:
         t_run = time.monotonic()
         self.reset(seed)
         mission_id, refused = self.start_mission()
-        row: dict[str, Any] = {
-            "seed": seed,
-            "landed": False,
-            "landing_error_m": None,
-            "on_guard": False,
-            "missed": True,
-            "offset_m": None,
-            "final_state": "IDLE",
-            "states": [],
-            "duration_s": 0.0,
-            "timed_out": False,  # not over within mission_timeout_s: told to land now
-            "mission_id": mission_id,
-            "refused": refused,
-        }
+        row = blank_row(seed, mission_id=mission_id, refused=refused)
         if not mission_id:
             row["run_wall_s"] = time.monotonic() - t_run
             return row
@@ -495,7 +482,7 @@ def run_live(cfg: LiveConfig) -> dict[str, Any]:
                 except LiveError as exc:  # this run could not be flown; the next world may be
                     stack.check()  # ... unless the stack itself is gone
                     log.warning("seed %d: %s", seed, exc)
-                    rows.append(failed_row(seed, str(exc)))
+                    rows.append(blank_row(seed, "NOT_RUN", error=str(exc)))
                 bar.update(1)
         finally:
             bar.close()

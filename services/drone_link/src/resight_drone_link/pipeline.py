@@ -74,6 +74,29 @@ def video_message(
     return msg
 
 
+def ack_message(
+    drone_id: str,
+    cmd: drone_pb2.DroneCommand,
+    outcome: int,
+    *,
+    stamp_ns: int,
+    error: str = "",
+    sent: str = "",
+    duration_s: float = 0.0,
+) -> drone_pb2.DroneCommandAck:
+    """The acknowledgement of ``cmd`` once it ended (or was refused): the outcome, why, what was sent."""
+    return drone_pb2.DroneCommandAck(
+        header=common_pb2.Header(stamp_ns=stamp_ns, frame_id=f"drone/{drone_id}/body"),
+        drone_id=drone_id,
+        request_id=cmd.request_id,
+        kind=cmd.kind,
+        outcome=outcome,  # type: ignore[arg-type]
+        error=error,
+        sent=sent,
+        duration_s=duration_s,
+    )
+
+
 def outcome_of(plan: safety.Plan, reply_outcome: str, reply_text: str, flying: bool) -> tuple[int, str, bool]:
     """(Outcome, error text, flying afterwards) of the drone's answer to ``plan``'s SDK text:
     ``reply_outcome`` is "ok", "error", "timeout" or "interrupted" (:class:`resight_drone_link.port.Reply`)."""

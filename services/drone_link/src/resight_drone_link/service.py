@@ -136,15 +136,8 @@ class DroneLink:
         sent: str = "",
         duration_s: float = 0.0,
     ) -> drone_pb2.DroneCommandAck:
-        ack = drone_pb2.DroneCommandAck(
-            header=common_pb2.Header(stamp_ns=time.time_ns(), frame_id=f"drone/{self.id}/body"),
-            drone_id=self.id,
-            request_id=cmd.request_id,
-            kind=cmd.kind,
-            outcome=outcome,  # type: ignore[arg-type]
-            error=error,
-            sent=sent,
-            duration_s=duration_s,
+        ack = pipeline.ack_message(
+            self.id, cmd, outcome, stamp_ns=time.time_ns(), error=error, sent=sent, duration_s=duration_s
         )
         self._ack_pub.put(ack)
         if outcome != Outcome.OUTCOME_OK:  # a refused or failed command, with its reason (about 1 Hz at most)

@@ -145,6 +145,12 @@ class MissionPipeline:
         """A drone command of ours ended: "ok" or the error text."""
         self._outcome, self.busy = outcome, False
 
+    def command_acked(self, ack: drone_pb2.DroneCommandAck) -> None:
+        """drone_link's answer to a command of ours."""
+        Outcome = drone_pb2.DroneCommandAck.Outcome
+        ok = ack.outcome == Outcome.OUTCOME_OK
+        self.command_done("ok" if ok else f"{Outcome.Name(ack.outcome)}: {ack.error}")
+
     def drive_started(self, duration_s: float, now: float) -> None:
         self.rover_until = now + duration_s + 1.0  # + the base coming to rest
 

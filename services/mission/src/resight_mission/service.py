@@ -35,7 +35,6 @@ from resight_mission.settings import MissionSettings
 
 log = logging.getLogger(__name__)
 
-Outcome = drone_pb2.DroneCommandAck.Outcome
 M = TypeVar("M")
 
 
@@ -150,13 +149,16 @@ class MissionService:
         )
         try:
             ack = self.node.request(keys.drone_cmd(self.s.drone_id), cmd, drone_pb2.DroneCommandAck, timeout_s=timeout)
-            outcome = "ok" if ack.outcome == Outcome.OUTCOME_OK else f"{Outcome.Name(ack.outcome)}: {ack.error}"
         except RequestError as exc:
+            ack = None
             outcome = f"no answer from drone_link: {exc}"
         if cmd.kind == drone_pb2.DroneCommand.KIND_EMERGENCY:
             return
         with self._lock:
-            self.pipeline.command_done(outcome)
+            if ack is not None:
+                self.pipeline.command_acked(ack)
+            else:
+                self.pipeline.command_done(outcome)
 
     def _run_preflight(self) -> None:
         try:
