@@ -14,7 +14,7 @@ from resight import geometry, vehicles
 from resight.bus import keys
 from resight.bus.node import Node
 from resight.render import PointMap
-from resight.v1 import common_pb2, drone_pb2, tracker_pb2
+from resight.v1 import common_pb2, drone_pb2, rover_pb2, tracker_pb2
 from resight_renderer.service import RendererService
 from resight_renderer.settings import RendererSettings
 from resight_tracker.pipeline import RenderAsk, TrackerConfig, TrackerPipeline
@@ -199,3 +199,35 @@ def test_a_map_copy_older_than_the_stores_last_reset_is_not_rendered(make_node: 
     f._on_stats(map_pb2.MapStats(points=0, map_version=7), "k")  # the store was reset
     f._on_stats(map_pb2.MapStats(points=4000, map_version=8), "k")
     assert not f.current(6) and f.current(7) and f.current(8)
+
+
+def test_the_detector_learns_its_background_again_at_a_hand_over() -> None:
+    """The drone sits on the deck at a hand-over: the rover frame after it is the background, whatever
+    the room looked like before (a new session, another world after a simulator reset)."""
+    p = TrackerPipeline(TrackerConfig())
+    rk = geometry.intrinsics(160, 120, 120.0, 120.0, 79.5, 59.5)
+
+    def rgbd(seed: int, stamp: int) -> rover_pb2.RgbdFrame:
+        rng = np.random.default_rng(seed)
+        rgb = rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)
+        depth = np.full((120, 160), 2000, np.uint16)
+        return rover_pb2.RgbdFrame(
+            header=common_pb2.Header(stamp_ns=stamp),
+            rover_id="0",
+            intrinsics=rk,
+            color=geometry.image_msg(rgb, "rgb8"),
+            depth=geometry.image_msg(depth, "16UC1"),
+            depth_scale=1000.0,
+            odom_T_world_camera=geometry.T_to_pose(np.eye(4)),
+        )
+
+    p.on_rgbd(rgbd(1, 1))
+    assert p.detector is not None and p.detector.bg is not None
+    bg_a = p.detector.bg.copy()
+    p.on_video("0", frame(body(0.0), 2, 0))
+    p.on_handover(handover_msg(body(0.0)))
+    out = p.on_rgbd(rgbd(2, 3))  # another room
+    assert out.detections[0].detected is False
+    b = np.asarray(geometry.image_array(rgbd(2, 3).color), np.uint8)
+    assert not np.allclose(p.detector.bg, bg_a)
+    np.testing.assert_allclose(p.detector.bg, b.astype(np.float32) @ np.array([0.299, 0.587, 0.114]), atol=1.0)

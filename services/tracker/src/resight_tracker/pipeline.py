@@ -271,6 +271,10 @@ class TrackerPipeline:
         self.drones = {d: DroneTrackPipeline(d, self.config, ids) for d in self.config.drone_ids}
         self.detector: DroneDetector | None = None
         self.rover_intrinsics: common_pb2.CameraIntrinsics | None = None
+        # a hand-over means the drone sits on the deck, out of the rover camera's view: the next rover
+        # frame is the detector's background (the room may have changed since: a new session, a
+        # simulator reset to another world, furniture moved)
+        self._relearn_background = False
 
     def drone(self, drone_id: str) -> DroneTrackPipeline:
         try:
@@ -285,7 +289,9 @@ class TrackerPipeline:
         did = drone_id if drone_id is not None else msg.drone_id
         if msg.drone_id and msg.drone_id != did:
             raise ValueError(f"hand-over names drone {msg.drone_id!r} but came for drone {did!r}")
-        return self.drone(did).on_handover(msg)
+        out = self.drone(did).on_handover(msg)
+        self._relearn_background = True
+        return out
 
     def on_video(self, drone_id: str, msg: drone_pb2.DroneVideoFrame) -> Outputs:
         return self.drone(drone_id).on_video(msg)
@@ -305,9 +311,10 @@ class TrackerPipeline:
     def on_rgbd(self, msg: rover_pb2.RgbdFrame) -> Outputs:
         rgb, depth, T = rgbd_arrays(msg)
         geometry.check_intrinsics(msg.intrinsics)
-        if self.detector is None or self.rover_intrinsics != msg.intrinsics:
-            self.detector = DroneDetector(geometry.K_of(msg.intrinsics))
+        if self.detector is None or self.rover_intrinsics != msg.intrinsics or self._relearn_background:
+            self.detector = DroneDetector(geometry.K_of(msg.intrinsics))  # its first frame is the background
             self.rover_intrinsics = msg.intrinsics
+            self._relearn_background = False
         det = self.detector.detect(rgb, depth, T)
         out = Outputs()
         d = tracker_pb2.DroneDetection(
