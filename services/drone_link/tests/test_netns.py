@@ -51,3 +51,9 @@ def test_flight_through_drone_link_in_netns() -> None:
 @pytest.mark.netns
 def test_two_drones_on_two_loopback_addresses_in_netns() -> None:
     _pytest_in_netns("netns_two_drones.py", 240)
+
+
+@pytest.mark.slow
+@pytest.mark.netns
+def test_late_video_stream_in_netns() -> None:
+    _pytest_in_netns("netns_video.py", 120)

@@ -163,8 +163,19 @@ class DjiTelloPort:
         frame_shape: tuple[int, int] = (720, 960),
         stale_after_s: float = 0.35,
         quiet_library: bool = True,
+        video_open_timeout_s: float = 30.0,
     ) -> None:
         from djitellopy import Tello
+
+        # djitellopy opens the video with PyAV's timeout=(FRAME_GRAB_TIMEOUT, None), 5 s. FFmpeg's UDP
+        # reader thread checks that interrupt too, and when probing the stream outlasts it (6-8 s on a
+        # loaded 2-core machine: the decoder probes 960 x 720 H.264 slowly) the thread stops for good
+        # while the open still succeeds; decoding then ends with "Immediate exit requested" once the
+        # buffered datagrams are used up, and each reopen costs the same probe again (seconds without
+        # frames, the track starved). The constant is read from the class when the video opens.
+        if not (math.isfinite(video_open_timeout_s) and video_open_timeout_s > 0):
+            raise ValueError(f"video_open_timeout_s must be > 0, got {video_open_timeout_s}")
+        Tello.FRAME_GRAB_TIMEOUT = float(video_open_timeout_s)
 
         self.drone_id = drone_id
         self.host = _numeric_host(host)

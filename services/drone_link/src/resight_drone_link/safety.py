@@ -28,6 +28,7 @@ SDK_GO_CM = 500
 SDK_GO_MIN_CM = 20
 SDK_SPEED_CMPS = (10, 100)
 
+
 class Rejected(ValueError):
     """A command refused before anything was sent; the message names the limit."""
 

@@ -38,7 +38,14 @@ PortFactory = Callable[[DroneSpec, DroneLinkSettings], TelloPort]
 
 
 def default_port(spec: DroneSpec, settings: DroneLinkSettings) -> TelloPort:
-    return DjiTelloPort(spec.id, spec.host, spec.port, video_port=spec.video_port, stale_after_s=settings.stale_after_s)
+    return DjiTelloPort(
+        spec.id,
+        spec.host,
+        spec.port,
+        video_port=spec.video_port,
+        stale_after_s=settings.stale_after_s,
+        video_open_timeout_s=settings.video_open_timeout_s,
+    )
 
 
 class DroneLink:

@@ -63,6 +63,8 @@ class DroneLinkSettings(BaseSettings):
     mission_watchdog: bool = True
     video: bool = True
     video_encoding: str = "jpeg"  # "jpeg" or "rgb8"
+    # how long PyAV may take to open the video (probe the H.264 stream); see DjiTelloPort's video_open_timeout_s
+    video_open_timeout_s: float = 30.0
     jpeg_quality: int = 85
     camera_dfov_deg: float = TELLO_DFOV_DEG  # DIAGONAL field of view → intrinsics attached to each frame
     # limits (see safety.Limits)
@@ -101,6 +103,7 @@ class DroneLinkSettings(BaseSettings):
             "mission_silence_s",
             "reconnect_period_s",
             "reconnect_after_stale_s",
+            "video_open_timeout_s",
         ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
