@@ -97,6 +97,9 @@ def test_asynchronous_anchors_answered_late_pull_a_biased_track_back_to_the_trut
     assert anchored >= 5
     assert abs(est.position_m.x - 0.6) < 0.02, est.position_m
     assert est.handover_id == "h1" and not est.lost
+    # the counters bench live reads: every frame seen, the ones after the hand-over tracked
+    d = p.drones["0"]
+    assert (d.frames_seen, d.frames_tracked) == (n + 1, n)
 
 
 def test_bad_input_is_named_and_dropped() -> None:

@@ -109,6 +109,8 @@ class DroneTrackPipeline:
         self._seen: set[str] = set()  # request ids of commands drone_link sent
         self._motion_request = ""  # the command whose motion the locomotion model follows
         self.anchor_renders = 0
+        self.frames_seen = 0  # drone video frames this pipeline was given (decoded and checked)
+        self.frames_tracked = 0  # of those, frames a track was updated with (after a hand-over)
 
     # -- time ---------------------------------------------------------------------------------
     def t_s(self, stamp_ns: int) -> float:
@@ -153,6 +155,7 @@ class DroneTrackPipeline:
         if img.ndim != 3 or img.shape[2] != 3:
             raise ValueError(f"drone video frame must be RGB, got shape {img.shape}")
         geometry.check_intrinsics(msg.intrinsics)
+        self.frames_seen += 1
         first = self.intrinsics is None
         self.latest_image, self.intrinsics = img, msg.intrinsics
         out = self._ask_handover_render() if first else Outputs()
@@ -160,6 +163,7 @@ class DroneTrackPipeline:
         if tr is None:
             return out
         est = tr.on_drone_frame(self.t_s(msg.header.stamp_ns), img)
+        self.frames_tracked += 1
         out.poses.append(self.pose_msg(est, msg.header.stamp_ns))
         T = tr.take_render_request()
         if T is not None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import TypeVar
 
@@ -63,6 +64,11 @@ class TrackerService:
         self.local_renders = 0
         self.failed_renders = 0
         self.stale_renders = 0
+        self.render_requests = 0
+        # how long each render took as the tracker sees it (queued → answer in hand), the last 2048
+        self._render_ms: deque[float] = deque(maxlen=2048)
+        self._queued_at: dict[str, float] = {}
+        self._stats_lock = threading.Lock()  # _emit runs on the subscriber threads and the render thread
         self._pose_pubs = {d: node.publisher(keys.drone_pose(d), tracker_pb2.TrackedPose) for d in settings.drone_ids}
         self._det_pub = node.publisher(keys.rover_detection(settings.rover_id), tracker_pb2.DroneDetection)
 
@@ -104,7 +110,15 @@ class TrackerService:
         self.map.close()
 
     def health_counters(self) -> dict[str, float]:
+        with self._stats_lock:
+            ms = np.asarray(self._render_ms, np.float64)
+        p50, p99 = (float(np.percentile(ms, 50)), float(np.percentile(ms, 99))) if len(ms) else (0.0, 0.0)
         return {
+            "tracker.frames_seen": float(sum(d.frames_seen for d in self.pipeline.drones.values())),
+            "tracker.frames_tracked": float(sum(d.frames_tracked for d in self.pipeline.drones.values())),
+            "tracker.render_requests": float(self.render_requests),
+            "tracker.render_ms_p50": p50,  # over the last 2048 renders
+            "tracker.render_ms_p99": p99,
             "tracker.remote_renders": float(self.remote_renders),
             "tracker.local_renders": float(self.local_renders),
             "tracker.failed_renders": float(self.failed_renders),
@@ -140,8 +154,13 @@ class TrackerService:
         for det in out.detections:
             self._det_pub.put(det)
         for ask in out.renders:
+            with self._stats_lock:
+                self.render_requests += 1
+                self._queued_at[ask.request_id] = time.monotonic()
             if not self._renders.put(ask):
                 self.failed_renders += 1
+                with self._stats_lock:
+                    self._queued_at.pop(ask.request_id, None)
                 log.warning("render queue full: %s dropped", ask.request_id)
                 with self._lock:
                     self._answer(ask, None)
@@ -156,6 +175,10 @@ class TrackerService:
             if ask is None:
                 continue
             view = self._render(ask)
+            with self._stats_lock:
+                t_q = self._queued_at.pop(ask.request_id, None)
+                if t_q is not None:
+                    self._render_ms.append(1000.0 * (time.monotonic() - t_q))
             with self._lock:
                 out = self._answer(ask, view)
             self._emit(out)

@@ -33,6 +33,7 @@ GROUPS: dict[str, dict[str, str]] = {
         "render": "resight_evals.bench_render",
         "tracker": "resight_tracker.bench",
         "imports": "resight_evals.bench_imports",
+        "live": "resight_evals.bench_live",
     },
     "eval": {
         "table1-sim": "resight_evals.table1_sim",
