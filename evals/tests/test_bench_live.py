@@ -47,7 +47,11 @@ def probe_with_beats() -> bl.Probe:
                 "tracker",
                 t + 0.3,  # its own phase
                 [(VIDEO, False, 30 * t, 3 * t), (POSE, True, 27 * t, 0)],
-                {"tracker.frames_seen": 27.0 * t, "tracker.frames_tracked": 20.0 * t, "tracker.render_requests": 2.0 * t},
+                {
+                    "tracker.frames_seen": 27.0 * t,
+                    "tracker.frames_tracked": 20.0 * t,
+                    "tracker.render_requests": 2.0 * t,
+                },
             ),
             "",
         )
