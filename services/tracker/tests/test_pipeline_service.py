@@ -8,6 +8,7 @@ import threading
 import time
 from collections.abc import Callable
 
+import cv2
 import numpy as np
 import pytest
 from resight import geometry, vehicles
@@ -17,7 +18,7 @@ from resight.render import PointMap
 from resight.v1 import common_pb2, drone_pb2, rover_pb2, tracker_pb2
 from resight_renderer.service import RendererService
 from resight_renderer.settings import RendererSettings
-from resight_tracker.pipeline import RenderAsk, TrackerConfig, TrackerPipeline
+from resight_tracker.pipeline import RenderAsk, TrackerConfig, TrackerPipeline, gray_frame
 from resight_tracker.service import TrackerService
 from resight_tracker.settings import TrackerSettings
 from resight_tracker.synthetic import PlaneScene
@@ -234,3 +235,25 @@ def test_the_detector_learns_its_background_again_at_a_hand_over() -> None:
     b = np.asarray(geometry.image_array(rgbd(2, 3).color), np.uint8)
     assert not np.allclose(p.detector.bg, bg_a)
     np.testing.assert_allclose(p.detector.bg, b.astype(np.float32) @ np.array([0.299, 0.587, 0.114]), atol=1.0)
+
+
+def test_video_frames_are_decoded_once_to_the_grey_the_vo_uses() -> None:
+    """A JPEG goes straight to its luma: the same grey (within JPEG's rounding) as decoding to colour
+    and converting, which is what the VO did before; rgb8 and mono8 frames too; bad frames named."""
+    rng = np.random.default_rng(4)
+    rgb = cv2.GaussianBlur(rng.integers(0, 255, (72, 96, 3), dtype=np.uint8), (5, 5), 1.5)
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
+    assert ok
+    jpeg = common_pb2.Image(width=96, height=72, encoding="jpeg", data=buf.tobytes())
+    via_colour = cv2.cvtColor(np.asarray(geometry.image_array(jpeg), np.uint8), cv2.COLOR_RGB2GRAY)
+    g = gray_frame(jpeg)
+    assert g.shape == (72, 96) and g.dtype == np.uint8
+    assert np.abs(g.astype(int) - via_colour.astype(int)).max() <= 2
+    assert np.array_equal(gray_frame(geometry.image_msg(rgb, "rgb8")), cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+    assert np.array_equal(gray_frame(geometry.image_msg(g, "mono8")), g)
+    with pytest.raises(ValueError, match="undecodable jpeg"):
+        gray_frame(common_pb2.Image(width=96, height=72, encoding="jpeg", data=b"not a jpeg"))
+    with pytest.raises(ValueError, match="says 100x72 but holds 96x72"):
+        gray_frame(common_pb2.Image(width=100, height=72, encoding="jpeg", data=buf.tobytes()))
+    with pytest.raises(ValueError, match="must be jpeg, rgb8 or mono8"):
+        gray_frame(geometry.image_msg(np.zeros((4, 4), np.uint16), "16UC1"))

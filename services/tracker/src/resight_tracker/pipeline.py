@@ -23,6 +23,7 @@ import logging
 import math
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 from resight import commands, geometry, vehicles
@@ -93,6 +94,25 @@ def rgbd_arrays(msg: rover_pb2.RgbdFrame) -> tuple[U8, F32, F64]:
     return rgb, depth, geometry.pose_to_T(msg.odom_T_world_camera)
 
 
+def gray_frame(image: common_pb2.Image) -> U8:
+    """The grey image the VO works on, decoded once: a JPEG straight to its luma (no colour image, no
+    conversion), an rgb8 frame converted, a mono8 one as it is. ValueError names what is wrong."""
+    if image.encoding == "jpeg":
+        g = cv2.imdecode(np.frombuffer(image.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+        if g is None:
+            raise ValueError(f"undecodable jpeg drone video frame ({len(image.data)} bytes)")
+    elif image.encoding in ("rgb8", "mono8"):
+        a = np.asarray(geometry.image_array(image), dtype=np.uint8)
+        if image.encoding == "rgb8" and (a.ndim != 3 or a.shape[2] != 3):
+            raise ValueError(f"drone video frame must be RGB, got shape {a.shape}")
+        g = cv2.cvtColor(a, cv2.COLOR_RGB2GRAY) if a.ndim == 3 else a
+    else:
+        raise ValueError(f"drone video frame encoding must be jpeg, rgb8 or mono8, got {image.encoding!r}")
+    if image.width and image.height and g.shape != (image.height, image.width):
+        raise ValueError(f"drone video frame says {image.width}x{image.height} but holds {g.shape[1]}x{g.shape[0]}")
+    return np.asarray(g, dtype=np.uint8)
+
+
 class DroneTrackPipeline:
     """One drone's track: the hand-over, its :class:`DroneTracker`, the renders it waits for."""
 
@@ -151,9 +171,7 @@ class DroneTrackPipeline:
         return out
 
     def on_video(self, msg: drone_pb2.DroneVideoFrame) -> Outputs:
-        img = np.asarray(geometry.image_array(msg.image), dtype=np.uint8)
-        if img.ndim != 3 or img.shape[2] != 3:
-            raise ValueError(f"drone video frame must be RGB, got shape {img.shape}")
+        img = gray_frame(msg.image)
         geometry.check_intrinsics(msg.intrinsics)
         self.frames_seen += 1
         first = self.intrinsics is None
