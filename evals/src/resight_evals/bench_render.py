@@ -1,17 +1,28 @@
-"""resight's renderer against Open3D's renderers on the same map and the same 640 x 480 views.
+"""resight's renderer against Open3D's renderers on the same map and the same held-out views.
 
-The simulator's world (``resight_sim.world.World``) is rendered from keyframe poses around the
+The simulator's world (``resight_sim.world.World``) is rendered from 56 keyframe poses around the
 room; the noisy RGB-D frames (the rover camera's depth noise and holes) are fused both into
-resight's surfel map and into an Open3D TSDF ``VoxelBlockGrid``. Then, for held-out views:
+resight's surfel map (1.5 cm voxel: about 1.16 M surfels; ``--voxel-m`` smaller grows it, and a map
+under ``--min-surfels`` is flagged) and, in a child process, into an Open3D TSDF
+``VoxelBlockGrid``. Then, for 12 held-out views:
 
-- ``resight``: ``resight.render.render`` on the surfel map;
-- ``open3d_raycast``: ``VoxelBlockGrid.ray_cast`` (active blocks only, range_map_down_factor 8);
-- ``open3d_mesh_raycast``: ``RaycastingScene`` on the mesh extracted from the TSDF (colour by
-  barycentric interpolation of vertex colours; extraction time reported separately);
-- ``open3d_project``: ``PointCloud.project_to_rgbd_image`` of the surfel centres (1-px points).
+- ``resight``: ``resight.render.render`` at 640 x 480 (colour, depth and ids) on numba's threads;
+  ``resight_1thread`` the same on one thread;
+- ``resight_480x360`` / ``resight_480x360_1thread``: the tracker's anchor renders (the drone camera at
+  the VO's working resolution, colour and depth);
+- ``open3d_raycast``, ``open3d_mesh_raycast``, ``open3d_project``: see
+  :mod:`resight_evals.bench_render_open3d`. Each runs in its own process under
+  ``--open3d-timeout-s`` (``VoxelBlockGrid.ray_cast`` sometimes never returns, Open3D issue 6821): a
+  hang is reported as ``{"status": "timeout", "limit_s": ..., "views_done": ...}``, a crash as
+  ``{"status": "crashed", "returncode": ...}``, with the last lines of its log, and the bench goes on.
 
-Each: median ms per view, median |depth − truth| over pixels both have, valid_ratio (pixels with
-depth / all pixels). Truth is the simulator's noise-free ``World.render``.
+Each: median wall ms per view (``ms``) and process CPU ms (``cpu_ms``: what the render costs the
+machine, other threads included), median |depth − truth| over pixels both have, its 90th
+percentile, valid_ratio (pixels with depth / all pixels). Truth is the simulator's noise-free
+``World.render``. Timings on a shared machine are noisy: ``setup.load_avg`` has the 1-minute load
+average before and after, and ratios within one run compare better than runs.
+
+Run: ``resight bench render --json`` (one JSON object on stdout; logs on stderr).
 """
 
 from __future__ import annotations
@@ -21,28 +32,44 @@ import json
 import logging
 import math
 import os
+import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from resight.geometry import K_of, body_pose, camera_from_body, inv_T
-from resight.render import PointMap, render, warmup
+from resight.geometry import body_pose, camera_from_body, scaled_intrinsics
+from resight.render import ALL, PointMap, View, render, warmup
 from resight.v1 import common_pb2
+
+from resight_evals.bench_render_open3d import METHODS as OPEN3D_METHODS
+from resight_evals.bench_render_open3d import camera_row, timed
 
 log = logging.getLogger(__name__)
 
+F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
+
+TRACKER_WANT = frozenset({"color", "depth"})  # what the tracker's anchors read (resight_tracker.service.WANT)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--voxel-m", type=float, default=0.015, help="surfel map voxel (1.5 cm: ~1.2 M surfels)")
+    parser.add_argument("--voxel-m", type=float, default=0.015, help="surfel map voxel (1.5 cm: ~1.16 M surfels)")
+    parser.add_argument("--min-surfels", type=int, default=1_000_000, help="flag a smaller map (grow: --voxel-m)")
     parser.add_argument("--tsdf-voxel-m", type=float, default=0.01, help="Open3D TSDF voxel")
     parser.add_argument("--views", type=int, default=12, help="held-out views to render")
     parser.add_argument("--repeats", type=int, default=3, help="timed renders per view and method")
+    parser.add_argument(
+        "--open3d", default=",".join(OPEN3D_METHODS), help="Open3D comparisons to run, comma-separated ('' = none)"
+    )
+    parser.add_argument(
+        "--open3d-timeout-s", type=float, default=300.0, help="wall-clock limit of each Open3D comparison's process"
+    )
 
 
 def keyframe_poses() -> list[F64]:
@@ -69,9 +96,7 @@ def held_out_poses(n: int, rng: np.random.Generator) -> list[F64]:
     return out
 
 
-def _metrics(
-    depths: list[npt.NDArray[np.float32]], truths: list[npt.NDArray[np.float32]], times_ms: list[float]
-) -> dict[str, float]:
+def _metrics(depths: list[F32], truths: list[F32], times_ms: list[float]) -> dict[str, Any]:
     errs, valid = [], []
     for d, t in zip(depths, truths, strict=True):
         both = (d > 0) & (t > 0) & np.isfinite(d)
@@ -79,6 +104,7 @@ def _metrics(
         valid.append(float(np.mean((d > 0) & np.isfinite(d))))
     e = np.concatenate(errs) if errs else np.zeros(0)
     return {
+        "status": "ok",
         "ms": float(np.median(times_ms)),
         "depth_err_m": float(np.median(e)) if e.size else float("nan"),
         "depth_err_p90_m": float(np.percentile(e, 90)) if e.size else float("nan"),
@@ -86,33 +112,55 @@ def _metrics(
     }
 
 
-def _tensor(a: npt.NDArray[Any]) -> Any:
-    """An Open3D tensor of an array (float64 stays float64: intrinsics and poses)."""
-    import open3d.core as o3c
+def run_isolated(cmd: list[str], limit_s: float, log_file: Path) -> dict[str, Any]:
+    """Run ``cmd`` (its stdout and stderr into ``log_file``) for at most ``limit_s`` seconds.
 
-    return o3c.Tensor(np.ascontiguousarray(a))  # type: ignore[call-overload]
+    ``{"status": "ok", "wall_s"}``; a process still running at the limit is killed and reported as
+    ``{"status": "timeout", "limit_s", "log_tail"}``, one that failed as ``{"status": "crashed",
+    "returncode", "log_tail"}`` (a negative return code is the signal that ended it).
+    """
+    t0 = time.perf_counter()
+    with log_file.open("wb") as f:
+        p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=f, stderr=subprocess.STDOUT)
+        try:
+            rc = p.wait(timeout=limit_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            return {"status": "timeout", "limit_s": limit_s, "log_tail": _tail(log_file)}
+    if rc != 0:
+        return {"status": "crashed", "returncode": rc, "log_tail": _tail(log_file)}
+    return {"status": "ok", "wall_s": time.perf_counter() - t0}
 
 
-def _timed(fn: Any, repeats: int) -> tuple[Any, float]:
-    fn()  # warm (first-call costs are not per-view costs)
-    ts = []
-    out = None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        ts.append((time.perf_counter() - t0) * 1e3)
-    return out, float(np.median(ts))
+def _tail(path: Path, lines: int = 6, max_bytes: int = 65536) -> list[str]:
+    """The last distinct lines of a log (a hang repeats one message thousands of times)."""
+    with path.open("rb") as f:
+        f.seek(max(0, path.stat().st_size - max_bytes))
+        text = f.read().decode("utf-8", "replace")
+    out: list[str] = []
+    for line in reversed(text.splitlines()):
+        s = line.strip()[:300]
+        if s and s not in out:
+            out.append(s)
+        if len(out) == lines:
+            break
+    return out[::-1]
 
 
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
-    # Open3D's C++ logger writes warnings to stdout: point fd 1 at stderr while it runs, so stdout
-    # carries exactly one JSON object
+    methods = [m for m in args.open3d.split(",") if m]
+    unknown = set(methods) - set(OPEN3D_METHODS)
+    if unknown:
+        raise SystemExit(f"--open3d: unknown {sorted(unknown)} (choose from {', '.join(OPEN3D_METHODS)})")
+    # Open3D's C++ logger (the simulator's truth renderer) writes to stdout: point fd 1 at stderr
+    # while it runs, so stdout carries exactly one JSON object
     sys.stdout.flush()
     out_fd = os.dup(1)
     os.dup2(2, 1)
     try:
-        out = _run(args)
+        out = _run(args, methods)
     finally:
         sys.stdout.flush()
         os.dup2(out_fd, 1)
@@ -120,143 +168,135 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         sys.stdout.write(json.dumps(out) + "\n")  # the one JSON object on stdout
     else:
-        for k in ("resight", "open3d_raycast", "open3d_mesh_raycast", "open3d_project"):
-            sys.stdout.write(f"{k:22s} {json.dumps(out[k])}\n")
-        sys.stdout.write(f"speedup_vs_raycast {out['speedup_vs_raycast']:.1f}\n")
+        for k, v in out.items():
+            if k != "setup":
+                sys.stdout.write(f"{k:26s} {json.dumps(v)}\n")
     return 0
 
 
-def _run(args: argparse.Namespace) -> dict[str, Any]:
-    import open3d as o3d
-    import open3d.core as o3c
-    from resight_sim.lockstep import rover_intrinsics
+def _resight(
+    pmap: PointMap,
+    views: list[F64],
+    truths: list[F32],
+    intr: common_pb2.CameraIntrinsics,
+    want: frozenset[str],
+    threads: int | None,
+    repeats: int,
+) -> dict[str, Any]:
+    depths, times, cpu = [], [], []
+    for T in views:
+
+        def one(T: F64 = T) -> View:
+            return render(pmap, T, intr, want=want, threads=threads)
+
+        c0 = time.process_time()
+        v, ms = timed(one, repeats)
+        cpu.append((time.process_time() - c0) * 1e3 / (repeats + 1))
+        depths.append(v.depth_m)
+        times.append(ms)
+    return {**_metrics(depths, truths, times), "cpu_ms": float(np.median(cpu))}
+
+
+def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
+    from resight_sim.lockstep import drone_intrinsics, rover_intrinsics
     from resight_sim.rover import DepthParams, rgbd_noise
     from resight_sim.world import World
 
+    load0 = os.getloadavg()[0]
     rng = np.random.default_rng(args.seed)
     world = World.load(seed=args.seed)
     intr: common_pb2.CameraIntrinsics = rover_intrinsics()
-    W, H = int(intr.width), int(intr.height)
-    K = _tensor(K_of(intr))
     warmup()
 
-    # --- the same keyframes into both maps -------------------------------------------------------
+    # --- the keyframes into the surfel map (and, saved, into the Open3D processes' TSDF) --------
     pmap = PointMap(voxel_m=args.voxel_m)
-    vbg = o3d.t.geometry.VoxelBlockGrid(
-        attr_names=("tsdf", "weight", "color"),
-        attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
-        attr_channels=((1), (1), (3)),  # type: ignore[arg-type]
-        voxel_size=args.tsdf_voxel_m,
-        block_resolution=8,
-        block_count=60000,
-        device=o3c.Device("CPU:0"),
-    )
     kf_poses = keyframe_poses()
-    t_fuse = t_tsdf = 0.0
+    kf_rgb, kf_depth = [], []
+    t_fuse = 0.0
     noise_rng = np.random.default_rng([args.seed, 7])
     for i, T in enumerate(kf_poses):
         rgb, depth = world.render(T, intr)
         rgb, depth = rgbd_noise(rgb, depth, noise_rng, DepthParams())
+        kf_rgb.append(rgb)
+        kf_depth.append(depth)
         t0 = time.perf_counter()
         pmap.integrate(rgb, depth, intr, T, max_depth_m=6.0)
-        t1 = time.perf_counter()
-        dimg = o3d.t.geometry.Image(_tensor(np.rint(depth * 1000).astype(np.uint16)))
-        cimg = o3d.t.geometry.Image(_tensor(np.ascontiguousarray(rgb, dtype=np.uint8)))
-        ext = _tensor(inv_T(T))
-        coords = vbg.compute_unique_block_coordinates(dimg, K, ext, 1000.0, 6.0)
-        vbg.integrate(coords, dimg, cimg, K, K, ext, 1000.0, 6.0)
-        t2 = time.perf_counter()
-        t_fuse += t1 - t0
-        t_tsdf += t2 - t1
+        t_fuse += time.perf_counter() - t0
         log.info("keyframe %d/%d: %d surfels", i + 1, len(kf_poses), len(pmap))
-    t0 = time.perf_counter()
-    mesh = vbg.extract_triangle_mesh()
-    t_mesh = time.perf_counter() - t0
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.t.geometry.TriangleMesh(mesh.vertex.positions, mesh.triangle.indices))
-    vcol = mesh.vertex.colors.numpy()
-    tris = mesh.triangle.indices.numpy()
-    pcd = o3d.t.geometry.PointCloud(_tensor(pmap.points))
-    pcd.point.colors = _tensor(pmap.colors.astype(np.float32) / 255.0)
-    active = vbg.hashmap().key_tensor()
+    if len(pmap) < args.min_surfels:
+        log.warning(
+            "the map has %d surfels, fewer than --min-surfels %d (a smaller --voxel-m grows it)",
+            len(pmap),
+            args.min_surfels,
+        )
 
     views = held_out_poses(args.views, rng)
     truths = [world.render(T, intr)[1] for T in views]
-    res: dict[str, tuple[list[npt.NDArray[np.float32]], list[float]]] = {
-        k: ([], []) for k in ("resight", "open3d_raycast", "open3d_mesh_raycast", "open3d_project")
-    }
-    for T in views:
-        ext = _tensor(inv_T(T))
+    # the tracker's anchors: the drone camera at the VO's working resolution (half of 960 x 720)
+    intr_vo = scaled_intrinsics(drone_intrinsics(), 0.5)
+    truths_vo = [world.render(T, intr_vo)[1] for T in views]
 
-        v, ms = _timed(lambda T=T: render(pmap, T, intr), args.repeats)
-        res["resight"][0].append(v.depth_m)
-        res["resight"][1].append(ms)
+    out: dict[str, Any] = {}
+    for name, cam, tr, want, threads in (
+        ("resight", intr, truths, ALL, None),
+        ("resight_1thread", intr, truths, ALL, 1),
+        (f"resight_{intr_vo.width}x{intr_vo.height}", intr_vo, truths_vo, TRACKER_WANT, None),
+        (f"resight_{intr_vo.width}x{intr_vo.height}_1thread", intr_vo, truths_vo, TRACKER_WANT, 1),
+    ):
+        out[name] = _resight(pmap, views, tr, cam, want, threads, args.repeats)
+        log.info("%s: %.1f ms per view", name, out[name]["ms"])
 
-        def raycast(ext: Any = ext) -> npt.NDArray[np.float32]:
-            r = vbg.ray_cast(
-                block_coords=active,
-                intrinsic=K,
-                extrinsic=ext,
-                width=W,
-                height=H,
-                render_attributes=["depth", "color"],
-                depth_scale=1.0,
-                depth_min=0.1,
-                depth_max=10.0,
-                weight_threshold=1.0,
-                range_map_down_factor=8,
+    # --- Open3D, each comparison in its own process under a time limit --------------------------
+    setup: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix="resight-bench-render-") as tmp:
+        work = Path(tmp)
+        if methods:
+            np.savez(
+                work / "inputs.npz",
+                kf_rgb=np.array(kf_rgb),
+                kf_depth=np.array(kf_depth),
+                kf_poses=np.array(kf_poses),
+                points=pmap.points,
+                colors=pmap.colors,
+                views=np.array(views),
+                intrinsics=camera_row(intr),
+                tsdf_voxel_m=args.tsdf_voxel_m,
+                repeats=args.repeats,
             )
-            return np.asarray(r["depth"].numpy()[..., 0], np.float32)
-
-        d, ms = _timed(raycast, args.repeats)
-        res["open3d_raycast"][0].append(d)
-        res["open3d_raycast"][1].append(ms)
-
-        def mesh_cast(T: F64 = T) -> npt.NDArray[np.float32]:
-            rays = scene.create_rays_pinhole(K, _tensor(inv_T(T)), W, H)
-            hit = scene.cast_rays(rays)
-            t_hit = hit["t_hit"].numpy()
-            dirs = rays.numpy()[..., 3:]
-            z = t_hit * (dirs @ inv_T(T)[:3, :3].T)[..., 2]
-            prim = hit["primitive_ids"].numpy()
-            uv = hit["primitive_uvs"].numpy()
-            ok = np.isfinite(z)
-            tri = tris[np.where(ok, prim, 0)]
-            w0 = 1.0 - uv[..., 0] - uv[..., 1]
-            col = (
-                vcol[tri[..., 0]] * w0[..., None] + vcol[tri[..., 1]] * uv[..., 0:1] + vcol[tri[..., 2]] * uv[..., 1:2]
-            )
-            col[~ok] = 0.0
-            return np.where(ok, z, 0.0).astype(np.float32)
-
-        d, ms = _timed(mesh_cast, args.repeats)
-        res["open3d_mesh_raycast"][0].append(d)
-        res["open3d_mesh_raycast"][1].append(ms)
-
-        def project(ext: Any = ext) -> npt.NDArray[np.float32]:
-            rgbd = pcd.project_to_rgbd_image(W, H, K, ext, depth_scale=1.0, depth_max=10.0)
-            return np.asarray(rgbd.depth.as_tensor().numpy()[..., 0], np.float32)
-
-        d, ms = _timed(project, args.repeats)
-        res["open3d_project"][0].append(d)
-        res["open3d_project"][1].append(ms)
-
-    out: dict[str, Any] = {k: _metrics(d, truths, t) for k, (d, t) in res.items()}
-    out["speedup_vs_raycast"] = out["open3d_raycast"]["ms"] / out["resight"]["ms"]
+        for m in methods:
+            log.info("%s: in its own process (limit %.0f s)", m, args.open3d_timeout_s)
+            cmd = [sys.executable, "-m", "resight_evals.bench_render_open3d", m, str(work)]
+            status = run_isolated(cmd, args.open3d_timeout_s, work / f"{m}.log")
+            progress = work / f"{m}.progress"
+            done = len(progress.read_text().splitlines()) if progress.exists() else 0
+            if status["status"] != "ok":
+                out[m] = {**status, "views_done": done}
+                log.error("%s: %s after %d of %d views", m, status["status"], done, len(views))
+                continue
+            with np.load(work / f"{m}.npz") as z:
+                out[m] = _metrics(list(z["depths"]), truths, list(z["times_ms"]))
+                setup.update({k: z[k].item() for k in z.files if k not in ("depths", "times_ms")})
+            out[m]["wall_s"] = status["wall_s"]
+    raycast = out.get("open3d_raycast", {})
+    out["speedup_vs_raycast"] = raycast["ms"] / out["resight"]["ms"] if raycast.get("status") == "ok" else None
     out["setup"] = {
-        "width": W,
-        "height": H,
+        "width": int(intr.width),
+        "height": int(intr.height),
+        "tracker_width": int(intr_vo.width),
+        "tracker_height": int(intr_vo.height),
         "keyframes": len(kf_poses),
         "views": len(views),
         "repeats": args.repeats,
         "surfels": len(pmap),
+        "min_surfels": args.min_surfels,
+        "surfels_ok": len(pmap) >= args.min_surfels,
         "voxel_m": args.voxel_m,
         "tsdf_voxel_m": args.tsdf_voxel_m,
-        "tsdf_blocks": int(active.shape[0]),
-        "mesh_triangles": int(tris.shape[0]),
-        "mesh_extract_s": t_mesh,
+        "open3d_timeout_s": args.open3d_timeout_s,
+        **setup,
         "fuse_ms_per_keyframe": 1e3 * t_fuse / len(kf_poses),
-        "tsdf_ms_per_keyframe": 1e3 * t_tsdf / len(kf_poses),
+        "cpus": os.cpu_count(),
+        "load_avg": [load0, os.getloadavg()[0]],
         "truth": "resight_sim World.render (noise-free)",
         "keyframe_depth": "resight_sim rgbd_noise (noise, holes)",
     }

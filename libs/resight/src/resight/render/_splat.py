@@ -317,3 +317,13 @@ def _fill(
 def threads() -> int:
     """How many threads the kernels run on (numba's setting)."""
     return int(nb.get_num_threads())
+
+
+def set_threads(n: int) -> None:
+    """Use ``n`` threads in this thread's next kernel calls (numba's setting is per calling thread)."""
+    nb.set_num_threads(n)
+
+
+def max_threads() -> int:
+    """The most threads the kernels can use (``NUMBA_NUM_THREADS``)."""
+    return int(nb.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]

@@ -48,6 +48,7 @@ def render(
     max_splat_px: float = 12.0,
     dilate_px: float = 0.6,
     hole_fill: int = 2,
+    threads: int | None = None,
 ) -> View:
     """Render ``pmap`` seen by a pinhole camera at ``T_world_camera`` (OpenCV camera, camera→world).
 
@@ -56,6 +57,7 @@ def render(
     (2·hole_fill+1)² neighbourhood is at least 60 % covered take the nearest neighbour's surfel
     (``hole_fill=0`` turns that off). ``want`` picks outputs: "color", "depth", "ids" (depth and
     ids are always computed; leaving out "color" skips the colour image, which is then all zeros).
+    ``threads``: how many threads the kernels use (None = numba's setting, ``NUMBA_NUM_THREADS``).
     Raises ValueError on absurd intrinsics or a non-rigid pose.
     """
     check_intrinsics(intr)
@@ -66,12 +68,37 @@ def render(
         raise ValueError(f"unknown render outputs {sorted(unknown)} (choose from {sorted(ALL)})")
     if not (0 < near_m < max_depth_m):
         raise ValueError(f"need 0 < near_m < max_depth_m (got {near_m}, {max_depth_m})")
-    h, w = int(intr.height), int(intr.width)
     R, t = world_to_camera(T)
-    n = len(pmap)
-    if n and not (pmap.points.flags.writeable and pmap.normals.flags.writeable and pmap.radii.flags.writeable):
+    if len(pmap) and not (pmap.points.flags.writeable and pmap.normals.flags.writeable and pmap.radii.flags.writeable):
         raise ValueError("map arrays must be writable (build maps with PointMap.from_arrays, which copies)")
     _splat = _kernels()
+    if threads is not None and threads < 1:
+        raise ValueError(f"threads must be at least 1 (got {threads})")
+    before = _splat.threads()
+    if threads is not None:
+        _splat.set_threads(min(threads, _splat.max_threads()))
+    try:
+        return _render(pmap, T, R, t, intr, _splat, want, near_m, max_depth_m, max_splat_px, dilate_px, hole_fill)
+    finally:
+        _splat.set_threads(before)
+
+
+def _render(
+    pmap: PointMap,
+    T: F64,
+    R: F64,
+    t: F64,
+    intr: common_pb2.CameraIntrinsics,
+    _splat: ModuleType,
+    want: frozenset[str] | set[str],
+    near_m: float,
+    max_depth_m: float,
+    max_splat_px: float,
+    dilate_px: float,
+    hole_fill: int,
+) -> View:
+    h, w = int(intr.height), int(intr.width)
+    n = len(pmap)
     nchunks = max(1, _splat.threads()) if n >= 4096 else 1
     zbufs = np.zeros((nchunks, h, w), np.float32)  # inverse depth, 0 = empty
     ibufs = np.full((nchunks, h, w), -1, np.int32)
