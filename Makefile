@@ -9,8 +9,11 @@ UV := $(TOOLS)/bin/uv
 VENV := .venv
 BIN := $(VENV)/bin
 # System packages: libusb for Open3D's import, Chromium for the dashboard's browser test,
-# iproute2 + util-linux for the network-namespace tests, ffmpeg libs come with PyAV's wheel.
-APT_PACKAGES := libusb-1.0-0 libgl1 libgomp1 chromium chromium-driver iproute2 util-linux procps
+# iproute2 + util-linux for the network-namespace tests, ffmpeg libs come with PyAV's wheel;
+# libegl1 + libegl-mesa0 + libgl1-mesa-dri: headless EGL and Mesa's llvmpipe for the simulator's
+# GL cameras (moderngl; without them the cameras fall back to the ray caster).
+APT_PACKAGES := libusb-1.0-0 libgl1 libgomp1 libegl1 libegl-mesa0 libgl1-mesa-dri chromium chromium-driver \
+  iproute2 util-linux procps
 PROFILE ?= sim
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 

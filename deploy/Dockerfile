@@ -2,9 +2,11 @@
 #   docker compose build        (context: the repository root)
 FROM python:3.11-slim
 
-# libusb for Open3D's import; libgl1 + libgomp1 for OpenCV / Open3D / numba.
+# libusb for Open3D's import; libgl1 + libgomp1 for OpenCV / Open3D / numba; libegl1 + libegl-mesa0 +
+# libgl1-mesa-dri for the simulator's GL cameras (headless EGL, Mesa's llvmpipe).
 RUN apt-get update \
  && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends libusb-1.0-0 libgl1 libgomp1 \
+    libegl1 libegl-mesa0 libgl1-mesa-dri \
  && rm -rf /var/lib/apt/lists/*
 
 # The same uv as the Makefile, so `uv sync --frozen` reads the lock the same way.

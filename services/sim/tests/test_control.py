@@ -68,7 +68,10 @@ class _Truth:
 
 def _control(node: Node, kind: int, seed: int) -> sim_pb2.SimControlAck:
     req = sim_pb2.SimControl(
-        header=common_pb2.Header(stamp_ns=time.time_ns()), request_id=f"r{seed}", kind=kind, seed=seed  # type: ignore[arg-type]
+        header=common_pb2.Header(stamp_ns=time.time_ns()),
+        request_id=f"r{seed}",
+        kind=kind,  # type: ignore[arg-type]
+        seed=seed,
     )
     return node.request(keys.sim_control(), req, sim_pb2.SimControlAck, timeout_s=30.0)
 

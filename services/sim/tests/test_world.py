@@ -124,17 +124,18 @@ def test_seed_changes_textures_not_geometry() -> None:
 
 
 def test_static_cache_still_sees_moving_bodies(world: World) -> None:
+    # the ray caster's cache of the static room's hits (the GL backend has none)
     sim = Simulation(SimConfig(seed=4), world=world)
     T, intr = sim.rover.T_world_camera, sim.rover_intrinsics
     d = sim.drone("0")
     d.place(5.0, 2.5, 1.5, 0.0)  # out of view
     sim.step(1e-3)
-    _, before = world.render(T, intr, exclude=("rover/0",))
+    _, before = world.render_raycast(T, intr, exclude=("rover/0",))
     d.place(1.0, 0.0, 0.0, 0.0)  # into view; same camera pose: the room's hits are cached
     sim.step(1e-3)
-    rgb, cached = world.render(T, intr, exclude=("rover/0",))
+    rgb, cached = world.render_raycast(T, intr, exclude=("rover/0",))
     world._static_cache.clear()
-    rgb2, fresh = world.render(T, intr, exclude=("rover/0",))
+    rgb2, fresh = world.render_raycast(T, intr, exclude=("rover/0",))
     assert np.array_equal(cached, fresh) and np.array_equal(rgb, rgb2)
     assert np.count_nonzero(np.abs(cached - before) > 0.05) > 200  # the drone appeared
 

@@ -21,6 +21,7 @@ from resight.v1 import common_pb2
 from resight_sim import bodies
 from resight_sim.drone import DroneModel, DroneParams
 from resight_sim.rover import DepthParams, RgbdSensor, RoverModel, RoverParams
+from resight_sim.settings import SimSettings
 from resight_sim.world import World
 
 F32 = npt.NDArray[np.float32]
@@ -49,6 +50,7 @@ class SimConfig:
     drones: int = 1
     rover_start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x, y (m), yaw (rad)
     rover_id: str = "0"
+    renderer: str | None = None  # cameras: "gl" | "raycast"; None = RESIGHT_SIM_RENDERER (default gl)
     rover: RoverParams = field(default_factory=RoverParams)
     depth: DepthParams = field(default_factory=DepthParams)
     drone: DroneParams = field(default_factory=DroneParams)
@@ -61,7 +63,10 @@ class Simulation:
         self.config = config = config or SimConfig()
         if config.drones < 0:
             raise ValueError(f"drones must be >= 0, got {config.drones}")
-        self.world = world if world is not None else World.load(config.scene, config.seed)
+        if world is None:
+            renderer = config.renderer or SimSettings().renderer
+            world = World.load(config.scene, config.seed, renderer)
+        self.world = world
         self.t_s = 0.0
         self.rover_intrinsics = rover_intrinsics()
         self.drone_intrinsics = drone_intrinsics()
@@ -180,8 +185,7 @@ class Simulation:
         """The drone's forward camera, 720 x 960 x 3 RGB (Tello field of view)."""
         d = self.drone(drone_id)
         T, poses = snapshot or self.drone_snapshot(drone_id)
-        rgb, _ = self.world.render(T, self.drone_intrinsics, exclude=(d.name,), poses=poses)
-        return rgb
+        return self.world.render_rgb(T, self.drone_intrinsics, exclude=(d.name,), poses=poses)
 
     def drone_send(self, drone_id: str | int, text: str) -> str | None:
         """A Tello SDK command: the immediate reply (reads, errors), or None while a manoeuvre

@@ -41,7 +41,10 @@ def drone_host(base: str, index: int) -> str:
 def build_world(settings: SimSettings, seed: int, seat_by_hand: bool) -> Simulation:
     """The world of ``seed``, as the lock-step evaluation builds it (optionally with drone "0" seated
     by hand with the seed's placement error)."""
-    sim = Simulation(SimConfig(seed=seed, scene=settings.scene, drones=settings.drones, rover_id=settings.rover_id))
+    cfg = SimConfig(
+        seed=seed, scene=settings.scene, drones=settings.drones, rover_id=settings.rover_id, renderer=settings.renderer
+    )
+    sim = Simulation(cfg)
     if seat_by_hand and sim.drone_ids:
         sim.seat_by_hand("0", seed)
     return sim

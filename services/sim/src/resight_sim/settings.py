@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -12,6 +13,9 @@ class SimSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="RESIGHT_SIM_", extra="ignore")
 
     seed: int = 0
+    # the cameras' backend: gl = OpenGL rasteriser (Mesa llvmpipe on a CPU), raycast = Open3D's ray caster
+    # (gl falls back to raycast, with one warning, when no GL context can be made)
+    renderer: Literal["gl", "raycast"] = "gl"
     scene: Path | None = None  # None = the default room shipped with the package
     drones: int = Field(1, ge=0, le=9)
     rover_id: str = "0"

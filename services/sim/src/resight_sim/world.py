@@ -1,12 +1,19 @@
-"""The truth renderer: a textured room ray cast with Open3D's ``RaycastingScene``.
+"""The truth sensors: a textured room with dynamic bodies, seen by cameras and ray-cast sensors.
 
-This is the simulator's ground truth and never resight's own renderer. The static room (walls,
-floor, ceiling, furniture, clutter, poster) is one scene built once; each dynamic body (a rover,
-a drone) is its own small scene in its body frame, intersected by transforming the rays into the
-body frame (rigid, so hit distances are unchanged), and only for the rays that pass through the
-body's bounding sphere. Colour comes from the hit triangle's texture through the barycentric
-coordinates Open3D returns, looked up with vectorised numpy; shading is Lambertian under one
-directional light plus ambient.
+This is the simulator's ground truth and never resight's own renderer. Two camera backends draw
+the same picture (``render``; ``RESIGHT_SIM_RENDERER``):
+
+- ``gl`` (default): :mod:`resight_sim.gl`, an OpenGL rasteriser (Mesa's llvmpipe on a CPU), with the
+  ray caster's pinhole model, texel choice and shading, pixel for pixel (tested);
+- ``raycast``: Open3D's ``RaycastingScene``. The static room (walls, floor, ceiling, furniture,
+  clutter, poster) is one scene built once; each dynamic body (a rover, a drone) is its own small
+  scene in its body frame, intersected by transforming the rays into the body frame (rigid, so hit
+  distances are unchanged), and only for the rays that enter the body's bounding box. Colour comes
+  from the hit triangle's texture through the barycentric coordinates Open3D returns (a numba
+  kernel); shading is Lambertian under one directional light plus ambient.
+
+``cast_rays`` (ToF, visibility) is always the ray caster, and the ray caster is the cameras'
+fallback when no GL context can be made (one warning says why).
 
 Frames: world z up, origin at the rover's start; cameras OpenCV (x right, y down, z forward);
 ``T_world_camera`` maps camera coordinates to world.
@@ -16,8 +23,11 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -25,7 +35,7 @@ import open3d as o3d
 from resight.geometry import K_of, check_intrinsics, inv_T, rot_z
 from resight.v1 import common_pb2
 
-from resight_sim import bodies, kernels, textures
+from resight_sim import bodies, gl, kernels, textures
 from resight_sim.meshing import Quad, TextureFn, TriangleTable, box_quads, build_table
 from resight_sim.scene import ObjectSpec, SceneSpec, load_scene
 
@@ -41,6 +51,7 @@ CAST_CHUNK = 32768
 CAST_THREADS = 1
 AMBIENT = 0.55
 DIFFUSE = 0.45
+RENDERERS = ("gl", "raycast")
 
 
 @dataclass(frozen=True)
@@ -83,9 +94,14 @@ def _tensor(a: npt.NDArray[np.generic]) -> o3d.core.Tensor:
 
 
 class World:
-    """Static room + dynamic bodies; ``render`` and ``cast_rays`` are the truth sensors."""
+    """Static room + dynamic bodies; ``render`` and ``cast_rays`` are the truth sensors.
 
-    def __init__(self, spec: SceneSpec, seed: int = 0) -> None:
+    ``renderer``: the cameras' backend, "gl" or "raycast"; ``self.renderer`` is the one in use
+    ("raycast" when "gl" was asked for but no GL context could be made)."""
+
+    def __init__(self, spec: SceneSpec, seed: int = 0, renderer: str = "gl") -> None:
+        if renderer not in RENDERERS:
+            raise ValueError(f"unknown renderer {renderer!r}: expected one of {', '.join(RENDERERS)}")
         self.spec = spec
         self.seed = seed
         self.bounds_m: tuple[tuple[float, float, float], tuple[float, float, float]] = (
@@ -107,14 +123,19 @@ class World:
         self._bodies: dict[str, _Body] = {}
         self._dir_cache: dict[tuple[int, int, float, float, float, float], F32] = {}
         self._static_cache: dict[bytes, tuple[F32, npt.NDArray[np.int64], F32]] = {}
+        self._version = 0  # counts changes of the triangle tables (a GL scene older than it is rebuilt)
         self._concat()
+        self._gl = gl.shared_renderer() if renderer == "gl" else None
+        self.renderer = "gl" if self._gl is not None else "raycast"
+        self._gl_lock = threading.Lock()
+        self._gl_scene: tuple[int, int, weakref.finalize[Any, Any]] | None = None  # (scene id, version, its finalizer)
         log.debug("world: %d static triangles, %.1f M texels", self._static_tris, len(table.texels) / 1e6)
 
     # --- construction -------------------------------------------------------------------
     @classmethod
-    def load(cls, scene: Path | None = None, seed: int = 0) -> World:
+    def load(cls, scene: Path | None = None, seed: int = 0, renderer: str = "gl") -> World:
         """Build the world of a scene file (None = the default room) with a seed for textures/clutter."""
-        return cls(load_scene(scene), seed)
+        return cls(load_scene(scene), seed, renderer)
 
     def _shade_of(self, normals: F64) -> F32:
         out: F32 = (AMBIENT + DIFFUSE * np.abs(normals @ self._light)).astype(np.float32)
@@ -302,6 +323,7 @@ class World:
         # (T, 6): a0x, a0y, dux, duy, dvx, dvy
         self._affine = np.concatenate([np.concatenate([t.a0, t.du, t.dv], axis=1) for t in ts]).astype(np.float32)
         self._texels = np.concatenate([t.texels for t in ts])
+        self._version += 1
 
     # --- ray casting ------------------------------------------------------------------
     def _cast_static(self, rays: F32) -> tuple[F32, npt.NDArray[np.int64], F32]:
@@ -414,7 +436,110 @@ class World:
         """Noise-free colour (H x W x 3 uint8) and z-depth (H x W float32 metres, 0 = no hit).
 
         ``poses`` (from ``body_poses()``) renders the bodies where they were at that snapshot,
-        so a render may run in another thread while the world moves on; default: now."""
+        so a render may run in another thread while the world moves on; default: now.
+        ``exclude`` hides bodies by name."""
+        if self._gl is not None:
+            return self.render_gl(T_world_camera, intr, exclude, poses)
+        return self.render_raycast(T_world_camera, intr, exclude, poses)
+
+    def render_rgb(
+        self,
+        T_world_camera: F64,
+        intr: common_pb2.CameraIntrinsics,
+        exclude: tuple[str, ...] = (),
+        poses: dict[str, F64 | None] | None = None,
+    ) -> U8:
+        """The colour of ``render`` alone (the GL backend then writes and reads no depth)."""
+        if self._gl is not None:
+            return self._render_gl(T_world_camera, intr, exclude, poses, False)[0]
+        return self.render_raycast(T_world_camera, intr, exclude, poses)[0]
+
+    def render_gl(
+        self,
+        T_world_camera: F64,
+        intr: common_pb2.CameraIntrinsics,
+        exclude: tuple[str, ...] = (),
+        poses: dict[str, F64 | None] | None = None,
+    ) -> tuple[U8, F32]:
+        """``render`` with the GL rasteriser; GlUnavailable when this world has no GL context."""
+        rgb, depth = self._render_gl(T_world_camera, intr, exclude, poses, True)
+        assert depth is not None
+        return rgb, depth
+
+    def _render_gl(
+        self,
+        T_world_camera: F64,
+        intr: common_pb2.CameraIntrinsics,
+        exclude: tuple[str, ...],
+        poses: dict[str, F64 | None] | None,
+        depth: bool,
+    ) -> tuple[U8, F32 | None]:
+        if self._gl is None:
+            raise gl.GlUnavailable("this world renders with the ray caster (no GL context)")
+        poses = self.body_poses() if poses is None else poses
+        T = np.asarray(T_world_camera, np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError("T_world_camera must be a finite 4x4 matrix")
+        check_intrinsics(intr)
+        scene = self._gl_scene_id()
+        T_camera_world = inv_T(T)
+        draws = []  # bodies first, the room last: nearer surfaces first spare llvmpipe shading hidden ones
+        for name, b in self._bodies.items():
+            Tb = poses.get(name)
+            if Tb is None or name in exclude:
+                continue
+            shade = self._shade_of(b.normals_body @ Tb[:3, :3].T)
+            draws.append(gl.Draw(name, T_camera_world @ Tb, shade))
+        draws.append(gl.Draw("", T_camera_world))
+        return self._gl.render(scene, gl.projection(intr), draws, intr.width, intr.height, depth)
+
+    def _gl_scene_id(self) -> int:
+        """This world's scene in the GL context, uploaded on first use and again after ``add_body``."""
+        assert self._gl is not None
+        with self._gl_lock:
+            if self._gl_scene is not None and self._gl_scene[1] == self._version:
+                return self._gl_scene[0]
+            if self._gl_scene is not None:
+                self._gl_scene[2]()  # drop the old one now
+            version = self._version
+            sid = self._gl.add_scene(self._texels, self._gl_parts())
+            self._gl_scene = (sid, version, weakref.finalize(self, self._gl.drop_scene, sid))
+            self._gl_scene[2].atexit = False
+            return sid
+
+    def _gl_parts(self) -> list[gl.MeshPart]:
+        """The room (its triangles smallest first, so the walls, floor and ceiling come last and
+        most of them is hidden by the time they are drawn) and each body, for the rasteriser."""
+        parts = []
+        named = [("", 0)] + [(b.name, b.tri_offset) for b in self._bodies.values()]  # tables[1:] are the bodies'
+        for (name, s0), table in zip(named, self._tables, strict=True):
+            tri = table.vertices[table.triangles]  # (T, 3 corners, 3)
+            n = len(tri)
+            order = np.arange(n)
+            if not name:
+                order = np.argsort(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1))
+            # texel coordinates at barycentric (0, 0), (1, 0), (0, 1): the triangle's corners 0, 1, 2
+            tc = np.stack([table.a0, table.a0 + table.du, table.a0 + table.dv], axis=1)
+            tex = np.stack([table.tex_offset, table.tex_w, table.tex_h], axis=1).astype(np.int32)
+            parts.append(
+                gl.MeshPart(
+                    name=name,
+                    positions=np.ascontiguousarray(tri[order].reshape(-1, 3), np.float32),
+                    texcoords=np.ascontiguousarray(tc[order].reshape(-1, 2), np.float32),
+                    tex=np.ascontiguousarray(np.repeat(tex[order], 3, axis=0)),
+                    shade=np.ascontiguousarray(self._shade[s0 : s0 + n][order]),
+                )
+            )
+        return parts
+
+    def render_raycast(
+        self,
+        T_world_camera: F64,
+        intr: common_pb2.CameraIntrinsics,
+        exclude: tuple[str, ...] = (),
+        poses: dict[str, F64 | None] | None = None,
+    ) -> tuple[U8, F32]:
+        """``render`` with the ray caster (the reference the rasteriser is tested against)."""
         poses = self.body_poses() if poses is None else poses
         T = np.asarray(T_world_camera, np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):

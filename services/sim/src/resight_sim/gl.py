@@ -1,0 +1,403 @@
+"""The cameras' rasteriser: the world's textured triangles drawn with OpenGL (moderngl on a
+headless EGL context; on a machine without a GPU that is Mesa's llvmpipe, on the CPU).
+
+It draws the ray caster's picture (``World.render_raycast``), not an approximation of it:
+
+- Pinhole: pixel (u, v) (integer indices) looks along ((u - cx)/fx, (v - cy)/fy, 1). GL samples
+  pixel centres at half-integer window coordinates, so :func:`projection` moves the principal
+  point by half a pixel; it also maps v = 0 to GL's bottom row, the first row ``glReadPixels``
+  returns, so the image comes back top row first. Near plane 1 cm (anything closer is clipped),
+  no far plane; no face culling (rays hit both sides).
+- Depth: the camera z of the nearest surface written to an R32F attachment (0 = nothing hit),
+  never un-projected from the depth buffer.
+- Colour: the texel the numba kernel picks. The per-triangle affine map from barycentric (u, v)
+  to texel coordinates is evaluated at the corners, (0, 0), (1, 0), (0, 1) (Open3D's u weighs
+  the triangle's second vertex, v its third), and interpolated (perspective-correct: the same
+  barycentrics); the fragment shader truncates, clamps to the triangle's texture and fetches
+  texel ``offset + y * w + x`` of the one texel array (a 2-D texture ``TEX_ROW`` texels wide).
+  Then ``min(255, int(texel * shade))`` in float32, as the kernel does, with the shade uploaded
+  per triangle (a body's computed from its rotated normals for every frame, on the CPU, by the
+  same code as the ray caster's).
+
+Threads: a GL context is current in one thread. :class:`GlRenderer` owns one thread that creates
+the context and makes every GL call; :meth:`GlRenderer.render` posts a request and waits for it
+(waiting releases the GIL). The frame is finished and read back by ``glReadPixels`` called
+through ctypes, which releases the GIL while llvmpipe rasterises, so the simulation's physics and
+protocol threads keep running during a frame.
+"""
+
+from __future__ import annotations
+
+import atexit
+import ctypes
+import ctypes.util
+import itertools
+import logging
+import os
+import queue
+import threading
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import moderngl
+import numpy as np
+import numpy.typing as npt
+from resight.v1 import common_pb2
+
+log = logging.getLogger(__name__)
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+I32 = npt.NDArray[np.int32]
+U8 = npt.NDArray[np.uint8]
+T = TypeVar("T")
+
+NEAR_M = 0.01
+TEX_ROW = 16384  # texels per row of the texel texture (GL_MAX_TEXTURE_SIZE is at least this on llvmpipe)
+# llvmpipe's rasteriser threads. CPU time is what the simulator is measured on, and on 2 cores more
+# threads cost more than they give (see the README's measurement); LP_NUM_THREADS set by the user wins.
+LP_THREADS = 1
+
+_GL_RGB = 0x1907
+_GL_RED = 0x1903
+_GL_UNSIGNED_BYTE = 0x1401
+_GL_FLOAT = 0x1406
+_GL_COLOR_ATTACHMENT0 = 0x8CE0
+_GL_PACK_ALIGNMENT = 0x0D05
+
+_VERTEX = """
+#version 330
+uniform mat4 P;  // camera -> clip
+uniform mat4 M;  // model -> camera (OpenCV: x right, y down, z forward)
+in vec3 pos;
+in vec2 tc;      // texel coordinates (x along the quad's eu, y along ev)
+in ivec3 tex;    // the triangle's texture: offset in the texel array, width, height
+in float shade;
+out vec2 v_tc;
+out float v_z;
+flat out ivec3 v_tex;
+flat out float v_shade;
+void main() {
+    vec4 pc = M * vec4(pos, 1.0);
+    v_z = pc.z;
+    v_tc = tc;
+    v_tex = tex;
+    v_shade = shade;
+    gl_Position = P * pc;
+}
+"""
+
+_FRAGMENT = """
+#version 330
+uniform sampler2D texels;  // RGBA8, TEX_ROW texels a row: texel k at (k % TEX_ROW, k / TEX_ROW)
+in vec2 v_tc;
+in float v_z;
+flat in ivec3 v_tex;
+flat in float v_shade;
+layout(location = 0) out vec4 color;
+#ifdef WITH_DEPTH
+layout(location = 1) out float depth;
+#endif
+void main() {
+    int w = v_tex.y;
+    int x = clamp(int(v_tc.x), 0, w - 1);  // int() truncates towards zero, as the kernel's int()
+    int y = clamp(int(v_tc.y), 0, v_tex.z - 1);
+    int k = v_tex.x + y * w + x;
+    vec3 c = texelFetch(texels, ivec2(k & (TEX_ROW - 1), k >> TEX_SHIFT), 0).rgb * 255.0;
+    // exact integers n / 255 (the unorm store rounds back to n)
+    color = vec4(min(floor(c * v_shade), 255.0) / 255.0, 1.0);
+#ifdef WITH_DEPTH
+    depth = v_z;
+#endif
+}
+"""
+
+
+class GlUnavailable(RuntimeError):
+    """No OpenGL context could be made (no EGL library, no Mesa driver, ...)."""
+
+
+def projection(intr: common_pb2.CameraIntrinsics, near_m: float = NEAR_M) -> F64:
+    """Camera (OpenCV) to clip coordinates: window x = fx X/Z + cx + 1/2 (pixel u's centre is at
+    u + 1/2), window y likewise from v (v = 0 in GL's bottom row, the first one read back), window
+    depth 1 - near/Z (far plane at infinity)."""
+    W, H = intr.width, intr.height
+    P = np.zeros((4, 4))
+    P[0, 0] = 2.0 * intr.fx / W
+    P[0, 2] = 2.0 * (intr.cx + 0.5) / W - 1.0
+    P[1, 1] = 2.0 * intr.fy / H
+    P[1, 2] = 2.0 * (intr.cy + 0.5) / H - 1.0
+    P[2, 2] = 1.0
+    P[2, 3] = -2.0 * near_m
+    P[3, 2] = 1.0
+    return P
+
+
+@dataclass(frozen=True)
+class MeshPart:
+    """Triangles that move together: the static room (``name`` "") or one body, three corners a
+    triangle (no shared vertices: every attribute is the triangle's)."""
+
+    name: str
+    positions: F32  # (3T, 3) world (room) or body frame
+    texcoords: F32  # (3T, 2) texel coordinates at the corners
+    tex: I32  # (3T, 3) texel-array offset, width, height of the triangle's texture
+    shade: F32  # (T,) Lambert shade (a body's is replaced every frame)
+
+
+@dataclass(frozen=True)
+class Draw:
+    """One part in one frame: ``M`` model -> camera; ``shade`` per triangle (None = the part's last
+    one: the room's never changes)."""
+
+    name: str
+    M: F64
+    shade: F32 | None = None
+
+
+def texel_image(texels: U8) -> U8:
+    """The texel array (N, 3) as an RGBA texture ``TEX_ROW`` texels wide (rows, TEX_ROW, 4)."""
+    rows = max(1, -(-len(texels) // TEX_ROW))
+    out = np.zeros((rows * TEX_ROW, 4), np.uint8)
+    out[: len(texels), :3] = texels
+    return out.reshape(rows, TEX_ROW, 4)
+
+
+class _Scene:
+    """GL-thread objects of one world: the texel texture, the vertices, the draw ranges."""
+
+    def __init__(
+        self, ctx: moderngl.Context, progs: dict[bool, moderngl.Program], texels: U8, parts: list[MeshPart]
+    ) -> None:
+        img = texel_image(texels)
+        if img.shape[0] > ctx.info["GL_MAX_TEXTURE_SIZE"]:
+            raise ValueError(f"{len(texels)} texels do not fit one {TEX_ROW}-wide texture")
+        self.texture = ctx.texture((TEX_ROW, img.shape[0]), 4, img.tobytes())
+        self.texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self.texture.repeat_x = self.texture.repeat_y = False
+        self.ranges: dict[str, tuple[int, int]] = {}
+        first = 0
+        for p in parts:
+            self.ranges[p.name] = (first, len(p.positions))
+            first += len(p.positions)
+        rec = np.zeros(first, dtype=[("pos", "f4", 3), ("tc", "f4", 2), ("tex", "i4", 3)])
+        rec["pos"] = np.concatenate([p.positions for p in parts])
+        rec["tc"] = np.concatenate([p.texcoords for p in parts])
+        rec["tex"] = np.concatenate([p.tex for p in parts])
+        shade = np.concatenate([np.repeat(p.shade.astype(np.float32), 3) for p in parts])
+        self.vbo = ctx.buffer(rec.tobytes())
+        self.shade = ctx.buffer(shade.tobytes())
+        self.vaos = {
+            d: ctx.vertex_array(prog, [(self.vbo, "3f 2f 3i", "pos", "tc", "tex"), (self.shade, "1f", "shade")])
+            for d, prog in progs.items()
+        }
+
+    def release(self) -> None:
+        for v in self.vaos.values():
+            v.release()
+        self.vbo.release()
+        self.shade.release()
+        self.texture.release()
+
+
+def _uniform(prog: moderngl.Program, name: str) -> moderngl.Uniform:
+    u = prog[name]
+    assert isinstance(u, moderngl.Uniform), name
+    return u
+
+
+class _Gl:
+    """The context and what lives in it; used by the render thread only."""
+
+    def __init__(self) -> None:
+        os.environ.setdefault("LP_NUM_THREADS", str(LP_THREADS))
+        settings: dict[str, Any] = {"backend": "egl"}  # headless; the stub types **settings wrongly
+        self.ctx = moderngl.create_standalone_context(require=330, **settings)
+        self.info = f"{self.ctx.info['GL_RENDERER']}, OpenGL {self.ctx.info['GL_VERSION']}"
+        shift = TEX_ROW.bit_length() - 1
+        self.progs = {
+            d: self.ctx.program(
+                vertex_shader=_VERTEX,
+                fragment_shader=_FRAGMENT.replace(
+                    "#version 330", "#version 330\n" + ("#define WITH_DEPTH" if d else "")
+                )
+                .replace("TEX_ROW", str(TEX_ROW))
+                .replace("TEX_SHIFT", str(shift)),
+            )
+            for d in (True, False)
+        }
+        self.uniforms = {d: (_uniform(p, "P"), _uniform(p, "M")) for d, p in self.progs.items()}
+        for prog in self.progs.values():
+            _uniform(prog, "texels").value = 0
+        self.scenes: dict[int, _Scene] = {}
+        self.fbos: dict[tuple[int, int, bool], moderngl.Framebuffer] = {}
+        lib = ctypes.CDLL(ctypes.util.find_library("GL") or "libGL.so.1")
+        # ctypes releases the GIL for the call: llvmpipe rasterises the frame inside glReadPixels
+        self.read_pixels = lib.glReadPixels
+        self.read_pixels.argtypes = [ctypes.c_int] * 4 + [ctypes.c_uint, ctypes.c_uint, ctypes.c_void_p]
+        self.read_pixels.restype = None
+        self.read_buffer = lib.glReadBuffer
+        self.read_buffer.argtypes = [ctypes.c_uint]
+        self.read_buffer.restype = None
+        self.pixel_store = lib.glPixelStorei
+        self.pixel_store.argtypes = [ctypes.c_uint, ctypes.c_int]
+        self.pixel_store.restype = None
+
+    def fbo(self, w: int, h: int, depth: bool) -> moderngl.Framebuffer:
+        key = (w, h, depth)
+        fbo = self.fbos.get(key)
+        if fbo is None:
+            if len(self.fbos) >= 6:
+                old = self.fbos.pop(next(iter(self.fbos)))
+                for a in (*old.color_attachments, old.depth_attachment):
+                    a.release()
+                old.release()
+            colour = [self.ctx.renderbuffer((w, h), 4)]
+            if depth:
+                colour.append(self.ctx.renderbuffer((w, h), 1, dtype="f4"))
+            fbo = self.ctx.framebuffer(colour, self.ctx.depth_renderbuffer((w, h)))
+            self.fbos[key] = fbo
+        return fbo
+
+    def render(self, scene_id: int, P: F64, draws: list[Draw], w: int, h: int, depth: bool) -> tuple[U8, F32 | None]:
+        scene = self.scenes[scene_id]
+        fbo = self.fbo(w, h, depth)
+        fbo.use()
+        self.ctx.enable_only(moderngl.DEPTH_TEST)  # no culling, no blending
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        u_P, u_M = self.uniforms[depth]
+        vao = scene.vaos[depth]
+        scene.texture.use(0)
+        u_P.write(P.T.astype(np.float32).tobytes())
+        for d in draws:
+            first, n = scene.ranges[d.name]
+            if d.shade is not None:
+                scene.shade.write(np.repeat(d.shade.astype(np.float32), 3).tobytes(), offset=4 * first)
+            u_M.write(d.M.T.astype(np.float32).tobytes())
+            vao.render(vertices=n, first=first)
+        rgb = np.empty((h, w, 3), np.uint8)
+        self.pixel_store(_GL_PACK_ALIGNMENT, 1)
+        self.read_buffer(_GL_COLOR_ATTACHMENT0)
+        self.read_pixels(0, 0, w, h, _GL_RGB, _GL_UNSIGNED_BYTE, rgb.ctypes.data)
+        z: F32 | None = None
+        if depth:
+            z = np.empty((h, w), np.float32)
+            self.read_buffer(_GL_COLOR_ATTACHMENT0 + 1)
+            self.read_pixels(0, 0, w, h, _GL_RED, _GL_FLOAT, z.ctypes.data)
+        return rgb, z
+
+    def release(self) -> None:
+        for s in self.scenes.values():
+            s.release()
+        self.scenes.clear()
+        self.ctx.release()
+
+
+class GlRenderer:
+    """One OpenGL context on its own thread; every call is a request on its queue.
+
+    Raises :class:`GlUnavailable` (naming the reason) when no context can be made."""
+
+    def __init__(self) -> None:
+        self._q: queue.SimpleQueue[tuple[Callable[[_Gl], Any], Future[Any]] | None] = queue.SimpleQueue()
+        self._ids = itertools.count(1)
+        ready: Future[str] = Future()
+        self._thread = threading.Thread(target=self._run, args=(ready,), name="sim-gl", daemon=True)
+        self._thread.start()
+        self.info = ready.result()
+        self._closed = False
+
+    def _run(self, ready: Future[str]) -> None:
+        try:
+            gl = _Gl()
+        except Exception as exc:  # no libEGL, no driver, no device: the caller falls back
+            ready.set_exception(GlUnavailable(f"{type(exc).__name__}: {exc}"))
+            return
+        ready.set_result(gl.info)
+        while (item := self._q.get()) is not None:
+            fn, fut = item
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn(gl))
+            except BaseException as exc:  # handed to the waiting caller, raised there
+                fut.set_exception(exc)
+        gl.release()
+
+    def _call(self, fn: Callable[[_Gl], T]) -> T:
+        fut: Future[T] = Future()
+        self._q.put((fn, fut))
+        return fut.result()
+
+    def _post(self, fn: Callable[[_Gl], None]) -> None:
+        self._q.put((fn, Future()))
+
+    def add_scene(self, texels: U8, parts: list[MeshPart]) -> int:
+        """Upload a world (its texel array and its parts); returns the scene's id."""
+        sid = next(self._ids)
+
+        def add(gl: _Gl) -> None:
+            gl.scenes[sid] = _Scene(gl.ctx, gl.progs, texels, parts)
+
+        self._call(add)
+        return sid
+
+    def drop_scene(self, scene_id: int) -> None:
+        """Free a scene's GL objects (asynchronously: safe from any thread, a finalizer too)."""
+
+        def drop(gl: _Gl) -> None:
+            s = gl.scenes.pop(scene_id, None)
+            if s is not None:
+                s.release()
+
+        if not self._closed:
+            self._post(drop)
+
+    def render(
+        self, scene_id: int, P: F64, draws: list[Draw], width: int, height: int, depth: bool = True
+    ) -> tuple[U8, F32 | None]:
+        """Draw ``draws`` of a scene (in order: the depth test keeps the nearest) with projection
+        ``P``; colour (H x W x 3) and, with ``depth``, camera z (H x W, 0 = nothing hit)."""
+        return self._call(lambda gl: gl.render(scene_id, P, draws, width, height, depth))
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._q.put(None)
+            self._thread.join(timeout=5.0)
+
+
+class _Shared:
+    """The process's renderer: made on first use, once (a failure is remembered and warned about
+    once); a forked child makes its own (the parent's thread does not exist there)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.pid = -1
+        self.renderer: GlRenderer | None = None
+        self.failed = False
+
+    def get(self) -> GlRenderer | None:
+        with self.lock:
+            if self.pid != os.getpid():
+                self.pid, self.renderer, self.failed = os.getpid(), None, False
+            if self.renderer is None and not self.failed:
+                try:
+                    self.renderer = GlRenderer()
+                except GlUnavailable as exc:
+                    self.failed = True
+                    log.warning("no OpenGL context (%s): the cameras fall back to the ray caster", exc)
+                else:
+                    log.info("cameras rasterised with OpenGL: %s", self.renderer.info)
+                    atexit.register(self.renderer.close)
+            return self.renderer
+
+
+_shared = _Shared()
+
+
+def shared_renderer() -> GlRenderer | None:
+    """The process's GL renderer, or None (warned once) when no GL context can be made."""
+    return _shared.get()
