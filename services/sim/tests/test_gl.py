@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import math
+import multiprocessing
 import threading
 from dataclasses import replace
 
@@ -17,7 +18,7 @@ from resight.geometry import body_pose, camera_from_body, intrinsics, make_T, ro
 from resight.v1 import common_pb2
 from resight_sim import bodies, gl
 from resight_sim.lockstep import SimConfig, Simulation, drone_intrinsics, rover_intrinsics
-from resight_sim.scene import load_scene
+from resight_sim.scene import SceneSpec, load_scene
 from resight_sim.world import World
 
 F64 = npt.NDArray[np.float64]
@@ -219,6 +220,17 @@ def test_without_gl_the_cameras_fall_back_to_the_ray_caster(
     assert np.array_equal(rgb, ref[0]) and np.array_equal(depth, ref[1])
     with pytest.raises(gl.GlUnavailable):
         worlds[0].render_gl(T, intr)
+
+
+def _renderer_in_child(spec: SceneSpec) -> str:
+    return World(spec, 1).renderer
+
+
+def test_a_process_forked_from_one_with_a_context_uses_the_ray_caster(gl_world: World) -> None:
+    spec = load_scene(None)
+    small = replace(spec, texel_m=0.05, clutter=replace(spec.clutter, count=0))
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        assert pool.apply(_renderer_in_child, (small,)) == "raycast"  # not a hang in the parent's GL state
 
 
 def test_the_lockstep_simulation_takes_the_setting(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -371,18 +371,25 @@ class GlRenderer:
 
 class _Shared:
     """The process's renderer: made on first use, once (a failure is remembered and warned about
-    once); a forked child makes its own (the parent's thread does not exist there)."""
+    once). GL state does not survive ``fork``: a child forked from a process that had a context uses
+    the ray caster (with a warning); one forked before any context makes its own."""
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
-        self.pid = -1
+        self.pid = os.getpid()
         self.renderer: GlRenderer | None = None
         self.failed = False
 
     def get(self) -> GlRenderer | None:
         with self.lock:
             if self.pid != os.getpid():
-                self.pid, self.renderer, self.failed = os.getpid(), None, False
+                inherited = self.renderer is not None
+                self.pid, self.renderer, self.failed = os.getpid(), None, inherited
+                if inherited:
+                    log.warning(
+                        "no OpenGL context (process forked from one that had a GL context; start workers "
+                        "with the 'spawn' method): the cameras fall back to the ray caster"
+                    )
             if self.renderer is None and not self.failed:
                 try:
                     self.renderer = GlRenderer()
