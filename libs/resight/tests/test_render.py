@@ -8,7 +8,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 from resight.geometry import body_pose, camera_from_body, intrinsics, inv_T, make_T, rot_z
-from resight.render import PointMap, lift, predict, render, render_batch
+from resight.render import PointMap, View, lift, predict, render, render_batch
 
 INTR = intrinsics(320, 240, 262.5, 262.5, 159.5, 119.5)
 
@@ -85,9 +85,7 @@ def test_occlusion_independent_of_point_order() -> None:
     pts = np.r_[near, far]
     a = render(PointMap.from_arrays(pts, col, nrm, np.full(63000, 0.04)), np.eye(4), INTR)
     order = rng.permutation(63000)
-    b = render(
-        PointMap.from_arrays(pts[order], col[order], nrm[order], np.full(63000, 0.04)), np.eye(4), INTR
-    )
+    b = render(PointMap.from_arrays(pts[order], col[order], nrm[order], np.full(63000, 0.04)), np.eye(4), INTR)
     np.testing.assert_array_equal(a.depth_m, b.depth_m)
     c = a.color[110:130, 150:170].reshape(-1, 3)  # centre: the near square
     assert (c[:, 0] == 255).all() and (a.depth_m[110:130, 150:170] == pytest.approx(2.0, abs=1e-3))
@@ -178,3 +176,70 @@ def test_integration_is_deterministic_and_ids_stable(scene_and_map: tuple[BoxSce
     added = a.integrate(rgb, d, INTR, T)  # the same frame again associates with the surfels it drew
     assert added < 0.01 * len(a) and a.version == 2
     assert np.abs(a.points[: len(before)] - before).max() < 0.02  # they slide within the surface only
+
+
+def _assert_same_picture(a: View, b: View) -> None:
+    np.testing.assert_array_equal(a.point_ids, b.point_ids)
+    np.testing.assert_array_equal(a.depth_m, b.depth_m)
+    np.testing.assert_array_equal(a.color, b.color)
+
+
+def _clutter_map(seed: int) -> PointMap:
+    """A seeded 6 x 4 x 3 m room of noisy, two-layer walls and random crates, surfels of random size
+    and tilt, rows in 25 cm cells (as ``integrate`` orders them, so culling blocks are compact)."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    for axis, level, normal_sign in ((0, -1.0, 1), (0, 5.0, -1), (1, -2.0, 1), (1, 2.0, -1), (2, 0.0, 1), (2, 3.0, -1)):
+        for layer in (0.0, 0.008):  # a noisy surface is fused into ~2 layers of surfels
+            p = rng.uniform((-1.0, -2.0, 0.0), (5.0, 2.0, 3.0), (30000, 3))
+            p[:, axis] = level - normal_sign * layer + rng.normal(0.0, 0.002, 30000)
+            n = np.zeros((30000, 3))
+            n[:, axis] = normal_sign
+            parts.append((p, n))
+    for _ in range(12):  # crates: faces towards +x / -y / +z
+        c, s = rng.uniform((0.0, -1.5, 0.0), (4.5, 1.5, 1.5)), rng.uniform(0.2, 0.8, 3)
+        for axis in range(3):
+            p = c + rng.uniform(-s / 2, s / 2, (3000, 3))
+            p[:, axis] = c[axis] + s[axis] / 2
+            n = np.zeros((3000, 3))
+            n[:, axis] = 1.0
+            parts.append((p, n))
+    pts = np.concatenate([p for p, _ in parts])
+    nrm = np.concatenate([n for _, n in parts]) + rng.normal(0.0, 0.2, (len(pts), 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    cell = np.floor(pts / 0.25).astype(np.int64)
+    order = np.lexsort((cell[:, 2], cell[:, 1], cell[:, 0]))
+    col = rng.integers(0, 256, (len(pts), 3))
+    rad = rng.uniform(0.004, 0.05, len(pts))
+    return PointMap.from_arrays(pts[order], col[order], nrm[order], rad[order], voxel_m=0.01)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_culling_changes_no_pixel(seed: int) -> None:
+    """Frustum and occlusion culling skip only what could not win a pixel: the picture equals the
+    brute-force render (every surfel, whole image) pixel for pixel, ids, depth and colour, from poses
+    inside the clutter, close to it (blocks cut by the near plane) and behind crates."""
+    m = _clutter_map(seed)
+    rng = np.random.default_rng(100 + seed)
+    culled = 0
+    for _ in range(6):
+        x, y, z = rng.uniform((0.0, -1.5, 0.2), (4.5, 1.5, 2.0))
+        T = camera_from_body(body_pose(x, y, z, rng.uniform(-math.pi, math.pi), rng.uniform(-0.4, 0.4)))
+        a = render(m, T, INTR)
+        b = render(m, T, INTR, cull=False)
+        _assert_same_picture(a, b)
+        assert a.valid_ratio > 0.5
+        assert a.stats["surfels_drawn"] < b.stats["surfels_drawn"]
+        culled += a.stats["blocks_culled"] + a.stats["surfels_culled"]
+    assert culled > 0  # the occlusion test did skip something (else this test would prove nothing)
+
+
+def test_thread_count_changes_no_pixel(scene_and_map: tuple[BoxScene, PointMap]) -> None:
+    """Threads own interleaved bands of rows and draw in the same order: the same picture on 1 or 2."""
+    _, m = scene_and_map
+    for T in (camera_from_body(body_pose(0.4, -0.3, 1.0, 0.4, 0.1)), camera_from_body(body_pose(0.0, 0.0, 0.5, 0.0))):
+        one = render(m, T, INTR, threads=1)
+        _assert_same_picture(one, render(m, T, INTR, threads=2))
+        _assert_same_picture(one, render(m, T, INTR, threads=1, cull=False))
+    with pytest.raises(ValueError, match="threads"):
+        render(m, np.eye(4), INTR, threads=0)

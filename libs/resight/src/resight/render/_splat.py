@@ -1,11 +1,17 @@
 """numba kernels of the surfel splatting renderer (private; use :func:`resight.render.render`).
 
-1. ``_splat``: the surfels are cut into one chunk per thread; each thread projects its chunk
-   (world → camera, frustum cull, splat radius in pixels from the surfel radius and its depth)
-   into its own private z-buffer, so no two threads write the same memory and no atomics are
-   needed. A pixel's depth is where its ray meets the surfel's plane (position + normal), so a
-   tilted surface gets per-pixel depth rather than one depth per disc; the nearest surfel wins.
-2. ``_merge``: the private z-buffers fold into one (nearest wins), parallel over rows.
+1. ``_blocks``: each block of ``PointMap.BLOCK`` consecutive surfels has a bounding box; the box
+   (clipped to the near plane) is projected to the screen rectangle its splats can touch and to the
+   nearest inverse depth they can have. A block whose rectangle misses the image or whose depth
+   range misses [near, far] is skipped (frustum culling); the rest are drawn nearest first.
+2. ``_splat``: the image is cut into bands of ``BAND`` rows, band j belonging to thread j mod T, so no
+   two threads write the same pixel (no private buffers to merge, no atomics, and the picture does
+   not depend on the thread count). The blocks are drawn in rounds, nearest first; before every
+   round but the first each thread rebuilds the farthest-depth bound of its ``TILE`` x ``TILE``
+   tiles (hierarchical z) and skips the blocks, and then the single surfels, that are behind every
+   pixel they could touch — they would lose every z-test, so culling changes no pixel. A surfel is
+   drawn as the ellipse its disc projects to (first order), with per-pixel depth where the pixel's
+   ray meets the surfel's plane; the nearest surfel wins.
 3. ``_fill``: pixels left empty whose neighbourhood is mostly covered, or that have cover on
    both sides in their row or column (gaps on grazing surfaces), take the nearest neighbour's
    surfel (depth re-intersected with that surfel's plane at this pixel); colours are resolved
@@ -17,22 +23,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-
-@nb.njit(cache=True)
-def _rows(k: int, nthreads: int, nblocks: int, block_visible: np.ndarray, block_size: int, n: int) -> np.ndarray:
-    """Row indices of the visible blocks thread k handles."""
-    count = 0
-    for b in range(k, nblocks, nthreads):
-        if block_visible[b]:
-            count += min(n, (b + 1) * block_size) - b * block_size
-    out = np.empty(count, dtype=np.int64)
-    j = 0
-    for b in range(k, nblocks, nthreads):
-        if block_visible[b]:
-            for i in range(b * block_size, min(n, (b + 1) * block_size)):
-                out[j] = i
-                j += 1
-    return out
+TILE = 8  # px, side of a hierarchical-z tile
+BAND = 32  # rows per band (a multiple of TILE); thread k draws bands k, k + T, k + 2T, ...
+_MARGIN = 1.0 + 1e-5  # slack on the culling bounds (float rounding of the projection)
 
 
 @nb.njit(cache=True, fastmath=True, inline="always")
@@ -47,6 +40,139 @@ def _plane_depth(px: float, py: float, nx: float, ny: float, nz: float, c: float
     if z > zc + rad:
         return zc + rad
     return z
+
+
+@nb.njit(cache=True)
+def _blocks(
+    lo: np.ndarray,
+    hi: np.ndarray,
+    rmax: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    near: float,
+    far: float,
+    max_r_px: float,
+    width: int,
+    height: int,
+    rects: np.ndarray,
+    izmax: np.ndarray,
+) -> np.ndarray:
+    """Per block: the screen rectangle (u0, u1, v0, v1) its splats can touch, the largest inverse
+    depth they can have, and whether it can be seen at all (returned)."""
+    nb_ = lo.shape[0]
+    visible = np.zeros(nb_, dtype=np.bool_)
+    cz = np.empty(8)
+    cu = np.empty(8)
+    cv = np.empty(8)
+    for b in range(nb_):
+        # the 8 corners of the box in the camera frame
+        zmin = np.inf
+        zmax = -np.inf
+        for c in range(8):
+            x = hi[b, 0] if c & 1 else lo[b, 0]
+            y = hi[b, 1] if c & 2 else lo[b, 1]
+            w = hi[b, 2] if c & 4 else lo[b, 2]
+            xc = R[0, 0] * x + R[0, 1] * y + R[0, 2] * w + t[0]
+            yc = R[1, 0] * x + R[1, 1] * y + R[1, 2] * w + t[1]
+            zc = R[2, 0] * x + R[2, 1] * y + R[2, 2] * w + t[2]
+            cz[c] = zc
+            cu[c] = xc
+            cv[c] = yc
+            zmin = min(zmin, zc)
+            zmax = max(zmax, zc)
+        # surfel centres outside [near, far] are not drawn
+        if zmax < near or zmin > far:
+            continue
+        # the projection of the box clipped to z >= near: its corners there and the points where
+        # its edges cross the near plane
+        umin = np.inf
+        umax = -np.inf
+        vmin = np.inf
+        vmax = -np.inf
+        for c in range(8):
+            if cz[c] >= near:
+                u = fx * cu[c] / cz[c] + cx
+                v = fy * cv[c] / cz[c] + cy
+                umin = min(umin, u)
+                umax = max(umax, u)
+                vmin = min(vmin, v)
+                vmax = max(vmax, v)
+            for bit in (1, 2, 4):  # the 12 edges, each once from its lower corner
+                if c & bit:
+                    continue
+                d = c | bit
+                if (cz[c] < near) != (cz[d] < near):
+                    s = (near - cz[c]) / (cz[d] - cz[c])
+                    u = fx * (cu[c] + s * (cu[d] - cu[c])) / near + cx
+                    v = fy * (cv[c] + s * (cv[d] - cv[c])) / near + cy
+                    umin = min(umin, u)
+                    umax = max(umax, u)
+                    vmin = min(vmin, v)
+                    vmax = max(vmax, v)
+        # a splat reaches at most max_r_px from its centre
+        pad = max_r_px + 1.0
+        u0 = max(0.0, np.floor(umin - pad))
+        u1 = min(width - 1.0, np.ceil(umax + pad))
+        v0 = max(0.0, np.floor(vmin - pad))
+        v1 = min(height - 1.0, np.ceil(vmax + pad))
+        if u0 > u1 or v0 > v1:
+            continue
+        rects[b, 0] = int(u0)
+        rects[b, 1] = int(u1)
+        rects[b, 2] = int(v0)
+        rects[b, 3] = int(v1)
+        znear = zmin - rmax[b]
+        izmax[b] = _MARGIN / znear if znear > near else _MARGIN / near
+        visible[b] = True
+    return visible
+
+
+@nb.njit(cache=True, inline="always")
+def _owned(v0: int, v1: int, k: int, nthreads: int) -> bool:
+    """Whether thread k owns any row of v0..v1."""
+    if nthreads == 1:
+        return True
+    for band in range(v0 // BAND, v1 // BAND + 1):
+        if band % nthreads == k:
+            return True
+    return False
+
+
+@nb.njit(cache=True, inline="always")
+def _hidden(tiles: np.ndarray, u0: int, u1: int, v0: int, v1: int, iz: float, k: int, nthreads: int) -> bool:
+    """Whether every pixel thread k owns in the rectangle is already nearer than inverse depth iz."""
+    for ty in range(v0 // TILE, v1 // TILE + 1):
+        if nthreads > 1 and (ty * TILE // BAND) % nthreads != k:
+            continue
+        for tx in range(u0 // TILE, u1 // TILE + 1):
+            if tiles[ty, tx] < iz:
+                return False
+    return True
+
+
+@nb.njit(cache=True, fastmath=True)
+def _build_tiles(zbuf: np.ndarray, tiles: np.ndarray, k: int, nthreads: int) -> None:
+    """tiles[ty, tx] = the smallest inverse depth (farthest, 0 = a pixel still empty) of its pixels,
+    for the tiles in thread k's bands."""
+    height, width = zbuf.shape
+    nty, ntx = tiles.shape
+    for ty in range(nty):
+        if nthreads > 1 and (ty * TILE // BAND) % nthreads != k:
+            continue
+        for tx in range(ntx):
+            tiles[ty, tx] = np.inf
+        for vv in range(ty * TILE, min(height, (ty + 1) * TILE)):
+            for tx in range(ntx):
+                m = tiles[ty, tx]
+                for uu in range(tx * TILE, min(width, (tx + 1) * TILE)):
+                    z = zbuf[vv, uu]
+                    if z < m:
+                        m = z
+                tiles[ty, tx] = m
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True)
@@ -64,18 +190,25 @@ def _splat(
     far: float,
     max_r_px: float,
     dilate_px: float,
-    block_visible: np.ndarray,
+    order: np.ndarray,
+    rects: np.ndarray,
+    izmax: np.ndarray,
     block_size: int,
-    zbufs: np.ndarray,
-    ibufs: np.ndarray,
+    round_ends: np.ndarray,
+    cull: bool,
+    nthreads: int,
+    zbuf: np.ndarray,
+    ibuf: np.ndarray,
+    tiles: np.ndarray,
+    stats: np.ndarray,
 ) -> None:
-    """Splat the surfels of visible blocks (rows ``b*block_size ...``) into ``zbufs.shape[0]``
-    private buffers; thread k takes blocks k, k + T, k + 2T, ... (balanced, no shared writes).
-
-    The buffers hold inverse depth (0 = empty, larger = nearer), so the per-pixel plane depth
-    needs no division.
+    """Splat the blocks ``order`` (drawn in that order, rows ``b*block_size ...`` of block b) into
+    ``zbuf`` (inverse depth, 0 = empty, larger = nearer: the per-pixel plane depth needs no
+    division) and ``ibuf`` (surfel row). ``round_ends``: where in ``order`` each round ends; with
+    ``cull`` every round after the first skips what the hierarchical z of the rounds before hides.
+    ``stats[k]``: thread k's blocks culled, surfels culled, surfels drawn, pixels tested.
     """
-    nchunks, height, width = zbufs.shape
+    height, width = zbuf.shape
     n = pts.shape[0]
     ifx = 1.0 / fx
     ify = 1.0 / fy
@@ -84,133 +217,111 @@ def _splat(
     r20, r21, r22 = R[2, 0], R[2, 1], R[2, 2]
     t0, t1, t2 = t[0], t[1], t[2]
     dilate2 = dilate_px * dilate_px
-    nblocks = block_visible.shape[0]
-    for k in nb.prange(nchunks):
-        zbuf = zbufs[k]
-        ibuf = ibufs[k]
-        for i in _rows(k, nchunks, nblocks, block_visible, block_size, n):
-            x = pts[i, 0]
-            y = pts[i, 1]
-            w = pts[i, 2]
-            zc = r20 * x + r21 * y + r22 * w + t2
-            if zc < near or zc > far:
-                continue
-            xc = r00 * x + r01 * y + r02 * w + t0
-            yc = r10 * x + r11 * y + r12 * w + t1
-            inv = 1.0 / zc
-            u = fx * xc * inv + cx
-            v = fy * yc * inv + cy
-            rw = rad[i]
-            # surfel plane n·X = c in the camera frame
-            nwx = nrm[i, 0]
-            nwy = nrm[i, 1]
-            nwz = nrm[i, 2]
-            ncx = r00 * nwx + r01 * nwy + r02 * nwz
-            ncy = r10 * nwx + r11 * nwy + r12 * nwz
-            ncz = r20 * nwx + r21 * nwy + r22 * nwz
-            # the disc's image is (to first order) the ellipse dᵀ Σ⁻¹ d <= 1, Σ = r² J Jᵀ + s² I,
-            # J = d(u, v)/d(plane coordinates) at the centre; s = dilation against cracks
-            if abs(ncx) < 0.9:
-                ax, ay, az = 1.0, 0.0, 0.0
-            else:
-                ax, ay, az = 0.0, 1.0, 0.0
-            t1x = ncy * az - ncz * ay
-            t1y = ncz * ax - ncx * az
-            t1z = ncx * ay - ncy * ax
-            tn = 1.0 / np.sqrt(t1x * t1x + t1y * t1y + t1z * t1z)
-            t1x *= tn
-            t1y *= tn
-            t1z *= tn
-            t2x = ncy * t1z - ncz * t1y
-            t2y = ncz * t1x - ncx * t1z
-            t2z = ncx * t1y - ncy * t1x
-            xz = xc * inv
-            yz = yc * inv
-            j11 = fx * (t1x - xz * t1z) * inv
-            j21 = fy * (t1y - yz * t1z) * inv
-            j12 = fx * (t2x - xz * t2z) * inv
-            j22 = fy * (t2y - yz * t2z) * inv
-            r2 = rw * rw
-            suu = r2 * (j11 * j11 + j12 * j12) + dilate2
-            svv = r2 * (j21 * j21 + j22 * j22) + dilate2
-            suv = r2 * (j11 * j21 + j12 * j22)
-            det = suu * svv - suv * suv
-            if det <= 1e-12:
-                continue
-            qa = svv / det
-            qb = -2.0 * suv / det
-            qc = suu / det
-            eu = np.sqrt(suu)
-            ev = np.sqrt(svv)
-            if eu > max_r_px:
-                eu = max_r_px
-            if ev > max_r_px:
-                ev = max_r_px
-            v0 = int(np.ceil(v - ev))
-            v1 = int(np.floor(v + ev))
-            u0 = int(np.ceil(u - eu))
-            u1 = int(np.floor(u + eu))
-            if v0 < 0:
-                v0 = 0
-            if v1 > height - 1:
-                v1 = height - 1
-            if u0 < 0:
-                u0 = 0
-            if u1 > width - 1:
-                u1 = width - 1
-            if v0 > v1 or u0 > u1:
-                continue
-            # along a pixel ray (px, py, 1)·z the plane is hit at 1/z = (ncx px + ncy py + ncz) / c:
-            # inverse depth is affine in the pixel coordinates
-            c = ncx * xc + ncy * yc + ncz * zc
-            iz_lo = 1.0 / (zc + rw)
-            iz_hi = 1.0 / (zc - rw) if zc - rw > near else 1.0 / near
-            if c > -1e-6 and c < 1e-6:
-                ia = 0.0
-                ib = 0.0
-                ic = inv
-            else:
-                ic_ = 1.0 / c
-                ia = ncx * ifx * ic_
-                ib = ncy * ify * ic_
-                ic = (ncz - ncx * cx * ifx - ncy * cy * ify) * ic_
-            inv2qa = 0.5 / qa
-            for vv in range(v0, v1 + 1):
-                dv = vv - v
-                row = ib * vv + ic
-                # the ellipse's span on this row: qa du² + qb dv du + qc dv² <= 1
-                lin = qb * dv
-                disc = lin * lin - 4.0 * qa * (qc * dv * dv - 1.0)
-                if disc < 0.0:
+    fx2 = fx * fx
+    fy2 = fy * fy
+    fxy = fx * fy
+    pad = max_r_px + 1.0
+    for k in nb.prange(nthreads):
+        start = 0
+        for r in range(round_ends.shape[0]):
+            end = round_ends[r]
+            test = cull and r > 0
+            if test:
+                _build_tiles(zbuf, tiles, k, nthreads)
+            for j in range(start, end):
+                b = order[j]
+                if not _owned(rects[b, 2], rects[b, 3], k, nthreads):
                     continue
-                sq = np.sqrt(disc)
-                a = int(np.ceil(u + (-lin - sq) * inv2qa))
-                b = int(np.floor(u + (-lin + sq) * inv2qa))
-                if a < u0:
-                    a = u0
-                if b > u1:
-                    b = u1
-                for uu in range(a, b + 1):
-                    iz = ia * uu + row
-                    if iz < iz_lo:
-                        iz = iz_lo
-                    elif iz > iz_hi:
-                        iz = iz_hi
-                    if iz > zbuf[vv, uu]:
-                        zbuf[vv, uu] = iz
-                        ibuf[vv, uu] = i
-
-
-@nb.njit(parallel=True, cache=True)
-def _merge(zbufs: np.ndarray, ibufs: np.ndarray) -> None:
-    """Fold the private inverse-depth buffers into zbufs[0] / ibufs[0] (nearest wins)."""
-    nchunks, height, width = zbufs.shape
-    for vv in nb.prange(height):
-        for k in range(1, nchunks):
-            for uu in range(width):
-                if zbufs[k, vv, uu] > zbufs[0, vv, uu]:
-                    zbufs[0, vv, uu] = zbufs[k, vv, uu]
-                    ibufs[0, vv, uu] = ibufs[k, vv, uu]
+                if test and _hidden(tiles, rects[b, 0], rects[b, 1], rects[b, 2], rects[b, 3], izmax[b], k, nthreads):
+                    stats[k, 0] += 1
+                    continue
+                for i in range(b * block_size, min(n, (b + 1) * block_size)):
+                    x = pts[i, 0]
+                    y = pts[i, 1]
+                    w = pts[i, 2]
+                    zc = r20 * x + r21 * y + r22 * w + t2
+                    if zc < near or zc > far:
+                        continue
+                    xc = r00 * x + r01 * y + r02 * w + t0
+                    yc = r10 * x + r11 * y + r12 * w + t1
+                    inv = 1.0 / zc
+                    xz = xc * inv
+                    yz = yc * inv
+                    u = fx * xz + cx
+                    v = fy * yz + cy
+                    # a splat reaches at most max_r_px from its centre
+                    if u < -pad or u > width + pad or v < -pad or v > height + pad:
+                        continue
+                    rw = rad[i]
+                    # surfel plane n·X = c in the camera frame
+                    nwx = nrm[i, 0]
+                    nwy = nrm[i, 1]
+                    nwz = nrm[i, 2]
+                    ncx = r00 * nwx + r01 * nwy + r02 * nwz
+                    ncy = r10 * nwx + r11 * nwy + r12 * nwz
+                    ncz = r20 * nwx + r21 * nwy + r22 * nwz
+                    # the disc's image is (to first order) the ellipse dᵀ Σ⁻¹ d <= 1, Σ = r² J Jᵀ + s² I,
+                    # J = d(u, v)/d(plane coordinates) at the centre, s = dilation against cracks; with
+                    # P = d(u, v)/dX the projection's Jacobian, J Jᵀ = P (I - n nᵀ) Pᵀ = P Pᵀ - (P n)(P n)ᵀ
+                    pa = fx * (ncx - xz * ncz) * inv
+                    pb = fy * (ncy - yz * ncz) * inv
+                    r2 = rw * rw
+                    i2 = inv * inv
+                    suu = r2 * (fx2 * (1.0 + xz * xz) * i2 - pa * pa) + dilate2
+                    svv = r2 * (fy2 * (1.0 + yz * yz) * i2 - pb * pb) + dilate2
+                    ev = min(np.sqrt(svv), max_r_px)
+                    v0 = max(int(np.ceil(v - ev)), 0)
+                    v1 = min(int(np.floor(v + ev)), height - 1)
+                    if v0 > v1 or not _owned(v0, v1, k, nthreads):
+                        continue
+                    eu = min(np.sqrt(suu), max_r_px)
+                    u0 = max(int(np.ceil(u - eu)), 0)
+                    u1 = min(int(np.floor(u + eu)), width - 1)
+                    if u0 > u1:
+                        continue
+                    iz_lo = 1.0 / (zc + rw)
+                    iz_hi = 1.0 / (zc - rw) if zc - rw > near else 1.0 / near
+                    if test and _hidden(tiles, u0, u1, v0, v1, iz_hi * _MARGIN, k, nthreads):
+                        stats[k, 1] += 1
+                        continue
+                    suv = r2 * (fxy * xz * yz * i2 - pa * pb)
+                    det = suu * svv - suv * suv
+                    if det <= 1e-12:
+                        continue
+                    idet = 1.0 / det
+                    qa = svv * idet
+                    qb = -2.0 * suv * idet
+                    qc = suu * idet
+                    stats[k, 2] += 1
+                    # along a pixel ray (px, py, 1)·z the plane is hit at 1/z = (ncx px + ncy py + ncz) / c:
+                    # inverse depth is affine in the pixel coordinates
+                    c = ncx * xc + ncy * yc + ncz * zc
+                    if c > -1e-6 and c < 1e-6:
+                        ia = 0.0
+                        ib = 0.0
+                        ic = inv
+                    else:
+                        ic_ = 1.0 / c
+                        ia = ncx * ifx * ic_
+                        ib = ncy * ify * ic_
+                        ic = (ncz - ncx * cx * ifx - ncy * cy * ify) * ic_
+                    stats[k, 3] += (u1 - u0 + 1) * (v1 - v0 + 1)
+                    for vv in range(v0, v1 + 1):
+                        if nthreads > 1 and (vv // BAND) % nthreads != k:
+                            continue
+                        dv = vv - v
+                        row = ib * vv + ic
+                        # inside the ellipse: qa du² + qb dv du + qc dv² <= 1
+                        lin = qb * dv
+                        cst = qc * dv * dv - 1.0
+                        for uu in range(u0, u1 + 1):
+                            du = uu - u
+                            if (qa * du + lin) * du + cst <= 0.0:
+                                iz = min(max(ia * uu + row, iz_lo), iz_hi)
+                                if iz > zbuf[vv, uu]:
+                                    zbuf[vv, uu] = iz
+                                    ibuf[vv, uu] = i
+            start = end
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True)
@@ -315,7 +426,7 @@ def _fill(
 
 
 def threads() -> int:
-    """How many threads the kernels run on (numba's setting)."""
+    """How many threads the kernels run on in this thread (numba's setting)."""
     return int(nb.get_num_threads())
 
 

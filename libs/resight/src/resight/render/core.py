@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import ModuleType
 
 import numpy as np
@@ -25,7 +25,8 @@ class View:
     metres along the optical axis (z), 0 = nothing; ``point_ids``: H x W int32 row index into the
     map's arrays (``map.points[i]``, ``map.ids[i]``), -1 = nothing; ``valid_ratio``: fraction of
     pixels with depth; ``map_version``: the map version it was rendered from; ``source``: "local"
-    or "remote" (see :mod:`resight.render.client`).
+    or "remote" (see :mod:`resight.render.client`); ``stats`` (local renders): blocks and surfels
+    culled, surfels drawn, pixels tested.
     """
 
     color: npt.NDArray[np.uint8]
@@ -35,6 +36,7 @@ class View:
     T_world_camera: F64
     map_version: int
     source: str = "local"  # "local" (this process) or "remote" (the renderer service)
+    stats: dict[str, int] = field(default_factory=dict)  # local renders: what culling skipped, what was drawn
 
 
 def render(
@@ -49,6 +51,7 @@ def render(
     dilate_px: float = 0.6,
     hole_fill: int = 2,
     threads: int | None = None,
+    cull: bool = True,
 ) -> View:
     """Render ``pmap`` seen by a pinhole camera at ``T_world_camera`` (OpenCV camera, camera→world).
 
@@ -57,8 +60,10 @@ def render(
     (2·hole_fill+1)² neighbourhood is at least 60 % covered take the nearest neighbour's surfel
     (``hole_fill=0`` turns that off). ``want`` picks outputs: "color", "depth", "ids" (depth and
     ids are always computed; leaving out "color" skips the colour image, which is then all zeros).
-    ``threads``: how many threads the kernels use (None = numba's setting, ``NUMBA_NUM_THREADS``).
-    Raises ValueError on absurd intrinsics or a non-rigid pose.
+    ``threads``: how many threads draw (None = numba's setting, ``NUMBA_NUM_THREADS``); the picture
+    is the same on any number. ``cull=False`` draws every surfel of the map, without frustum and
+    occlusion culling: the reference the culled picture equals pixel for pixel (slower, for tests).
+    Raises ValueError on absurd intrinsics, a non-rigid pose or a bad option.
     """
     check_intrinsics(intr)
     T = np.asarray(T_world_camera, dtype=np.float64)
@@ -68,19 +73,23 @@ def render(
         raise ValueError(f"unknown render outputs {sorted(unknown)} (choose from {sorted(ALL)})")
     if not (0 < near_m < max_depth_m):
         raise ValueError(f"need 0 < near_m < max_depth_m (got {near_m}, {max_depth_m})")
+    if threads is not None and threads < 1:
+        raise ValueError(f"threads must be at least 1 (got {threads})")
     R, t = world_to_camera(T)
     if len(pmap) and not (pmap.points.flags.writeable and pmap.normals.flags.writeable and pmap.radii.flags.writeable):
         raise ValueError("map arrays must be writable (build maps with PointMap.from_arrays, which copies)")
-    _splat = _kernels()
-    if threads is not None and threads < 1:
-        raise ValueError(f"threads must be at least 1 (got {threads})")
-    before = _splat.threads()
-    if threads is not None:
-        _splat.set_threads(min(threads, _splat.max_threads()))
+    k = _kernels()
+    before = k.threads()
+    nthreads = min(threads, k.max_threads()) if threads is not None else before
+    if len(pmap) < 4096:
+        nthreads = 1  # not worth a second thread
+    k.set_threads(nthreads)
     try:
-        return _render(pmap, T, R, t, intr, _splat, want, near_m, max_depth_m, max_splat_px, dilate_px, hole_fill)
+        return _render(
+            pmap, T, R, t, intr, k, nthreads, want, near_m, max_depth_m, max_splat_px, dilate_px, hole_fill, cull
+        )
     finally:
-        _splat.set_threads(before)
+        k.set_threads(before)
 
 
 def _render(
@@ -89,26 +98,35 @@ def _render(
     R: F64,
     t: F64,
     intr: common_pb2.CameraIntrinsics,
-    _splat: ModuleType,
+    k: ModuleType,
+    nthreads: int,
     want: frozenset[str] | set[str],
     near_m: float,
     max_depth_m: float,
     max_splat_px: float,
     dilate_px: float,
     hole_fill: int,
+    cull: bool,
 ) -> View:
     h, w = int(intr.height), int(intr.width)
-    n = len(pmap)
-    nchunks = max(1, _splat.threads()) if n >= 4096 else 1
-    zbufs = np.zeros((nchunks, h, w), np.float32)  # inverse depth, 0 = empty
-    ibufs = np.full((nchunks, h, w), -1, np.int32)
-    depth = np.empty((h, w), np.float32)
-    ids = np.empty((h, w), np.int32)
-    want_color = "color" in want
-    color = np.empty((h, w, 3), np.uint8) if want_color else np.zeros((h, w, 3), np.uint8)
     fx, fy, cx, cy = float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy)
-    if n:
-        _splat._splat(
+    zbuf = np.zeros((h, w), np.float32)  # inverse depth, 0 = empty
+    ibuf = np.full((h, w), -1, np.int32)
+    stats = np.zeros((nthreads, 4), np.int64)
+    if len(pmap):
+        lo, hi, rmax = pmap.block_boxes()
+        rects = np.zeros((lo.shape[0], 4), np.int64)
+        izmax = np.zeros(lo.shape[0])
+        visible = k._blocks(lo, hi, rmax, R, t, fx, fy, cx, cy, near_m, max_depth_m, max_splat_px, w, h, rects, izmax)
+        order = np.argsort(-izmax, kind="stable")  # nearest first; the unseen blocks (0) last
+        if cull:
+            order = order[visible[order]]
+            rounds = _rounds(order.size)
+        else:  # every block, whole image, one round: the same order, nothing skipped
+            rects[:] = (0, w - 1, 0, h - 1)
+            rounds = np.array([order.size], np.int64)
+        tiles = np.zeros((-(-h // k.TILE), -(-w // k.TILE)), np.float32)
+        k._splat(
             pmap.points,
             pmap.normals,
             pmap.radii,
@@ -122,15 +140,24 @@ def _render(
             max_depth_m,
             max_splat_px,
             dilate_px,
-            pmap.visible_blocks(R, t, intr, near_m, max_depth_m),
+            order,
+            rects,
+            izmax,
             pmap.BLOCK,
-            zbufs,
-            ibufs,
+            rounds,
+            cull,
+            nthreads,
+            zbuf,
+            ibuf,
+            tiles,
+            stats,
         )
-        if nchunks > 1:
-            _splat._merge(zbufs, ibufs)
+    depth = np.empty((h, w), np.float32)
+    ids = np.empty((h, w), np.int32)
+    want_color = "color" in want
+    color = np.empty((h, w, 3), np.uint8) if want_color else np.zeros((h, w, 3), np.uint8)
     min_nbh = int(np.ceil(0.6 * (2 * hole_fill + 1) ** 2))
-    valid = _splat._fill(
+    valid = k._fill(
         pmap.points,
         pmap.normals,
         pmap.radii,
@@ -141,8 +168,8 @@ def _render(
         fy,
         cx,
         cy,
-        zbufs[0],
-        ibufs[0],
+        zbuf,
+        ibuf,
         hole_fill,
         min_nbh,
         depth,
@@ -150,6 +177,7 @@ def _render(
         color,
         want_color,
     )
+    s = stats.sum(axis=0)
     return View(
         color=color,
         depth_m=depth,
@@ -157,7 +185,25 @@ def _render(
         valid_ratio=valid / float(h * w),
         T_world_camera=T,
         map_version=pmap.version,
+        stats={
+            "blocks_culled": int(s[0]),
+            "surfels_culled": int(s[1]),
+            "surfels_drawn": int(s[2]),
+            "pixels_tested": int(s[3]),
+        },
     )
+
+
+ROUNDS = (1 / 16, 1 / 8, 1 / 4, 1 / 2, 1.0)  # where the rounds end, fractions of the visible blocks
+
+
+def _rounds(nblocks: int) -> npt.NDArray[np.int64]:
+    """Where in the nearest-first block order each drawing round ends (the hierarchical z is
+    rebuilt between rounds, so later rounds skip what the nearer blocks already hide)."""
+    if nblocks == 0:
+        return np.zeros(1, np.int64)
+    ends = np.ceil(np.array(ROUNDS) * nblocks).astype(np.int64)
+    return np.unique(np.clip(ends, 1, nblocks))
 
 
 def _kernels() -> ModuleType:

@@ -102,7 +102,7 @@ class PointMap:
     """A surfel map. Arrays are parallel (row i of each is surfel i); ``version`` counts changes.
 
     Edit the arrays only through :meth:`integrate` (or bump ``version`` after editing them: the
-    renderer caches per-version culling bounds).
+    renderer caches per-version culling bounds, :meth:`block_boxes`).
 
     ``point_ids`` in a rendered :class:`~resight.render.View` are row indices into these arrays
     (valid for the ``version`` the view was rendered from): ``map.points[view.point_ids[v, u]]``
@@ -120,7 +120,7 @@ class PointMap:
     next_id: int = 0
     _keys_sorted: I64 = field(default_factory=lambda: np.zeros((0,), np.int64), repr=False)
     _order: I64 = field(default_factory=lambda: np.zeros((0,), np.int64), repr=False)
-    _blocks: tuple[int, F32, F32] | None = field(default=None, repr=False)
+    _blocks: tuple[int, F32, F32, F32] | None = field(default=None, repr=False)
 
     BLOCK = 512  # rows per culling block (new surfels are appended in Morton order, so blocks are compact)
 
@@ -372,36 +372,21 @@ class PointMap:
         return n_add
 
     # -- culling ------------------------------------------------------------------------------
-    def block_bounds(self) -> tuple[F32, F32]:
-        """(centre (B, 3), radius (B,)) of the bounding sphere of each block of ``BLOCK`` rows."""
-        if self._blocks is None or self._blocks[0] != self.version or self._blocks[1].shape[0] * self.BLOCK < len(self):
-            n = len(self)
+    def block_boxes(self) -> tuple[F32, F32, F32]:
+        """(min corner (B, 3), max corner (B, 3), largest radius (B,)) of the surfel centres of each
+        block of ``BLOCK`` consecutive rows (the renderer's culling bounds), cached per ``version``."""
+        n = len(self)
+        if self._blocks is None or self._blocks[0] != self.version or self._blocks[1].shape[0] != -(-n // self.BLOCK):
             starts = np.arange(0, n, self.BLOCK)
             if n == 0:
-                self._blocks = (self.version, np.zeros((0, 3), np.float32), np.zeros(0, np.float32))
+                z3 = np.zeros((0, 3), np.float32)
+                self._blocks = (self.version, z3, z3, np.zeros(0, np.float32))
             else:
-                lo = np.minimum.reduceat(self.points, starts, axis=0)
-                hi = np.maximum.reduceat(self.points, starts, axis=0)
-                rmax = np.maximum.reduceat(self.radii, starts)
-                ctr = ((lo + hi) * 0.5).astype(np.float32)
-                rad = (0.5 * np.linalg.norm(hi - lo, axis=1) + rmax).astype(np.float32)
-                self._blocks = (self.version, ctr, rad)
-        return self._blocks[1], self._blocks[2]
-
-    def visible_blocks(
-        self, R: F64, t: F64, intr: common_pb2.CameraIntrinsics, near_m: float, far_m: float
-    ) -> npt.NDArray[np.bool_]:
-        """Which blocks' bounding spheres touch the view frustum (camera X_c = R X_w + t)."""
-        ctr, rad = self.block_bounds()
-        c = ctr.astype(np.float64) @ R.T + t
-        r = rad.astype(np.float64)
-        vis = (c[:, 2] + r > near_m) & (c[:, 2] - r < far_m)
-        a0, a1 = (-0.5 - intr.cx) / intr.fx, (intr.width - 0.5 - intr.cx) / intr.fx
-        b0, b1 = (-0.5 - intr.cy) / intr.fy, (intr.height - 0.5 - intr.cy) / intr.fy
-        for nx, ny, nz in ((1.0, 0.0, -a0), (-1.0, 0.0, a1), (0.0, 1.0, -b0), (0.0, -1.0, b1)):
-            norm = np.sqrt(nx * nx + ny * ny + nz * nz)
-            vis &= (nx * c[:, 0] + ny * c[:, 1] + nz * c[:, 2]) / norm > -r
-        return np.ascontiguousarray(vis)
+                lo = np.ascontiguousarray(np.minimum.reduceat(self.points, starts, axis=0), np.float32)
+                hi = np.ascontiguousarray(np.maximum.reduceat(self.points, starts, axis=0), np.float32)
+                rmax = np.ascontiguousarray(np.maximum.reduceat(self.radii, starts), np.float32)
+                self._blocks = (self.version, lo, hi, rmax)
+        return self._blocks[1], self._blocks[2], self._blocks[3]
 
     # -- queries --------------------------------------------------------------------------------
     def bounds(self) -> tuple[F64, F64]:
