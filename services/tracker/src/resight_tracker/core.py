@@ -221,6 +221,7 @@ class DroneTracker:
             allow_rotation_only=not translating,
             sigma_pred_m=geometry.position_sigma_m(f.position_cov),
             tilt_known=self.attitude_known,
+            t_s=t_s,
         )
         vo_used = False
         if res.T_world_camera is not None:

@@ -76,7 +76,11 @@ class VoParams:
     min_rotation_tracks: int = 12
     max_jump_m: float = 0.5  # a PnP pose this far from the prediction is refused
     # map-anchored pose (render the rover's map at the predicted pose, LK rendered → live, PnP)
-    anchor_every: int = 3  # frames between anchors (also whenever PnP inliers drop)
+    anchor_every: int = 3  # frames between anchors (also whenever PnP inliers drop) when frames carry no time
+    # ... and with frame times (the tracker's): seconds between anchors, whatever the frame rate (3 frames
+    # at the lock-step 15 fps; 6 at the Tello's 30 fps, where every 3 frames would double the renders
+    # and the anchors' matching for the same drift)
+    anchor_period_s: float = 0.2
     anchor_below_inliers: int = 60
     anchor_max_features: int = 300
     anchor_quality: float = 0.005
@@ -272,6 +276,9 @@ class DroneVO:
         self.scale = self.params.scale
         self.K = self._scaled_K(self.scale)
         self._since_anchor = 0
+        self._anchor_t_s = -math.inf  # frame time of the last anchor
+        self._frame_t_s: float | None = None  # of the last frame (None: frames carry no time)
+        self._frame_dt_s = 0.0  # the last interval between frames
         self.n_anchored = 0
         self.rng = np.random.default_rng(seed)
         self.prev: U8 | None = None
@@ -360,6 +367,7 @@ class DroneVO:
         self.prev = g
         self.T_world_camera = T_world_camera.copy()
         self._since_anchor = 10**6  # anchor on the first step
+        self._anchor_t_s = -math.inf
         self.render_wanted, self.render_outstanding, self._delivered = None, False, None
         return int(np.isfinite(self.X[:, 0]).sum())
 
@@ -395,6 +403,7 @@ class DroneVO:
         allow_rotation_only: bool = True,
         sigma_pred_m: float | None = None,
         tilt_known: bool = False,
+        t_s: float | None = None,
     ) -> VoResult:
         """Track into ``image``; ``T_world_camera_pred`` is the pose the commanded motion predicts.
 
@@ -409,8 +418,13 @@ class DroneVO:
         fallback, whose model is wrong while the drone translates. ``sigma_pred_m`` (the filter's
         position σ) gates the anchor: it may move the pose at most 5σ + 8 cm. ``tilt_known``: the
         predicted pose's roll and pitch come from the attitude sensor; every PnP pose is refined with
-        them as a prior (σ ``tilt_sigma_rad``)."""
+        them as a prior (σ ``tilt_sigma_rad``). ``t_s``: the frame's time; with it anchors are
+        ``anchor_period_s`` apart, without it ``anchor_every`` frames."""
         p = self.params
+        if t_s is not None:
+            if self._frame_t_s is not None:
+                self._frame_dt_s = max(0.0, t_s - self._frame_t_s)
+            self._frame_t_s = t_s
         self.gravity_camera = T_world_camera_pred[:3, :3].T @ DOWN_WORLD if tilt_known else None
         g = self._prep(image)
         if self.prev is None or self.T_world_camera is None:
@@ -430,7 +444,7 @@ class DroneVO:
                     self.pts, self.X = pts_a.astype(np.float32), X_a
                     self.long = np.ones(len(pts_a), bool)
                     self.T_world_camera = T_a
-                    self._since_anchor = 0
+                    self._since_anchor, self._anchor_t_s = 0, t_s if t_s is not None else -math.inf
                     self.n_anchored += 1
                     return VoResult(T_a, False, len(self.pts), n_a, rms_a, sigma_a, True)
             self._replenish(g, None if self._map_anchored(render_provider) else depth_provider)
@@ -490,7 +504,7 @@ class DroneVO:
         anchored = False
         self._since_anchor += 1
         if self._map_anchored(render_provider) and (
-            self._since_anchor >= p.anchor_every or T_est is None or n_inl < p.anchor_below_inliers
+            self._anchor_due(0.0) or T_est is None or n_inl < p.anchor_below_inliers
         ):
             T_ref = T_est if T_est is not None else T_world_camera_pred
             view = self._view(T_ref, render_provider)
@@ -498,7 +512,7 @@ class DroneVO:
             if a is not None:
                 T_est, pts_a, X_a, n_inl, rms, sigma = a
                 anchored = True
-                self._since_anchor = 0
+                self._since_anchor, self._anchor_t_s = 0, t_s if t_s is not None else -math.inf
                 self.n_anchored += 1
                 # the anchor's inliers are the new 3-D tracks; 2-D-only tracks stay for rotation
                 keep = ~np.isfinite(self.X[:, 0])
@@ -530,7 +544,7 @@ class DroneVO:
             self.T_world_camera = T_world_camera_pred.copy()
         if len(self.pts) < p.redetect_below:
             self._replenish(g, None if self._map_anchored(render_provider) else depth_provider)
-        due_next = self._since_anchor + 1 >= p.anchor_every or T_est is None or n_inl < p.anchor_below_inliers
+        due_next = self._anchor_due(1.0) or T_est is None or n_inl < p.anchor_below_inliers
         self._prefetch(due_next)
         return VoResult(T_est, rotation_only, len(self.pts), n_inl, rms, sigma, anchored)
 
@@ -547,6 +561,16 @@ class DroneVO:
             and self.render_wanted is None
         ):
             self.render_wanted = self.T_world_camera.copy()
+
+    def _anchor_due(self, frames_ahead: float) -> bool:
+        """An anchor is due at this frame (``frames_ahead`` 0) or the next one (1): ``anchor_period_s``
+        since the last one by the frame times (a tenth of a frame's jitter allowed), or
+        ``anchor_every`` frames when frames carry no time."""
+        p = self.params
+        if self._frame_t_s is None:
+            return self._since_anchor + frames_ahead >= p.anchor_every
+        t = self._frame_t_s + frames_ahead * self._frame_dt_s
+        return t - self._anchor_t_s >= p.anchor_period_s - 0.1 * self._frame_dt_s
 
     def _map_anchored(self, render_provider: RenderProvider | None) -> bool:
         """The pose is anchored on renders of the map (synchronous provider or asynchronous)."""
