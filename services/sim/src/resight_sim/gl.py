@@ -13,8 +13,9 @@ It draws the ray caster's picture (``World.render_raycast``), not an approximati
 - Colour: the texel the numba kernel picks. The per-triangle affine map from barycentric (u, v)
   to texel coordinates is evaluated at the corners, (0, 0), (1, 0), (0, 1) (Open3D's u weighs
   the triangle's second vertex, v its third), and interpolated (perspective-correct: the same
-  barycentrics); the fragment shader truncates, clamps to the triangle's texture and fetches
-  texel ``offset + y * w + x`` of the one texel array (a 2-D texture ``TEX_ROW`` texels wide).
+  barycentrics); the fragment shader truncates, clamps to the triangle's texture and reads
+  texel ``offset + y * w + x`` of the one texel array (a shader storage buffer of packed RGBA:
+  on llvmpipe a third cheaper than ``texelFetch`` of a texture).
   Then ``min(255, int(texel * shade))`` in float32, as the kernel does, with the shade uploaded
   per triangle (a body's computed from its rotated normals for every frame, on the CPU, by the
   same code as the ray caster's).
@@ -55,7 +56,6 @@ U8 = npt.NDArray[np.uint8]
 T = TypeVar("T")
 
 NEAR_M = 0.01
-TEX_ROW = 16384  # texels per row of the texel texture (GL_MAX_TEXTURE_SIZE is at least this on llvmpipe)
 # llvmpipe's rasteriser threads. CPU time is what the simulator is measured on, and on 2 cores more
 # threads cost more than they give (see the README's measurement); LP_NUM_THREADS set by the user wins.
 LP_THREADS = 1
@@ -68,7 +68,7 @@ _GL_COLOR_ATTACHMENT0 = 0x8CE0
 _GL_PACK_ALIGNMENT = 0x0D05
 
 _VERTEX = """
-#version 330
+#version 430
 uniform mat4 P;  // camera -> clip
 uniform mat4 M;  // model -> camera (OpenCV: x right, y down, z forward)
 in vec3 pos;
@@ -90,8 +90,8 @@ void main() {
 """
 
 _FRAGMENT = """
-#version 330
-uniform sampler2D texels;  // RGBA8, TEX_ROW texels a row: texel k at (k % TEX_ROW, k / TEX_ROW)
+#version 430
+layout(std430, binding = 0) readonly buffer Texels { uint texels[]; };  // r | g << 8 | b << 16
 in vec2 v_tc;
 in float v_z;
 flat in ivec3 v_tex;
@@ -105,7 +105,8 @@ void main() {
     int x = clamp(int(v_tc.x), 0, w - 1);  // int() truncates towards zero, as the kernel's int()
     int y = clamp(int(v_tc.y), 0, v_tex.z - 1);
     int k = v_tex.x + y * w + x;
-    vec3 c = texelFetch(texels, ivec2(k & (TEX_ROW - 1), k >> TEX_SHIFT), 0).rgb * 255.0;
+    uint t = texels[k];
+    vec3 c = vec3(float(t & 255u), float((t >> 8) & 255u), float((t >> 16) & 255u));
     // exact integers n / 255 (the unorm store rounds back to n)
     color = vec4(min(floor(c * v_shade), 255.0) / 255.0, 1.0);
 #ifdef WITH_DEPTH
@@ -157,26 +158,23 @@ class Draw:
     shade: F32 | None = None
 
 
-def texel_image(texels: U8) -> U8:
-    """The texel array (N, 3) as an RGBA texture ``TEX_ROW`` texels wide (rows, TEX_ROW, 4)."""
-    rows = max(1, -(-len(texels) // TEX_ROW))
-    out = np.zeros((rows * TEX_ROW, 4), np.uint8)
+def packed_texels(texels: U8) -> npt.NDArray[np.uint32]:
+    """The texel array (N, 3) as one uint32 a texel, r | g << 8 | b << 16."""
+    out = np.zeros((max(1, len(texels)), 4), np.uint8)
     out[: len(texels), :3] = texels
-    return out.reshape(rows, TEX_ROW, 4)
+    return out.view("<u4").reshape(-1)
 
 
 class _Scene:
-    """GL-thread objects of one world: the texel texture, the vertices, the draw ranges."""
+    """GL-thread objects of one world: the texel buffer, the vertices, the draw ranges."""
 
     def __init__(
         self, ctx: moderngl.Context, progs: dict[bool, moderngl.Program], texels: U8, parts: list[MeshPart]
     ) -> None:
-        img = texel_image(texels)
-        if img.shape[0] > ctx.info["GL_MAX_TEXTURE_SIZE"]:
-            raise ValueError(f"{len(texels)} texels do not fit one {TEX_ROW}-wide texture")
-        self.texture = ctx.texture((TEX_ROW, img.shape[0]), 4, img.tobytes())
-        self.texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        self.texture.repeat_x = self.texture.repeat_y = False
+        packed = packed_texels(texels)
+        if packed.nbytes > ctx.info["GL_MAX_SHADER_STORAGE_BLOCK_SIZE"]:
+            raise ValueError(f"{len(texels)} texels exceed the GL's largest shader storage block")
+        self.texels = ctx.buffer(packed.tobytes())
         self.ranges: dict[str, tuple[int, int]] = {}
         first = 0
         for p in parts:
@@ -187,19 +185,38 @@ class _Scene:
         rec["tc"] = np.concatenate([p.texcoords for p in parts])
         rec["tex"] = np.concatenate([p.tex for p in parts])
         shade = np.concatenate([np.repeat(p.shade.astype(np.float32), 3) for p in parts])
+        # the room's triangle centres: its draw is sorted nearest first every frame (llvmpipe skips
+        # shading what the depth test already hides: ~15 % of a frame's cost here)
+        room = next(p for p in parts if not p.name)
+        self.room_first = self.ranges[""][0]
+        self.centres = room.positions.reshape(-1, 3, 3).mean(axis=1)
         self.vbo = ctx.buffer(rec.tobytes())
         self.shade = ctx.buffer(shade.tobytes())
+        self.ibo = ctx.buffer(np.arange(first, dtype=np.uint32).tobytes())
         self.vaos = {
-            d: ctx.vertex_array(prog, [(self.vbo, "3f 2f 3i", "pos", "tc", "tex"), (self.shade, "1f", "shade")])
+            d: ctx.vertex_array(
+                prog,
+                [(self.vbo, "3f 2f 3i", "pos", "tc", "tex"), (self.shade, "1f", "shade")],
+                index_buffer=self.ibo,
+                index_element_size=4,
+            )
             for d, prog in progs.items()
         }
+
+    def sort_room(self, M: F64) -> None:
+        """Order the room's triangles nearest first for a camera at ``M`` (room -> camera)."""
+        eye = -M[:3, :3].T @ M[:3, 3]
+        order = np.argsort(np.einsum("ij,ij->i", self.centres - eye, self.centres - eye)).astype(np.uint32)
+        idx = self.room_first + 3 * order[:, None] + np.arange(3, dtype=np.uint32)
+        self.ibo.write(idx.astype(np.uint32).tobytes(), offset=4 * self.room_first)
 
     def release(self) -> None:
         for v in self.vaos.values():
             v.release()
         self.vbo.release()
+        self.ibo.release()
         self.shade.release()
-        self.texture.release()
+        self.texels.release()
 
 
 def _uniform(prog: moderngl.Program, name: str) -> moderngl.Uniform:
@@ -214,23 +231,18 @@ class _Gl:
     def __init__(self) -> None:
         os.environ.setdefault("LP_NUM_THREADS", str(LP_THREADS))
         settings: dict[str, Any] = {"backend": "egl"}  # headless; the stub types **settings wrongly
-        self.ctx = moderngl.create_standalone_context(require=330, **settings)
+        self.ctx = moderngl.create_standalone_context(require=430, **settings)
         self.info = f"{self.ctx.info['GL_RENDERER']}, OpenGL {self.ctx.info['GL_VERSION']}"
-        shift = TEX_ROW.bit_length() - 1
         self.progs = {
             d: self.ctx.program(
                 vertex_shader=_VERTEX,
                 fragment_shader=_FRAGMENT.replace(
-                    "#version 330", "#version 330\n" + ("#define WITH_DEPTH" if d else "")
-                )
-                .replace("TEX_ROW", str(TEX_ROW))
-                .replace("TEX_SHIFT", str(shift)),
+                    "#version 430", "#version 430\n#define WITH_DEPTH" if d else "#version 430"
+                ),
             )
             for d in (True, False)
         }
         self.uniforms = {d: (_uniform(p, "P"), _uniform(p, "M")) for d, p in self.progs.items()}
-        for prog in self.progs.values():
-            _uniform(prog, "texels").value = 0
         self.scenes: dict[int, _Scene] = {}
         self.fbos: dict[tuple[int, int, bool], moderngl.Framebuffer] = {}
         lib = ctypes.CDLL(ctypes.util.find_library("GL") or "libGL.so.1")
@@ -269,12 +281,14 @@ class _Gl:
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         u_P, u_M = self.uniforms[depth]
         vao = scene.vaos[depth]
-        scene.texture.use(0)
+        scene.texels.bind_to_storage_buffer(0)
         u_P.write(P.T.astype(np.float32).tobytes())
         for d in draws:
             first, n = scene.ranges[d.name]
             if d.shade is not None:
                 scene.shade.write(np.repeat(d.shade.astype(np.float32), 3).tobytes(), offset=4 * first)
+            if not d.name:
+                scene.sort_room(d.M)
             u_M.write(d.M.T.astype(np.float32).tobytes())
             vao.render(vertices=n, first=first)
         rgb = np.empty((h, w, 3), np.uint8)

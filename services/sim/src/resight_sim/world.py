@@ -483,7 +483,7 @@ class World:
         check_intrinsics(intr)
         scene = self._gl_scene_id()
         T_camera_world = inv_T(T)
-        draws = []  # bodies first, the room last: nearer surfaces first spare llvmpipe shading hidden ones
+        draws = []  # bodies first, the room last (nearest first: llvmpipe does not shade what is hidden)
         for name, b in self._bodies.items():
             Tb = poses.get(name)
             if Tb is None or name in exclude:
@@ -508,26 +508,22 @@ class World:
             return sid
 
     def _gl_parts(self) -> list[gl.MeshPart]:
-        """The room (its triangles smallest first, so the walls, floor and ceiling come last and
-        most of them is hidden by the time they are drawn) and each body, for the rasteriser."""
+        """The room and each body, for the rasteriser."""
         parts = []
         named = [("", 0)] + [(b.name, b.tri_offset) for b in self._bodies.values()]  # tables[1:] are the bodies'
         for (name, s0), table in zip(named, self._tables, strict=True):
             tri = table.vertices[table.triangles]  # (T, 3 corners, 3)
             n = len(tri)
-            order = np.arange(n)
-            if not name:
-                order = np.argsort(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1))
             # texel coordinates at barycentric (0, 0), (1, 0), (0, 1): the triangle's corners 0, 1, 2
             tc = np.stack([table.a0, table.a0 + table.du, table.a0 + table.dv], axis=1)
             tex = np.stack([table.tex_offset, table.tex_w, table.tex_h], axis=1).astype(np.int32)
             parts.append(
                 gl.MeshPart(
                     name=name,
-                    positions=np.ascontiguousarray(tri[order].reshape(-1, 3), np.float32),
-                    texcoords=np.ascontiguousarray(tc[order].reshape(-1, 2), np.float32),
-                    tex=np.ascontiguousarray(np.repeat(tex[order], 3, axis=0)),
-                    shade=np.ascontiguousarray(self._shade[s0 : s0 + n][order]),
+                    positions=np.ascontiguousarray(tri.reshape(-1, 3), np.float32),
+                    texcoords=np.ascontiguousarray(tc.reshape(-1, 2), np.float32),
+                    tex=np.ascontiguousarray(np.repeat(tex, 3, axis=0)),
+                    shade=np.ascontiguousarray(self._shade[s0 : s0 + n]),
                 )
             )
         return parts
