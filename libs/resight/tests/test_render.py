@@ -243,3 +243,24 @@ def test_thread_count_changes_no_pixel(scene_and_map: tuple[BoxScene, PointMap])
         _assert_same_picture(one, render(m, T, INTR, threads=1, cull=False))
     with pytest.raises(ValueError, match="threads"):
         render(m, np.eye(4), INTR, threads=0)
+
+
+def test_hole_fill_closes_gaps_not_silhouettes() -> None:
+    """A plane of surfels that do not quite touch: the fill closes the cracks between them (plane
+    depth re-intersected there) and grows nothing beyond the plane's outline."""
+    g = np.arange(-0.5, 0.5, 0.02)
+    xy = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
+    n = len(xy)
+    pts = np.c_[xy, np.full(n, 2.0)]
+    m = PointMap.from_arrays(pts, np.full((n, 3), 200), np.tile([0.0, 0.0, -1.0], (n, 1)), np.full(n, 0.008))
+    bare = render(m, np.eye(4), INTR, hole_fill=0)
+    filled = render(m, np.eye(4), INTR, hole_fill=2)
+    inner = (slice(70, 170), slice(100, 220))  # inside the plane's image (rows 53-183, columns 93-223)
+    assert (bare.depth_m[inner] > 0).mean() < 0.7  # cracks between the surfels ...
+    assert (filled.depth_m[inner] > 0).all()  # ... all closed, at the plane's depth
+    np.testing.assert_allclose(filled.depth_m[inner], 2.0, atol=1e-3)
+    ys, xs = np.nonzero(bare.depth_m > 0)
+    grown = filled.depth_m > 0
+    grown[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1] = False
+    assert not grown.any()  # nothing beyond the outline the surfels drew
+    assert (filled.color[filled.depth_m > 0] == 200).all()

@@ -26,6 +26,8 @@ import numpy as np
 TILE = 8  # px, side of a hierarchical-z tile
 BAND = 32  # rows per band (a multiple of TILE); thread k draws bands k, k + T, k + 2T, ...
 _MARGIN = 1.0 + 1e-5  # slack on the culling bounds (float rounding of the projection)
+_EMPTY_TILE = np.uint64(0xFFFFFFFFFFFFFFFF)
+_LOW = np.uint64(0xFFFFFFFF)
 
 
 @nb.njit(cache=True, fastmath=True, inline="always")
@@ -143,36 +145,42 @@ def _owned(v0: int, v1: int, k: int, nthreads: int) -> bool:
 
 
 @nb.njit(cache=True, inline="always")
-def _hidden(tiles: np.ndarray, u0: int, u1: int, v0: int, v1: int, iz: float, k: int, nthreads: int) -> bool:
-    """Whether every pixel thread k owns in the rectangle is already nearer than inverse depth iz."""
+def _hidden(tiles: np.ndarray, u0: int, u1: int, v0: int, v1: int, key: np.uint64, k: int, nthreads: int) -> bool:
+    """Whether every pixel thread k owns in the rectangle already holds a key of at least ``key``."""
     for ty in range(v0 // TILE, v1 // TILE + 1):
         if nthreads > 1 and (ty * TILE // BAND) % nthreads != k:
             continue
         for tx in range(u0 // TILE, u1 // TILE + 1):
-            if tiles[ty, tx] < iz:
+            if tiles[ty, tx] < key:
                 return False
     return True
 
 
-@nb.njit(cache=True, fastmath=True)
-def _build_tiles(zbuf: np.ndarray, tiles: np.ndarray, k: int, nthreads: int) -> None:
-    """tiles[ty, tx] = the smallest inverse depth (farthest, 0 = a pixel still empty) of its pixels,
+@nb.njit(cache=True)
+def _build_tiles(zkey: np.ndarray, tiles: np.ndarray, k: int, nthreads: int) -> None:
+    """tiles[ty, tx] = the smallest key (the farthest pixel, 0 = a pixel still empty) of its pixels,
     for the tiles in thread k's bands."""
-    height, width = zbuf.shape
+    height, width = zkey.shape
     nty, ntx = tiles.shape
     for ty in range(nty):
         if nthreads > 1 and (ty * TILE // BAND) % nthreads != k:
             continue
         for tx in range(ntx):
-            tiles[ty, tx] = np.inf
+            tiles[ty, tx] = _EMPTY_TILE
         for vv in range(ty * TILE, min(height, (ty + 1) * TILE)):
             for tx in range(ntx):
                 m = tiles[ty, tx]
                 for uu in range(tx * TILE, min(width, (tx + 1) * TILE)):
-                    z = zbuf[vv, uu]
-                    if z < m:
-                        m = z
+                    m = min(m, zkey[vv, uu])
                 tiles[ty, tx] = m
+
+
+@nb.njit(cache=True, inline="always")
+def _depth_key(f: np.ndarray, fb: np.ndarray, iz: float) -> np.uint64:
+    """The float32 bits of inverse depth ``iz`` > 0 in a key's high half (positive floats order as
+    their bits do); ``f`` / ``fb``: a 1-element float32 array and its uint32 view (the bit cast)."""
+    f[0] = iz
+    return np.uint64(fb[0]) << np.uint64(32)
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True)
@@ -197,18 +205,19 @@ def _splat(
     round_ends: np.ndarray,
     cull: bool,
     nthreads: int,
-    zbuf: np.ndarray,
-    ibuf: np.ndarray,
+    zkey: np.ndarray,
     tiles: np.ndarray,
     stats: np.ndarray,
 ) -> None:
     """Splat the blocks ``order`` (drawn in that order, rows ``b*block_size ...`` of block b) into
-    ``zbuf`` (inverse depth, 0 = empty, larger = nearer: the per-pixel plane depth needs no
-    division) and ``ibuf`` (surfel row). ``round_ends``: where in ``order`` each round ends; with
+    ``zkey``: per pixel the key (float32 inverse depth bits << 32) | surfel row, 0 = empty; the
+    largest key wins (the nearest surfel; equal depths go to the higher row, so the picture does
+    not depend on the drawing order). Inverse depth is affine along a plane, so the per-pixel
+    plane depth needs no division. ``round_ends``: where in ``order`` each round ends; with
     ``cull`` every round after the first skips what the hierarchical z of the rounds before hides.
     ``stats[k]``: thread k's blocks culled, surfels culled, surfels drawn, pixels tested.
     """
-    height, width = zbuf.shape
+    height, width = zkey.shape
     n = pts.shape[0]
     ifx = 1.0 / fx
     ify = 1.0 / fy
@@ -222,17 +231,21 @@ def _splat(
     fxy = fx * fy
     pad = max_r_px + 1.0
     for k in nb.prange(nthreads):
+        f = np.empty(1, np.float32)
+        fb = f.view(np.uint32)
         start = 0
         for r in range(round_ends.shape[0]):
             end = round_ends[r]
             test = cull and r > 0
             if test:
-                _build_tiles(zbuf, tiles, k, nthreads)
+                _build_tiles(zkey, tiles, k, nthreads)
             for j in range(start, end):
                 b = order[j]
                 if not _owned(rects[b, 2], rects[b, 3], k, nthreads):
                     continue
-                if test and _hidden(tiles, rects[b, 0], rects[b, 1], rects[b, 2], rects[b, 3], izmax[b], k, nthreads):
+                if test and _hidden(
+                    tiles, rects[b, 0], rects[b, 1], rects[b, 2], rects[b, 3], _depth_key(f, fb, izmax[b]), k, nthreads
+                ):
                     stats[k, 0] += 1
                     continue
                 for i in range(b * block_size, min(n, (b + 1) * block_size)):
@@ -281,7 +294,7 @@ def _splat(
                         continue
                     iz_lo = 1.0 / (zc + rw)
                     iz_hi = 1.0 / (zc - rw) if zc - rw > near else 1.0 / near
-                    if test and _hidden(tiles, u0, u1, v0, v1, iz_hi * _MARGIN, k, nthreads):
+                    if test and _hidden(tiles, u0, u1, v0, v1, _depth_key(f, fb, iz_hi * _MARGIN), k, nthreads):
                         stats[k, 1] += 1
                         continue
                     suv = r2 * (fxy * xz * yz * i2 - pa * pb)
@@ -306,6 +319,7 @@ def _splat(
                         ib = ncy * ify * ic_
                         ic = (ncz - ncx * cx * ifx - ncy * cy * ify) * ic_
                     stats[k, 3] += (u1 - u0 + 1) * (v1 - v0 + 1)
+                    row_id = np.uint64(i)
                     for vv in range(v0, v1 + 1):
                         if nthreads > 1 and (vv // BAND) % nthreads != k:
                             continue
@@ -314,14 +328,43 @@ def _splat(
                         # inside the ellipse: qa du² + qb dv du + qc dv² <= 1
                         lin = qb * dv
                         cst = qc * dv * dv - 1.0
+                        # branch-free: a pixel outside the ellipse offers key 0, which never wins
                         for uu in range(u0, u1 + 1):
                             du = uu - u
-                            if (qa * du + lin) * du + cst <= 0.0:
-                                iz = min(max(ia * uu + row, iz_lo), iz_hi)
-                                if iz > zbuf[vv, uu]:
-                                    zbuf[vv, uu] = iz
-                                    ibuf[vv, uu] = i
+                            key = _depth_key(f, fb, min(max(ia * uu + row, iz_lo), iz_hi)) | row_id
+                            key = key if (qa * du + lin) * du + cst <= 0.0 else np.uint64(0)
+                            zkey[vv, uu] = max(zkey[vv, uu], key)
             start = end
+
+
+@nb.njit(parallel=True, cache=True)
+def _cover(zkey: np.ndarray, win: int, rows: np.ndarray, cover: np.ndarray) -> None:
+    """cover[v, u] = how many pixels of the (2·win + 1)² window around (v, u) are drawn: sliding
+    sums along the rows (into ``rows``), then down the columns."""
+    height, width = zkey.shape
+    for vv in nb.prange(height):
+        c = 0
+        for uu in range(min(win, width)):
+            c += zkey[vv, uu] != 0
+        for uu in range(width):
+            if uu + win < width:
+                c += zkey[vv, uu + win] != 0
+            if uu - win - 1 >= 0:
+                c -= zkey[vv, uu - win - 1] != 0
+            rows[vv, uu] = c
+    acc = np.zeros(width, np.int32)
+    for vv in range(min(win, height)):
+        for uu in range(width):
+            acc[uu] += rows[vv, uu]
+    for vv in range(height):
+        if vv + win < height:
+            for uu in range(width):
+                acc[uu] += rows[vv + win, uu]
+        if vv - win - 1 >= 0:
+            for uu in range(width):
+                acc[uu] -= rows[vv - win - 1, uu]
+        for uu in range(width):
+            cover[vv, uu] = acc[uu]
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True)
@@ -336,8 +379,8 @@ def _fill(
     fy: float,
     cx: float,
     cy: float,
-    zbuf: np.ndarray,
-    ibuf: np.ndarray,
+    zkey: np.ndarray,
+    cover: np.ndarray,
     win: int,
     min_neighbours: int,
     depth_out: np.ndarray,
@@ -345,16 +388,30 @@ def _fill(
     color_out: np.ndarray,
     want_color: bool,
 ) -> int:
-    """Resolve the z-buffer into depth / ids / colour, filling small holes. Returns valid pixels."""
-    height, width = zbuf.shape
+    """Resolve the keys into depth / ids / colour, filling small holes. Returns valid pixels.
+
+    ``cover``: :func:`_cover` of ``zkey``, the drawn pixels around each pixel (an empty pixel far from
+    everything drawn is told so by one read instead of a (2·win + 1)² scan)."""
+    height, width = zkey.shape
     ifx = 1.0 / fx
     ify = 1.0 / fy
     count = np.zeros(height, dtype=np.int64)
     for vv in nb.prange(height):
+        f = np.empty(1, np.float32)
+        fb = f.view(np.uint32)
         for uu in range(width):
-            i = ibuf[vv, uu]
+            key = zkey[vv, uu]
+            i = np.int64(key & _LOW) if key else -1
             if i < 0 and win > 0:
-                best = 0.0
+                if cover[vv, uu] == 0:
+                    depth_out[vv, uu] = 0.0
+                    ids_out[vv, uu] = -1
+                    if want_color:
+                        color_out[vv, uu, 0] = 0
+                        color_out[vv, uu, 1] = 0
+                        color_out[vv, uu, 2] = 0
+                    continue
+                best = np.uint64(0)
                 nbh = 0
                 up = False
                 down = False
@@ -368,8 +425,8 @@ def _fill(
                         x = uu + du
                         if x < 0 or x >= width:
                             continue
-                        j = ibuf[y, x]
-                        if j >= 0:
+                        kj = zkey[y, x]
+                        if kj:
                             nbh += 1
                             if du == 0:
                                 if dv < 0:
@@ -381,14 +438,11 @@ def _fill(
                                     left = True
                                 else:
                                     right = True
-                            if zbuf[y, x] > best:
-                                best = zbuf[y, x]
-                                i = j
+                            best = max(best, kj)  # the nearest neighbour
                 # a mostly covered neighbourhood, or a gap with cover on both sides (the thin
                 # stripes of grazing surfaces); silhouettes do not grow (one side only)
-                if nbh < min_neighbours and not ((up and down) or (left and right)):
-                    i = -1
-                if i >= 0:
+                if best and (nbh >= min_neighbours or (up and down) or (left and right)):
+                    i = np.int64(best & _LOW)
                     # re-intersect the neighbour's surfel plane at this pixel
                     x = pts[i, 0]
                     y2 = pts[i, 1]
@@ -407,7 +461,8 @@ def _fill(
                     depth_out[vv, uu] = 0.0
                     ids_out[vv, uu] = -1
             elif i >= 0:
-                depth_out[vv, uu] = 1.0 / zbuf[vv, uu]
+                fb[0] = np.uint32(key >> np.uint64(32))
+                depth_out[vv, uu] = 1.0 / f[0]
                 ids_out[vv, uu] = i
             else:
                 depth_out[vv, uu] = 0.0

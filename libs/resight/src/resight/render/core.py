@@ -110,8 +110,7 @@ def _render(
 ) -> View:
     h, w = int(intr.height), int(intr.width)
     fx, fy, cx, cy = float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy)
-    zbuf = np.zeros((h, w), np.float32)  # inverse depth, 0 = empty
-    ibuf = np.full((h, w), -1, np.int32)
+    zkey = np.zeros((h, w), np.uint64)  # per pixel (inverse depth bits << 32) | surfel row, 0 = empty
     stats = np.zeros((nthreads, 4), np.int64)
     if len(pmap):
         lo, hi, rmax = pmap.block_boxes()
@@ -125,7 +124,7 @@ def _render(
         else:  # every block, whole image, one round: the same order, nothing skipped
             rects[:] = (0, w - 1, 0, h - 1)
             rounds = np.array([order.size], np.int64)
-        tiles = np.zeros((-(-h // k.TILE), -(-w // k.TILE)), np.float32)
+        tiles = np.zeros((-(-h // k.TILE), -(-w // k.TILE)), np.uint64)
         k._splat(
             pmap.points,
             pmap.normals,
@@ -147,8 +146,7 @@ def _render(
             rounds,
             cull,
             nthreads,
-            zbuf,
-            ibuf,
+            zkey,
             tiles,
             stats,
         )
@@ -157,6 +155,9 @@ def _render(
     want_color = "color" in want
     color = np.empty((h, w, 3), np.uint8) if want_color else np.zeros((h, w, 3), np.uint8)
     min_nbh = int(np.ceil(0.6 * (2 * hole_fill + 1) ** 2))
+    cover = np.empty((h, w), np.int32) if hole_fill > 0 else np.zeros((1, 1), np.int32)
+    if hole_fill > 0:
+        k._cover(zkey, hole_fill, np.empty((h, w), np.int32), cover)
     valid = k._fill(
         pmap.points,
         pmap.normals,
@@ -168,8 +169,8 @@ def _render(
         fy,
         cx,
         cy,
-        zbuf,
-        ibuf,
+        zkey,
+        cover,
         hole_fill,
         min_nbh,
         depth,
