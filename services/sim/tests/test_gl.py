@@ -183,6 +183,15 @@ def test_renders_from_many_threads_are_the_sequential_ones(gl_world: World) -> N
         assert np.array_equal(got[k][0], rgb) and np.array_equal(got[k][1], depth)
 
 
+def test_nothing_hit_is_black_at_depth_zero(gl_world: World) -> None:
+    T = _look_at((9.0, 0.0, 1.0), (12.0, 0.0, 1.0))  # outside the room, looking away from it
+    intr = rover_intrinsics()
+    gl_world.render_gl(_views(gl_world)[0][1], intr)  # the buffers full of a room first
+    for rgb, depth in (gl_world.render_gl(T, intr), gl_world.render_raycast(T, intr)):
+        assert not rgb.any() and not depth.any()
+    assert not gl_world.render_rgb(T, drone_intrinsics()).any()
+
+
 def test_colour_only_render_is_the_colour(gl_world: World) -> None:
     _, T, intr, ex, poses = _views(gl_world)[2]
     assert np.array_equal(gl_world.render_rgb(T, intr, ex, poses), gl_world.render_gl(T, intr, ex, poses)[0])

@@ -16,7 +16,8 @@ It draws the ray caster's picture (``World.render_raycast``), not an approximati
   barycentrics); the fragment shader truncates, clamps to the triangle's texture and reads
   texel ``offset + y * w + x`` of the one texel array (a shader storage buffer of packed RGBA:
   on llvmpipe a third cheaper than ``texelFetch`` of a texture).
-  Then ``min(255, int(texel * shade))`` in float32, as the kernel does, with the shade uploaded
+  Then ``min(255, int(texel * shade))`` in float32, as the kernel does, written as integers (an
+  RGBA8UI attachment: no unorm conversion, and ~10 % cheaper than one), with the shade uploaded
   per triangle (a body's computed from its rotated normals for every frame, on the CPU, by the
   same code as the ray caster's).
 
@@ -60,8 +61,10 @@ NEAR_M = 0.01
 # threads cost more than they give (see the README's measurement); LP_NUM_THREADS set by the user wins.
 LP_THREADS = 1
 
-_GL_RGB = 0x1907
+_GL_RGB_INTEGER = 0x8D98
 _GL_RED = 0x1903
+_GL_COLOR = 0x1800
+_GL_DEPTH = 0x1801
 _GL_UNSIGNED_BYTE = 0x1401
 _GL_FLOAT = 0x1406
 _GL_COLOR_ATTACHMENT0 = 0x8CE0
@@ -96,7 +99,7 @@ in vec2 v_tc;
 in float v_z;
 flat in ivec3 v_tex;
 flat in float v_shade;
-layout(location = 0) out vec4 color;
+layout(location = 0) out uvec4 color;
 #ifdef WITH_DEPTH
 layout(location = 1) out float depth;
 #endif
@@ -107,8 +110,7 @@ void main() {
     int k = v_tex.x + y * w + x;
     uint t = texels[k];
     vec3 c = vec3(float(t & 255u), float((t >> 8) & 255u), float((t >> 16) & 255u));
-    // exact integers n / 255 (the unorm store rounds back to n)
-    color = vec4(min(floor(c * v_shade), 255.0) / 255.0, 1.0);
+    color = uvec4(uvec3(min(c * v_shade, 255.0)), 255u);  // uint() truncates, as int() does (c * shade >= 0)
 #ifdef WITH_DEPTH
     depth = v_z;
 #endif
@@ -256,6 +258,16 @@ class _Gl:
         self.pixel_store = lib.glPixelStorei
         self.pixel_store.argtypes = [ctypes.c_uint, ctypes.c_int]
         self.pixel_store.restype = None
+        # glClear's float colour is undefined for an integer attachment: clear each buffer by its type
+        self.clear_uint = lib.glClearBufferuiv
+        self.clear_uint.argtypes = [ctypes.c_uint, ctypes.c_int, ctypes.POINTER(ctypes.c_uint)]
+        self.clear_uint.restype = None
+        self.clear_float = lib.glClearBufferfv
+        self.clear_float.argtypes = [ctypes.c_uint, ctypes.c_int, ctypes.POINTER(ctypes.c_float)]
+        self.clear_float.restype = None
+        self.zeros_u = (ctypes.c_uint * 4)()
+        self.zeros_f = (ctypes.c_float * 4)()
+        self.far = (ctypes.c_float * 1)(1.0)
 
     def fbo(self, w: int, h: int, depth: bool) -> moderngl.Framebuffer:
         key = (w, h, depth)
@@ -266,7 +278,7 @@ class _Gl:
                 for a in (*old.color_attachments, old.depth_attachment):
                     a.release()
                 old.release()
-            colour = [self.ctx.renderbuffer((w, h), 4)]
+            colour = [self.ctx.renderbuffer((w, h), 4, dtype="u1")]
             if depth:
                 colour.append(self.ctx.renderbuffer((w, h), 1, dtype="f4"))
             fbo = self.ctx.framebuffer(colour, self.ctx.depth_renderbuffer((w, h)))
@@ -278,7 +290,10 @@ class _Gl:
         fbo = self.fbo(w, h, depth)
         fbo.use()
         self.ctx.enable_only(moderngl.DEPTH_TEST)  # no culling, no blending
-        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        self.clear_uint(_GL_COLOR, 0, self.zeros_u)  # colour 0 and depth 0 where nothing is hit
+        if depth:
+            self.clear_float(_GL_COLOR, 1, self.zeros_f)
+        self.clear_float(_GL_DEPTH, 0, self.far)
         u_P, u_M = self.uniforms[depth]
         vao = scene.vaos[depth]
         scene.texels.bind_to_storage_buffer(0)
@@ -294,7 +309,7 @@ class _Gl:
         rgb = np.empty((h, w, 3), np.uint8)
         self.pixel_store(_GL_PACK_ALIGNMENT, 1)
         self.read_buffer(_GL_COLOR_ATTACHMENT0)
-        self.read_pixels(0, 0, w, h, _GL_RGB, _GL_UNSIGNED_BYTE, rgb.ctypes.data)
+        self.read_pixels(0, 0, w, h, _GL_RGB_INTEGER, _GL_UNSIGNED_BYTE, rgb.ctypes.data)
         z: F32 | None = None
         if depth:
             z = np.empty((h, w), np.float32)
