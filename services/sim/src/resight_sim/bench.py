@@ -1,11 +1,14 @@
-"""resight bench sim: ms per rover RGB-D frame, ms per drone camera frame (render + H.264), and
-the CPU seconds the simulator spends per simulated second with every sensor at its nominal rate
-(rover RGB-D 15 Hz with protobuf encoding, drone video 30 fps H.264, Tello state 10 Hz, truth
-30 Hz, UGV feedback 20 Hz, physics 60 Hz), while the rover drives and the drone flies.
+"""resight bench sim: the CPU seconds the simulator spends per simulated second with its cameras at
+native resolution and full rate, and the cost of each frame.
 
-``cpu_per_sim_s`` uses the service's default drone render rate (``--render-hz``, fresh renders
-per second; the other video frames re-encode the last render); ``cpu_per_sim_s_render_30hz``
-renders every one of the 30 video frames.
+The default run (``cpu_per_sim_s``) is the service's configuration: the rover's 640 x 480 RGB-D at
+30 Hz (render, depth noise, protobuf encoding), the Tello's 960 x 720 camera rendered for every one
+of its 30 video frames per second and H.264-encoded, Tello state 10 Hz, truth 30 Hz, UGV feedback
+20 Hz, physics 60 Hz, while the rover drives and the drone flies. ``cpu_per_sim_s_rover_parked`` is
+the same with the rover standing (the usual mission phase); ``cpu_per_sim_s_15hz`` the former
+defaults (rover 15 Hz, a fresh drone render for every other video frame). ``h264_ms`` is the
+encoder alone per frame (``h264_cpu_per_sim_s`` at 30 fps). Process CPU time: every thread counts,
+the GL render thread's and llvmpipe's included.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
 
@@ -21,8 +25,9 @@ from resight.geometry import T_to_pose, image_msg
 from resight.v1 import common_pb2, rover_pb2, sim_pb2
 
 from resight_sim.lockstep import SimConfig, Simulation
+from resight_sim.settings import SimSettings
 from resight_sim.tello.video import H264Encoder, datagrams
-from resight_sim.world import World
+from resight_sim.world import RENDERERS, World
 
 log = logging.getLogger(__name__)
 
@@ -31,10 +36,10 @@ def _cpu() -> float:
     return time.process_time()
 
 
-def frame_costs(sim: Simulation, n: int) -> tuple[float, float]:
-    """Median CPU ms per rover RGB-D frame and per drone frame (render + encode), both moving."""
+def frame_costs(sim: Simulation, n: int) -> dict[str, float]:
+    """Median CPU ms per rover RGB-D frame, per drone render, per H.264 frame, both moving."""
     enc = H264Encoder()
-    rover, drone = [], []
+    rover, render, h264 = [], [], []
     for _ in range(n):
         sim.rover.set_wheel_speeds(0.3, 0.25)
         sim.step(1 / 15)
@@ -42,22 +47,29 @@ def frame_costs(sim: Simulation, n: int) -> tuple[float, float]:
         sim.rover_rgbd()
         rover.append(_cpu() - c)
         c = _cpu()
-        enc.encode(sim.drone_image("0"))
-        drone.append(_cpu() - c)
-    return 1000 * float(np.median(rover)), 1000 * float(np.median(drone))
+        frame = sim.drone_image("0")
+        render.append(_cpu() - c)
+        c = _cpu()
+        enc.encode(frame)
+        h264.append(_cpu() - c)
+    ms = {k: 1000 * float(np.median(v)) for k, v in (("rover", rover), ("render", render), ("h264", h264))}
+    return ms
 
 
-def cpu_per_sim_s(sim: Simulation, sim_s: float, render_hz: float, drive: bool = True) -> float:
+def cpu_per_sim_s(
+    sim: Simulation, sim_s: float, render_hz: float, drive: bool = True, camera_hz: float = 30.0
+) -> float:
     enc = H264Encoder()
     dt = 1 / 60
     steps = int(round(sim_s / dt))
     frame = None
     render_every = max(1, round(30 / render_hz))
+    camera_every = max(1, round(60 / camera_hz))
     c0 = _cpu()
     for k in range(steps):
         sim.rover.set_wheel_speeds(0.25 if drive else 0.0, 0.3 if drive else 0.0)
         sim.step(dt)
-        if k % 4 == 0:  # rover RGB-D, 15 Hz
+        if k % camera_every == 0:  # rover RGB-D
             rgb, depth, _ = sim.rover_rgbd()
             mm = np.clip(np.round(depth * 1000), 0, 65535).astype(np.uint16)
             rover_pb2.RgbdFrame(
@@ -97,34 +109,46 @@ def cpu_per_sim_s(sim: Simulation, sim_s: float, render_hz: float, drive: bool =
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim-s", type=float, default=6.0, help="simulated seconds per rate measurement")
     parser.add_argument("--frames", type=int, default=12, help="frames per ms-per-frame measurement")
-    parser.add_argument("--render-hz", type=float, default=15.0, help="fresh drone renders per second")
+    parser.add_argument("--camera-hz", type=float, default=30.0, help="rover RGB-D frames per second")
+    parser.add_argument(
+        "--render-hz", type=float, default=30.0, help="fresh drone renders per second (of 30 video fps)"
+    )
+    parser.add_argument(
+        "--renderer", choices=RENDERERS, default=None, help="cameras (default RESIGHT_SIM_RENDERER, gl)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
-    world = World.load(None, args.seed)
+    world = World.load(None, args.seed, args.renderer or SimSettings().renderer)
     sim = Simulation(SimConfig(seed=args.seed), world=world)
     sim.drone_run("0", "command")
     sim.drone_run("0", "takeoff")
     sim.drone_send("0", "rc 0 30 0 20")  # keep the drone moving (camera views change)
     sim.drone_image("0")
-    sim.rover_rgbd()  # warm-up (numba, caches)
-    rover_ms, drone_ms = frame_costs(sim, args.frames)
-    cpu = cpu_per_sim_s(sim, args.sim_s, args.render_hz)
-    cpu30 = cpu_per_sim_s(sim, args.sim_s, 30.0)
+    sim.rover_rgbd()  # warm-up (numba, shaders, caches)
+    ms = frame_costs(sim, args.frames)
+    cpu = cpu_per_sim_s(sim, args.sim_s, args.render_hz, camera_hz=args.camera_hz)
+    old = cpu_per_sim_s(sim, args.sim_s, 15.0, camera_hz=15.0)
     sim.rover.set_wheel_speeds(0.0, 0.0)
     for _ in range(60):
         sim.step(1 / 30)  # let the rover come to rest
-    parked = cpu_per_sim_s(sim, args.sim_s, args.render_hz, drive=False)
+    parked = cpu_per_sim_s(sim, args.sim_s, args.render_hz, drive=False, camera_hz=args.camera_hz)
     out = {
-        "rover_frame_ms": round(rover_ms, 1),
-        "drone_frame_ms": round(drone_ms, 1),
         "cpu_per_sim_s": round(cpu, 3),
-        "cpu_per_sim_s_render_30hz": round(cpu30, 3),
         "cpu_per_sim_s_rover_parked": round(parked, 3),
+        "cpu_per_sim_s_15hz": round(old, 3),
+        "rover_frame_ms": round(ms["rover"], 1),
+        "drone_render_ms": round(ms["render"], 1),
+        "h264_ms": round(ms["h264"], 1),
+        "h264_cpu_per_sim_s": round(30 * ms["h264"] / 1000, 3),
+        "drone_frame_ms": round(ms["render"] + ms["h264"], 1),
+        "camera_hz": args.camera_hz,
         "drone_render_hz": args.render_hz,
+        "renderer": world.renderer,
+        "lp_num_threads": os.environ.get("LP_NUM_THREADS", ""),
         "sim_s": args.sim_s,
         "cpu_ms_are": "process CPU time, all threads",
     }
