@@ -6,9 +6,10 @@ The default run (``cpu_per_sim_s``) is the service's configuration: the rover's 
 of its 30 video frames per second and H.264-encoded, Tello state 10 Hz, truth 30 Hz, UGV feedback
 20 Hz, physics 60 Hz, while the rover drives and the drone flies. ``cpu_per_sim_s_rover_parked`` is
 the same with the rover standing (the usual mission phase); ``cpu_per_sim_s_15hz`` the former
-defaults (rover 15 Hz, a fresh drone render for every other video frame). ``h264_ms`` is the
-encoder alone per frame (``h264_cpu_per_sim_s`` at 30 fps). Process CPU time: every thread counts,
-the GL render thread's and llvmpipe's included.
+defaults (rover 15 Hz, a fresh drone render for every other video frame). Each is the median of
+``--repeats`` measurements of ``--sim-s`` simulated seconds (``cpu_per_sim_s_runs``: the default
+run's). ``h264_ms`` is the encoder alone per frame (``h264_cpu_per_sim_s`` at 30 fps). Process CPU
+time: every thread counts, the GL render thread's and llvmpipe's included.
 """
 
 from __future__ import annotations
@@ -36,12 +37,20 @@ def _cpu() -> float:
     return time.process_time()
 
 
+def fly(sim: Simulation) -> None:
+    """Keep the drone circling at its take-off height, 20 cm/s forward and 90°/s round (its camera
+    sweeps the whole room every 4 s, one ``--sim-s``); renewed every simulated second, or the drone
+    lands itself after 15 s without a command."""
+    sim.drone_send("0", "rc 0 20 0 90")
+
+
 def frame_costs(sim: Simulation, n: int) -> dict[str, float]:
     """Median CPU ms per rover RGB-D frame, per drone render, per H.264 frame, both moving."""
     enc = H264Encoder()
     rover, render, h264 = [], [], []
     for _ in range(n):
         sim.rover.set_wheel_speeds(0.3, 0.25)
+        fly(sim)
         sim.step(1 / 15)
         c = _cpu()
         sim.rover_rgbd()
@@ -68,6 +77,8 @@ def cpu_per_sim_s(
     c0 = _cpu()
     for k in range(steps):
         sim.rover.set_wheel_speeds(0.25 if drive else 0.0, 0.3 if drive else 0.0)
+        if k % 60 == 0:
+            fly(sim)
         sim.step(dt)
         if k % camera_every == 0:  # rover RGB-D
             rgb, depth, _ = sim.rover_rgbd()
@@ -107,7 +118,8 @@ def cpu_per_sim_s(
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--sim-s", type=float, default=6.0, help="simulated seconds per rate measurement")
+    parser.add_argument("--sim-s", type=float, default=4.0, help="simulated seconds per rate measurement")
+    parser.add_argument("--repeats", type=int, default=3, help="measurements per rate figure (the median is reported)")
     parser.add_argument("--frames", type=int, default=12, help="frames per ms-per-frame measurement")
     parser.add_argument("--camera-hz", type=float, default=30.0, help="rover RGB-D frames per second")
     parser.add_argument(
@@ -126,20 +138,24 @@ def run(args: argparse.Namespace) -> int:
     sim = Simulation(SimConfig(seed=args.seed), world=world)
     sim.drone_run("0", "command")
     sim.drone_run("0", "takeoff")
-    sim.drone_send("0", "rc 0 30 0 20")  # keep the drone moving (camera views change)
+    fly(sim)
     sim.drone_image("0")
     sim.rover_rgbd()  # warm-up (numba, shaders, caches)
     ms = frame_costs(sim, args.frames)
-    cpu = cpu_per_sim_s(sim, args.sim_s, args.render_hz, camera_hz=args.camera_hz)
-    old = cpu_per_sim_s(sim, args.sim_s, 15.0, camera_hz=15.0)
+    cpu, old, parked = [], [], []
+    for _ in range(args.repeats):  # in turn, so that a slow spell of a shared machine hits both
+        cpu.append(cpu_per_sim_s(sim, args.sim_s, args.render_hz, camera_hz=args.camera_hz))
+        old.append(cpu_per_sim_s(sim, args.sim_s, 15.0, camera_hz=15.0))
     sim.rover.set_wheel_speeds(0.0, 0.0)
     for _ in range(60):
         sim.step(1 / 30)  # let the rover come to rest
-    parked = cpu_per_sim_s(sim, args.sim_s, args.render_hz, drive=False, camera_hz=args.camera_hz)
+    for _ in range(args.repeats):
+        parked.append(cpu_per_sim_s(sim, args.sim_s, args.render_hz, drive=False, camera_hz=args.camera_hz))
     out = {
-        "cpu_per_sim_s": round(cpu, 3),
-        "cpu_per_sim_s_rover_parked": round(parked, 3),
-        "cpu_per_sim_s_15hz": round(old, 3),
+        "cpu_per_sim_s": round(float(np.median(cpu)), 3),
+        "cpu_per_sim_s_rover_parked": round(float(np.median(parked)), 3),
+        "cpu_per_sim_s_15hz": round(float(np.median(old)), 3),
+        "cpu_per_sim_s_runs": [round(c, 3) for c in cpu],
         "rover_frame_ms": round(ms["rover"], 1),
         "drone_render_ms": round(ms["render"], 1),
         "h264_ms": round(ms["h264"], 1),
@@ -150,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
         "renderer": world.renderer,
         "lp_num_threads": os.environ.get("LP_NUM_THREADS", ""),
         "sim_s": args.sim_s,
+        "repeats": args.repeats,
         "cpu_ms_are": "process CPU time, all threads",
     }
     if args.json:
