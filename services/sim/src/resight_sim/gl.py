@@ -57,9 +57,11 @@ U8 = npt.NDArray[np.uint8]
 T = TypeVar("T")
 
 NEAR_M = 0.01
-# llvmpipe's rasteriser threads. CPU time is what the simulator is measured on, and on 2 cores more
-# threads cost more than they give (see the README's measurement); LP_NUM_THREADS set by the user wins.
-LP_THREADS = 1
+# llvmpipe's rasteriser threads: 0 = the render thread rasterises the frame itself (inside glReadPixels,
+# the GIL released). CPU time is what the simulator is measured on: on 2 cores 0 costs ~5 % less than
+# 1 or 2 (the README's measurement), and a frame's latency is the same as with 1. LP_NUM_THREADS set
+# by the user wins.
+LP_THREADS = 0
 
 _GL_RGB_INTEGER = 0x8D98
 _GL_RED = 0x1903
