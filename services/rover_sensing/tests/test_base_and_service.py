@@ -52,12 +52,17 @@ def test_driver_drives_the_simulated_base(tmp_path: Path) -> None:
         left, right = twist_to_wheels(0.3, 0.0, 0.26)
         t_end = time.monotonic() + 1.5
         last = first.stamp_ns
+        sent0, got = ugv.feedback_sent, 0
         while time.monotonic() < t_end:
             driver.set_wheel_speeds(left, right)  # renewed: the base stops after 1 s without one
             fb = driver.wait_feedback(last, 1.0)
             assert fb is not None
-            last = fb.stamp_ns
+            last, got = fb.stamp_ns, got + 1
             odo.update(fb.left_distance_m, fb.right_distance_m)
+        sent = ugv.feedback_sent - sent0
+        # every line the base sent reached the odometry (one may be on the wire at either end);
+        # a read that waited out its timeout used to hand over two lines, and only the newer counted
+        assert sent >= 20 and abs(got - sent) <= 2, (got, sent)
         driver.stop()
         with runner.lock:
             truth_x = sim.rover.T_world_base[0, 3]

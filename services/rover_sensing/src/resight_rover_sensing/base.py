@@ -8,11 +8,13 @@ in metres since the base started, IMU roll / pitch / yaw in degrees, battery vol
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -83,6 +85,9 @@ class UgvSerialBase:
         self._ser = serial.Serial(self.port, baudrate=baudrate, timeout=0.1, write_timeout=0.5)
         self._cond = threading.Condition()
         self._latest: BaseFeedback | None = None
+        # every feedback line of the last few seconds, in order: a reader that wakes late still gets
+        # each one (the odometry integrates them all), not only the newest
+        self._recent: deque[BaseFeedback] = deque(maxlen=256)
         self.bad_lines = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read_loop, name="ugv-serial", daemon=True)
@@ -105,7 +110,8 @@ class UgvSerialBase:
             return self._latest
 
     def wait_feedback(self, after_ns: int, timeout_s: float) -> BaseFeedback | None:
-        """The first feedback stamped after ``after_ns`` (None on timeout)."""
+        """The first feedback stamped after ``after_ns`` (None on timeout): every line in turn, so a
+        caller that asks again with the stamp it got misses none."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while self._latest is None or self._latest.stamp_ns <= after_ns:
@@ -113,13 +119,15 @@ class UgvSerialBase:
                 if left <= 0 or self._stop.is_set():
                     return None
                 self._cond.wait(left)
-            return self._latest
+            return next(fb for fb in self._recent if fb.stamp_ns > after_ns)
 
     def _read_loop(self) -> None:
         buf = b""
         while not self._stop.is_set():
             try:
-                chunk = self._ser.read(4096)
+                # what has arrived (at least one byte, or nothing after the timeout): a fixed
+                # read(4096) waits out the 0.1 s timeout and hands over two 20 Hz lines at once
+                chunk = self._ser.read(max(1, self._ser.in_waiting))
             except (serial.SerialException, OSError) as exc:
                 if not self._stop.is_set():
                     log.warning("rover base serial read failed on %s: %s", self.port, exc)
@@ -142,7 +150,10 @@ class UgvSerialBase:
                     continue
                 if fb is not None:
                     with self._cond:
+                        if self._latest is not None and fb.stamp_ns <= self._latest.stamp_ns:
+                            fb = dataclasses.replace(fb, stamp_ns=self._latest.stamp_ns + 1)  # strictly increasing
                         self._latest = fb
+                        self._recent.append(fb)
                         self._cond.notify_all()
             if len(buf) > 65536:
                 buf = b""

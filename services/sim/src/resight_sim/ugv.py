@@ -35,6 +35,7 @@ class UgvBase:
     def __init__(self, runner: RealtimeRunner, link: Path | None = None, feedback_hz: float = 20.0) -> None:
         self.runner = runner
         self.feedback_hz = feedback_hz
+        self.feedback_sent = 0  # feedback lines written to the serial link
         self.master, self._slave = os.openpty()
         tty.setraw(self._slave)
         self.device = os.ttyname(self._slave)
@@ -160,5 +161,6 @@ class UgvBase:
                 _, w, _ = select.select([], [self.master], [], 0)
                 if w:
                     os.write(self.master, line)
+                    self.feedback_sent += 1
             except OSError as exc:
                 log.debug("UGV feedback write failed: %s", exc)
