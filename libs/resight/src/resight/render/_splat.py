@@ -24,7 +24,6 @@ import numba as nb
 import numpy as np
 
 TILE = 8  # px, side of a hierarchical-z tile
-BAND = 32  # rows per band (a multiple of TILE); thread k draws bands k, k + T, k + 2T, ...
 _MARGIN = 1.0 + 1e-5  # slack on the culling bounds (float rounding of the projection)
 _EMPTY_TILE = np.uint64(0xFFFFFFFFFFFFFFFF)
 _LOW = np.uint64(0xFFFFFFFF)
@@ -134,22 +133,9 @@ def _blocks(
 
 
 @nb.njit(cache=True, inline="always")
-def _owned(v0: int, v1: int, k: int, nthreads: int) -> bool:
-    """Whether thread k owns any row of v0..v1."""
-    if nthreads == 1:
-        return True
-    for band in range(v0 // BAND, v1 // BAND + 1):
-        if band % nthreads == k:
-            return True
-    return False
-
-
-@nb.njit(cache=True, inline="always")
-def _hidden(tiles: np.ndarray, u0: int, u1: int, v0: int, v1: int, key: np.uint64, k: int, nthreads: int) -> bool:
-    """Whether every pixel thread k owns in the rectangle already holds a key of at least ``key``."""
+def _hidden(tiles: np.ndarray, u0: int, u1: int, v0: int, v1: int, key: np.uint64) -> bool:
+    """Whether every pixel in the rectangle already holds a key of at least ``key``."""
     for ty in range(v0 // TILE, v1 // TILE + 1):
-        if nthreads > 1 and (ty * TILE // BAND) % nthreads != k:
-            continue
         for tx in range(u0 // TILE, u1 // TILE + 1):
             if tiles[ty, tx] < key:
                 return False
@@ -157,14 +143,11 @@ def _hidden(tiles: np.ndarray, u0: int, u1: int, v0: int, v1: int, key: np.uint6
 
 
 @nb.njit(cache=True)
-def _build_tiles(zkey: np.ndarray, tiles: np.ndarray, k: int, nthreads: int) -> None:
-    """tiles[ty, tx] = the smallest key (the farthest pixel, 0 = a pixel still empty) of its pixels,
-    for the tiles in thread k's bands."""
+def _build_tiles(zkey: np.ndarray, tiles: np.ndarray) -> None:
+    """tiles[ty, tx] = the smallest key (the farthest pixel, 0 = a pixel still empty) of its pixels."""
     height, width = zkey.shape
     nty, ntx = tiles.shape
     for ty in range(nty):
-        if nthreads > 1 and (ty * TILE // BAND) % nthreads != k:
-            continue
         for tx in range(ntx):
             tiles[ty, tx] = _EMPTY_TILE
         for vv in range(ty * TILE, min(height, (ty + 1) * TILE)):
@@ -176,11 +159,10 @@ def _build_tiles(zkey: np.ndarray, tiles: np.ndarray, k: int, nthreads: int) -> 
 
 
 @nb.njit(cache=True, inline="always")
-def _depth_key(f: np.ndarray, fb: np.ndarray, iz: float) -> np.uint64:
+def _depth_key(iz: float) -> np.uint64:
     """The float32 bits of inverse depth ``iz`` > 0 in a key's high half (positive floats order as
-    their bits do); ``f`` / ``fb``: a 1-element float32 array and its uint32 view (the bit cast)."""
-    f[0] = iz
-    return np.uint64(fb[0]) << np.uint64(32)
+    their bits do)."""
+    return np.uint64(np.float32(iz).view(np.uint32)) << np.uint64(32)
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True)
@@ -204,8 +186,7 @@ def _splat(
     block_size: int,
     round_ends: np.ndarray,
     cull: bool,
-    nthreads: int,
-    zkey: np.ndarray,
+    zkeys: np.ndarray,
     tiles: np.ndarray,
     stats: np.ndarray,
 ) -> None:
@@ -217,7 +198,7 @@ def _splat(
     ``cull`` every round after the first skips what the hierarchical z of the rounds before hides.
     ``stats[k]``: thread k's blocks culled, surfels culled, surfels drawn, pixels tested.
     """
-    height, width = zkey.shape
+    nthreads, height, width = zkeys.shape
     n = pts.shape[0]
     ifx = 1.0 / fx
     ify = 1.0 / fy
@@ -231,22 +212,23 @@ def _splat(
     fxy = fx * fy
     pad = max_r_px + 1.0
     for k in nb.prange(nthreads):
-        f = np.empty(1, np.float32)
-        fb = f.view(np.uint32)
+        zkey = zkeys[k]
+        tile = tiles[k]
+        # counted in locals, stored once (threads writing neighbouring cells would share a cache line)
+        n_blocks_culled = 0
+        n_culled = 0
+        n_drawn = 0
+        n_pixels = 0
         start = 0
         for r in range(round_ends.shape[0]):
             end = round_ends[r]
             test = cull and r > 0
             if test:
-                _build_tiles(zkey, tiles, k, nthreads)
-            for j in range(start, end):
+                _build_tiles(zkey, tile)
+            for j in range(start + (k - start) % nthreads, end, nthreads):
                 b = order[j]
-                if not _owned(rects[b, 2], rects[b, 3], k, nthreads):
-                    continue
-                if test and _hidden(
-                    tiles, rects[b, 0], rects[b, 1], rects[b, 2], rects[b, 3], _depth_key(f, fb, izmax[b]), k, nthreads
-                ):
-                    stats[k, 0] += 1
+                if test and _hidden(tile, rects[b, 0], rects[b, 1], rects[b, 2], rects[b, 3], _depth_key(izmax[b])):
+                    n_blocks_culled += 1
                     continue
                 for i in range(b * block_size, min(n, (b + 1) * block_size)):
                     x = pts[i, 0]
@@ -285,7 +267,7 @@ def _splat(
                     ev = min(np.sqrt(svv), max_r_px)
                     v0 = max(int(np.ceil(v - ev)), 0)
                     v1 = min(int(np.floor(v + ev)), height - 1)
-                    if v0 > v1 or not _owned(v0, v1, k, nthreads):
+                    if v0 > v1:
                         continue
                     eu = min(np.sqrt(suu), max_r_px)
                     u0 = max(int(np.ceil(u - eu)), 0)
@@ -294,8 +276,8 @@ def _splat(
                         continue
                     iz_lo = 1.0 / (zc + rw)
                     iz_hi = 1.0 / (zc - rw) if zc - rw > near else 1.0 / near
-                    if test and _hidden(tiles, u0, u1, v0, v1, _depth_key(f, fb, iz_hi * _MARGIN), k, nthreads):
-                        stats[k, 1] += 1
+                    if test and _hidden(tile, u0, u1, v0, v1, _depth_key(iz_hi * _MARGIN)):
+                        n_culled += 1
                         continue
                     suv = r2 * (fxy * xz * yz * i2 - pa * pb)
                     det = suu * svv - suv * suv
@@ -305,7 +287,7 @@ def _splat(
                     qa = svv * idet
                     qb = -2.0 * suv * idet
                     qc = suu * idet
-                    stats[k, 2] += 1
+                    n_drawn += 1
                     # along a pixel ray (px, py, 1)·z the plane is hit at 1/z = (ncx px + ncy py + ncz) / c:
                     # inverse depth is affine in the pixel coordinates
                     c = ncx * xc + ncy * yc + ncz * zc
@@ -318,11 +300,9 @@ def _splat(
                         ia = ncx * ifx * ic_
                         ib = ncy * ify * ic_
                         ic = (ncz - ncx * cx * ifx - ncy * cy * ify) * ic_
-                    stats[k, 3] += (u1 - u0 + 1) * (v1 - v0 + 1)
+                    n_pixels += (u1 - u0 + 1) * (v1 - v0 + 1)
                     row_id = np.uint64(i)
                     for vv in range(v0, v1 + 1):
-                        if nthreads > 1 and (vv // BAND) % nthreads != k:
-                            continue
                         dv = vv - v
                         row = ib * vv + ic
                         # inside the ellipse: qa du² + qb dv du + qc dv² <= 1
@@ -331,10 +311,24 @@ def _splat(
                         # branch-free: a pixel outside the ellipse offers key 0, which never wins
                         for uu in range(u0, u1 + 1):
                             du = uu - u
-                            key = _depth_key(f, fb, min(max(ia * uu + row, iz_lo), iz_hi)) | row_id
+                            key = _depth_key(min(max(ia * uu + row, iz_lo), iz_hi)) | row_id
                             key = key if (qa * du + lin) * du + cst <= 0.0 else np.uint64(0)
                             zkey[vv, uu] = max(zkey[vv, uu], key)
             start = end
+        stats[k, 0] = n_blocks_culled
+        stats[k, 1] = n_culled
+        stats[k, 2] = n_drawn
+        stats[k, 3] = n_pixels
+
+
+@nb.njit(parallel=True, cache=True)
+def _merge(zkeys: np.ndarray) -> None:
+    """zkeys[0] = the largest key of every thread's buffer, per pixel."""
+    nthreads, height, width = zkeys.shape
+    for vv in nb.prange(height):
+        for k in range(1, nthreads):
+            for uu in range(width):
+                zkeys[0, vv, uu] = max(zkeys[0, vv, uu], zkeys[k, vv, uu])
 
 
 @nb.njit(parallel=True, cache=True)
@@ -397,8 +391,6 @@ def _fill(
     ify = 1.0 / fy
     count = np.zeros(height, dtype=np.int64)
     for vv in nb.prange(height):
-        f = np.empty(1, np.float32)
-        fb = f.view(np.uint32)
         for uu in range(width):
             key = zkey[vv, uu]
             i = np.int64(key & _LOW) if key else -1
@@ -461,8 +453,7 @@ def _fill(
                     depth_out[vv, uu] = 0.0
                     ids_out[vv, uu] = -1
             elif i >= 0:
-                fb[0] = np.uint32(key >> np.uint64(32))
-                depth_out[vv, uu] = 1.0 / f[0]
+                depth_out[vv, uu] = 1.0 / np.uint32(key >> np.uint64(32)).view(np.float32)
                 ids_out[vv, uu] = i
             else:
                 depth_out[vv, uu] = 0.0
