@@ -251,3 +251,29 @@ def test_the_lockstep_simulation_takes_the_setting(monkeypatch: pytest.MonkeyPat
     assert Simulation(SimConfig(seed=0, renderer="gl")).world.renderer == "gl"
     with pytest.raises(ValueError, match="unknown renderer 'vulkan'"):
         World(small, 0, "vulkan")
+
+
+def test_video_frames_are_the_pictures_yuv(gl_world: World) -> None:
+    """The drone camera's YUV 4:2:0 (what the Tello emulator encodes) is the colour render's, converted
+    as FFmpeg's swscale converts (BT.601, limited range), and encodes to H.264 that decodes to it."""
+    import av
+    from resight_sim.tello.video import H264Encoder
+
+    _, T, intr, exclude, poses = _views(gl_world)[1]
+    rgb = gl_world.render_rgb(T, intr, exclude, poses)
+    yuv = gl_world.render_i420(T, intr, exclude, poses)
+    h, w = rgb.shape[:2]
+    assert yuv.shape == (h * 3 // 2, w)
+    d = np.abs(yuv.astype(int) - gl.i420_of(rgb))
+    assert d.max() <= 1 and np.mean(d > 0) < 1e-4  # float32 rounding in the shader vs numpy
+    ref = np.asarray(av.VideoFrame.from_ndarray(rgb, format="rgb24").reformat(format="yuv420p").to_ndarray())
+    dy, duv = np.abs(yuv[:h].astype(int) - ref[:h]), np.abs(yuv[h:].astype(int) - ref[h:])
+    assert np.mean(dy <= 1) == 1.0 and duv.mean() < 1.0  # chroma: a 2 x 2 mean, swscale filters
+    ray = gl_world.render_raycast(T, intr, exclude, poses)[0]
+    assert np.array_equal(gl_world._render_i420_raycast(T, intr, exclude, poses), gl.i420_of(ray))
+    enc, dec = H264Encoder(), av.CodecContext.create("h264", "r")
+    frames = []
+    for _ in range(3):
+        for pkt in dec.parse(enc.encode(yuv)):
+            frames += [f.to_ndarray(format="rgb24") for f in dec.decode(pkt)]
+    assert frames and np.abs(frames[-1].astype(int) - rgb).mean() < 6

@@ -56,7 +56,7 @@ def frame_costs(sim: Simulation, n: int) -> dict[str, float]:
         sim.rover_rgbd()
         rover.append(_cpu() - c)
         c = _cpu()
-        frame = sim.drone_image("0")
+        frame = sim.drone_video_frame("0")  # as the Tello emulator renders it: YUV 4:2:0 for the encoder
         render.append(_cpu() - c)
         c = _cpu()
         enc.encode(frame)
@@ -91,7 +91,7 @@ def cpu_per_sim_s(
             ).SerializeToString()
         if k % 2 == 0:  # drone video 30 fps, truth 30 Hz
             if frame is None or (k // 2) % render_every == 0:
-                frame = sim.drone_image("0")
+                frame = sim.drone_video_frame("0")
             datagrams(enc.encode(frame))
             for name, T in sim.truth().items():
                 sim_pb2.TruthPose(

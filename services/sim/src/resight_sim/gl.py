@@ -21,6 +21,11 @@ It draws the ray caster's picture (``World.render_raycast``), not an approximati
   per triangle (a body's computed from its rotated normals for every frame, on the CPU, by the
   same code as the ray caster's).
 
+Video: the drone camera's frames go to an H.264 encoder, which wants YUV 4:2:0. In mode ``"i420"``
+the fragment shader writes each pixel's Y, U, V (BT.601, limited range, as FFmpeg's swscale) in
+place of its RGB, and a numba kernel keeps Y and averages each 2 x 2 block's U and V
+(:func:`i420_of` is the same on the CPU): cheaper than an RGB read back and converted by swscale.
+
 Threads: a GL context is current in one thread. :class:`GlRenderer` owns one thread that creates
 the context and makes every GL call; :meth:`GlRenderer.render` posts a request and waits for it
 (waiting releases the GIL). The frame is finished and read back by ``glReadPixels`` called
@@ -48,6 +53,8 @@ import numpy as np
 import numpy.typing as npt
 from resight.v1 import common_pb2
 
+from resight_sim import kernels
+
 log = logging.getLogger(__name__)
 
 F32 = npt.NDArray[np.float32]
@@ -65,6 +72,7 @@ LP_THREADS = 0
 
 _GL_RGB_INTEGER = 0x8D98
 _GL_RED = 0x1903
+_GL_RGBA_INTEGER = 0x8D99
 _GL_COLOR = 0x1800
 _GL_DEPTH = 0x1801
 _GL_UNSIGNED_BYTE = 0x1401
@@ -112,12 +120,51 @@ void main() {
     int k = v_tex.x + y * w + x;
     uint t = texels[k];
     vec3 c = vec3(float(t & 255u), float((t >> 8) & 255u), float((t >> 16) & 255u));
-    color = uvec4(uvec3(min(c * v_shade, 255.0)), 255u);  // uint() truncates, as int() does (c * shade >= 0)
+    uvec3 q = uvec3(min(c * v_shade, 255.0));  // uint() truncates, as int() does (c * shade >= 0)
+#ifdef WITH_YUV
+    vec3 f = vec3(q);
+    color = uvec4(uint(dot(f, Y_RGB) + Y0), uint(dot(f, U_RGB) + C0), uint(dot(f, V_RGB) + C0), 255u);
+#else
+    color = uvec4(q, 255u);
+#endif
 #ifdef WITH_DEPTH
     depth = v_z;
 #endif
 }
 """
+
+# BT.601, limited range (FFmpeg swscale's default for RGB -> yuv420p); + 0.5 rounds to nearest
+Y_RGB = (65.481 / 255, 128.553 / 255, 24.966 / 255)
+U_RGB = (-37.797 / 255, -74.203 / 255, 112.0 / 255)
+V_RGB = (112.0 / 255, -93.786 / 255, -18.214 / 255)
+Y0, C0 = 16.5, 128.5
+MODES = ("rgbd", "rgb", "i420")
+
+
+def _constants(src: str) -> str:
+    for name, vec in (("Y_RGB", Y_RGB), ("U_RGB", U_RGB), ("V_RGB", V_RGB)):
+        src = src.replace(name, "vec3(" + ", ".join(f"{x:.9f}" for x in vec) + ")")
+    return src.replace("Y0", f"{Y0:.1f}").replace("C0", f"{C0:.1f}")
+
+
+def yuv_of(rgb: U8) -> U8:
+    """Each pixel's Y, U, V (H x W x 3) as the ``"i420"`` mode's shader computes them (float32, rounded)."""
+    c = rgb.astype(np.float32)
+    out = np.empty(rgb.shape, np.uint8)
+    for k, (vec, off) in enumerate(((Y_RGB, Y0), (U_RGB, C0), (V_RGB, C0))):
+        out[..., k] = (c @ np.asarray(vec, np.float32) + np.float32(off)).astype(np.uint8)
+    return out
+
+
+def i420_of(rgb: U8) -> U8:
+    """The planes the ``"i420"`` mode returns (Y, then U, then V: (3H/2) x W) from an RGB image of even
+    size, on the CPU (the ray caster's video frames): ``yuv_of``, then ``kernels.i420_planes``."""
+    h, w = rgb.shape[:2]
+    if h % 2 or w % 2:
+        raise ValueError(f"YUV 4:2:0 needs an even image size, got {w}x{h}")
+    out = np.empty((h * 3 // 2, w), np.uint8)
+    kernels.i420_planes(yuv_of(rgb), out)
+    return out
 
 
 class GlUnavailable(RuntimeError):
@@ -173,7 +220,7 @@ class _Scene:
     """GL-thread objects of one world: the texel buffer, the vertices, the draw ranges."""
 
     def __init__(
-        self, ctx: moderngl.Context, progs: dict[bool, moderngl.Program], texels: U8, parts: list[MeshPart]
+        self, ctx: moderngl.Context, progs: dict[str, moderngl.Program], texels: U8, parts: list[MeshPart]
     ) -> None:
         packed = packed_texels(texels)
         if packed.nbytes > ctx.info["GL_MAX_SHADER_STORAGE_BLOCK_SIZE"]:
@@ -237,18 +284,17 @@ class _Gl:
         settings: dict[str, Any] = {"backend": "egl"}  # headless; the stub types **settings wrongly
         self.ctx = moderngl.create_standalone_context(require=430, **settings)
         self.info = f"{self.ctx.info['GL_RENDERER']}, OpenGL {self.ctx.info['GL_VERSION']}"
+        defines = {"rgbd": "#define WITH_DEPTH", "rgb": "", "i420": "#define WITH_YUV"}
         self.progs = {
-            d: self.ctx.program(
+            m: self.ctx.program(
                 vertex_shader=_VERTEX,
-                fragment_shader=_FRAGMENT.replace(
-                    "#version 430", "#version 430\n#define WITH_DEPTH" if d else "#version 430"
-                ),
+                fragment_shader=_constants(_FRAGMENT.replace("#version 430", "#version 430\n" + defines[m])),
             )
-            for d in (True, False)
+            for m in MODES
         }
-        self.uniforms = {d: (_uniform(p, "P"), _uniform(p, "M")) for d, p in self.progs.items()}
+        self.uniforms = {m: (_uniform(p, "P"), _uniform(p, "M")) for m, p in self.progs.items()}
         self.scenes: dict[int, _Scene] = {}
-        self.fbos: dict[tuple[int, int, bool], moderngl.Framebuffer] = {}
+        self.fbos: dict[tuple[int, int, str], tuple[moderngl.Framebuffer, ...]] = {}
         lib = ctypes.CDLL(ctypes.util.find_library("GL") or "libGL.so.1")
         # ctypes releases the GIL for the call: llvmpipe rasterises the frame inside glReadPixels
         self.read_pixels = lib.glReadPixels
@@ -270,34 +316,45 @@ class _Gl:
         self.zeros_u = (ctypes.c_uint * 4)()
         self.zeros_f = (ctypes.c_float * 4)()
         self.far = (ctypes.c_float * 1)(1.0)
+        self.black_yuv = (ctypes.c_uint * 4)(16, 128, 128, 255)  # black in limited-range YUV
 
-    def fbo(self, w: int, h: int, depth: bool) -> moderngl.Framebuffer:
-        key = (w, h, depth)
-        fbo = self.fbos.get(key)
-        if fbo is None:
+    def fbo(self, w: int, h: int, mode: str) -> tuple[moderngl.Framebuffer, ...]:
+        """The framebuffer of a size and mode: colour (RGBA8UI; Y, U, V in mode "i420") and, in mode
+        "rgbd", z (R32F)."""
+        key = (w, h, mode)
+        fbos = self.fbos.get(key)
+        if fbos is None:
             if len(self.fbos) >= 6:
-                old = self.fbos.pop(next(iter(self.fbos)))
-                for a in (*old.color_attachments, old.depth_attachment):
-                    a.release()
-                old.release()
-            colour = [self.ctx.renderbuffer((w, h), 4, dtype="u1")]
-            if depth:
-                colour.append(self.ctx.renderbuffer((w, h), 1, dtype="f4"))
-            fbo = self.ctx.framebuffer(colour, self.ctx.depth_renderbuffer((w, h)))
-            self.fbos[key] = fbo
-        return fbo
+                for old in self.fbos.pop(next(iter(self.fbos))):
+                    for a in (*old.color_attachments, old.depth_attachment):
+                        if a is not None:
+                            a.release()
+                    old.release()
+            if mode == "i420" and (w % 2 or h % 2):
+                raise ValueError(f"YUV 4:2:0 needs an even image size, got {w}x{h}")
+            attachments = [self.ctx.renderbuffer((w, h), 4, dtype="u1")]
+            if mode == "rgbd":
+                attachments.append(self.ctx.renderbuffer((w, h), 1, dtype="f4"))
+            fbos = (self.ctx.framebuffer(attachments, self.ctx.depth_renderbuffer((w, h))),)
+            self.fbos[key] = fbos
+        return fbos
 
-    def render(self, scene_id: int, P: F64, draws: list[Draw], w: int, h: int, depth: bool) -> tuple[U8, F32 | None]:
+    def _read(self, attachment: int, w: int, h: int, fmt: int, typ: int, out: npt.NDArray[Any]) -> None:
+        self.read_buffer(_GL_COLOR_ATTACHMENT0 + attachment)
+        self.read_pixels(0, 0, w, h, fmt, typ, out.ctypes.data)
+
+    def render(self, scene_id: int, P: F64, draws: list[Draw], w: int, h: int, mode: str) -> tuple[U8, F32 | None]:
         scene = self.scenes[scene_id]
-        fbo = self.fbo(w, h, depth)
-        fbo.use()
+        fbos = self.fbo(w, h, mode)
+        fbos[0].use()
         self.ctx.enable_only(moderngl.DEPTH_TEST)  # no culling, no blending
-        self.clear_uint(_GL_COLOR, 0, self.zeros_u)  # colour 0 and depth 0 where nothing is hit
-        if depth:
+        # colour 0 (black) and depth 0 where nothing is hit
+        self.clear_uint(_GL_COLOR, 0, self.black_yuv if mode == "i420" else self.zeros_u)
+        if mode == "rgbd":
             self.clear_float(_GL_COLOR, 1, self.zeros_f)
         self.clear_float(_GL_DEPTH, 0, self.far)
-        u_P, u_M = self.uniforms[depth]
-        vao = scene.vaos[depth]
+        u_P, u_M = self.uniforms[mode]
+        vao = scene.vaos[mode]
         scene.texels.bind_to_storage_buffer(0)
         u_P.write(P.T.astype(np.float32).tobytes())
         for d in draws:
@@ -308,15 +365,19 @@ class _Gl:
                 scene.sort_room(d.M)
             u_M.write(d.M.T.astype(np.float32).tobytes())
             vao.render(vertices=n, first=first)
-        rgb = np.empty((h, w, 3), np.uint8)
         self.pixel_store(_GL_PACK_ALIGNMENT, 1)
-        self.read_buffer(_GL_COLOR_ATTACHMENT0)
-        self.read_pixels(0, 0, w, h, _GL_RGB_INTEGER, _GL_UNSIGNED_BYTE, rgb.ctypes.data)
+        if mode == "i420":
+            yuva = np.empty((h, w, 4), np.uint8)
+            self._read(0, w, h, _GL_RGBA_INTEGER, _GL_UNSIGNED_BYTE, yuva)  # a plain copy, no conversion
+            out = np.empty((h * 3 // 2, w), np.uint8)
+            kernels.i420_planes(yuva, out)
+            return out, None
+        rgb = np.empty((h, w, 3), np.uint8)
+        self._read(0, w, h, _GL_RGB_INTEGER, _GL_UNSIGNED_BYTE, rgb)
         z: F32 | None = None
-        if depth:
+        if mode == "rgbd":
             z = np.empty((h, w), np.float32)
-            self.read_buffer(_GL_COLOR_ATTACHMENT0 + 1)
-            self.read_pixels(0, 0, w, h, _GL_RED, _GL_FLOAT, z.ctypes.data)
+            self._read(1, w, h, _GL_RED, _GL_FLOAT, z)
         return rgb, z
 
     def release(self) -> None:
@@ -387,11 +448,14 @@ class GlRenderer:
             self._post(drop)
 
     def render(
-        self, scene_id: int, P: F64, draws: list[Draw], width: int, height: int, depth: bool = True
+        self, scene_id: int, P: F64, draws: list[Draw], width: int, height: int, mode: str = "rgbd"
     ) -> tuple[U8, F32 | None]:
         """Draw ``draws`` of a scene (in order: the depth test keeps the nearest) with projection
-        ``P``; colour (H x W x 3) and, with ``depth``, camera z (H x W, 0 = nothing hit)."""
-        return self._call(lambda gl: gl.render(scene_id, P, draws, width, height, depth))
+        ``P``. ``mode`` "rgbd": colour (H x W x 3) and camera z (H x W, 0 = nothing hit); "rgb": the
+        colour alone; "i420": YUV 4:2:0 planes ((3H/2) x W, :func:`i420_of`) alone."""
+        if mode not in MODES:
+            raise ValueError(f"unknown render mode {mode!r}: expected one of {', '.join(MODES)}")
+        return self._call(lambda gl: gl.render(scene_id, P, draws, width, height, mode))
 
     def close(self) -> None:
         if not self._closed:

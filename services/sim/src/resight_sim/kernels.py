@@ -165,3 +165,27 @@ def depth_noise(
             if v < min_r or v > max_r:
                 continue
             out[i, j] = np.float32(round(v * 1000.0) / 1000.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def i420_planes(yuv: npt.NDArray[np.uint8], out: npt.NDArray[np.uint8]) -> None:  # pragma: no cover - compiled
+    """Planar YUV 4:2:0 ((3H/2) x W: Y, then U, then V) of per-pixel Y, U, V (H x W x >= 3, even size):
+    Y as it is, U and V the rounded mean of each 2 x 2 block."""
+    h, w = yuv.shape[0], yuv.shape[1]
+    flat = out.reshape(-1)
+    n = h * w
+    q = n // 4
+    for i in range(h):
+        for j in range(w):
+            flat[i * w + j] = yuv[i, j, 0]
+    for i in range(h // 2):
+        for j in range(w // 2):
+            k = i * (w // 2) + j
+            for c in range(1, 3):
+                s = (
+                    np.int32(yuv[2 * i, 2 * j, c])
+                    + np.int32(yuv[2 * i, 2 * j + 1, c])
+                    + np.int32(yuv[2 * i + 1, 2 * j, c])
+                    + np.int32(yuv[2 * i + 1, 2 * j + 1, c])
+                )
+                flat[n + (c - 1) * q + k] = np.uint8((s + 2) >> 2)

@@ -187,6 +187,12 @@ class Simulation:
         T, poses = snapshot or self.drone_snapshot(drone_id)
         return self.world.render_rgb(T, self.drone_intrinsics, exclude=(d.name,), poses=poses)
 
+    def drone_video_frame(self, drone_id: str | int, snapshot: Snapshot | None = None) -> U8:
+        """``drone_image`` as YUV 4:2:0 planes for the H.264 encoder ((3 x 720 / 2) x 960: Y, U, V)."""
+        d = self.drone(drone_id)
+        T, poses = snapshot or self.drone_snapshot(drone_id)
+        return self.world.render_i420(T, self.drone_intrinsics, exclude=(d.name,), poses=poses)
+
     def drone_send(self, drone_id: str | int, text: str) -> str | None:
         """A Tello SDK command: the immediate reply (reads, errors), or None while a manoeuvre
         runs (then ``drone_reply``) and for commands the firmware never answers."""

@@ -451,8 +451,31 @@ class World:
     ) -> U8:
         """The colour of ``render`` alone (the GL backend then writes and reads no depth)."""
         if self._gl is not None:
-            return self._render_gl(T_world_camera, intr, exclude, poses, False)[0]
+            return self._render_gl(T_world_camera, intr, exclude, poses, "rgb")[0]
         return self.render_raycast(T_world_camera, intr, exclude, poses)[0]
+
+    def render_i420(
+        self,
+        T_world_camera: F64,
+        intr: common_pb2.CameraIntrinsics,
+        exclude: tuple[str, ...] = (),
+        poses: dict[str, F64 | None] | None = None,
+    ) -> U8:
+        """The colour of ``render`` as YUV 4:2:0 planes, ready for a video encoder: Y (H x W), then U
+        and V (H/2 x W/2 each) in one (3H/2) x W array (``gl.i420_of``: BT.601, limited range; the GL
+        backend converts as it draws, the ray caster's image is converted on the CPU)."""
+        if self._gl is not None:
+            return self._render_gl(T_world_camera, intr, exclude, poses, "i420")[0]
+        return self._render_i420_raycast(T_world_camera, intr, exclude, poses)
+
+    def _render_i420_raycast(
+        self,
+        T_world_camera: F64,
+        intr: common_pb2.CameraIntrinsics,
+        exclude: tuple[str, ...] = (),
+        poses: dict[str, F64 | None] | None = None,
+    ) -> U8:
+        return gl.i420_of(self.render_raycast(T_world_camera, intr, exclude, poses)[0])
 
     def render_gl(
         self,
@@ -462,7 +485,7 @@ class World:
         poses: dict[str, F64 | None] | None = None,
     ) -> tuple[U8, F32]:
         """``render`` with the GL rasteriser; GlUnavailable when this world has no GL context."""
-        rgb, depth = self._render_gl(T_world_camera, intr, exclude, poses, True)
+        rgb, depth = self._render_gl(T_world_camera, intr, exclude, poses, "rgbd")
         assert depth is not None
         return rgb, depth
 
@@ -472,7 +495,7 @@ class World:
         intr: common_pb2.CameraIntrinsics,
         exclude: tuple[str, ...],
         poses: dict[str, F64 | None] | None,
-        depth: bool,
+        mode: str,
     ) -> tuple[U8, F32 | None]:
         if self._gl is None:
             raise gl.GlUnavailable("this world renders with the ray caster (no GL context)")
@@ -491,7 +514,7 @@ class World:
             shade = self._shade_of(b.normals_body @ Tb[:3, :3].T)
             draws.append(gl.Draw(name, T_camera_world @ Tb, shade))
         draws.append(gl.Draw("", T_camera_world))
-        return self._gl.render(scene, gl.projection(intr), draws, intr.width, intr.height, depth)
+        return self._gl.render(scene, gl.projection(intr), draws, intr.width, intr.height, mode)
 
     def _gl_scene_id(self) -> int:
         """This world's scene in the GL context, uploaded on first use and again after ``add_body``."""

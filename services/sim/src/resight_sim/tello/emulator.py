@@ -6,9 +6,9 @@
   port set with ``port <state> <video>``), sent from the emulator's own address so a client
   with several drones can tell them apart.
 - Video: after ``streamon``, H.264 (Annex B) access units cut into 1460-byte datagrams to the
-  client's port 11111. Frames are rendered at ``render_hz`` and encoded at ``video_fps``; when
-  ``render_hz`` < ``video_fps`` the last rendered frame is encoded again (a documented cost
-  saving, see the README).
+  client's port 11111. Frames are rendered at ``render_hz`` (the service's default: every video
+  frame) and encoded at ``video_fps``; when ``render_hz`` < ``video_fps`` the last rendered frame
+  is encoded again.
 - One emulator per drone and loopback address (127.0.0.1, 127.0.0.2, ...).
 """
 
@@ -173,7 +173,7 @@ class TelloEmulator:
                 with self.runner.lock:  # snapshot under the lock, render outside it
                     sim = self.runner.sim  # the same world for both (a reset may swap it in between)
                     snap = sim.drone_snapshot(self.drone_id)
-                frame = sim.drone_image(self.drone_id, snap)
+                frame = sim.drone_video_frame(self.drone_id, snap)
             au = encoder.encode(frame)
             n += 1
             addr = (self._client_ip, self._video_port)

@@ -33,11 +33,18 @@ class H264Encoder:
         self._ctx = ctx
         self._pts = 0
 
-    def encode(self, rgb: npt.NDArray[np.uint8]) -> bytes:
-        """One access unit (Annex B) for an H x W x 3 RGB frame."""
-        if rgb.shape != (self.height, self.width, 3):
-            raise ValueError(f"frame must be {self.height}x{self.width}x3, got {rgb.shape}")
-        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+    def encode(self, image: npt.NDArray[np.uint8]) -> bytes:
+        """One access unit (Annex B) for an H x W x 3 RGB frame, or for the YUV 4:2:0 planes of one
+        ((3H/2) x W: Y, U, V, as ``World.render_i420`` gives them; swscale then has nothing to do)."""
+        if image.shape == (self.height * 3 // 2, self.width):
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="yuv420p")
+        elif image.shape == (self.height, self.width, 3):
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
+        else:
+            raise ValueError(
+                f"frame must be {self.height}x{self.width}x3 RGB or {self.height * 3 // 2}x{self.width} I420, "
+                f"got {image.shape}"
+            )
         frame.pts = self._pts
         self._pts += 1
         return b"".join(bytes(p) for p in self._ctx.encode(frame))
