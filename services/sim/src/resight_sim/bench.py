@@ -8,8 +8,10 @@ of its 30 video frames per second and H.264-encoded, Tello state 10 Hz, truth 30
 the same with the rover standing (the usual mission phase); ``cpu_per_sim_s_15hz`` the former
 defaults (rover 15 Hz, a fresh drone render for every other video frame). Each is the median of
 ``--repeats`` measurements of ``--sim-s`` simulated seconds (``cpu_per_sim_s_runs``: the default
-run's). ``h264_ms`` is the encoder alone per frame (``h264_cpu_per_sim_s`` at 30 fps). Process CPU
-time: every thread counts, the GL render thread's and llvmpipe's included.
+run's). ``drone_render_ms`` is a video frame's render (YUV 4:2:0, as the emulator asks for it),
+``h264_ms`` its encoding alone (``h264_cpu_per_sim_s`` at 30 fps), ``h264_rgb_ms`` the encoding of
+an RGB frame (swscale converting it first). Process CPU time: every thread counts, the GL render
+thread's and llvmpipe's included.
 """
 
 from __future__ import annotations
@@ -46,8 +48,8 @@ def fly(sim: Simulation) -> None:
 
 def frame_costs(sim: Simulation, n: int) -> dict[str, float]:
     """Median CPU ms per rover RGB-D frame, per drone render, per H.264 frame, both moving."""
-    enc = H264Encoder()
-    rover, render, h264 = [], [], []
+    enc, enc_rgb = H264Encoder(), H264Encoder()
+    rover, render, h264, h264_rgb = [], [], [], []
     for _ in range(n):
         sim.rover.set_wheel_speeds(0.3, 0.25)
         fly(sim)
@@ -61,7 +63,14 @@ def frame_costs(sim: Simulation, n: int) -> dict[str, float]:
         c = _cpu()
         enc.encode(frame)
         h264.append(_cpu() - c)
-    ms = {k: 1000 * float(np.median(v)) for k, v in (("rover", rover), ("render", render), ("h264", h264))}
+        rgb = sim.drone_image("0")
+        c = _cpu()
+        enc_rgb.encode(rgb)  # what encoding cost when the renderer gave RGB (swscale converts it)
+        h264_rgb.append(_cpu() - c)
+    ms = {
+        k: 1000 * float(np.median(v))
+        for k, v in (("rover", rover), ("render", render), ("h264", h264), ("h264_rgb", h264_rgb))
+    }
     return ms
 
 
@@ -160,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
         "drone_render_ms": round(ms["render"], 1),
         "h264_ms": round(ms["h264"], 1),
         "h264_cpu_per_sim_s": round(30 * ms["h264"] / 1000, 3),
+        "h264_rgb_ms": round(ms["h264_rgb"], 1),
         "drone_frame_ms": round(ms["render"] + ms["h264"], 1),
         "camera_hz": args.camera_hz,
         "drone_render_hz": args.render_hz,
