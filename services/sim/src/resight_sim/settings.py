@@ -22,11 +22,11 @@ class SimSettings(BaseSettings):
     time_scale: float = Field(1.0, gt=0.0, le=100.0)  # simulated seconds per wall-clock second
     tello_host: str = "127.0.0.1"  # drone i listens on 127.0.0.(1+i)
     tello_port: int = Field(9889, ge=0, le=65535)  # 0 = any free port (tests)
-    camera_hz: float = Field(15.0, gt=0.0, le=60.0)  # rover RGB-D, simulated time
+    camera_hz: float = Field(30.0, gt=0.0, le=60.0)  # rover RGB-D, simulated time
     truth_hz: float = Field(30.0, gt=0.0, le=200.0)
     state_hz: float = Field(10.0, gt=0.0, le=50.0)  # Tello state string
     video_fps: int = Field(30, ge=1, le=30)  # H.264 frames per second
-    drone_render_hz: float = Field(15.0, gt=0.0, le=30.0)  # fresh drone-camera renders per second
+    drone_render_hz: float = Field(30.0, gt=0.0, le=30.0)  # fresh drone-camera renders per second
     ugv_hz: float = Field(20.0, gt=0.0, le=100.0)  # UGV feedback
     serial: bool = True  # create the UGV pty and its link
     # seat drone "0" by hand at start (the seed's placement error, as the lock-step evaluation and a
