@@ -213,6 +213,7 @@ def _splat(
     pad = max_r_px + 1.0
     for k in nb.prange(nthreads):
         zkey = zkeys[k]
+        zflat = zkey.reshape(-1)
         tile = tiles[k]
         # counted in locals, stored once (threads writing neighbouring cells would share a cache line)
         n_blocks_culled = 0
@@ -304,16 +305,20 @@ def _splat(
                     row_id = np.uint64(i)
                     for vv in range(v0, v1 + 1):
                         dv = vv - v
-                        row = ib * vv + ic
                         # inside the ellipse: qa du² + qb dv du + qc dv² <= 1
                         lin = qb * dv
                         cst = qc * dv * dv - 1.0
-                        # branch-free: a pixel outside the ellipse offers key 0, which never wins
-                        for uu in range(u0, u1 + 1):
-                            du = uu - u
-                            key = _depth_key(min(max(ia * uu + row, iz_lo), iz_hi)) | row_id
+                        du = u0 - u
+                        iz = ia * u0 + ib * vv + ic
+                        # branch-free, unsigned flat index (no negative-index wraparound): a pixel
+                        # outside the ellipse offers key 0, which never wins
+                        base = np.uint64(vv * width)
+                        for uu in range(np.uint64(u0), np.uint64(u1 + 1)):
+                            key = _depth_key(min(max(iz, iz_lo), iz_hi)) | row_id
                             key = key if (qa * du + lin) * du + cst <= 0.0 else np.uint64(0)
-                            zkey[vv, uu] = max(zkey[vv, uu], key)
+                            zflat[base + uu] = max(zflat[base + uu], key)
+                            du += 1.0
+                            iz += ia
             start = end
         stats[k, 0] = n_blocks_culled
         stats[k, 1] = n_culled
