@@ -231,7 +231,7 @@ def _splat(
                 if test and _hidden(tile, rects[b, 0], rects[b, 1], rects[b, 2], rects[b, 3], _depth_key(izmax[b])):
                     n_blocks_culled += 1
                     continue
-                for i in range(b * block_size, min(n, (b + 1) * block_size)):
+                for i in range(np.uint64(b * block_size), np.uint64(min(n, (b + 1) * block_size))):
                     x = pts[i, 0]
                     y = pts[i, 1]
                     w = pts[i, 2]

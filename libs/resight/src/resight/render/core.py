@@ -110,7 +110,7 @@ def _render(
 ) -> View:
     h, w = int(intr.height), int(intr.width)
     fx, fy, cx, cy = float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy)
-    zkey = np.zeros((h, w), np.uint64)  # per pixel (inverse depth bits << 32) | surfel row, 0 = empty
+    zkeys = np.zeros((nthreads, h, w), np.uint64)  # per pixel (inverse depth bits << 32) | surfel row, 0 = empty
     stats = np.zeros((nthreads, 4), np.int64)
     if len(pmap):
         lo, hi, rmax = pmap.block_boxes()
@@ -124,7 +124,7 @@ def _render(
         else:  # every block, whole image, one round: the same order, nothing skipped
             rects[:] = (0, w - 1, 0, h - 1)
             rounds = np.array([order.size], np.int64)
-        tiles = np.zeros((-(-h // k.TILE), -(-w // k.TILE)), np.uint64)
+        tiles = np.zeros((nthreads, -(-h // k.TILE), -(-w // k.TILE)), np.uint64)
         k._splat(
             pmap.points,
             pmap.normals,
@@ -145,11 +145,13 @@ def _render(
             pmap.BLOCK,
             rounds,
             cull,
-            nthreads,
-            zkey,
+            zkeys,
             tiles,
             stats,
         )
+        if nthreads > 1:
+            k._merge(zkeys)
+    zkey = zkeys[0]
     depth = np.empty((h, w), np.float32)
     ids = np.empty((h, w), np.int32)
     want_color = "color" in want
@@ -195,7 +197,11 @@ def _render(
     )
 
 
-ROUNDS = (1 / 16, 1 / 8, 1 / 4, 1 / 2, 1.0)  # where the rounds end, fractions of the visible blocks
+# where the drawing rounds end, as fractions of the visible blocks (nearest first): the hierarchical z
+# is built once, from the nearest quarter. On the bench's room (1.16 M surfels, 640 x 480) occlusion
+# culling skips ~9 % of the surfels and costs about what it saves (more rounds cost more than they
+# skip there); behind clutter it pays
+ROUNDS = (0.25, 1.0)
 
 
 def _rounds(nblocks: int) -> npt.NDArray[np.int64]:
