@@ -221,17 +221,19 @@ def test_culling_changes_no_pixel(seed: int) -> None:
     inside the clutter, close to it (blocks cut by the near plane) and behind crates."""
     m = _clutter_map(seed)
     rng = np.random.default_rng(100 + seed)
-    culled = 0
+    culled = drawn = drawn_brute = 0
     for _ in range(6):
         x, y, z = rng.uniform((0.0, -1.5, 0.2), (4.5, 1.5, 2.0))
         T = camera_from_body(body_pose(x, y, z, rng.uniform(-math.pi, math.pi), rng.uniform(-0.4, 0.4)))
-        a = render(m, T, INTR)
         b = render(m, T, INTR, cull=False)
-        _assert_same_picture(a, b)
-        assert a.valid_ratio > 0.5
-        assert a.stats["surfels_drawn"] < b.stats["surfels_drawn"]
-        culled += a.stats["blocks_culled"] + a.stats["surfels_culled"]
-    assert culled > 0  # the occlusion test did skip something (else this test would prove nothing)
+        assert b.valid_ratio > 0.5
+        for threads in (1, 2):
+            a = render(m, T, INTR, threads=threads)
+            _assert_same_picture(a, b)
+            culled += a.stats["blocks_culled"] + a.stats["surfels_culled"]
+        drawn += a.stats["surfels_drawn"]
+        drawn_brute += b.stats["surfels_drawn"]
+    assert culled > 0 and drawn < drawn_brute  # culling did skip something (else this test would prove nothing)
 
 
 def test_thread_count_changes_no_pixel(scene_and_map: tuple[BoxScene, PointMap]) -> None:

@@ -1,21 +1,30 @@
 """numba kernels of the surfel splatting renderer (private; use :func:`resight.render.render`).
 
+Every pixel holds one 64-bit key, (float32 inverse depth bits << 32) | surfel row, 0 = empty: the
+largest key is the nearest surfel, so drawing is one branch-free ``max`` per pixel and the picture
+does not depend on the order the surfels are drawn in (equal depths go to the higher row).
+
 1. ``_blocks``: each block of ``PointMap.BLOCK`` consecutive surfels has a bounding box; the box
    (clipped to the near plane) is projected to the screen rectangle its splats can touch and to the
    nearest inverse depth they can have. A block whose rectangle misses the image or whose depth
    range misses [near, far] is skipped (frustum culling); the rest are drawn nearest first.
-2. ``_splat``: the image is cut into bands of ``BAND`` rows, band j belonging to thread j mod T, so no
-   two threads write the same pixel (no private buffers to merge, no atomics, and the picture does
-   not depend on the thread count). The blocks are drawn in rounds, nearest first; before every
-   round but the first each thread rebuilds the farthest-depth bound of its ``TILE`` x ``TILE``
-   tiles (hierarchical z) and skips the blocks, and then the single surfels, that are behind every
-   pixel they could touch — they would lose every z-test, so culling changes no pixel. A surfel is
-   drawn as the ellipse its disc projects to (first order), with per-pixel depth where the pixel's
-   ray meets the surfel's plane; the nearest surfel wins.
-3. ``_fill``: pixels left empty whose neighbourhood is mostly covered, or that have cover on
-   both sides in their row or column (gaps on grazing surfaces), take the nearest neighbour's
-   surfel (depth re-intersected with that surfel's plane at this pixel); colours are resolved
-   from the winning surfel, parallel over rows.
+2. ``_splat``: thread k draws the blocks k, k + T, k + 2T, ... of that order into its own key
+   buffer (no atomics; ``_merge`` takes the per-pixel maximum, so the picture is the same on any
+   number of threads). The blocks are drawn in rounds; before every round but the first a thread
+   builds the farthest key of each ``TILE`` x ``TILE`` tile of its buffer (hierarchical z) and skips
+   the blocks, and then the single surfels, that are behind every pixel they could touch: they
+   would lose every comparison, so culling changes no pixel (``render(cull=False)`` is the
+   reference). A surfel is drawn as the ellipse its disc projects to (first order), with per-pixel
+   depth where the pixel's ray meets the surfel's plane.
+3. ``_cover`` counts the drawn pixels around every pixel (two sliding sums); ``_fill`` resolves the
+   keys into depth, ids and colour: pixels left empty whose neighbourhood is mostly covered, or
+   that have cover on both sides in their row or column (gaps on grazing surfaces), take the
+   nearest neighbour's surfel (depth re-intersected with that surfel's plane at this pixel).
+
+Where the time goes (one thread, a 640 x 480 view of the 1.16 M-surfel bench room, ~14 ms): about
+half in the pixel loop (~1.4 M pixels tested for 0.3 M shown: a fused surface is 2-3 surfels deep,
+and those layers are within the depth noise of each other, so no culling can skip them), a third in
+the per-surfel setup (~0.2 M surfels drawn), the rest in the fill (~1.5 ms) and the frustum test.
 """
 
 from __future__ import annotations
