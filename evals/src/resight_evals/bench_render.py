@@ -22,7 +22,15 @@ percentile, valid_ratio (pixels with depth / all pixels). Truth is the simulator
 ``World.render``. Timings on a shared machine are noisy: ``setup.load_avg`` has the 1-minute load
 average before and after, and ratios within one run compare better than runs.
 
-Run: ``resight bench render --json`` (one JSON object on stdout; logs on stderr).
+Run: ``resight bench render --json`` (one JSON object on stdout; logs on stderr; about a minute on
+an idle 2-core machine, a few under load). ``--open3d ''`` skips the Open3D comparisons.
+
+Measured 2026-12-15 on this 2-core machine (load average 1.9 -> 1.7, 1.16 M surfels, median ms per
+view): resight 9.2 ms at 640 x 480 on 2 threads (15.0 ms CPU), 14.2 ms on one; 6.9 / 10.5 ms at the
+tracker's 480 x 360; median depth error 1.41 mm (p90 2.9 cm), valid ratio 0.976. Open3D: ray_cast
+189 ms, 8.68 mm, 0.973; mesh ray cast 77 ms, 3.86 mm, 0.778; point projection 14 ms, 4.30 mm,
+0.415. The renderer before its culling and single-key rewrite, same bench at load 6.1 -> 4.5: 76 ms
+on 2 threads, 59 ms on one, 86 / 49 ms at 480 x 360, the same depth error and valid ratio.
 """
 
 from __future__ import annotations
