@@ -18,7 +18,8 @@ under ``--min-surfels`` is flagged) and, in a child process, into an Open3D TSDF
 
 Each: median wall ms per view (``ms``) and process CPU ms (``cpu_ms``: what the render costs the
 machine, other threads included), median |depth − truth| over pixels both have, its 90th
-percentile, valid_ratio (pixels with depth / all pixels). Truth is the simulator's noise-free
+percentile, valid_ratio (pixels with depth / all pixels); resight's also the work of a view
+(``View.stats``: blocks and surfels culled, surfels drawn, pixels tested). Truth is the simulator's noise-free
 ``World.render``. Timings on a shared machine are noisy: ``setup.load_avg`` has the 1-minute load
 average before and after, and ratios within one run compare better than runs.
 
@@ -192,6 +193,7 @@ def _resight(
     repeats: int,
 ) -> dict[str, Any]:
     depths, times, cpu = [], [], []
+    stats: dict[str, list[int]] = {}
     for T in views:
 
         def one(T: F64 = T) -> View:
@@ -202,7 +204,11 @@ def _resight(
         cpu.append((time.process_time() - c0) * 1e3 / (repeats + 1))
         depths.append(v.depth_m)
         times.append(ms)
-    return {**_metrics(depths, truths, times), "cpu_ms": float(np.median(cpu))}
+        for k, n in v.stats.items():
+            stats.setdefault(k, []).append(n)
+    # what a view costs in work (median per view): surfels culled and drawn, pixels tested
+    work = {k: int(np.median(n)) for k, n in stats.items()}
+    return {**_metrics(depths, truths, times), "cpu_ms": float(np.median(cpu)), **work}
 
 
 def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
