@@ -199,13 +199,14 @@ def _splat(
     tiles: np.ndarray,
     stats: np.ndarray,
 ) -> None:
-    """Splat the blocks ``order`` (drawn in that order, rows ``b*block_size ...`` of block b) into
-    ``zkey``: per pixel the key (float32 inverse depth bits << 32) | surfel row, 0 = empty; the
-    largest key wins (the nearest surfel; equal depths go to the higher row, so the picture does
-    not depend on the drawing order). Inverse depth is affine along a plane, so the per-pixel
-    plane depth needs no division. ``round_ends``: where in ``order`` each round ends; with
-    ``cull`` every round after the first skips what the hierarchical z of the rounds before hides.
-    ``stats[k]``: thread k's blocks culled, surfels culled, surfels drawn, pixels tested.
+    """Splat the blocks ``order`` (rows ``b*block_size ...`` of block b), thread k the blocks
+    ``order[k::T]`` into ``zkeys[k]``: per pixel the key (float32 inverse depth bits << 32) |
+    surfel row, 0 = empty; the largest key wins (the nearest surfel; equal depths go to the
+    higher row, so the picture does not depend on the drawing order). Inverse depth is affine
+    along a plane, so the per-pixel plane depth needs no division. ``round_ends``: where in
+    ``order`` each round ends; with ``cull`` every round after the first skips what the thread's
+    hierarchical z (``tiles[k]``) of the rounds before hides. ``stats[k]``: thread k's blocks
+    culled, surfels culled, surfels drawn, pixels tested (bounding boxes).
     """
     nthreads, height, width = zkeys.shape
     n = pts.shape[0]
