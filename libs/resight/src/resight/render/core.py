@@ -238,6 +238,7 @@ def warmup() -> None:
     pts[:, 2] += 3.0
     m = PointMap.from_arrays(pts, np.full((64, 3), 128), np.tile([0.0, 0.0, -1.0], (64, 1)), np.full(64, 0.02))
     render(m, np.eye(4), intrinsics(32, 24, 30.0, 30.0, 15.5, 11.5))
+    _kernels()._merge(np.zeros((2, 1, 1), np.uint64))  # a map this small renders on one thread
 
 
 def lift(
