@@ -77,9 +77,7 @@ def test_kill_9_child_is_back_within_2_s(stack: tuple[Launcher, Node, io.StringI
     os.kill(old, signal.SIGKILL)
     t0 = time.monotonic()
     # back = a new process with its liveliness token declared again
-    assert wait_until(
-        lambda: launcher.pids()["echo_a"] not in (None, old) and "echo_a" in _liveliness(node), 5.0
-    )
+    assert wait_until(lambda: launcher.pids()["echo_a"] not in (None, old) and "echo_a" in _liveliness(node), 5.0)
     back_s = time.monotonic() - t0
     assert back_s < 2.0, f"echo_a came back after {back_s:.2f} s"
     assert launcher.pids()["echo_b"] == other  # the sibling was left alone
@@ -270,18 +268,14 @@ def test_detach_status_down(tmp_path: Path) -> None:
         assert len(pids) >= 3
         checked = True
     finally:
-        down = subprocess.run(
-            [*RESIGHT, "down", "--json"], env=env, capture_output=True, text=True, timeout=30
-        )
+        down = subprocess.run([*RESIGHT, "down", "--json"], env=env, capture_output=True, text=True, timeout=30)
         if not checked:  # a failed check: make sure nothing of the stack is left
             _kill_tree(int(info["pid"]))
     result = json.loads(down.stdout)
     assert down.returncode == 0 and result["stopped"] is True and result["pid"] == info["pid"], down.stdout
     assert result["seconds"] < 6.0
     assert not pid_file.exists()
-    assert [
-        p for p in pids if psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE
-    ] == []
+    assert [p for p in pids if psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE] == []
     log_text = (tmp_path / "run" / "launcher.log").read_text()
     assert "[echo_b] " in log_text
     again = subprocess.run([*RESIGHT, "down", "--json"], env=env, capture_output=True, text=True, timeout=30)
@@ -387,13 +381,39 @@ def test_bad_router_config_file_names_the_setting(tmp_path: Path) -> None:
     bad = tmp_path / "bad.json5"
     bad.write_text("{ mode: 'router', listen: { endpoints: 42 } ")
     env = dict(os.environ, RESIGHT_RUN_DIR=str(tmp_path), RESIGHT_ROUTER_CONFIG_FILE=str(bad))
-    proc = subprocess.run(
-        [*RESIGHT, "up", "--router-only"], env=env, capture_output=True, text=True, timeout=30
-    )
+    proc = subprocess.run([*RESIGHT, "up", "--router-only"], env=env, capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2, proc.stderr
     assert "RESIGHT_ROUTER_CONFIG_FILE" in proc.stderr
     env["RESIGHT_ROUTER_CONFIG_FILE"] = str(tmp_path / "none.json5")
-    proc = subprocess.run(
-        [*RESIGHT, "up", "--router-only"], env=env, capture_output=True, text=True, timeout=30
-    )
+    proc = subprocess.run([*RESIGHT, "up", "--router-only"], env=env, capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2 and "RESIGHT_ROUTER_CONFIG_FILE: no such file" in proc.stderr
+
+
+def test_a_child_dies_with_its_launcher_and_one_started_by_another_stops_at_once(tmp_path: Path) -> None:
+    """PR_SET_PDEATHSIG asked by the child itself (no preexec function in the threaded launcher)."""
+    ready = tmp_path / "ready"
+    child = (
+        "from resight.runtime import die_with_launcher; import sys, time; die_with_launcher(); "
+        "len(sys.argv) > 1 and open(sys.argv[1], 'w').close(); time.sleep(60)"
+    )
+    # a "launcher" that starts the child with its own pid, then is killed with SIGKILL
+    parent = (
+        "import os, subprocess, sys, time\n"
+        f"p = subprocess.Popen([sys.executable, '-c', {child!r}, {str(ready)!r}], "
+        "env=dict(os.environ, RESIGHT_LAUNCHER_PID=str(os.getpid())))\n"
+        f"open({str(tmp_path / 'pid')!r}, 'w').write(str(p.pid))\n"
+        "time.sleep(60)\n"
+    )
+    launcher = subprocess.Popen([sys.executable, "-c", parent])
+    pid_file = tmp_path / "pid"
+    assert wait_until(lambda: pid_file.exists() and pid_file.read_text().isdigit(), 20.0)
+    pid = int(pid_file.read_text())
+    assert wait_until(ready.exists, 20.0)  # the child has asked for its signal
+    assert _running(pid)
+    launcher.kill()
+    launcher.wait(10)
+    assert wait_until(lambda: not _running(pid), 10.0), "the child outlived its launcher"
+    # a child whose RESIGHT_LAUNCHER_PID is not its parent (that launcher is gone): it stops at once
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-c", child], env=dict(os.environ, RESIGHT_LAUNCHER_PID="1"), timeout=30)
+    assert r.returncode == -signal.SIGTERM and time.monotonic() - t0 < 20.0

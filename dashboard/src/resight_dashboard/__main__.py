@@ -10,7 +10,7 @@ import sys
 import uvicorn
 from resight import logs
 from resight.bus.node import Node
-from resight.runtime import Heartbeat, install_stop_signals
+from resight.runtime import Heartbeat, die_with_launcher, install_stop_signals
 from resight.settings import BusSettings, EnvSettings
 
 from resight_dashboard.app import create_app
@@ -31,6 +31,7 @@ def bind(host: str, port: int) -> socket.socket:
 
 
 def main() -> int:
+    die_with_launcher()
     logs.configure("dashboard")
     try:
         settings, env, bus = DashboardSettings(), EnvSettings(), BusSettings()

@@ -9,11 +9,13 @@ A service's ``__main__`` is a few lines::
 
 from __future__ import annotations
 
+import ctypes
 import faulthandler
 import logging
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -94,6 +96,22 @@ class Heartbeat:
         self._thread.join(timeout=2.0)
 
 
+def die_with_launcher() -> None:
+    """SIGTERM this process when the launcher that started it dies (``RESIGHT_LAUNCHER_PID``, set by
+    the launcher; Linux's PR_SET_PDEATHSIG). Asked here, after exec, not in a preexec function of the
+    threaded launcher. A launcher already gone by now is not this process's parent any more: stop."""
+    pid = os.environ.get("RESIGHT_LAUNCHER_PID", "")
+    if not pid.isdigit() or not sys.platform.startswith("linux"):
+        return
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return
+    prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+    if os.getppid() != int(pid):
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def install_stop_signals() -> threading.Event:
     """An event set by SIGINT or SIGTERM (containers stop with SIGTERM)."""
     stop = threading.Event()
@@ -116,6 +134,7 @@ def run_service(
     stop: threading.Event | None = None,
 ) -> None:
     """Open the session, start the service with a heartbeat, wait for a stop signal, close."""
+    die_with_launcher()
     logs.configure(name)
     # `kill -USR1 <pid>` prints every thread's stack to stderr (the launcher prefixes it): a stuck
     # service can be diagnosed in place

@@ -10,7 +10,6 @@ kills any descendant that escaped its group, so nothing is left behind.
 
 from __future__ import annotations
 
-import ctypes
 import json
 import logging
 import os
@@ -19,7 +18,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -33,8 +32,6 @@ from resight.runtime import Heartbeat
 from resight.settings import BusSettings
 
 log = logging.getLogger(__name__)
-
-_PR_SET_PDEATHSIG = 1
 
 
 @dataclass(frozen=True)
@@ -58,22 +55,6 @@ def client_endpoint(listen: str) -> str:
     if host in ("0.0.0.0", "[::]", ""):
         host = "127.0.0.1"
     return f"{proto}/{host}:{port}"
-
-
-def _pdeathsig_setter() -> Callable[[], None] | None:
-    """A preexec function asking Linux to SIGTERM the child if the launcher dies (resolved up front:
-    nothing is imported or looked up between fork and exec)."""
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        prctl = ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
-
-    def set_pdeathsig() -> None:
-        prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-
-    return set_pdeathsig
 
 
 @dataclass
@@ -120,9 +101,7 @@ class Launcher:
         try:
             listen = json.loads(bus.zenoh_config().get_json("listen/endpoints") or "[]")
         except zenoh.ZError as exc:
-            raise ValueError(
-                f"RESIGHT_ROUTER_CONFIG_FILE / RESIGHT_BUS_CONFIG_FILE: bad Zenoh config: {exc}"
-            ) from exc
+            raise ValueError(f"RESIGHT_ROUTER_CONFIG_FILE / RESIGHT_BUS_CONFIG_FILE: bad Zenoh config: {exc}") from exc
         if isinstance(listen, dict):  # per-mode form {router: [...], peer: [...]}
             listen = listen.get("router", [])
         if not listen:
@@ -143,7 +122,6 @@ class Launcher:
         self._lock = threading.Lock()
         self._stopping = threading.Event()
         self._supervisor: threading.Thread | None = None
-        self._preexec = _pdeathsig_setter()
         self._heartbeat: Heartbeat | None = None
 
     # -- output -------------------------------------------------------------------------------
@@ -168,9 +146,7 @@ class Launcher:
         try:
             self.session = zenoh.open(self.bus.zenoh_config())
         except zenoh.ZError as exc:
-            raise RuntimeError(
-                f"cannot open the router on {self.listen} (RESIGHT_BUS_LISTEN): {exc}"
-            ) from exc
+            raise RuntimeError(f"cannot open the router on {self.listen} (RESIGHT_BUS_LISTEN): {exc}") from exc
         self.node = Node(self.bus, session=self.session)
         self._heartbeat = Heartbeat(self.node, "launcher", self.instance)
         self._heartbeat.start()
@@ -194,6 +170,7 @@ class Launcher:
                 "RESIGHT_SERVICE_NAME": spec.name,
                 "RESIGHT_INSTANCE": env.get("RESIGHT_INSTANCE_" + spec.name.upper(), self.instance),
                 "PYTHONUNBUFFERED": "1",
+                "RESIGHT_LAUNCHER_PID": str(os.getpid()),
             }
         )
         # A config file is the router's business; children only need the endpoint.
@@ -208,8 +185,10 @@ class Launcher:
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
+            # no preexec function: Python code between fork and exec in this threaded process can
+            # deadlock (the child tears down the other threads' objects: a PyAV scaler's dealloc hung
+            # in pthread_cond_destroy); the child asks for PDEATHSIG itself (runtime.die_with_launcher)
             start_new_session=True,
-            preexec_fn=self._preexec,
         )
         assert proc.stdout is not None
         child.proc, child.started_at, child.restart_at = proc, time.monotonic(), None
