@@ -175,7 +175,11 @@ def _edge(pids: dict[str, int], runner: LiveRunner, rover_id: str) -> _Edge:
 
 
 def _window(a: _Edge, b: _Edge) -> Window:
-    cpu = {s: b.cpu[s] - a.cpu[s] for s in a.cpu if a.cpu[s] is not None and b.cpu.get(s) is not None}  # type: ignore[operator]
+    cpu = {}
+    for s, c0 in a.cpu.items():
+        c1 = b.cpu.get(s)
+        if c0 is not None and c1 is not None:
+            cpu[s] = c1 - c0
     sim_s = (b.truth_ns - a.truth_ns) / 1e9 if a.truth_ns is not None and b.truth_ns is not None else math.nan
     return Window(a.t_ns, b.t_ns, b.t_mono - a.t_mono, cpu, b.idle - a.idle, b.total - a.total, sim_s)
 
@@ -227,7 +231,7 @@ def stream_figures(probe: Probe, windows: list[Window], nominal: dict[str, tuple
     for key, (nom, publisher) in nominal.items():
         pub = acc.get((publisher, key, True))
         consumers = {
-            s: {"hz": v[0] / v[2] if v[2] > 0 else None, "dropped": int(v[1])}
+            s: {"hz": v[0] / v[2] if v[2] > 0 else None, "count": int(v[0]), "dropped": int(v[1])}
             for (s, k, outgoing), v in sorted(acc.items())
             if k == key and not outgoing
         }
@@ -260,17 +264,7 @@ def summarise(
     seconds = sum(w.wall_s for w in windows)
     streams = stream_figures(probe, windows, nominal)
     video = streams[keys.drone_video(drone_id)]
-    frames_in = 0.0
-    for w in windows:
-        pair = probe.window("tracker", w.t0_ns, w.t1_ns)
-        if pair is None:
-            continue
-        vkey = keys.drone_video(drone_id)
-        c = [
-            next((r.count for r in h.rates if not r.outgoing and _unprefixed(probe.prefix, r.key) == vkey), 0)
-            for h in pair
-        ]
-        frames_in += c[1] - c[0]
+    frames_in = video["consumers"].get("tracker", {}).get("count", 0)
     processed = _counter_delta(probe, "tracker", "tracker.frames_seen", windows)
     tracker_hb = probe.heartbeats.get("tracker", [])
     last = tracker_hb[-1] if tracker_hb else None

@@ -93,6 +93,13 @@ def _tensor(a: npt.NDArray[np.generic]) -> o3d.core.Tensor:
     return t
 
 
+def _camera_pose(T_world_camera: F64) -> F64:
+    T = np.asarray(T_world_camera, np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ValueError("T_world_camera must be a finite 4x4 matrix")
+    return T
+
+
 class World:
     """Static room + dynamic bodies; ``render`` and ``cast_rays`` are the truth sensors.
 
@@ -500,9 +507,7 @@ class World:
         if self._gl is None:
             raise gl.GlUnavailable("this world renders with the ray caster (no GL context)")
         poses = self.body_poses() if poses is None else poses
-        T = np.asarray(T_world_camera, np.float64)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise ValueError("T_world_camera must be a finite 4x4 matrix")
+        T = _camera_pose(T_world_camera)
         check_intrinsics(intr)
         scene = self._gl_scene_id()
         T_camera_world = inv_T(T)
@@ -560,9 +565,7 @@ class World:
     ) -> tuple[U8, F32]:
         """``render`` with the ray caster (the reference the rasteriser is tested against)."""
         poses = self.body_poses() if poses is None else poses
-        T = np.asarray(T_world_camera, np.float64)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise ValueError("T_world_camera must be a finite 4x4 matrix")
+        T = _camera_pose(T_world_camera)
         dirs_c = self._dirs(intr)
         rays = np.empty((len(dirs_c), 6), np.float32)
         # ray directions in world, z_cam component 1 (so t_hit is the z-depth)
