@@ -70,6 +70,19 @@ def test_companions_of_compressed_drone_video() -> None:
     assert foxglove.companions("resight.v1.DroneState", b"") == []
 
 
+def test_companion_of_h264_drone_video_is_foxglove_compressed_video() -> None:
+    unit = b"\x00\x00\x00\x01\x67sps\x00\x00\x00\x01\x68pps\x00\x00\x01\x65idr"
+    frame = drone_pb2.DroneVideoFrame(
+        header=common_pb2.Header(stamp_ns=7_000_000_002, frame_id="drone/0/camera"),
+        image=common_pb2.Image(width=960, height=720, encoding="h264", data=unit),
+        keyframe=True,
+    )
+    ((suffix, msg),) = foxglove.companions("resight.v1.DroneVideoFrame", frame.SerializeToString())
+    assert suffix == "image" and msg.DESCRIPTOR.full_name == "foxglove.CompressedVideo"
+    assert msg.format == "h264" and msg.data == unit  # type: ignore[attr-defined]
+    assert (msg.timestamp.seconds, msg.timestamp.nanos) == (7, 2)  # type: ignore[attr-defined]
+
+
 def test_protobuf_class_lookup() -> None:
     assert protobuf_class("resight.v1.RgbdFrame") is rover_pb2.RgbdFrame
     cls = protobuf_class("foxglove.RawImage")

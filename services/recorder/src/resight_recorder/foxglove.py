@@ -5,7 +5,7 @@ Pure functions: a decoded resight message in, ``[(topic suffix, foxglove message
 | resight message | companion topics |
 |---|---|
 | ``RgbdFrame`` | ``<key>/foxglove/color`` (RawImage), ``<key>/foxglove/depth`` (RawImage) |
-| ``DroneVideoFrame`` | ``<key>/foxglove/image`` (RawImage, or CompressedImage for jpeg/png) |
+| ``DroneVideoFrame`` | ``<key>/foxglove/image`` (RawImage, CompressedImage for jpeg/png, CompressedVideo for h264) |
 | ``RoverPose`` | ``<key>/foxglove/pose`` (PoseInFrame of ``T_world_base``) |
 | ``TrackedPose``, ``TruthPose`` | ``<key>/foxglove/pose`` (PoseInFrame of ``T_world_body``) |
 """
@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
 from foxglove_schemas_protobuf.Pose_pb2 import Pose as FoxPose
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion as FoxQuaternion
@@ -33,7 +34,12 @@ def _stamp(stamp_ns: int) -> Timestamp:
 
 
 def raw_image(img: common_pb2.Image, header: common_pb2.Header) -> Message:
-    """A resight Image as foxglove.RawImage (raw encodings) or foxglove.CompressedImage (jpeg/png)."""
+    """A resight Image as foxglove.RawImage (raw encodings), foxglove.CompressedImage (jpeg/png) or
+    foxglove.CompressedVideo (h264: one Annex B access unit, as Foxglove's video panel wants it)."""
+    if img.encoding == "h264":
+        return CompressedVideo(
+            timestamp=_stamp(header.stamp_ns), frame_id=header.frame_id, data=img.data, format="h264"
+        )
     if img.encoding in ("jpeg", "png"):
         return CompressedImage(
             timestamp=_stamp(header.stamp_ns), frame_id=header.frame_id, data=img.data, format=img.encoding

@@ -81,8 +81,15 @@ def centre_depth_offset(
     return float(hx * abs(nx) + hy * abs(ny) + hz * abs(n[2]))
 
 
-def _valid(depth: F32, p: DetectParams) -> npt.NDArray[np.bool_]:
-    return np.isfinite(depth) & (depth > p.min_depth_m) & (depth < p.max_depth_m)
+def _valid(depth: F32, p: DetectParams) -> U8:
+    """255 where the depth is a measurement the detector trusts (min_depth_m < d < max_depth_m; NaN never)."""
+    lo = np.nextafter(np.float32(p.min_depth_m), np.float32(np.inf))
+    hi = np.nextafter(np.float32(p.max_depth_m), np.float32(-np.inf))
+    return np.asarray(cv2.inRange(depth, float(lo), float(hi)), np.uint8)
+
+
+_K3 = np.ones((3, 3), np.uint8)
+_K5 = np.ones((5, 5), np.uint8)
 
 
 class DroneDetector:
@@ -100,9 +107,9 @@ class DroneDetector:
     def learn_background(self, rgb: U8, depth_m: F32) -> None:
         """Seed / refresh the background with a frame known not to contain the flying drone."""
         g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
-        d = np.where(np.isfinite(depth_m), depth_m, 0).astype(np.float32)
+        d = np.nan_to_num(np.asarray(depth_m, np.float32), nan=0.0, posinf=0.0, neginf=0.0)
         if self.bg is None or self.bg_depth is None:
-            self.bg, self.bg_depth = g, d
+            self.bg, self.bg_depth = g.copy(), d
         else:
             self.bg = 0.5 * self.bg + 0.5 * g
             self.bg_depth = np.where(d > 0, d, self.bg_depth).astype(np.float32)
@@ -121,7 +128,7 @@ class DroneDetector:
         p = self.params
         dz_centre = centre_depth_offset(p.body_box_m, T_world_camera[:3, 2], drone_yaw_rad)
         g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
-        depth = np.asarray(depth_m, dtype=np.float32)
+        depth = np.ascontiguousarray(depth_m, dtype=np.float32)
         valid = _valid(depth, p)
         if self.bg is None or self.bg_depth is None or self.prev is None:
             self.learn_background(rgb, depth)
@@ -136,24 +143,33 @@ class DroneDetector:
             return None
         if self.bg_T is None:
             self.bg_T = np.asarray(T_world_camera, dtype=np.float64).copy()
-        # 1. difference image (colour and depth)
-        diff = np.abs(g - self.bg) > p.diff_threshold
-        nearer = valid & (self.bg_depth > 0) & (depth < self.bg_depth - p.depth_diff_m)
-        # 2. moving-object detection
-        moving = np.abs(g - self.prev) > p.motion_threshold
-        moving = cv2.dilate(moving.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-        cand = (diff | nearer) & (moving | nearer | diff)
-        cand_u8 = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-        cand_u8 = cv2.dilate(cand_u8, np.ones((3, 3), np.uint8))
-        n, labels, stats, _centroids = cv2.connectedComponentsWithStats(cand_u8, connectivity=8)
-        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+        # Masks are uint8 (0 / 255) and the arithmetic is OpenCV's, in place where it can be: a 640 × 480
+        # frame costs ~1 ms here instead of ~4 ms of float64-free but temporary-heavy numpy.
+        # 1. difference image (colour and depth): brighter / darker than the background, or nearer
+        diff = cv2.compare(cv2.absdiff(g, self.bg), p.diff_threshold, cv2.CMP_GT)
+        nearer = cv2.bitwise_and(valid, cv2.compare(depth, self.bg_depth - np.float32(p.depth_diff_m), cv2.CMP_LT))
+        # 2. moving-object detection (scores the blobs and keeps the background from learning them)
+        moving = cv2.dilate(cv2.compare(cv2.absdiff(g, self.prev), p.motion_threshold, cv2.CMP_GT), _K5)
+        # a candidate differs from the background (in colour or depth); "moving" alone is not one
+        cand = cv2.bitwise_or(diff, nearer)
+        cand = cv2.dilate(cv2.morphologyEx(cand, cv2.MORPH_OPEN, _K3), _K3)
+        # the components of the candidates' bounding box only (a whole empty frame costs 1.4 ms, its
+        # usually small box a few µs)
+        x0, y0, w0, h0 = cv2.boundingRect(cand)
+        n, labels, stats = 0, np.zeros((0, 0), np.int32), np.zeros((0, 5), np.int32)
+        if w0 > 0 and h0 > 0:
+            n, labels, stats, _centroids = cv2.connectedComponentsWithStats(
+                cand[y0 : y0 + h0, x0 : x0 + w0], connectivity=8
+            )
         best: Detection | None = None
         f = float(self.K[0, 0])
         for i in range(1, n):
-            x, y, w, h, area = (int(v) for v in stats[i])
+            xl, yl, w, h, area = (int(v) for v in stats[i])
             if area < p.min_area_px:
                 continue
-            box_valid = valid[y : y + h, x : x + w] & (labels[y : y + h, x : x + w] == i)
+            x, y = xl + x0, yl + y0
+            blob = labels[yl : yl + h, xl : xl + w] == i
+            box_valid = (valid[y : y + h, x : x + w] > 0) & blob
             if not box_valid.any():
                 continue
             dmin = float(depth[y : y + h, x : x + w][box_valid].min())  # eq. 5: smallest depth
@@ -162,12 +178,12 @@ class DroneDetector:
             ratio = size_px / expected_px
             if not 1.0 / p.size_tolerance <= ratio <= p.size_tolerance:
                 continue
-            blob = labels[y : y + h, x : x + w] == i
-            sat = hsv[y : y + h, x : x + w, 1][blob].astype(np.float32) / 255.0
-            val = hsv[y : y + h, x : x + w, 2][blob].astype(np.float32) / 255.0
+            hsv = cv2.cvtColor(np.ascontiguousarray(rgb[y : y + h, x : x + w]), cv2.COLOR_RGB2HSV)
+            sat = hsv[..., 1][blob].astype(np.float32) / 255.0
+            val = hsv[..., 2][blob].astype(np.float32) / 255.0
             white = float(np.mean((val > 0.6) & (sat < 0.25)))
             size_score = math.exp(-abs(math.log(ratio)))
-            mov = float(np.mean(moving[y : y + h, x : x + w][blob]))
+            mov = float(np.mean(moving[y : y + h, x : x + w][blob] > 0))
             score = 0.45 * white + 0.35 * size_score + 0.2 * mov
             if score < p.min_score or (best is not None and score <= best.score):
                 continue
@@ -178,8 +194,8 @@ class DroneDetector:
             Xc = N * (dmin + dz_centre)
             Xw = T_world_camera[:3, :3] @ Xc + T_world_camera[:3, 3]
             best = Detection((float(x), float(y), float(x + w - 1), float(y + h - 1)), dmin, Xc, Xw, score)
-        # background learns where nothing moved and nothing was detected
-        learn = ~(moving | diff)
-        self.bg = np.where(learn, (1 - p.background_rate) * self.bg + p.background_rate * g, self.bg).astype(np.float32)
+        # the background learns (a running average, in place) where nothing moved and nothing differed
+        learn = cv2.bitwise_not(cv2.bitwise_or(moving, diff))
+        cv2.accumulateWeighted(g, self.bg, p.background_rate, mask=learn)
         self.prev = g
         return best

@@ -292,8 +292,11 @@ class DroneVideoFrame(_message.Message):
     SEQ_FIELD_NUMBER: _builtins.int
     INTRINSICS_FIELD_NUMBER: _builtins.int
     IMAGE_FIELD_NUMBER: _builtins.int
+    KEYFRAME_FIELD_NUMBER: _builtins.int
     drone_id: _builtins.str
     seq: _builtins.int
+    keyframe: _builtins.bool
+    """h264: this unit starts a group (SPS, PPS and an IDR slice)"""
     @_builtins.property
     def header(self) -> _common_pb2.Header:
         """frame_id: "drone/{id}/camera" """
@@ -302,7 +305,10 @@ class DroneVideoFrame(_message.Message):
     def intrinsics(self) -> _common_pb2.CameraIntrinsics: ...
     @_builtins.property
     def image(self) -> _common_pb2.Image:
-        """rgb8 or jpeg"""
+        """rgb8, jpeg, or h264: one H.264 access unit (Annex B) as the drone sent it, undecoded. Decoding an
+        h264 frame needs every unit since the last key frame: consumers subscribe without dropping, and
+        a gap in seq means "wait for the next key frame".
+        """
 
     def __init__(
         self,
@@ -312,10 +318,11 @@ class DroneVideoFrame(_message.Message):
         seq: _builtins.int = ...,
         intrinsics: _common_pb2.CameraIntrinsics | None = ...,
         image: _common_pb2.Image | None = ...,
+        keyframe: _builtins.bool = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["header", b"header", "image", b"image", "intrinsics", b"intrinsics"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["drone_id", b"drone_id", "header", b"header", "image", b"image", "intrinsics", b"intrinsics", "seq", b"seq"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["drone_id", b"drone_id", "header", b"header", "image", b"image", "intrinsics", b"intrinsics", "keyframe", b"keyframe", "seq", b"seq"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
