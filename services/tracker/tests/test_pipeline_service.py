@@ -46,6 +46,43 @@ def frame(T_wb: np.ndarray, stamp_ns: int, seq: int) -> drone_pb2.DroneVideoFram
     )
 
 
+class H264Frames:
+    """The frames of one flight as a Tello sends them: H.264 access units (libx264, a key frame
+    every 15 units), encoded in order."""
+
+    def __init__(self) -> None:
+        from fractions import Fraction
+
+        import av
+
+        ctx = av.CodecContext.create("libx264", "w")
+        ctx.width, ctx.height, ctx.pix_fmt = W, H, "yuv420p"
+        ctx.time_base, ctx.framerate = Fraction(1, 15), Fraction(15, 1)
+        ctx.bit_rate = 1_000_000
+        ctx.options = {
+            "preset": "ultrafast",
+            "tune": "zerolatency",
+            "x264-params": "keyint=15:min-keyint=15:scenecut=0:repeat-headers=1:threads=1",
+        }
+        self._ctx, self._av = ctx, av
+
+    def __call__(self, T_wb: np.ndarray, stamp_ns: int, seq: int) -> drone_pb2.DroneVideoFrame:
+        from resight import video
+
+        rgb, _ = SCENE.render(T_wb @ T_BC, K, W, H)
+        f = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+        f.pts = seq
+        unit = b"".join(bytes(p) for p in self._ctx.encode(f))
+        return drone_pb2.DroneVideoFrame(
+            header=common_pb2.Header(stamp_ns=stamp_ns),
+            drone_id="0",
+            seq=seq + 1,
+            image=common_pb2.Image(width=W, height=H, encoding="h264", data=unit),
+            intrinsics=INTR,
+            keyframe=video.is_keyframe(unit),
+        )
+
+
 def scene_view(ask: RenderAsk) -> RenderedView:
     k = geometry.K_of(ask.intrinsics)
     rgb, depth = SCENE.render(ask.T_world_camera, k, ask.intrinsics.width, ask.intrinsics.height)
@@ -63,10 +100,13 @@ def handover_msg(T_wb: np.ndarray, hid: str = "h1", drone: str = "0") -> tracker
     )
 
 
-def test_asynchronous_anchors_answered_late_pull_a_biased_track_back_to_the_truth() -> None:
+@pytest.mark.parametrize("encoding", ["rgb8", "h264"])
+def test_asynchronous_anchors_answered_late_pull_a_biased_track_back_to_the_truth(encoding: str) -> None:
     """The drone flies 0.6 m forward while the locomotion model is told 0.8 m (Table I's overshoot,
     exaggerated); renders come back two frames after they were asked, rendered at the pose of the
-    frame that asked. The anchors carry the estimate to the truth regardless."""
+    frame that asked. The anchors carry the estimate to the truth regardless — from raw frames and
+    from the H.264 units a Tello sends (decoded to their luma)."""
+    frame = globals()["frame"] if encoding == "rgb8" else H264Frames()
     p = TrackerPipeline(TrackerConfig(seed=1))
     p.on_video("0", frame(body(0.0), 0, 0))
     asks = p.on_handover(handover_msg(body(0.0))).renders
@@ -100,7 +140,26 @@ def test_asynchronous_anchors_answered_late_pull_a_biased_track_back_to_the_trut
     assert est.handover_id == "h1" and not est.lost
     # the counters bench live reads: every frame seen, the ones after the hand-over tracked
     d = p.drones["0"]
-    assert (d.frames_seen, d.frames_tracked) == (n + 1, n)
+    assert (d.frames_decoded, d.frames_seen, d.frames_tracked) == (n + 1, n + 1, n)
+    if encoding == "h264":
+        assert d.h264 is not None and (d.h264.decoded, d.h264.gaps, d.h264.errors) == (n + 1, 0, 0)
+
+
+def test_h264_frames_wait_for_a_key_frame_after_a_lost_unit_and_name_a_wrong_size() -> None:
+    enc = H264Frames()
+    units = [enc(body(0.01 * i), int(i * 1e9 / 15), i) for i in range(20)]
+    p = TrackerPipeline(TrackerConfig(seed=1))
+    d = p.drones["0"]
+    got = [d.decode(u) is not None for u in units[:3]]
+    got += [d.decode(u) is not None for u in units[4:17]]  # unit seq 4 lost
+    # seq 5..15 wait (no key frame), seq 16 is the key frame of the second group (index 15)
+    assert got == [True] * 3 + [False] * 11 + [True] * 2
+    assert d.h264 is not None and d.h264.gaps == 1 and d.frames_decoded == 5
+    bad = drone_pb2.DroneVideoFrame()
+    bad.CopyFrom(units[17])
+    bad.image.width = 640
+    with pytest.raises(ValueError, match="says 640x360 but decodes to 480x360"):
+        d.decode(bad)
 
 
 def test_bad_input_is_named_and_dropped() -> None:

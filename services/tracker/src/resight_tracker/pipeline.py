@@ -4,12 +4,15 @@ evaluation both drive this object).
 Per drone ``{id}``:
 - ``Handover`` (the pre-flight's seat estimate) → a render of the rover's map at the seat camera for
   the first features' 3-D points → the track starts there (:meth:`DroneTracker.handover`);
-- ``DroneVideoFrame`` → VO + filter → ``TrackedPose``; the VO's map anchors are renders asked for the
+- ``DroneVideoFrame`` → grey (an H.264 unit through the drone's decoder: its luma, no colour; JPEG
+  straight to grey) → VO + filter → ``TrackedPose``; the VO's map anchors are renders asked for the
   pose of one frame and applied at the first frame after the answer (:class:`RenderAsk` out,
   :meth:`TrackerPipeline.on_render` in), the VO carrying the estimate forward in between;
 - ``DroneState`` → roll/pitch (the ARS tilt prior);
 - ``DroneCommand`` sent by drone_link → the locomotion model; its ``DroneCommandAck`` → the motion ends.
-Per rover: ``RgbdFrame`` → the drone detector → ``DroneDetection`` (eq. 5) → the nearest track.
+Per rover: ``RgbdFrame`` → the drone detector → ``DroneDetection`` (eq. 5) → the nearest track (two
+steps, :meth:`TrackerPipeline.detect` and :meth:`TrackerPipeline.fuse`, so that the live service can
+run the detector without holding up the drones' frames).
 
 Bad input (a hand-over for a drone this tracker does not track, a render answer for a request that is
 no longer wanted, an acknowledgement of a command the tracker never saw, a malformed image) raises
@@ -26,11 +29,11 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import numpy.typing as npt
-from resight import commands, geometry, vehicles
+from resight import commands, geometry, vehicles, video
 from resight.v1 import common_pb2, drone_pb2, rover_pb2, tracker_pb2
 
 from resight_tracker.core import DroneTracker, Estimate, TrackerParams
-from resight_tracker.detect import DroneDetector
+from resight_tracker.detect import Detection, DroneDetector
 from resight_tracker.vo import RenderedView
 
 log = logging.getLogger(__name__)
@@ -129,8 +132,10 @@ class DroneTrackPipeline:
         self._seen: set[str] = set()  # request ids of commands drone_link sent
         self._motion_request = ""  # the command whose motion the locomotion model follows
         self.anchor_renders = 0
-        self.frames_seen = 0  # drone video frames this pipeline was given (decoded and checked)
+        self.frames_decoded = 0  # drone video frames decoded to grey
+        self.frames_seen = 0  # of those, frames this pipeline took (a live tracker behind skips some)
         self.frames_tracked = 0  # of those, frames a track was updated with (after a hand-over)
+        self.h264: video.H264Decoder | None = None  # this drone's decoder, for h264 frames
 
     # -- time ---------------------------------------------------------------------------------
     def t_s(self, stamp_ns: int) -> float:
@@ -170,9 +175,32 @@ class DroneTrackPipeline:
         out.renders.append(self._ask("handover", T_wc))
         return out
 
-    def on_video(self, msg: drone_pb2.DroneVideoFrame) -> Outputs:
-        img = gray_frame(msg.image)
+    def decode(self, msg: drone_pb2.DroneVideoFrame) -> U8 | None:
+        """The grey image of one frame, or None while an H.264 stream waits for a key frame (its
+        first, or the next after a lost unit). H.264 units must come in order, every one: the
+        caller decodes each (~1 ms) even when it tracks only the newest. ValueError names a bad frame."""
         geometry.check_intrinsics(msg.intrinsics)
+        if msg.image.encoding != "h264":
+            img = gray_frame(msg.image)
+        else:
+            if self.h264 is None:
+                self.h264 = video.H264Decoder()
+            f = self.h264.decode(msg.image.data, int(msg.seq), msg.keyframe)
+            if f is None:
+                return None
+            img = f.luma()
+            w, h = msg.image.width, msg.image.height
+            if (w and w != img.shape[1]) or (h and h != img.shape[0]):
+                raise ValueError(f"h264 drone video frame says {w}x{h} but decodes to {img.shape[1]}x{img.shape[0]}")
+        self.frames_decoded += 1
+        return img
+
+    def on_video(self, msg: drone_pb2.DroneVideoFrame, image: U8 | None = None) -> Outputs:
+        """One frame into the track. ``image``: its grey image when the caller decoded it already
+        (:meth:`decode`); else it is decoded here (and an H.264 frame still waiting gives nothing)."""
+        img = self.decode(msg) if image is None else image
+        if img is None:
+            return Outputs()
         self.frames_seen += 1
         first = self.intrinsics is None
         self.latest_image, self.intrinsics = img, msg.intrinsics
@@ -331,13 +359,21 @@ class TrackerPipeline:
         return self.drone(ask.drone_id).on_render(ask.request_id, view)
 
     def on_rgbd(self, msg: rover_pb2.RgbdFrame) -> Outputs:
+        return self.fuse(msg, self.detect(msg))
+
+    def detect(self, msg: rover_pb2.RgbdFrame) -> Detection | None:
+        """The drone in one rover frame (the detector's state only: the live service calls this from
+        one thread, outside the lock the tracks need)."""
         rgb, depth, T = rgbd_arrays(msg)
         geometry.check_intrinsics(msg.intrinsics)
         if self.detector is None or self.rover_intrinsics != msg.intrinsics or self._relearn_background:
             self.detector = DroneDetector(geometry.K_of(msg.intrinsics))  # its first frame is the background
             self.rover_intrinsics = msg.intrinsics
             self._relearn_background = False
-        det = self.detector.detect(rgb, depth, T)
+        return self.detector.detect(rgb, depth, T)
+
+    def fuse(self, msg: rover_pb2.RgbdFrame, det: Detection | None) -> Outputs:
+        """The ``DroneDetection`` of ``msg`` and, when the drone was found, the nearest track's update."""
         out = Outputs()
         d = tracker_pb2.DroneDetection(
             header=common_pb2.Header(stamp_ns=msg.header.stamp_ns, frame_id="world"),

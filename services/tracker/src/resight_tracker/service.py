@@ -1,7 +1,9 @@
 """The tracker on the bus: decode → :class:`TrackerPipeline` → encode and publish.
 
 Inputs (per drone ``{id}``, rover ``{rover}``): ``drone/{id}/handover`` (Handover, from the mission's
-pre-flight; any drone: an unknown one is refused by name), ``drone/{id}/video`` (DroneVideoFrame),
+pre-flight; any drone: an unknown one is refused by name), ``drone/{id}/video`` (DroneVideoFrame: every
+frame is received and decoded in order; when the tracker falls behind, only the newest waiting frame is
+tracked, the others counted in ``tracker.frames_skipped``),
 ``drone/{id}/state`` (DroneState), ``drone/{id}/cmd_sent`` (DroneCommand drone_link sent),
 ``drone/{id}/ack`` (DroneCommandAck: the motion ended), ``rover/{rover}/rgbd`` (RgbdFrame).
 
@@ -21,7 +23,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 from resight.bus import keys
@@ -65,6 +67,7 @@ class TrackerService:
         self.failed_renders = 0
         self.stale_renders = 0
         self.render_requests = 0
+        self.frames_skipped = 0  # decoded drone frames not tracked: a newer one was waiting
         # how long each render took as the tracker sees it (queued → answer in hand), the last 2048
         self._render_ms: deque[float] = deque(maxlen=2048)
         self._queued_at: dict[str, float] = {}
@@ -77,7 +80,10 @@ class TrackerService:
         threading.Thread(target=self._preload, name="tracker:preload", daemon=True).start()
         self.map.start()
         for d in self.settings.drone_ids:
-            n.subscribe(keys.drone_video(d), drone_pb2.DroneVideoFrame, self._per_drone(d, self.pipeline.on_video))
+            # every frame, in order (an H.264 unit lost breaks the units after it): each is decoded,
+            # the newest waiting one tracked (_on_video)
+            ch: FifoChannel[Any] = FifoChannel(self.settings.video_queue)
+            n.subscribe(keys.drone_video(d), drone_pb2.DroneVideoFrame, self._on_video(d, ch), channel=ch)
             n.subscribe(keys.drone_state(d), drone_pb2.DroneState, self._per_drone(d, self.pipeline.on_state))
             n.subscribe(
                 keys.drone_cmd_sent(d),
@@ -116,6 +122,10 @@ class TrackerService:
         return {
             "tracker.frames_seen": float(sum(d.frames_seen for d in self.pipeline.drones.values())),
             "tracker.frames_tracked": float(sum(d.frames_tracked for d in self.pipeline.drones.values())),
+            "tracker.frames_decoded": float(sum(d.frames_decoded for d in self.pipeline.drones.values())),
+            "tracker.frames_skipped": float(self.frames_skipped),
+            "tracker.h264_gaps": float(sum(d.h264.gaps for d in self.pipeline.drones.values() if d.h264)),
+            "tracker.h264_errors": float(sum(d.h264.errors for d in self.pipeline.drones.values() if d.h264)),
             "tracker.render_requests": float(self.render_requests),
             "tracker.render_ms_p50": p50,  # over the last 2048 renders
             "tracker.render_ms_p99": p99,
@@ -136,6 +146,25 @@ class TrackerService:
 
         return handler
 
+    def _on_video(self, drone_id: str, ch: FifoChannel[Any]) -> Callable[[drone_pb2.DroneVideoFrame, str], None]:
+        track = self.pipeline.drone(drone_id)
+
+        def handler(msg: drone_pb2.DroneVideoFrame, _key: str) -> None:
+            # decoded outside the lock (only this thread decodes this drone's video), tracked under it
+            img = track.decode(msg)
+            if img is None:
+                return
+            if len(ch) > 0:  # a newer frame waits: decode that one before tracking
+                self.frames_skipped += 1
+                with self._lock:
+                    track.latest_image = img
+                return
+            with self._lock:
+                out = track.on_video(msg, image=img)
+            self._emit(out)
+
+        return handler
+
     def _on_handover(self, msg: tracker_pb2.Handover, key: str) -> None:
         _kind, drone_id, _topic = keys.parse_vehicle(key, self.node.settings.key_prefix)
         with self._lock:
@@ -143,8 +172,10 @@ class TrackerService:
         self._emit(out)
 
     def _on_rgbd(self, msg: rover_pb2.RgbdFrame, _key: str) -> None:
+        # the detector (~1 ms a frame) runs outside the lock: only this thread uses it
+        det = self.pipeline.detect(msg)
         with self._lock:
-            out = self.pipeline.on_rgbd(msg)
+            out = self.pipeline.fuse(msg, det)
         self._emit(out)
 
     # -- outputs ------------------------------------------------------------------------------

@@ -27,6 +27,9 @@ class TrackerSettings(BaseSettings):
     # after a missed deadline, render locally this long before asking the service again, s
     render_retry_s: float = Field(5.0, ge=0.0)
     map_sync_period_s: float = Field(2.0, ge=0.0)  # at most one pull of the map copy per period, s
+    # drone frames waiting to be decoded (every H.264 unit must be: a refused one costs the frames up
+    # to the next key frame); 60 = 2 s of the Tello's 30 fps
+    video_queue: int = Field(60, ge=2, le=1000)
 
     @field_validator("drone_ids", mode="before")
     @classmethod
