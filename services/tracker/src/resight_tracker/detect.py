@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -144,12 +145,13 @@ class DroneDetector:
         if self.bg_T is None:
             self.bg_T = np.asarray(T_world_camera, dtype=np.float64).copy()
         # Masks are uint8 (0 / 255) and the arithmetic is OpenCV's, in place where it can be: a 640 × 480
-        # frame costs ~1 ms here instead of ~4 ms of float64-free but temporary-heavy numpy.
+        # frame costs ~1 ms here instead of ~4 ms of temporary-heavy numpy (the stubs know no scalar
+        # second operand of compare, hence the ignores).
         # 1. difference image (colour and depth): brighter / darker than the background, or nearer
-        diff = cv2.compare(cv2.absdiff(g, self.bg), p.diff_threshold, cv2.CMP_GT)
+        diff = cv2.compare(cv2.absdiff(g, self.bg), p.diff_threshold, cv2.CMP_GT)  # type: ignore[call-overload]
         nearer = cv2.bitwise_and(valid, cv2.compare(depth, self.bg_depth - np.float32(p.depth_diff_m), cv2.CMP_LT))
         # 2. moving-object detection (scores the blobs and keeps the background from learning them)
-        moving = cv2.dilate(cv2.compare(cv2.absdiff(g, self.prev), p.motion_threshold, cv2.CMP_GT), _K5)
+        moving = cv2.dilate(cv2.compare(cv2.absdiff(g, self.prev), p.motion_threshold, cv2.CMP_GT), _K5)  # type: ignore[call-overload]
         # a candidate differs from the background (in colour or depth); "moving" alone is not one
         cand = cv2.bitwise_or(diff, nearer)
         cand = cv2.dilate(cv2.morphologyEx(cand, cv2.MORPH_OPEN, _K3), _K3)
@@ -158,9 +160,8 @@ class DroneDetector:
         x0, y0, w0, h0 = cv2.boundingRect(cand)
         n, labels, stats = 0, np.zeros((0, 0), np.int32), np.zeros((0, 5), np.int32)
         if w0 > 0 and h0 > 0:
-            n, labels, stats, _centroids = cv2.connectedComponentsWithStats(
-                cand[y0 : y0 + h0, x0 : x0 + w0], connectivity=8
-            )
+            found: Any = cv2.connectedComponentsWithStats(cand[y0 : y0 + h0, x0 : x0 + w0], connectivity=8)
+            n, labels, stats = int(found[0]), np.asarray(found[1], np.int32), np.asarray(found[2], np.int32)
         best: Detection | None = None
         f = float(self.K[0, 0])
         for i in range(1, n):
