@@ -71,9 +71,7 @@ def test_top_down_keeps_the_highest_point_of_each_cell() -> None:
     )
     cols = np.array([[1, 1, 1], [2, 2, 2], [3, 3, 3], [4, 4, 4], [5, 5, 5]], np.uint8)
     xy, rgb = imaging.top_down(pts, cols, cell_m=0.05)
-    got = sorted(
-        zip(map(tuple, np.round(xy.astype(np.float64), 3).tolist()), rgb[:, 0].tolist(), strict=True)
-    )
+    got = sorted(zip(map(tuple, np.round(xy.astype(np.float64), 3).tolist()), rgb[:, 0].tolist(), strict=True))
     assert got == [((0.02, 0.015), 2), ((0.51, 0.51), 4)]
     # Random cloud: one output per occupied cell, and each is the max-z point of its cell.
     cloud = rng.uniform(-1, 1, (5000, 3)).astype(np.float32)
@@ -111,3 +109,51 @@ def test_scaled_intrinsics_half_size() -> None:
     # The image centre stays the image centre.
     assert (cx, cy) == (239.5, 179.5)
     assert imaging.scaled_intrinsics(320, 240, 300, 300, 160, 120, 480)[:2] == (320, 240)
+
+
+@pytest.mark.parametrize(("scale", "max_m"), [(1000.0, 6.0), (5000.0, 4.0), (1.0, 100.0)])
+def test_16uc1_colour_table_equals_colorize_depth_of_the_metres(scale: float, max_m: float) -> None:
+    rng = np.random.default_rng(11)
+    depth = rng.integers(0, 65536, (37, 53), dtype=np.uint16)
+    depth[::5] = 0  # holes
+    depth[0, :3] = (1, 65535, round(max_m * scale))
+    bgr = imaging.colorize_depth_u16_bgr(depth, scale, max_m)
+    rgb = imaging.colorize_depth(imaging.depth_to_m(depth, "16UC1", scale), max_m)
+    assert bgr.shape == (37, 53, 3) and bgr.dtype == np.uint8
+    assert np.array_equal(bgr[..., ::-1], rgb)
+    assert (bgr[5::5] == 0).all()
+
+
+def test_16uc1_stats_equal_the_median_and_ratio_of_the_measured_metres() -> None:
+    rng = np.random.default_rng(12)
+    for n_holes, shape in ((0, (9, 7)), (17, (8, 8)), (30, (5, 6))):  # odd, even and no valid pixel count
+        depth = rng.integers(1, 9000, shape, dtype=np.uint16)
+        depth.ravel()[rng.choice(depth.size, n_holes, replace=False)] = 0
+        ratio, median = imaging.depth_stats_u16(depth, 1000.0)
+        m = imaging.depth_to_m(depth, "16UC1", 1000.0)
+        valid = m[m > 0]
+        assert ratio == pytest.approx(valid.size / depth.size)
+        if valid.size:
+            assert median == pytest.approx(float(np.median(valid)), abs=1e-6)
+        else:
+            assert median is None
+
+
+def test_jpeg_scaled_scales_then_reorders_and_decode_reduces_only_down_to_the_target() -> None:
+    rgb = np.zeros((720, 960, 3), np.uint8)
+    rgb[:, :480] = (230, 20, 20)  # red left
+    rgb[:, 480:] = (20, 20, 230)  # blue right
+    for img, order in ((rgb, "rgb"), (np.ascontiguousarray(rgb[..., ::-1]), "bgr")):
+        jpeg, w, h = imaging.jpeg_scaled(img, order, 640, 90)  # type: ignore[arg-type]
+        back = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)  # BGR
+        assert (w, h) == (640, 480) and back.shape == (480, 640, 3)
+        assert back[:, :300, 2].mean() > 200 and back[:, :300, 0].mean() < 50  # red left
+        assert back[:, 340:, 0].mean() > 200 and back[:, 340:, 2].mean() < 50  # blue right
+    big = imaging.jpeg_rgb(rgb, 90)
+    assert imaging.decode_jpeg_bgr(big, 960, 720, 640).shape == (720, 960, 3)  # 1/2 would be below 640
+    assert imaging.decode_jpeg_bgr(big, 960, 720, 480).shape == (360, 480, 3)  # 1/2 is exactly enough
+    assert imaging.decode_jpeg_bgr(big, 960, 720, 200).shape == (180, 240, 3)  # 1/4 (1/8 would be 120)
+    assert imaging.decode_jpeg_bgr(big, 960, 720, 100).shape == (90, 120, 3)  # 1/8
+    assert imaging.decode_jpeg_bgr(big, 0, 0, 100).shape == (720, 960, 3)  # size unknown: full
+    with pytest.raises(ValueError, match="undecodable"):
+        imaging.decode_jpeg_bgr(b"not a jpeg", 960, 720, 640)

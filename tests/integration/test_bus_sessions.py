@@ -111,3 +111,36 @@ def test_wrong_schema_and_garbage_dropped_with_one_warning_each(
     assert len([w for w in warnings if "malformed" in w]) == 1, warnings
     assert all(raw_key in w for w in warnings)
     assert ch.accepted == 7
+
+
+def test_unsubscribe_stops_the_router_sending_and_a_new_subscribe_counts_on(make_node: Callable[..., Node]) -> None:
+    a, b = make_node(), make_node()
+    got: list[int] = []
+    key = keys.drone_state("2")
+
+    def on_state(m: drone_pb2.DroneState, _k: str) -> None:
+        got.append(m.header.stamp_ns)
+
+    ch = b.subscribe(key, drone_pb2.DroneState, on_state, channel=FifoChannel(100))
+    pub = a.publisher(key, drone_pb2.DroneState, sensor=False)
+    assert wait_until(lambda: _matched(a, b, pub), 5.0)
+    pub.put(_state(1))
+    assert wait_until(lambda: got == [1001], 5.0)
+    worker = f"sub:{b.key(key)}"
+    assert any(t.name == worker for t in threading.enumerate())
+
+    b.unsubscribe(ch)
+    assert wait_until(lambda: not _matched(a, b, pub), 5.0)  # the router has nobody to send them to
+    assert ch.closed and not any(t.name == worker for t in threading.enumerate())
+    for i in range(2, 6):
+        pub.put(_state(i))
+    with pytest.raises(ValueError, match="not a channel of a current subscription"):
+        b.unsubscribe(ch)
+    (counter,) = [c for c in b.counters() if c.key == b.key(key) and not c.outgoing]
+    assert counter.count == 1 and got == [1001]
+
+    b.subscribe(key, drone_pb2.DroneState, on_state, channel=FifoChannel(100))
+    assert wait_until(lambda: _matched(a, b, pub), 5.0)
+    pub.put(_state(9))
+    assert wait_until(lambda: got == [1001, 1009], 5.0)  # none of the puts while unsubscribed
+    assert counter.count == 2  # the key's counter goes on

@@ -57,6 +57,8 @@ def main() -> int:
             lifespan="on",
             ws_ping_interval=settings.ws_ping_s,
             ws_ping_timeout=settings.ws_ping_s,
+            # The binary frames are JPEGs: deflating them costs a core's tenth per browser and saves nothing.
+            ws_per_message_deflate=False,
             timeout_graceful_shutdown=3,
         )
         server = uvicorn.Server(config)

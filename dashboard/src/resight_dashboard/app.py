@@ -449,9 +449,12 @@ def create_app(
             raise HTTPException(404, f"no data on {keys.MISSION_STATUS} yet")
         return t
 
-    def _image(dash: Dash, kind: str, vid: str, stream: str, key: str) -> Response:
+    async def _image(dash: Dash, kind: str, vid: str, stream: str, key: str) -> Response:
         _need_vehicle(dash, kind, vid)
-        got = dash.bridge.latest_image(f"{kind}/{vid}/{stream}") if dash.bridge else None
+        got = None
+        if dash.bridge is not None:
+            # Unwatched the cameras are not subscribed: this subscribes and waits for the next frame.
+            got = await asyncio.to_thread(dash.bridge.fresh_image, f"{kind}/{vid}/{stream}", settings.query_timeout_s)
         if got is None:
             raise HTTPException(404, f"no data on {dash.node.key(key) if dash.node else key} yet")
         head, jpeg = got
@@ -477,7 +480,7 @@ def create_app(
         response_class=Response,
     )
     async def rover_color(dash: D, rover_id: RoverId) -> Response:
-        return _image(dash, "rover", rover_id, "color", keys.rover_rgbd(rover_id))
+        return await _image(dash, "rover", rover_id, "color", keys.rover_rgbd(rover_id))
 
     @app.get(
         "/api/rovers/{rover_id}/depth.jpg",
@@ -486,7 +489,7 @@ def create_app(
         response_class=Response,
     )
     async def rover_depth(dash: D, rover_id: RoverId) -> Response:
-        return _image(dash, "rover", rover_id, "depth", keys.rover_rgbd(rover_id))
+        return await _image(dash, "rover", rover_id, "depth", keys.rover_rgbd(rover_id))
 
     @app.get(
         "/api/drones/{drone_id}/video.jpg",
@@ -495,7 +498,7 @@ def create_app(
         response_class=Response,
     )
     async def drone_video(dash: D, drone_id: DroneId) -> Response:
-        return _image(dash, "drone", drone_id, "video", keys.drone_video(drone_id))
+        return await _image(dash, "drone", drone_id, "video", keys.drone_video(drone_id))
 
     @app.get(
         "/api/drones/{drone_id}/render.jpg",
@@ -504,7 +507,7 @@ def create_app(
         response_class=Response,
     )
     async def drone_render(dash: D, drone_id: DroneId) -> Response:
-        return _image(dash, "drone", drone_id, "render", keys.RENDER_VIEW)
+        return await _image(dash, "drone", drone_id, "render", keys.RENDER_VIEW)
 
     @app.get("/api/clients", response_model=list[ClientStats], summary="Per-browser stream queues")
     async def clients(dash: D) -> list[ClientStats]:

@@ -1,9 +1,15 @@
 """The dashboard's side of the bus: subscriptions, the latest state, the render and map loops.
 
 Every handler runs on a Node worker thread (never on Zenoh's own threads, except the liveliness
-callback, which only updates a dict). Handlers turn messages into page items (JSON text or a
-binary image / map frame), encode JPEGs at most ``image_max_hz`` per stream, and ``Hub.post``
-them. Nothing here blocks the event loop.
+callback, which only updates a dict, and the camera gate, which only drops samples). Handlers turn
+messages into page items (JSON text or a binary image / map frame) and ``Hub.post`` them. Nothing
+here blocks the event loop.
+
+A viewer costs only what it shows: the camera streams (rover RGB-D, drone video: megabytes a
+second) are subscribed only while someone watches (a browser connected, or an HTTP client that
+asked for an image within ``image_lease_s``), and then admitted at most ``image_max_hz`` per stream
+on arrival, before they are decoded; the renderer's view and the map are fetched only while
+someone watches too. Unwatched, only the small telemetry streams arrive.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from google.protobuf import json_format
 from google.protobuf.message import Message
 from resight import geometry, vehicles
 from resight.bus import keys
-from resight.bus.channels import RingChannel
+from resight.bus.channels import RingChannel, _Channel
 from resight.bus.node import Node, RequestError
 from resight.v1 import (
     common_pb2,
@@ -125,17 +131,44 @@ class ServiceRow:
 
 
 class RateGate:
-    """At most ``hz`` passes per second per name."""
+    """At most ``hz`` passes per second per name, on average; the first one passes at once.
 
-    def __init__(self, hz: float) -> None:
+    Passes are due on a grid of ``1 / hz``; one up to a quarter period early still passes (so a 30 Hz
+    stream with jitter gives 10 Hz through a 10 Hz gate, not 7.5), and after a gap the grid restarts.
+    Not thread-safe: the caller serializes.
+    """
+
+    def __init__(self, hz: float, max_names: int = 256) -> None:
         self.period = 1.0 / hz
-        self._last: dict[str, float] = {}
+        self.max_names = max_names
+        self._due: dict[str, float] = {}
 
     def ready(self, name: str, now: float) -> bool:
-        if now - self._last.get(name, -1e9) < self.period:
+        due = self._due.get(name)
+        if due is not None and now < due - 0.25 * self.period:
             return False
-        self._last[name] = now
+        if due is None and len(self._due) >= self.max_names:
+            self._due.clear()  # bounded: a publisher inventing keys only resets the grid
+        self._due[name] = due + self.period if due is not None and now - due < self.period else now + self.period
         return True
+
+
+class GatedRing(RingChannel[zenoh.Sample]):
+    """A ring channel that admits at most ``hz`` samples per second per key (on Zenoh's thread: a
+    dict look-up), so the frames that would not be shown are never copied or decoded."""
+
+    def __init__(self, capacity: int, hz: float) -> None:
+        super().__init__(capacity)
+        self._gate = RateGate(hz)
+        self.skipped = 0
+
+    def put(self, item: zenoh.Sample) -> bool:
+        key, now = str(item.key_expr), time.monotonic()
+        with self._cond:
+            if not self._gate.ready(key, now):
+                self.skipped += 1
+                return False
+        return super().put(item)
 
 
 class Bridge:
@@ -149,7 +182,9 @@ class Bridge:
         self._warned_cap: set[str] = set()
         self._streams: dict[str, StreamSeen] = {}
         self._images: dict[str, tuple[dict[str, Any], bytes]] = {}
-        self._telemetry: dict[str, dict[str, Any]] = {}
+        # Per topic the page's JSON, or (while no browser is connected) how to build it when asked.
+        self._telemetry: dict[str, dict[str, Any] | Callable[[], dict[str, Any]]] = {}
+        self._unposted: set[str] = set()  # topics that changed while no browser was connected
         self._traj: dict[str, Trajectory] = {}
         self._traj_dirty = False
         self._services: dict[tuple[str, str], ServiceRow] = {}
@@ -158,8 +193,14 @@ class Bridge:
         self._map_version: int | None = None
         self._map_fetched_version: int | None = None
         self._map_bounds: tuple[list[float], list[float]] | None = None
-        self._gate = RateGate(settings.image_max_hz)
         self._stop = threading.Event()
+        # Camera subscriptions, declared only while watched (see the module docstring).
+        self._cameras: dict[str, _Channel[zenoh.Sample]] = {}
+        self._lease_until = 0.0
+        self._wake = threading.Event()  # the tick thread: clients or the lease changed
+        self._watched = threading.Event()  # the render and map loops run while set
+        self._image_posted = threading.Condition(self._lock)
+        self._image_t: dict[str, float] = {}
         self._threads: list[threading.Thread] = []
         self._liveliness_sub: Any = None
         self._meta_version = 0
@@ -229,13 +270,6 @@ class Bridge:
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
         n = self.node
-        n.subscribe(keys.vehicle_any("rover", "rgbd"), rover_pb2.RgbdFrame, self._on_rgbd, channel=RingChannel(2))
-        n.subscribe(
-            keys.vehicle_any("drone", "video"),
-            drone_pb2.DroneVideoFrame,
-            self._on_video,
-            channel=RingChannel(2),
-        )
         telemetry: list[tuple[str, type[Message], Callable[[Any, str], None]]] = [
             (keys.vehicle_any("drone", "state"), drone_pb2.DroneState, self._on_drone_state),
             (keys.vehicle_any("drone", "pose"), tracker_pb2.TrackedPose, self._on_tracked),
@@ -254,6 +288,7 @@ class Bridge:
             n.key(keys.ALIVE_ALL), self._on_alive, history=True
         )
         self.hub.post(json_item("meta", self.meta()))
+        self.hub.on_clients(lambda _n: self._wake.set())
         for name, target in (
             ("dash-tick", self._tick_loop),
             ("dash-render", self._render_loop),
@@ -265,8 +300,14 @@ class Bridge:
 
     def close(self) -> None:
         self._stop.set()
+        self._wake.set()
+        self._watched.set()  # the loops wait for it; they see _stop next
         for t in self._threads:
             t.join(timeout=3.0)
+        try:
+            self._watch_cameras(False)
+        except zenoh.ZError as exc:  # the session is already closed
+            log.debug("camera undeclare failed: %s", exc)
         if self._liveliness_sub is not None:
             try:
                 self._liveliness_sub.undeclare()
@@ -304,39 +345,114 @@ class Bridge:
             return None
         return kind, vid, topic
 
-    def _post_json(self, topic: str, data: dict[str, Any], key: str) -> None:
-        with self._lock:
-            self._telemetry[topic] = data
+    def _post_json(self, topic: str, data: dict[str, Any] | Callable[[], dict[str, Any]], key: str) -> None:
+        """Keep and post a panel's JSON. With no browser connected it is only kept (as its builder:
+        nothing is converted or encoded for nobody), and posted when one connects."""
         self._seen(topic, key)
-        self.hub.post(json_item(topic, data))
+        if self.hub.n_clients == 0:
+            with self._lock:
+                self._telemetry[topic] = data
+                self._unposted.add(topic)
+            return
+        d = data() if callable(data) else data
+        with self._lock:
+            self._telemetry[topic] = d
+            self._unposted.discard(topic)
+        self.hub.post(json_item(topic, d))
 
     def telemetry(self) -> dict[str, dict[str, Any]]:
         with self._lock:
-            return dict(self._telemetry)
+            kept = dict(self._telemetry)
+        out = {t: (v() if callable(v) else v) for t, v in kept.items()}
+        with self._lock:  # built once: keep the dicts unless a newer message came meanwhile
+            for t, v in kept.items():
+                if callable(v) and self._telemetry.get(t) is v:
+                    self._telemetry[t] = out[t]
+        return out
+
+    def _post_unposted(self) -> None:
+        """Post the panels that changed while no browser was connected (on a connect)."""
+        with self._lock:
+            topics, self._unposted = self._unposted, set()
+        if topics:
+            built = self.telemetry()
+            for t in sorted(topics):
+                if t not in built:
+                    continue
+                try:
+                    self.hub.post(json_item(t, built[t]))
+                except ValueError as exc:  # a non-finite number the JSON refuses: this panel only
+                    self.node.warn_once(t, f"unpostable panel: {exc}")
 
     def latest_image(self, stream: str) -> tuple[dict[str, Any], bytes] | None:
         with self._lock:
             return self._images.get(stream)
 
-    def _want_image(self, stream: str) -> bool:
-        """Encode when a browser watches (at most image_max_hz) or, unwatched, once a second."""
-        now = time.monotonic()
-        if self.hub.n_clients == 0:
-            with self._lock:
-                have = stream in self._images
-            if have:
-                return self._gate.ready(stream + "#idle", now) and self._gate.ready(stream, now)
-        return self._gate.ready(stream, now)
+    def fresh_image(self, stream: str, timeout_s: float) -> tuple[dict[str, Any], bytes] | None:
+        """The newest image of ``stream`` for an HTTP client (blocking: call it off the event loop).
 
-    def _post_image(self, stream: str, rgb: np.ndarray[Any, Any], header: dict[str, Any]) -> None:
-        small = imaging.downscale(rgb, self.settings.image_max_side_px)
-        jpeg = imaging.jpeg_rgb(small, self.settings.jpeg_quality)
-        self._post_jpeg(stream, jpeg, {**header, "width": int(small.shape[1]), "height": int(small.shape[0])})
+        Asking counts as watching for ``image_lease_s``. When nobody was watching, the cameras were
+        not subscribed and the stored image may be old: wait up to ``timeout_s`` for the next one.
+        """
+        now = time.monotonic()
+        with self._lock:
+            was_watched = self._watched.is_set()
+            self._lease_until = max(self._lease_until, now + self.settings.image_lease_s)
+        self._wake.set()
+        with self._image_posted:
+            if not was_watched:
+                self._image_posted.wait_for(lambda: self._image_t.get(stream, -1.0) >= now, timeout_s)
+            return self._images.get(stream)
+
+    def cameras_subscribed(self) -> bool:
+        with self._lock:
+            return bool(self._cameras)
+
+    def _is_watched(self, now: float) -> bool:
+        with self._lock:
+            return self.hub.n_clients > 0 or now < self._lease_until
+
+    def _camera_streams(self) -> list[tuple[str, type[Message], Callable[[Any, str], None]]]:
+        return [
+            (keys.vehicle_any("rover", "rgbd"), rover_pb2.RgbdFrame, self._on_rgbd),
+            (keys.vehicle_any("drone", "video"), drone_pb2.DroneVideoFrame, self._on_video),
+        ]
+
+    def _watch_cameras(self, on: bool) -> None:
+        """Declare (on) or undeclare (off) the camera subscriptions; the tick thread and close only."""
+        with self._lock:
+            before = len(self._cameras)
+        if on:
+            for key, msg_type, handler in self._camera_streams():
+                if key not in self._cameras:
+                    ch = self.node.subscribe(key, msg_type, handler, channel=GatedRing(2, self.settings.image_max_hz))
+                    with self._lock:
+                        self._cameras[key] = ch
+            if not before:
+                log.info("dashboard: watched: subscribed to the camera streams")
+            return
+        while True:
+            with self._lock:
+                if not self._cameras:
+                    break
+                _, ch = self._cameras.popitem()
+            self.node.unsubscribe(ch)
+        if before:
+            log.info("dashboard: nobody watches: unsubscribed from the camera streams")
+
+    def _post_image(self, stream: str, img: np.ndarray[Any, Any], order: str, header: dict[str, Any]) -> None:
+        """Downscale, then reorder the channels, then encode; ``order`` is "rgb" or "bgr"."""
+        jpeg, w, h = imaging.jpeg_scaled(
+            img, "bgr" if order == "bgr" else "rgb", self.settings.image_max_side_px, self.settings.jpeg_quality
+        )
+        self._post_jpeg(stream, jpeg, {**header, "width": w, "height": h})
 
     def _post_jpeg(self, stream: str, jpeg: bytes, header: dict[str, Any]) -> None:
         head = {"type": "image", "stream": stream, "mime": "image/jpeg", **header}
-        with self._lock:
+        with self._image_posted:
             self._images[stream] = (head, jpeg)
+            self._image_t[stream] = time.monotonic()
+            self._image_posted.notify_all()
         self.hub.post(Item(stream, data=frame_bytes(head, jpeg)))
 
     def _trajectory(self, name: str, x: float, y: float) -> None:
@@ -360,26 +476,41 @@ class Bridge:
         self._seen(f"rover/{rid}/rgbd", key)
         base = {"seq": msg.seq, "stamp_ns": msg.header.stamp_ns, "key": key}
         try:
-            if msg.color.data and self._want_image(f"rover/{rid}/color"):
-                rgb = np.asarray(geometry.image_array(msg.color))
-                if msg.color.encoding == "bgr8":
-                    rgb = rgb[:, :, ::-1]
-                self._post_image(f"rover/{rid}/color", np.ascontiguousarray(rgb), base)
+            if msg.color.data:
+                color = msg.color
+                if color.encoding in ("jpeg", "png"):
+                    img = imaging.decode_jpeg_bgr(
+                        color.data, color.width, color.height, self.settings.image_max_side_px
+                    )
+                    order = "bgr"
+                else:
+                    img = np.asarray(geometry.image_array(color))  # a view of the message's bytes
+                    order = "bgr" if color.encoding == "bgr8" else "rgb"
+                self._post_image(f"rover/{rid}/color", img, order, base)
                 self._seen(f"rover/{rid}/color", key)
-            if msg.depth.data and self._want_image(f"rover/{rid}/depth"):
-                depth = np.asarray(geometry.image_array(msg.depth))
-                depth_m = imaging.depth_to_m(depth, msg.depth.encoding, msg.depth_scale)
-                depth_m = imaging.downscale_depth(depth_m, self.settings.image_max_side_px)
-                rgb_d = imaging.colorize_depth(depth_m, self.settings.depth_max_m)
-                valid = depth_m[np.isfinite(depth_m) & (depth_m > 0)]
-                extra = {
-                    "valid_ratio": round(float(valid.size) / max(1, depth_m.size), 4),
-                    "median_m": finite(float(np.median(valid))) if valid.size else None,
-                }
-                self._post_image(f"rover/{rid}/depth", rgb_d, {**base, **extra})
+            if msg.depth.data:
+                self._post_depth(f"rover/{rid}/depth", msg, base)
                 self._seen(f"rover/{rid}/depth", key)
         except ValueError as exc:
             self.node.warn_once(key, f"bad image: {exc}")
+
+    def _post_depth(self, stream: str, msg: rover_pb2.RgbdFrame, base: dict[str, Any]) -> None:
+        """The colourised depth: scaled (nearest) first, then coloured; 16UC1 by one table look-up."""
+        depth = np.asarray(geometry.image_array(msg.depth))
+        max_side, max_m = self.settings.image_max_side_px, self.settings.depth_max_m
+        if msg.depth.encoding == "16UC1":
+            small = imaging.downscale_nearest(depth, max_side)
+            bgr = imaging.colorize_depth_u16_bgr(small, msg.depth_scale, max_m)
+            ratio, median = imaging.depth_stats_u16(small, msg.depth_scale)
+        else:
+            depth_m = imaging.downscale_depth(imaging.depth_to_m(depth, msg.depth.encoding, msg.depth_scale), max_side)
+            rgb = imaging.colorize_depth(depth_m, max_m)
+            bgr = np.asarray(rgb[:, :, ::-1])
+            valid = depth_m[np.isfinite(depth_m) & (depth_m > 0)]
+            ratio = float(valid.size) / max(1, depth_m.size)
+            median = float(np.median(valid)) if valid.size else None
+        extra = {"valid_ratio": round(ratio, 4), "median_m": finite(median) if median is not None else None}
+        self._post_image(stream, np.ascontiguousarray(bgr), "bgr", {**base, **extra})
 
     def _on_video(self, msg: drone_pb2.DroneVideoFrame, key: str) -> None:
         v = self._vehicle(key)
@@ -391,24 +522,21 @@ class Bridge:
                 self._intrinsics[did] = msg.intrinsics
         stream = f"drone/{did}/video"
         self._seen(stream, key)
-        if not msg.image.data or not self._want_image(stream):
+        if not msg.image.data:
             return
         base = {"seq": msg.seq, "stamp_ns": msg.header.stamp_ns, "key": key}
+        image, max_side = msg.image, self.settings.image_max_side_px
         try:
-            if (
-                msg.image.encoding == "jpeg"
-                and max(msg.image.width, msg.image.height) <= self.settings.image_max_side_px
-            ):
-                self._post_jpeg(
-                    stream,
-                    bytes(msg.image.data),
-                    {**base, "width": msg.image.width, "height": msg.image.height},
+            if image.encoding == "jpeg" and 0 < max(image.width, image.height) <= max_side:
+                self._post_jpeg(stream, bytes(image.data), {**base, "width": image.width, "height": image.height})
+                return
+            if image.encoding in ("jpeg", "png"):
+                self._post_image(
+                    stream, imaging.decode_jpeg_bgr(image.data, image.width, image.height, max_side), "bgr", base
                 )
                 return
-            rgb = np.asarray(geometry.image_array(msg.image))
-            if msg.image.encoding == "bgr8":
-                rgb = np.ascontiguousarray(rgb[:, :, ::-1])
-            self._post_image(stream, rgb, base)
+            img = np.asarray(geometry.image_array(image))  # a view of the message's bytes
+            self._post_image(stream, img, "bgr" if image.encoding == "bgr8" else "rgb", base)
         except ValueError as exc:
             self.node.warn_once(key, f"bad image: {exc}")
 
@@ -417,7 +545,7 @@ class Bridge:
         if v is None:
             return
         kind, vid, topic = v
-        self._post_json(f"{kind}/{vid}/{topic}", to_dict(msg), key)
+        self._post_json(f"{kind}/{vid}/{topic}", lambda: to_dict(msg), key)
 
     def _on_drone_state(self, msg: drone_pb2.DroneState, key: str) -> None:
         self._on_vehicle_json(msg, key)
@@ -427,19 +555,23 @@ class Bridge:
         if v is None:
             return
         _, did, _ = v
-        d = to_dict(msg)
-        cov = list(msg.covariance)
-        if len(cov) == 9:
-            try:
-                a, b, ang = imaging.ellipse_2d([[cov[0], cov[1]], [cov[3], cov[4]]])
-                d["ellipse_95"] = {"a_m": finite(a, 5), "b_m": finite(b, 5), "angle_rad": finite(ang, 5)}
-            except ValueError as exc:
-                self.node.warn_once(key, f"bad covariance: {exc}")
+
+        def build() -> dict[str, Any]:
+            d = to_dict(msg)
+            cov = list(msg.covariance)
+            if len(cov) == 9:
+                try:
+                    a, b, ang = imaging.ellipse_2d([[cov[0], cov[1]], [cov[3], cov[4]]])
+                    d["ellipse_95"] = {"a_m": finite(a, 5), "b_m": finite(b, 5), "angle_rad": finite(ang, 5)}
+                except ValueError as exc:
+                    self.node.warn_once(key, f"bad covariance: {exc}")
+            return d
+
         with self._lock:
             self._tracked[did] = msg
         p = msg.position_m
         self._trajectory(f"drone/{did}/estimate", p.x, p.y)
-        self._post_json(f"drone/{did}/pose", d, key)
+        self._post_json(f"drone/{did}/pose", build, key)
 
     def _on_rover_pose(self, msg: rover_pb2.RoverPose, key: str) -> None:
         self._rover_base_pose(msg, msg.T_world_base, key, "pose", "estimate")
@@ -453,14 +585,21 @@ class Bridge:
         if v is None:
             return
         _, rid, _ = v
-        d = to_dict(msg)
+        xy_yaw: tuple[float | None, ...] | None = None
         try:
             T = geometry.pose_to_T(pose)
-            d["x_m"], d["y_m"], d["yaw_rad"] = finite(T[0, 3]), finite(T[1, 3]), finite(geometry.yaw_of(T))
+            xy_yaw = finite(T[0, 3]), finite(T[1, 3]), finite(geometry.yaw_of(T))
             self._trajectory(f"rover/{rid}/{track}", float(T[0, 3]), float(T[1, 3]))
         except ValueError as exc:
             self.node.warn_once(key, f"bad pose: {exc}")
-        self._post_json(f"rover/{rid}/{stream}", d, key)
+
+        def build() -> dict[str, Any]:
+            d = to_dict(msg)
+            if xy_yaw is not None:
+                d["x_m"], d["y_m"], d["yaw_rad"] = xy_yaw
+            return d
+
+        self._post_json(f"rover/{rid}/{stream}", build, key)
 
     def _on_truth(self, msg: sim_pb2.TruthPose, key: str) -> None:
         try:
@@ -490,10 +629,10 @@ class Bridge:
             if msg.HasField("min_corner_m") and msg.HasField("max_corner_m"):
                 lo, hi = msg.min_corner_m, msg.max_corner_m
                 self._map_bounds = ([lo.x, lo.y, lo.z], [hi.x, hi.y, hi.z])
-        self._post_json("map/stats", to_dict(msg), key)
+        self._post_json("map/stats", lambda: to_dict(msg), key)
 
     def _on_mission(self, msg: mission_pb2.MissionStatus, key: str) -> None:
-        self._post_json("mission/status", to_dict(msg), key)
+        self._post_json("mission/status", lambda: to_dict(msg), key)
 
     def _on_health(self, msg: health_pb2.ServiceHealth, key: str) -> None:
         name = (msg.service, msg.instance)
@@ -566,29 +705,60 @@ class Bridge:
 
     # -- loops --------------------------------------------------------------------------------
     def _tick_loop(self) -> None:
+        """Follow who watches (subscribe / unsubscribe the cameras) and, while a browser is connected,
+        post the services table, trajectories and meta once a second (and at once on a connect).
+        Unwatched it sleeps until a client connects or an HTTP client asks for an image."""
         last_meta = -1
-        while not self._stop.wait(1.0):
+        while not self._stop.is_set():
+            self._wake.clear()
+            now = time.monotonic()
+            watched, retry = self._is_watched(now), False
             try:
-                self.hub.post(json_item("services", {"services": self.services()}))
-                self.hub.post(json_item("streams", {"streams": self.streams()}))
-                with self._lock:
-                    dirty, self._traj_dirty = self._traj_dirty, False
-                    mv = self._meta_version
-                if dirty:
-                    self.hub.post(json_item("trajectories", {"trajectories": self.trajectories()}))
-                if mv != last_meta:
-                    self.hub.post(json_item("meta", self.meta()))
-                    last_meta = mv
-            except Exception:
-                log.exception("dashboard tick failed; continuing")
+                self._watch_cameras(watched)
+            except zenoh.ZError as exc:
+                log.warning("dashboard: changing the camera subscriptions failed (%s); trying again in 1 s", exc)
+                retry = True
+            if watched:
+                self._watched.set()
+            else:
+                self._watched.clear()
+            if self.hub.n_clients > 0:
+                try:
+                    last_meta = self._tick(last_meta)
+                except Exception:
+                    log.exception("dashboard tick failed; continuing")
+            with self._lock:
+                lease_left = self._lease_until - now
+            if self.hub.n_clients > 0 or retry:
+                self._wake.wait(1.0)
+            elif lease_left > 0:
+                self._wake.wait(lease_left + 0.05)
+            else:
+                self._wake.wait()  # until a client connects or an HTTP client asks for an image
+
+    def _tick(self, last_meta: int) -> int:
+        self._post_unposted()
+        self.hub.post(json_item("services", {"services": self.services()}))
+        self.hub.post(json_item("streams", {"streams": self.streams()}))
+        with self._lock:
+            dirty, self._traj_dirty = self._traj_dirty, False
+            mv = self._meta_version
+        if dirty:
+            self.hub.post(json_item("trajectories", {"trajectories": self.trajectories()}))
+        if mv != last_meta:
+            self.hub.post(json_item("meta", self.meta()))
+        return mv
+
+    def _wait_watched(self) -> bool:
+        """Block while nobody watches; False once the bridge stops."""
+        self._watched.wait()
+        return not self._stop.is_set()
 
     def _render_loop(self) -> None:
         if self.settings.render_hz <= 0:
             return
         period = 1.0 / self.settings.render_hz
-        while not self._stop.wait(period):
-            if self.hub.n_clients == 0:
-                continue
+        while self._wait_watched():
             with self._lock:
                 jobs = [(d, self._tracked[d], self._intrinsics.get(d)) for d in sorted(self._tracked)]
             for did, pose, intr in jobs:
@@ -596,6 +766,7 @@ class Bridge:
                     self._render_one(did, pose, intr)
                 except Exception:
                     log.exception("render view for drone %s failed; continuing", did)
+            self._stop.wait(period)
 
     def render_request(
         self, pose: tracker_pb2.TrackedPose, intr: common_pb2.CameraIntrinsics
@@ -640,10 +811,11 @@ class Bridge:
             self._post_json(topic, {"ok": False, "error": resp.error or "renderer returned no colour view"}, key)
             return
         view = resp.views[0]
-        rgb = np.asarray(geometry.image_array(view.color))
+        img = np.asarray(geometry.image_array(view.color))
         self._post_image(
             f"drone/{did}/render",
-            rgb,
+            img,
+            "bgr" if view.color.encoding == "bgr8" else "rgb",
             {
                 "stamp_ns": pose.header.stamp_ns,
                 "key": key,
@@ -657,22 +829,17 @@ class Bridge:
         )
 
     def _map_loop(self) -> None:
-        next_t = 0.0
-        while not self._stop.wait(0.2):
-            now = time.monotonic()
-            if now < next_t or self.hub.n_clients == 0:
-                continue
+        period = self.settings.map_period_s
+        while self._wait_watched():
             with self._lock:
                 version, fetched = self._map_version, self._map_fetched_version
-            # Fetch when the map changed, or every 10 periods when no stats arrive.
-            if fetched is not None and version == fetched:
-                next_t = now + self.settings.map_period_s
-                continue
-            try:
-                self.fetch_map()
-            except Exception:
-                log.exception("map fetch failed; continuing")
-            next_t = now + (self.settings.map_period_s if version is not None else 5 * self.settings.map_period_s)
+            # Fetch when the map changed (at most once a period), or every 5 periods when no stats arrive.
+            if fetched is None or version != fetched:
+                try:
+                    self.fetch_map()
+                except Exception:
+                    log.exception("map fetch failed; continuing")
+            self._stop.wait(period if version is not None else 5 * period)
 
     def fetch_map(self) -> int:
         """Ask the map store for the points of the whole map; post the top-down view; its size."""

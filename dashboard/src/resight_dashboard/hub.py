@@ -14,6 +14,7 @@ import itertools
 import logging
 import threading
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 log = logging.getLogger(__name__)
@@ -87,6 +88,7 @@ class Hub:
         self._scheduled = False
         self.coalesced = 0
         self._n_clients = 0  # read from other threads without the loop
+        self._listeners: list[Callable[[int], None]] = []
 
     def attach(self, loop: asyncio.AbstractEventLoop) -> None:
         """Deliver to ``loop`` from now on (the server's loop, known only once it runs)."""
@@ -116,6 +118,11 @@ class Hub:
     def n_clients(self) -> int:
         return self._n_clients
 
+    def on_clients(self, listener: Callable[[int], None]) -> None:
+        """Call ``listener(n_clients)`` (on the loop thread; it must not block) after each connect and
+        disconnect."""
+        self._listeners.append(listener)
+
     # -- loop thread --------------------------------------------------------------------------
     def _drain(self) -> None:
         with self._lock:
@@ -137,9 +144,14 @@ class Hub:
         for item in self.latest.values():
             c.offer(item)
         self.clients[c.client_id] = c
-        self._n_clients = len(self.clients)
+        self._clients_changed()
         return c
 
     def disconnect(self, c: ClientSlots) -> None:
         self.clients.pop(c.client_id, None)
+        self._clients_changed()
+
+    def _clients_changed(self) -> None:
         self._n_clients = len(self.clients)
+        for listener in self._listeners:
+            listener(self._n_clients)

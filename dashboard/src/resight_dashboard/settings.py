@@ -33,6 +33,9 @@ class DashboardSettings(BaseSettings):
     image_max_side_px: int = Field(default=640, ge=32, le=4096)
     jpeg_quality: int = Field(default=75, ge=10, le=100)
     image_max_hz: float = Field(default=10.0, gt=0.0, le=60.0)
+    # The camera streams are subscribed only while a browser is connected, and for this long after an
+    # HTTP client last asked for one of their images, seconds.
+    image_lease_s: float = Field(default=10.0, gt=0.0, le=3600.0)
     # Depth colourisation range, metres (beyond it saturates; 0 = no measurement, drawn black).
     depth_max_m: float = Field(default=6.0, gt=0.0, le=100.0)
     # Renderer's view from the drone's tracked pose (paper Fig. 11/14): rate and image width.

@@ -110,6 +110,7 @@ class Node:
         self._threads: list[threading.Thread] = []
         self._channels: list[_Channel[Any]] = []
         self._entities: list[Any] = []
+        self._subscriptions: dict[int, tuple[Any, threading.Thread]] = {}
         self._lock = threading.Lock()
         self.closed = threading.Event()
 
@@ -137,10 +138,11 @@ class Node:
             self._warned.add((key, kind))
         log.warning("dropped a message on %s: %s", key, problem)
 
-    def _spawn(self, name: str, target: Callable[[], None]) -> None:
+    def _spawn(self, name: str, target: Callable[[], None]) -> threading.Thread:
         t = threading.Thread(target=target, name=name, daemon=True)
         t.start()
         self._threads.append(t)
+        return t
 
     # -- endpoints ----------------------------------------------------------------------------
     def publisher(self, key: str, msg_type: type[M], *, sensor: bool = True) -> Publisher[M]:
@@ -192,8 +194,25 @@ class Node:
 
         sub = self.session.declare_subscriber(key_expr, ch.put)
         self._entities.append(sub)
-        self._spawn(f"sub:{key_expr}", worker)
+        self._subscriptions[id(ch)] = (sub, self._spawn(f"sub:{key_expr}", worker))
         return ch
+
+    def unsubscribe(self, channel: _Channel[zenoh.Sample]) -> None:
+        """Undo :meth:`subscribe` (given the channel it returned): undeclare the subscriber, so the
+        router stops sending its samples here, and stop its worker once it has handled what it holds.
+        The key's counter stays (a later ``subscribe`` on the same key counts on)."""
+        with self._lock:
+            got = self._subscriptions.pop(id(channel), None)
+            if got is None:
+                raise ValueError("unsubscribe: not a channel of a current subscription of this node")
+            sub, thread = got
+            self._entities.remove(sub)
+            self._channels.remove(channel)
+            self._threads.remove(thread)
+        sub.undeclare()
+        channel.close()
+        if thread is not threading.current_thread():
+            thread.join(timeout=5.0)
 
     def subscribe_raw(self, key_expr: str, handler: Callable[[zenoh.Sample], None]) -> Any:
         """Subscribe without decoding (recorder, dashboard bridges). The handler runs on Zenoh's
