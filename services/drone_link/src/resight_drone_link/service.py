@@ -4,6 +4,8 @@ Per drone ``{id}``:
 - publishes ``DroneState`` at ``state_rate_hz`` on ``resight/drone/{id}/state`` (``stale`` set once no
   datagram arrived for ``stale_after_s``), ``DroneLinkStatus`` on ``…/link`` (periodically and at once
   when staleness changes), ``DroneVideoFrame`` (JPEG or rgb8) on ``…/video``;
+- answers ``…/video/latest`` queries (``Header`` → the newest ``DroneVideoFrame`` it published; an error
+  reply before the first) for a consumer that needs one frame rather than the stream;
 - answers ``DroneCommand`` queries on ``…/cmd`` with a ``DroneCommandAck`` when the command ended (also
   published on ``…/ack``); ``emergency`` bypasses everything, other commands run one at a time;
 - reads the tracker's ``TrackedPose`` on ``…/pose`` for the geofence and ``MissionStatus`` as the
@@ -66,6 +68,7 @@ class DroneLink:
         self._pose: tuple[tuple[float, float, float], float, float] | None = None  # position, yaw, t
         self._was_stale: bool | None = None
         self._threads: list[threading.Thread] = []
+        self._latest_video: drone_pb2.DroneVideoFrame | None = None  # the one last published, never mutated
         self.connected = False
         self.intrinsics = camera.intrinsics_from_dfov(960, 720, math.radians(settings.camera_dfov_deg))
         self._state_pub = node.publisher(keys.drone_state(self.id), drone_pb2.DroneState)
@@ -90,6 +93,7 @@ class DroneLink:
         elif self.settings.video:
             self._start_stream()
         self.node.queryable(keys.drone_cmd(self.id), drone_pb2.DroneCommand, self._on_command, capacity=16, workers=3)
+        self.node.queryable(keys.drone_video_latest(self.id), common_pb2.Header, self._on_video_latest, capacity=8)
         self.node.subscribe(keys.drone_pose(self.id), tracker_pb2.TrackedPose, self._on_pose)
         self.node.subscribe(keys.MISSION_STATUS, mission_pb2.MissionStatus, self._on_mission, channel=FifoChannel(8))
         for name, target in (
@@ -346,7 +350,21 @@ class DroneLink:
             if fr is None or fr[0] == last_seq:
                 continue
             last_seq, rgb = fr
-            self._video_pub.put(self.video_message(last_seq, rgb))
+            msg = self.video_message(last_seq, rgb)
+            self._video_pub.put(msg)
+            self._latest_video = msg  # a reference: the query's reply serializes it, not this loop
+
+    def _on_video_latest(self, _ask: common_pb2.Header, _key: str) -> drone_pb2.DroneVideoFrame:
+        msg = self._latest_video
+        if msg is None:
+            if not self.settings.video:
+                why = "video is off (RESIGHT_DRONE_LINK_VIDEO=false)"
+            elif not self.connected:
+                why = "not connected to the drone"
+            else:
+                why = "the stream has not decoded one"
+            raise ValueError(f"no video frame yet from drone {self.id}: {why}")
+        return msg
 
     def video_message(self, seq: int, rgb: np.ndarray) -> drone_pb2.DroneVideoFrame:
         h, w = rgb.shape[:2]

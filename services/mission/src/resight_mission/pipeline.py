@@ -2,10 +2,11 @@
 the lock-step evaluation both drive this object).
 
 Inputs: ``DroneState``, ``TrackedPose`` (the tracker's fused pose), ``DroneVideoFrame`` (the pre-flight
-match, the scene capture), ``RoverPose`` (where the deck is), ``DroneDetection``, ``MapStats``, operator
-``MissionCommand`` s, and the outcome of what it asked for (a drone command's answer, the rover map
-for the pre-flight, whether the captured scene was stored). Times are the caller's clock in seconds
-(monotonic live, simulated in lock-step).
+match, the scene capture: the caller hands over the drone's newest frame before a start, the pre-flight
+and the capture, or :meth:`no_video` when it could not get one), ``RoverPose`` (where the deck is),
+``DroneDetection``, ``MapStats``, operator ``MissionCommand`` s, and the outcome of what it asked for
+(a drone command's answer, the rover map for the pre-flight, whether the captured scene was stored).
+Times are the caller's clock in seconds (monotonic live, simulated in lock-step).
 
 Outputs, from :meth:`MissionPipeline.step`: :class:`Action` s of the state machine (drone commands,
 the pre-flight, the capture, a rover drive); :meth:`preflight` turns the rover's map and the drone's
@@ -71,6 +72,7 @@ class _Latest:
     pose: tracker_pb2.TrackedPose | None = None
     pose_t: float = -math.inf
     video: drone_pb2.DroneVideoFrame | None = None
+    video_error: str = ""  # why there is no frame (see MissionPipeline.no_video); "" = none came yet
     rover: rover_pb2.RoverPose | None = None
     detection_t: float = -math.inf
     map_points: int = 0
@@ -105,7 +107,16 @@ class MissionPipeline:
             self._preflight = (True, h[2])
 
     def on_video(self, m: drone_pb2.DroneVideoFrame) -> None:
-        self.latest.video = m
+        self.latest.video, self.latest.video_error = m, ""
+
+    def no_video(self, reason: str) -> None:
+        """The drone's newest frame was asked for and did not come (``reason`` says why): the frame kept
+        from before is too old to stand for what the drone sees now, so it is dropped."""
+        self.latest.video, self.latest.video_error = None, reason
+
+    def _no_video_reason(self) -> str:
+        e = self.latest.video_error
+        return f"no drone video frame: {e}" if e else "no drone video frame yet"
 
     def on_rover(self, m: rover_pb2.RoverPose) -> None:
         self.latest.rover = m
@@ -124,7 +135,7 @@ class MissionPipeline:
             raise ValueError(f"unknown drone id(s) {list(cmd.drone_ids)}: this mission flies drone {d}")
         startable = self.machine.state in (State.IDLE, State.LANDED, State.FAILED)
         if cmd.kind == mission_pb2.MissionCommand.KIND_START and startable and self.latest.video is None:
-            ok, why = False, "no drone video frame yet: the pre-flight needs the drone's camera"
+            ok, why = False, f"{self._no_video_reason()}: the pre-flight needs the drone's camera"
         else:
             ok, why = self.machine.request(cmd.kind, self.observe(now, consume=False))
         if ok and cmd.kind == mission_pb2.MissionCommand.KIND_START:
@@ -243,7 +254,7 @@ class MissionPipeline:
         (None, and the pre-flight fails, when there is no frame yet)."""
         video = self.latest.video
         if video is None:
-            self._preflight = (False, "no drone video frame yet")
+            self._preflight = (False, self._no_video_reason())
             return None
         image = np.asarray(geometry.image_array(video.image), dtype=np.uint8)
         # from the floor the drone's camera is 25 cm below the rover's: fewer of its features match the

@@ -1,9 +1,10 @@
 """The mission on the bus: the state machine driven by live telemetry, commanding drone_link.
 
 Inputs: ``drone/{id}/state`` (DroneState), ``drone/{id}/pose`` (TrackedPose, the tracker's fused
-pose), ``drone/{id}/video`` (DroneVideoFrame, for the pre-flight match and the scene capture),
-``rover/{id}/pose`` (RoverPose, where the deck is), ``rover/{id}/detection`` (DroneDetection),
+pose), ``rover/{id}/pose`` (RoverPose, where the deck is), ``rover/{id}/detection`` (DroneDetection),
 ``map/stats`` (MapStats). Operator: queryable ``mission/cmd`` (MissionCommand → MissionCommandAck).
+The drone's video is not subscribed to: when a frame is needed (a start, the pre-flight match, the scene
+capture) the newest one is asked of drone_link on ``drone/{id}/video/latest`` (Header → DroneVideoFrame).
 Outputs: ``mission/status`` (MissionStatus) on every transition and at ``status_rate_hz``; drone
 commands as queries on ``drone/{id}/cmd`` (one in flight at a time, answered when it ends); the
 pre-flight's seat estimate as ``Handover`` on ``drone/{id}/handover`` (the tracker starts from it);
@@ -66,7 +67,6 @@ class MissionService:
         sub = self.node.subscribe
         sub(keys.drone_state(d), drone_pb2.DroneState, self._locked(lambda m: P.on_state(m, now())))
         sub(keys.drone_pose(d), tracker_pb2.TrackedPose, self._locked(lambda m: P.on_pose(m, now())))
-        sub(keys.drone_video(d), drone_pb2.DroneVideoFrame, self._locked(P.on_video))
         sub(keys.rover_pose(r), rover_pb2.RoverPose, self._locked(P.on_rover))
         sub(keys.rover_detection(r), tracker_pb2.DroneDetection, self._locked(lambda m: P.on_detection(m, now())))
         sub(keys.MAP_STATS, map_pb2.MapStats, self._locked(P.on_stats))
@@ -84,7 +84,25 @@ class MissionService:
 
         return handler
 
+    def _fetch_video(self) -> str | None:
+        """The drone's newest frame from drone_link into the pipeline, as the lock-step harness hands it
+        one before a start, the pre-flight and the capture; None, or why there is none."""
+        key = keys.drone_video_latest(self.s.drone_id)
+        ask = common_pb2.Header(stamp_ns=time.time_ns())
+        try:
+            frame = self.node.request(key, ask, drone_pb2.DroneVideoFrame, timeout_s=self.s.video_timeout_s)
+        except RequestError as exc:
+            reason = f"drone_link: {exc}"
+            with self._lock:
+                self.pipeline.no_video(reason)
+            return reason
+        with self._lock:
+            self.pipeline.on_video(frame)
+        return None
+
     def _on_command(self, cmd: mission_pb2.MissionCommand, _k: str) -> mission_pb2.MissionCommandAck:
+        if cmd.kind == mission_pb2.MissionCommand.KIND_START:
+            self._fetch_video()  # the start is refused without a frame: the pre-flight needs one
         with self._lock:
             ack = self.pipeline.command(cmd, time.monotonic())
         ack.header.stamp_ns = time.time_ns()
@@ -169,6 +187,7 @@ class MissionService:
                 self.pipeline.preflight_failed(f"no map from the map store: {exc}")
             return
         # the search takes a second or two: on the frame taken now, outside the lock
+        self._fetch_video()
         with self._lock:
             inputs = self.pipeline.preflight_inputs()
         if inputs is None:
@@ -182,6 +201,9 @@ class MissionService:
             log.info("hand-over %s: %s", handover.handover_id, res.reason)
 
     def _capture(self) -> None:
+        missing = self._fetch_video()
+        if missing is not None:
+            log.warning("scene capture: no drone video frame: %s", missing)
         with self._lock:
             kf = self.pipeline.capture()
         ok = False

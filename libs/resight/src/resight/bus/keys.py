@@ -64,6 +64,12 @@ def drone_video(drone_id: str) -> str:
     return f"{ROOT}/drone/{_id('drone id', drone_id)}/video"
 
 
+def drone_video_latest(drone_id: str) -> str:
+    """Query key: drone_link's newest ``DroneVideoFrame`` of a drone (``Header`` → the frame), for a
+    consumer that needs one frame rather than the stream."""
+    return f"{ROOT}/drone/{_id('drone id', drone_id)}/video/latest"
+
+
 def drone_cmd(drone_id: str) -> str:
     return f"{ROOT}/drone/{_id('drone id', drone_id)}/cmd"
 
