@@ -6,12 +6,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 from resight.geometry import wrap_angle
-from resight_sim import bodies
+from resight_sim import bodies, kernels
 from resight_sim.lockstep import SimConfig, Simulation
-from resight_sim.rover import DepthParams, RoverModel, rgbd_noise
+from resight_sim.rover import DepthParams, RgbdSensor, RoverModel, rgbd_noise
 from resight_sim.world import World
+
+F32 = npt.NDArray[np.float32]
 
 
 def test_wheel_odometry_drift_after_10_m() -> None:
@@ -66,6 +69,85 @@ def test_depth_noise_grows_with_range_squared() -> None:
     assert np.all(d[20:, 49:51] == 0)
     assert np.mean(d[60:, :20] == 0) > 0.5
     assert np.all(np.abs(d[20:60, 10:40] - 2.0) < 0.05)
+
+
+def _depth_noise_reference(
+    rgb: npt.NDArray[np.uint8], z: npt.NDArray[np.float32], tab_n: F32, tab_u: F32, offset: int, p: DepthParams
+) -> tuple[npt.NDArray[np.uint8], F32]:
+    """The sensor model pixel by pixel as ``kernels.depth_noise`` had it before it worked a row at a
+    time (whole-array numpy here), in the same precisions: float32 depth differences, every other
+    sum and test in float64. Pixel i uses table entries offset + 3i (+0, +1, +2), wrapping round."""
+    h, w = z.shape
+    mask = len(tab_n) - 1
+    k0 = (offset + 3 * np.arange(h * w).reshape(h, w)) & mask
+    u, u_rgb, u_speckle = (tab_u[(k0 + c) & mask].astype(np.float64) for c in range(3))
+    amp = int(p.rgb_noise * 2)
+    n = (u_rgb * (2 * amp + 1)).astype(np.int64) - amp if amp > 0 else np.zeros((h, w), np.int64)
+    col = np.clip(rgb.astype(np.int64) + n[..., None], 0, 255).astype(np.uint8)
+    luma = 0.299 * rgb[..., 0].astype(np.float64) + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]
+    d = z.astype(np.float64)
+    edge = np.zeros((h, w), bool)
+    for a, b, sa, sb in (
+        (z[:, :-1], z[:, 1:], np.s_[:, :-1], np.s_[:, 1:]),
+        (z[:-1], z[1:], np.s_[:-1], np.s_[1:]),
+    ):
+        jump = np.abs(b - a).astype(np.float64) > p.edge_rel * np.minimum(a, b).astype(np.float64)
+        edge[sa] |= jump
+        edge[sb] |= jump
+    far = (d - p.far_start_m) / max(p.max_range_m - p.far_start_m, 1e-6)
+    v = d + tab_n[k0].astype(np.float64) * p.k_noise * d * d
+    hole = (
+        (d < p.min_range_m)
+        | (d > p.max_range_m)
+        | edge
+        | ((luma < p.dark_luma) & (u < p.dark_hole_p))
+        | ((d > p.far_start_m) & (u < 0.9 * np.minimum(1.0, far)))
+        | (u_speckle < p.speckle_p)
+        | (v < p.min_range_m)
+        | (v > p.max_range_m)
+    )
+    out = np.where(hole, 0.0, np.rint(v * 1000.0) / 1000.0).astype(np.float32)
+    return col, out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_depth_noise_is_the_per_pixel_model(seed: int) -> None:
+    """The row-at-a-time kernel gives the previous per-pixel model's frame bit for bit (colour,
+    metres, and millimetres = metres x 1000), on frames with every kind of hole: out of range,
+    depth edges (steps, a ramp, nothing hit), dark surfaces, the far fade-out, speckle, and a short
+    table that wraps round within a frame and within a row."""
+    rng = np.random.default_rng(seed)
+    h, w = 96, 128
+    z = np.repeat(np.repeat(rng.uniform(0.0, 7.0, (6, 8)), 16, axis=0), 16, axis=1).astype(np.float32)
+    z[:, :40] = np.linspace(0.3, 6.5, 40, dtype=np.float32)  # a smooth ramp through both range limits
+    z[rng.random((h, w)) < 0.02] = 0.0  # nothing hit
+    z += rng.normal(0.0, 0.002, (h, w)).astype(np.float32) * (z > 0)
+    rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    rgb[rng.random((h, w)) < 0.3] //= 16  # dark
+    tab_n = rng.standard_normal(1 << 10, dtype=np.float32)
+    tab_u = rng.random(1 << 10, dtype=np.float32)
+    p = DepthParams(speckle_p=0.05) if seed == 2 else DepthParams()
+    for offset, pp in ((0, p), (int(rng.integers(0, 1 << 10)), p), (1000, DepthParams(rgb_noise=0.0))):
+        out, mm, col = np.empty((h, w), np.float32), np.empty((h, w), np.uint16), np.empty_like(rgb)
+        args = (pp.min_range_m, pp.max_range_m, pp.k_noise, pp.edge_rel, pp.dark_luma, pp.dark_hole_p)
+        kernels.depth_noise(
+            z, rgb, tab_n, tab_u, offset, int(pp.rgb_noise * 2), *args, pp.far_start_m, pp.speckle_p, out, mm, col
+        )
+        ref_col, ref_out = _depth_noise_reference(rgb, z, tab_n, tab_u, offset, pp)
+        assert np.array_equal(col, ref_col)
+        assert np.array_equal(out.view(np.uint32), ref_out.view(np.uint32))
+        assert np.array_equal(mm, np.round(ref_out * 1000.0).astype(np.uint16))
+        assert 0.1 < np.mean(out == 0) < 0.9  # the frame has holes and depth
+
+
+def test_sensor_frame_in_millimetres_is_the_frame_in_metres() -> None:
+    rgb = np.random.default_rng(5).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    z = np.full((48, 64), 2.5, np.float32)
+    z[:, 32:] = 4.8
+    col_m, metres = RgbdSensor(np.random.default_rng(3))(rgb, z)
+    col_mm, mm = RgbdSensor(np.random.default_rng(3)).frame_mm(rgb, z)
+    assert mm.dtype == np.uint16 and np.array_equal(col_m, col_mm)
+    assert np.array_equal(mm, np.round(metres * 1000.0).astype(np.uint16)) and np.any(mm == 0) and np.any(mm > 0)
 
 
 def test_tof_over_deck_vs_floor(world: World) -> None:

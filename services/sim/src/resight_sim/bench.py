@@ -55,7 +55,7 @@ def frame_costs(sim: Simulation, n: int) -> dict[str, float]:
         fly(sim)
         sim.step(1 / 15)
         c = _cpu()
-        sim.rover_rgbd()
+        sim.rover_rgbd_mm()  # as the service publishes it
         rover.append(_cpu() - c)
         c = _cpu()
         frame = sim.drone_video_frame("0")  # as the Tello emulator renders it: YUV 4:2:0 for the encoder
@@ -90,8 +90,7 @@ def cpu_per_sim_s(
             fly(sim)
         sim.step(dt)
         if k % camera_every == 0:  # rover RGB-D
-            rgb, depth, _ = sim.rover_rgbd()
-            mm = np.clip(np.round(depth * 1000), 0, 65535).astype(np.uint16)
+            rgb, mm, _ = sim.rover_rgbd_mm()
             rover_pb2.RgbdFrame(
                 color=image_msg(rgb, "rgb8"),
                 depth=image_msg(mm, "16UC1"),

@@ -102,6 +102,75 @@ def make_rays(
 
 
 @numba.njit(cache=True, nogil=True)
+def _pair_edges(a: F32, b: F32, edge_rel: float, out: npt.NDArray[np.bool_]) -> None:  # pragma: no cover - compiled
+    """out[j] = a[j] and b[j] differ by more than ``edge_rel`` of the nearer one (symmetric in a, b)."""
+    for j in range(a.shape[0]):
+        out[j] = abs(b[j] - a[j]) > edge_rel * min(a[j], b[j])
+
+
+@numba.njit(cache=True, nogil=True)
+def _rgb_noise_row(
+    src: npt.NDArray[np.uint8], u3: F32, amp: float, rgb_amp: int, dst: npt.NDArray[np.uint8], n: npt.NDArray[np.int32]
+) -> None:  # pragma: no cover - compiled
+    """dst[j] = clip(src[j] + int(u3[3j + 1] · amp) - rgb_amp, 0, 255), one offset for the 3 channels."""
+    w = src.shape[0]
+    for j in range(w):
+        n[j] = np.int32(u3[3 * j + 1] * amp) - np.int32(rgb_amp)
+    s = src.reshape(-1)
+    d = dst.reshape(-1)
+    for j in range(w):
+        nj = n[j]
+        for c in range(3):
+            x = np.int32(s[3 * j + c]) + nj
+            x = x if x > 0 else np.int32(0)
+            x = x if x < 255 else np.int32(255)
+            d[3 * j + c] = np.uint8(x)
+
+
+@numba.njit(cache=True, nogil=True)
+def _depth_row(
+    zi: F32,
+    ci: npt.NDArray[np.uint8],
+    n3: F32,
+    u3: F32,
+    left: npt.NDArray[np.bool_],
+    right: npt.NDArray[np.bool_],
+    up: npt.NDArray[np.bool_],
+    down: npt.NDArray[np.bool_],
+    min_r: float,
+    max_r: float,
+    k: float,
+    dark_luma: float,
+    dark_p: float,
+    far_start: float,
+    far_span: float,
+    speckle_p: float,
+    mm: npt.NDArray[np.uint16],
+) -> None:  # pragma: no cover - compiled
+    """One row of the depth model, holes as selects (no branch): millimetres, 0 = hole."""
+    for j in range(zi.shape[0]):
+        luma = 0.299 * ci[j, 0] + 0.587 * ci[j, 1] + 0.114 * ci[j, 2]
+        u = u3[3 * j]
+        d = zi[j]
+        v = d + n3[3 * j] * k * d * d  # z + N(0, 1) · k z²
+        hole = (
+            (d < min_r)
+            | (d > max_r)
+            | left[j]
+            | right[j]
+            | up[j]
+            | down[j]
+            | ((luma < dark_luma) & (u < dark_p))
+            | ((d > far_start) & (u < 0.9 * min(1.0, (d - far_start) / far_span)))
+            | (u3[3 * j + 2] < speckle_p)
+            | (v < min_r)
+            | (v > max_r)
+        )
+        q = np.uint16(round(min(max(v, min_r), max_r) * 1000.0))  # clamped: a hole's value is unused
+        mm[j] = np.uint16(0) if hole else q
+
+
+@numba.njit(cache=True, nogil=True)
 def depth_noise(
     z: F32,
     rgb: npt.NDArray[np.uint8],
@@ -118,53 +187,89 @@ def depth_noise(
     far_start: float,
     speckle_p: float,
     out: F32,
+    out_mm: npt.NDArray[np.uint16],
     rgb_out: npt.NDArray[np.uint8],
 ) -> None:  # pragma: no cover - compiled
-    """The RGB-D sensor model in one pass (see rover.rgbd_noise). Random numbers come from
-    pre-drawn tables (N(0,1) and U(0,1), power-of-two length) read from a per-frame random offset."""
-    mask = tab_n.shape[0] - 1
+    """The RGB-D sensor model (see rover.rgbd_noise), a row at a time. Random numbers come from
+    pre-drawn tables (N(0,1) and U(0,1), power-of-two length) read from a per-frame random offset:
+    pixel p uses entries ``offset + 3p`` (+ 0: the dark and far holes' U and the depth noise's N,
+    + 1: the colour noise, + 2: speckle), wrapping round at the end.
+
+    Writes the depth in millimetres (``out_mm``, 0 = hole) and, when ``out`` is not empty, in
+    metres (float32 of mm / 1000). Every test and sum is the per-pixel reference's
+    (``tests/test_vehicles.py``), in its precision, so the frame is the same bit for bit; the work
+    is arranged so that the compiler vectorises it: a depth edge is a property of a pair of
+    neighbours (worked out once a pair, not from each side), and the holes are selects."""
+    size = tab_n.shape[0]
+    mask = size - 1
     h, w = z.shape
+    amp = float(2 * rgb_amp + 1)
+    far_span = max(max_r - far_start, 1e-6)
+    horiz = np.zeros(w + 1, np.bool_)  # horiz[j + 1]: the pair (j, j + 1) of the row; horiz[0] = horiz[w] = False
+    up = np.zeros(w, np.bool_)  # the pair (row - 1, row) of each column
+    down = np.zeros(w, np.bool_)  # the pair (row, row + 1)
+    wrap_n = np.empty(3 * w, np.float32)
+    wrap_u = np.empty(3 * w, np.float32)
+    noise = np.empty(w, np.int32)
     for i in range(h):
+        zi = z[i]
+        if i + 1 < h:
+            _pair_edges(zi, z[i + 1], edge_rel, down)
+        else:
+            down[:] = False
+        _pair_edges(zi[:-1], zi[1:], edge_rel, horiz[1:w])
+        k0 = (offset + i * w * 3) & mask
+        if k0 + 3 * w <= size:
+            n3 = tab_n[k0 : k0 + 3 * w]
+            u3 = tab_u[k0 : k0 + 3 * w]
+        else:  # the row's numbers wrap round the tables' end
+            for t in range(3 * w):
+                wrap_n[t] = tab_n[(k0 + t) & mask]
+                wrap_u[t] = tab_u[(k0 + t) & mask]
+            n3 = wrap_n
+            u3 = wrap_u
+        if rgb_amp > 0:
+            _rgb_noise_row(rgb[i], u3, amp, rgb_amp, rgb_out[i], noise)
+        else:
+            rgb_out[i] = rgb[i]
+        mi = out_mm[i]
+        _depth_row(
+            zi,
+            rgb[i],
+            n3,
+            u3,
+            horiz[:w],
+            horiz[1:],
+            up,
+            down,
+            min_r,
+            max_r,
+            k,
+            dark_luma,
+            dark_p,
+            far_start,
+            far_span,
+            speckle_p,
+            mi,
+        )
+        if out.size > 0:
+            oi = out[i]
+            for j in range(w):
+                oi[j] = np.float32(mi[j] / 1000.0)
+        up, down = down, up
+
+
+@numba.njit(cache=True, nogil=True)
+def rgba_to_rgb(rgba: npt.NDArray[np.uint8], out: npt.NDArray[np.uint8]) -> None:  # pragma: no cover - compiled
+    """out = rgba[..., :3] (H x W x 4 -> H x W x 3, contiguous)."""
+    h, w = rgba.shape[0], rgba.shape[1]
+    for i in range(h):
+        src = rgba[i]
+        dst = out[i]
         for j in range(w):
-            r, g, b = rgb[i, j, 0], rgb[i, j, 1], rgb[i, j, 2]
-            luma = 0.299 * r + 0.587 * g + 0.114 * b
-            k0 = (offset + (i * w + j) * 3) & mask
-            u = tab_u[k0]
-            if rgb_amp > 0:
-                n = int(tab_u[(k0 + 1) & mask] * (2 * rgb_amp + 1)) - rgb_amp
-                rgb_out[i, j, 0] = min(255, max(0, int(r) + n))
-                rgb_out[i, j, 1] = min(255, max(0, int(g) + n))
-                rgb_out[i, j, 2] = min(255, max(0, int(b) + n))
-            else:
-                rgb_out[i, j, 0] = r
-                rgb_out[i, j, 1] = g
-                rgb_out[i, j, 2] = b
-            d = z[i, j]
-            out[i, j] = 0.0
-            if d < min_r or d > max_r:
-                continue
-            # depth edge: a relative jump to any 4-neighbour
-            edge = False
-            if j + 1 < w and abs(z[i, j + 1] - d) > edge_rel * min(d, z[i, j + 1]):
-                edge = True
-            elif j > 0 and abs(z[i, j - 1] - d) > edge_rel * min(d, z[i, j - 1]):
-                edge = True
-            elif i + 1 < h and abs(z[i + 1, j] - d) > edge_rel * min(d, z[i + 1, j]):
-                edge = True
-            elif i > 0 and abs(z[i - 1, j] - d) > edge_rel * min(d, z[i - 1, j]):
-                edge = True
-            if edge:
-                continue
-            if luma < dark_luma and u < dark_p:
-                continue
-            if d > far_start and u < 0.9 * min(1.0, (d - far_start) / max(max_r - far_start, 1e-6)):
-                continue
-            if tab_u[(k0 + 2) & mask] < speckle_p:
-                continue
-            v = d + tab_n[k0] * k * d * d
-            if v < min_r or v > max_r:
-                continue
-            out[i, j] = np.float32(round(v * 1000.0) / 1000.0)
+            dst[j, 0] = src[j, 0]
+            dst[j, 1] = src[j, 1]
+            dst[j, 2] = src[j, 2]
 
 
 @numba.njit(cache=True, nogil=True)

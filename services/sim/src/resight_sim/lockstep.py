@@ -27,6 +27,7 @@ from resight_sim.world import World
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
+U16 = npt.NDArray[np.uint16]
 
 Snapshot = tuple[F64, dict[str, F64 | None]]  # (camera pose, body poses) at one instant
 
@@ -139,6 +140,13 @@ class Simulation:
         rgb, depth = self.world.render(T, self.rover_intrinsics, exclude=(self.rover.name,), poses=poses)
         col, dep = (sensor or self._rgbd)(rgb, depth)
         return col, dep, T
+
+    def rover_rgbd_mm(self, snapshot: Snapshot | None = None, sensor: RgbdSensor | None = None) -> tuple[U8, U16, F64]:
+        """``rover_rgbd`` with the depth in millimetres (uint16, 0 = hole), as ``RgbdFrame`` carries it."""
+        T, poses = snapshot or self.rover_snapshot()
+        rgb, depth = self.world.render(T, self.rover_intrinsics, exclude=(self.rover.name,), poses=poses)
+        col, mm = (sensor or self._rgbd).frame_mm(rgb, depth)
+        return col, mm, T
 
     def rover_rgbd_truth(self) -> tuple[U8, F32, F64]:
         """Noise-free colour and depth of the rover camera and its pose."""

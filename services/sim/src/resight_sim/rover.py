@@ -27,6 +27,7 @@ from resight_sim import bodies, kernels
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
+U16 = npt.NDArray[np.uint16]
 
 
 @dataclass(frozen=True)
@@ -194,10 +195,22 @@ class RgbdSensor:
         self._u = rng.random(self.TABLE, dtype=np.float32)
 
     def __call__(self, rgb: U8, depth: F32) -> tuple[U8, F32]:
+        """A sensor frame: noisy colour and depth in metres (0 = hole), millimetre steps."""
+        col, _, depth_m = self._frame(rgb, depth, metres=True)
+        return col, depth_m
+
+    def frame_mm(self, rgb: U8, depth: F32) -> tuple[U8, U16]:
+        """The same frame with the depth in millimetres (uint16, 0 = hole), as the wire carries it
+        (``depth_scale`` 1000): the metres of ``__call__`` are these / 1000."""
+        col, mm, _ = self._frame(rgb, depth, metres=False)
+        return col, mm
+
+    def _frame(self, rgb: U8, depth: F32, metres: bool) -> tuple[U8, U16, F32]:
         p = self.p
         z = np.ascontiguousarray(depth, dtype=np.float32)
-        out = np.empty_like(z)
-        col = np.empty_like(rgb)
+        mm = np.empty(z.shape, np.uint16)
+        out = np.empty_like(z) if metres else np.empty((0, 0), np.float32)
+        col = np.empty(rgb.shape, np.uint8)
         kernels.depth_noise(
             z,
             np.ascontiguousarray(rgb),
@@ -214,9 +227,10 @@ class RgbdSensor:
             p.far_start_m,
             p.speckle_p,
             out,
+            mm,
             col,
         )
-        return col, out
+        return col, mm, out
 
 
 def rgbd_noise(rgb: U8, depth: F32, rng: np.random.Generator, p: DepthParams | None = None) -> tuple[U8, F32]:

@@ -134,8 +134,7 @@ class SimService:
                 log.error("rover camera frame lost: %s", exc)
 
     def _publish_camera(self, sim: Simulation, snap: Snapshot, sensor: RgbdSensor, stamp_ns: int) -> None:
-        rgb, depth_m, _ = sim.rover_rgbd(snap, sensor)
-        depth_mm = np.clip(np.round(depth_m * 1000.0), 0, 65535).astype(np.uint16)
+        rgb, depth_mm, _ = sim.rover_rgbd_mm(snap, sensor)
         self._seq += 1
         rid = self.s.rover_id
         msg = rover_pb2.RgbdFrame(
