@@ -14,10 +14,11 @@ Where each figure comes from — the services' own accounts, not a second wiring
   receive rate and drops (``dropped``: their sum). ``nominal_hz`` is what the hardware delivers at the
   stack's settings (Tello video 30 fps, state 10 Hz; the rover camera at ``RESIGHT_SIM_CAMERA_HZ``;
   odometry at the base's feedback rate; a tracked pose per video frame; mission status at its rate).
-- ``tracker``: ``frames_in`` the drone frames the tracker received, ``frames_processed`` those its
-  pipeline took (the rest a slow tracker's ring channel replaced), ``frames_tracked`` those that updated
-  a track (after the hand-over); ``latency_ms`` from the drone frame's stamp (drone_link, when the frame
-  was decoded) to this benchmark receiving the ``TrackedPose`` for it.
+- ``tracker``: ``frames_in`` the drone frames the tracker received, ``frames_decoded`` those it decoded
+  (an H.264 stream: all but the units waiting for a key frame), ``frames_processed`` those its pipeline
+  took (``frames_skipped``: decoded while a newer frame waited, not tracked), ``frames_tracked`` those that
+  updated a track (after the hand-over); ``latency_ms`` from the drone frame's stamp (drone_link, when
+  its last datagram arrived) to this benchmark receiving the ``TrackedPose`` for it.
 - ``render``: renders the tracker asked for and their latency as it sees them (queued → answer), its
   heartbeat's percentiles over its last 2048 renders.
 - ``cpu_pct``: CPU time of each service's process (``/proc/<pid>/stat``, threads included) per wall
@@ -286,7 +287,9 @@ def summarise(
         "streams": streams,
         "tracker": {
             "frames_in": int(frames_in),
+            "frames_decoded": int(_counter_delta(probe, "tracker", "tracker.frames_decoded", windows)),
             "frames_processed": int(processed),
+            "frames_skipped": int(_counter_delta(probe, "tracker", "tracker.frames_skipped", windows)),
             "frames_tracked": int(_counter_delta(probe, "tracker", "tracker.frames_tracked", windows)),
             "frames_nominal": int(round((video["nominal_hz"] or 0.0) * seconds)),
             "processed_ratio": processed / ((video["nominal_hz"] or math.nan) * seconds) if seconds > 0 else None,

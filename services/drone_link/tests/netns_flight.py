@@ -24,8 +24,6 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
-import numpy as np
 import pytest
 from resight.bus import keys
 from resight.bus.channels import FifoChannel
@@ -144,7 +142,12 @@ def stack() -> Iterator[Stack]:
             lambda m, _k: rec.acks.append(m),
             channel=FifoChannel(64),
         )
-        node.subscribe(keys.drone_video("0"), drone_pb2.DroneVideoFrame, lambda m, _k: rec.video.append(m))
+        node.subscribe(
+            keys.drone_video("0"),
+            drone_pb2.DroneVideoFrame,
+            lambda m, _k: rec.video.append(m),
+            channel=FifoChannel(256),  # every H.264 unit: a lost one breaks the units after it
+        )
         heartbeat = threading.Thread(target=mission_heartbeat, args=(node, rec), daemon=True)
         rec.mission_alive.set()
         heartbeat.start()
@@ -336,12 +339,23 @@ def test_mission_silence_lands_the_drone(stack: Stack) -> None:
 
 
 def test_video_frames_with_diagonal_fov_intrinsics(stack: Stack) -> None:
-    assert tbus.wait_until(lambda: len(stack.rec.video) >= 2, 20.0), "no DroneVideoFrame"
-    fr = stack.rec.video[-1]
-    assert fr.header.frame_id == "drone/0/camera" and fr.image.encoding == "jpeg"
-    img = cv2.imdecode(np.frombuffer(fr.image.data, np.uint8), cv2.IMREAD_COLOR)
-    assert img is not None and img.shape == (720, 960, 3)
-    assert float(img.std()) > 10.0  # a rendered room, not djitellopy's black placeholder
+    from resight import video
+
+    # the emulator's key frame every 30 units at 15 fps: two groups within ~5 s
+    assert tbus.wait_until(lambda: sum(m.keyframe for m in stack.rec.video) >= 2, 20.0), "no key frames"
+    units = list(stack.rec.video)
+    fr = units[-1]
+    assert fr.header.frame_id == "drone/0/camera" and fr.image.encoding == "h264"
+    assert all(b.seq == a.seq + 1 for a, b in zip(units, units[1:], strict=False))  # every unit, in order
+    first_key = next(i for i, m in enumerate(units) if m.keyframe)
+    dec = video.H264Decoder()
+    pics = [dec.decode(m.image.data, int(m.seq), m.keyframe) for m in units[first_key:]]
+    assert all(p is not None for p in pics) and dec.errors == 0
+    last = pics[-1]
+    assert last is not None
+    img = last.rgb()
+    assert img.shape == (720, 960, 3)
+    assert float(img.std()) > 10.0  # a rendered room
     assert (fr.image.width, fr.image.height) == (960, 720)
     # 82.6° is the Tello's DIAGONAL FOV: f = 600 / tan(41.3°) ≈ 683 px (546 px if taken as horizontal)
     assert fr.intrinsics.fx == pytest.approx(682.97, abs=0.05) and fr.intrinsics.fy == fr.intrinsics.fx

@@ -25,9 +25,9 @@ import numpy as np
 import pytest
 from resight.bus import keys
 from resight.bus.channels import FifoChannel
-from resight.bus.node import Node
+from resight.bus.node import Node, RequestError
 from resight.testing import bus as tbus
-from resight.v1 import drone_pb2, mission_pb2
+from resight.v1 import common_pb2, drone_pb2, mission_pb2
 from resight_drone_link.port import DjiTelloPort
 from resight_drone_link.service import DroneLinkService
 from resight_drone_link.settings import DroneLinkSettings, DroneSpec
@@ -150,9 +150,25 @@ def last_state(two: Two, did: str, after_s: float) -> drone_pb2.DroneState:
 
 
 def frame(two: Two, did: str, after_s: float) -> np.ndarray:
+    """Drone ``did``'s picture of a unit that arrived after ``after_s``: drone_link's own answer to
+    "the latest frame" (decoded on request from its units since the last key frame)."""
     r = two.rec[did]
     assert tbus.wait_until(lambda: bool(r.video) and r.video[-1].header.stamp_ns > after_s * 1e9, 20.0), did
-    img = cv2.imdecode(np.frombuffer(r.video[-1].image.data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    assert all(m.image.encoding == "h264" for m in r.video[-5:])
+    latest: list[drone_pb2.DroneVideoFrame] = []
+
+    def fresh() -> bool:
+        try:
+            m = two.node.request(
+                keys.drone_video_latest(did), common_pb2.Header(), drone_pb2.DroneVideoFrame, timeout_s=5.0
+            )
+        except RequestError:
+            return False
+        latest.append(m)
+        return m.header.stamp_ns > after_s * 1e9
+
+    assert tbus.wait_until(fresh, 20.0), did
+    img = cv2.imdecode(np.frombuffer(latest[-1].image.data, np.uint8), cv2.IMREAD_GRAYSCALE)
     assert img is not None and img.shape == (720, 960)
     return img.astype(np.float32)
 

@@ -1,11 +1,11 @@
-"""Runs INSIDE its own network namespace (see test_netns.py): djitellopy's video reader, through
-drone_link's port, against an H.264 stream that starts late.
+"""Runs INSIDE its own network namespace (see test_netns.py): the Tello's video through drone_link's
+port (its own H.264 receiver), from the emulator's encoder and datagram size, starting late.
 
-A real Tello's stream starts seconds after ``streamon``, and on a loaded machine FFmpeg probes a
-960 x 720 stream for longer than djitellopy's 5 s open timeout. That timeout is also the one FFmpeg's
-UDP reader thread obeys: past it the thread stops for good and decoding dies a few frames later
-("Immediate exit requested"), each reopen costing another probe. Here the stream starts 6 s after the
-video was asked for — past the 5 s — deterministically, without depending on the machine's load.
+A real Tello's stream starts seconds after ``streamon``. djitellopy's reader probed it with FFmpeg
+under a 5 s timeout and, past it, died while the open succeeded; the receiver has nothing to probe:
+it passes every access unit on, in order, as it comes. Here the stream starts 6 s after the video was
+asked for, another address sends junk to the same port, and every unit is checked: count, order, key
+frames, and that it decodes to the picture that was sent.
 """
 
 from __future__ import annotations
@@ -17,10 +17,13 @@ import sys
 import textwrap
 import time
 
+import numpy as np
+from resight import video
 from resight_drone_link.port import DjiTelloPort
 
 LATE_S = 6.0  # the stream's first datagram comes this long after start_video
-SEND_S = 8.0
+FRAMES = 90  # 3 s at 30 fps
+GOP = 30  # the emulator's key frame interval
 
 
 def free_udp_port() -> int:
@@ -30,28 +33,32 @@ def free_udp_port() -> int:
 
 
 def start_sender(video_port: int) -> subprocess.Popen[bytes]:
-    """The emulator's own encoder and datagram size, in a process of its own (30 fps, moving texture)."""
+    """The emulator's own encoder and datagrams, in a process of its own (30 fps, moving texture),
+    and junk from 127.0.0.2 to the same port (another drone's stream would come like that)."""
     code = textwrap.dedent(
         f"""
         import socket, time
         import numpy as np
         from resight_sim.tello.video import H264Encoder, datagrams
-        enc = H264Encoder()
+        enc = H264Encoder(gop={GOP})
         base = np.random.default_rng(3).integers(0, 255, (720, 960, 3), dtype=np.uint8)
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        junk.bind(("127.0.0.2", 0))
         time.sleep({LATE_S})
-        t0, i = time.monotonic(), 0
-        while time.monotonic() - t0 < {SEND_S}:
+        t0 = time.monotonic()
+        for i in range({FRAMES}):
             for d in datagrams(enc.encode(np.roll(base, 8 * i, axis=1))):
                 s.sendto(d, ("127.0.0.1", {video_port}))
-            i += 1
-            time.sleep(max(0.0, t0 + i / 30 - time.monotonic()))
+            if i % 10 == 0:
+                junk.sendto(b"\\x00\\x00\\x00\\x01\\x65junk", ("127.0.0.1", {video_port}))
+            time.sleep(max(0.0, t0 + (i + 1) / 30 - time.monotonic()))
         """
     )
     return subprocess.Popen([sys.executable, "-c", code])
 
 
-def test_a_late_stream_opens_once_and_keeps_decoding() -> None:
+def test_a_late_stream_arrives_unit_by_unit_in_order_and_decodes() -> None:
     assert os.environ.get("RESIGHT_NETNS") == "1", "run through test_netns.py (own network namespace)"
     video_port = free_udp_port()
     port = DjiTelloPort("0", "127.0.0.1", free_udp_port(), video_port=video_port)
@@ -59,26 +66,33 @@ def test_a_late_stream_opens_once_and_keeps_decoding() -> None:
     try:
         t0 = time.monotonic()
         port.start_video()
-        while port.latest_frame() is None and time.monotonic() - t0 < LATE_S + SEND_S:
-            time.sleep(0.01)
-        first = port.latest_frame()
-        assert first is not None, f"no frame decoded: {port.stats()}"
-        t_first = time.monotonic() - t0
-        assert t_first > LATE_S - 0.5  # nothing before the stream began
-        # the decoder keeps going: frames keep coming for as long as the stream runs
-        seqs, t_end = [first[0]], t0 + LATE_S + SEND_S - 0.5
-        while time.monotonic() < t_end:
-            time.sleep(0.25)
-            f = port.latest_frame()
+        units = []
+        while len(units) < FRAMES and time.monotonic() - t0 < LATE_S + 30:
+            u = port.next_unit(0.5)
+            if u is not None:
+                units.append((time.monotonic() - t0, u))
+        assert sender.wait(timeout=30) == 0
+        assert len(units) == FRAMES, f"{len(units)} units of {FRAMES}: {port.video_stats()}"
+        assert units[0][0] > LATE_S - 0.5  # nothing before the stream began
+        seqs = [u.seq for _t, u in units]
+        assert seqs == list(range(1, FRAMES + 1))
+        assert [i for i, (_t, u) in enumerate(units) if u.keyframe] == list(range(0, FRAMES, GOP))
+        stats = port.video_stats()
+        assert stats["video.foreign_datagrams"] == FRAMES // 10 and stats["video.dropped_units"] == 0
+        # every unit decodes, to the texture that was sent (moving 8 px a frame)
+        dec = video.H264Decoder()
+        stds = []
+        for _t, u in units:
+            f = dec.decode(u.data, u.seq, u.keyframe)
             assert f is not None
-            seqs.append(f[0])
-        stalls = sum(1 for a, b in zip(seqs, seqs[1:], strict=False) if b == a)
-        assert stalls <= 2, f"decoding stalled: {seqs} ({port.stats()})"
-        assert seqs[-1] - seqs[0] > 30, seqs
-        # one open: neither a failed open (5 s timeout) nor a dead decoder was counted
-        assert port.stats().video_restarts == 0, port.stats()
-        frame = port.latest_frame()
-        assert frame is not None and frame[1].shape == (720, 960, 3) and float(frame[1].std()) > 30.0
+            y = f.luma()
+            assert y.shape == (720, 960)
+            stds.append(float(y.std()))
+        assert dec.errors == 0 and dec.gaps == 0 and min(stds) > 30.0
+        # arrival stamps: wall clock, increasing, ~30 fps
+        stamps = np.array([u.stamp_ns for _t, u in units], np.float64) * 1e-9
+        assert np.all(np.diff(stamps) >= 0)
+        assert 25.0 < (FRAMES - 1) / (stamps[-1] - stamps[0]) < 35.0
     finally:
         sender.kill()
         port.close()

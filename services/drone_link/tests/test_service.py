@@ -1,17 +1,23 @@
-"""drone_link's ``drone/{id}/video/latest`` queryable on a real Zenoh router: the newest frame it
-published, by seq, and a clear error reply before the first (the port is a fake ``TelloPort``)."""
+"""drone_link's video on a real Zenoh router (the port is a fake ``TelloPort`` handing out H.264 units):
+every unit published undecoded and in order, and ``drone/{id}/video/latest`` answering the newest
+picture, decoded on request from the units since the last key frame — an error before the first key
+frame and after a lost unit, until the next key frame."""
 
 from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Callable, Iterator
+from fractions import Fraction
 
+import av
 import numpy as np
 import numpy.typing as npt
 import pytest
 from resight import geometry
 from resight.bus import keys
+from resight.bus.channels import FifoChannel
 from resight.bus.node import Node, RequestError
 from resight.testing.bus import wait_until
 from resight.v1 import common_pb2, drone_pb2
@@ -19,19 +25,23 @@ from resight_drone_link.port import LinkStats, Reply
 from resight_drone_link.service import DroneLink
 from resight_drone_link.settings import DroneLinkSettings, DroneSpec
 from resight_drone_link.tello_text import StateSample
+from resight_drone_link.video import AccessUnit
+
+W, H, GOP = 96, 72, 5
 
 
 class FakePort:
-    """A connected, landed drone whose decoded frames the test sets (``TelloPort``)."""
+    """A connected, landed drone whose video units the test hands out (``TelloPort``)."""
 
     def __init__(self) -> None:
         self.drone_id = "0"
-        self._frame: tuple[int, npt.NDArray[np.uint8]] | None = None
-        self._lock = threading.Lock()
+        self._units: list[AccessUnit] = []
+        self._cond = threading.Condition()
 
-    def show(self, seq: int, rgb: npt.NDArray[np.uint8]) -> None:
-        with self._lock:
-            self._frame = (seq, rgb)
+    def send(self, unit: AccessUnit) -> None:
+        with self._cond:
+            self._units.append(unit)
+            self._cond.notify()
 
     def connect(self, state_timeout_s: float = 5.0) -> Reply:
         return Reply("ok", "ok", "command", 0.0)
@@ -48,9 +58,11 @@ class FakePort:
     def latest_state(self) -> tuple[StateSample, float] | None:
         return None
 
-    def latest_frame(self) -> tuple[int, npt.NDArray[np.uint8]] | None:
-        with self._lock:
-            return self._frame
+    def next_unit(self, timeout_s: float) -> AccessUnit | None:
+        with self._cond:
+            if not self._units:
+                self._cond.wait(timeout_s)
+            return self._units.pop(0) if self._units else None
 
     def start_video(self) -> None:
         pass
@@ -62,11 +74,38 @@ class FakePort:
         pass
 
 
+def _pictures(n: int) -> list[npt.NDArray[np.uint8]]:
+    rng = np.random.default_rng(4)
+    base = rng.integers(0, 255, (H // 8, (W + 8 * n) // 8, 3), dtype=np.uint8).repeat(8, 0).repeat(8, 1)
+    return [np.ascontiguousarray(base[:, 8 * i : 8 * i + W]) for i in range(n)]
+
+
+def _units(pictures: list[npt.NDArray[np.uint8]]) -> list[AccessUnit]:
+    ctx = av.CodecContext.create("libx264", "w")
+    ctx.width, ctx.height, ctx.pix_fmt = W, H, "yuv420p"
+    ctx.time_base, ctx.framerate = Fraction(1, 30), Fraction(30, 1)
+    ctx.options = {
+        "preset": "ultrafast",
+        "tune": "zerolatency",
+        "crf": "12",
+        "x264-params": f"keyint={GOP}:min-keyint={GOP}:scenecut=0:repeat-headers=1:threads=1",
+    }
+    out = []
+    for i, rgb in enumerate(pictures):
+        f = av.VideoFrame.from_ndarray(rgb, format="rgb24")
+        f.pts = i
+        data = b"".join(bytes(p) for p in ctx.encode(f))
+        out.append(AccessUnit(i + 1, data, i % GOP == 0, 1_000_000_000 + i * 33_333_333))
+    return out
+
+
 @pytest.fixture
 def link(make_node: Callable[..., Node]) -> Iterator[tuple[DroneLink, FakePort]]:
     port = FakePort()
     # no state ever comes from the fake: keep the guard from calling the drone lost and reconnecting
-    settings = DroneLinkSettings(mission_watchdog=False, reconnect_after_stale_s=1e9, video_encoding="rgb8")
+    settings = DroneLinkSettings(
+        mission_watchdog=False, reconnect_after_stale_s=1e9, camera_width_px=W, camera_height_px=H
+    )
     dl = DroneLink(make_node(), DroneSpec(), settings, port)
     dl.start()
     yield dl, port
@@ -75,49 +114,54 @@ def link(make_node: Callable[..., Node]) -> Iterator[tuple[DroneLink, FakePort]]
 
 def _ask(client: Node) -> drone_pb2.DroneVideoFrame:
     ask = common_pb2.Header(stamp_ns=1)
-    return client.request(keys.drone_video_latest("0"), ask, drone_pb2.DroneVideoFrame, timeout_s=2.0)
+    return client.request(keys.drone_video_latest("0"), ask, drone_pb2.DroneVideoFrame, timeout_s=5.0)
 
 
-def _seq(client: Node) -> int:
-    """The answered frame's seq; -1 while drone_link still answers "no frame yet"."""
+def _refusal(client: Node) -> str:
     try:
-        return int(_ask(client).seq)
-    except RequestError:
-        return -1
+        return f"answered seq {_ask(client).seq}"
+    except RequestError as exc:
+        return str(exc)
 
 
-def _frame(seed: int) -> npt.NDArray[np.uint8]:
-    return np.random.default_rng(seed).integers(0, 255, (72, 96, 3), dtype=np.uint8)
-
-
-def test_latest_video_answers_the_newest_frame_and_an_error_before_the_first(
+def test_units_are_published_as_sent_and_the_latest_picture_decoded_on_request(
     link: tuple[DroneLink, FakePort], make_node: Callable[..., Node]
 ) -> None:
     dl, port = link
     client = make_node()
-    errors: list[str] = []
+    got: list[drone_pb2.DroneVideoFrame] = []
+    client.subscribe(
+        keys.drone_video("0"), drone_pb2.DroneVideoFrame, lambda m, _k: got.append(m), channel=FifoChannel(64)
+    )
+    # the first asks may go out before the queryable reaches the router
+    assert wait_until(lambda: "no video frame yet" in _refusal(client), 10.0)
+    assert _refusal(client).endswith(
+        "no video frame yet from drone 0: waiting for a key frame (none yet, or a unit was lost since the last)"
+    )
 
-    def refused() -> bool:  # the first asks may go out before the queryable reaches the router
-        try:
-            _ask(client)
-        except RequestError as exc:
-            errors.append(str(exc))
-        return bool(errors) and "no video frame yet" in errors[-1]
+    pictures = _pictures(12)
+    units = _units(pictures)
+    time.sleep(0.5)  # the subscriber's declaration reaches drone_link's publisher (it drops nothing after)
+    for u in units[:8]:  # key frames at seq 1 and 6
+        port.send(u)
+    assert wait_until(lambda: len(got) == 8, 5.0), len(got)
+    assert [m.seq for m in got] == list(range(1, 9))
+    assert [m.keyframe for m in got] == [i % GOP == 0 for i in range(8)]
+    assert all(m.image.encoding == "h264" and m.image.data == u.data for m, u in zip(got, units, strict=False))
+    assert [m.header.stamp_ns for m in got] == [u.stamp_ns for u in units[:8]]
+    assert (got[0].image.width, got[0].image.height, got[0].intrinsics.width) == (W, H, W)
 
-    assert wait_until(refused, 10.0), errors
-    assert errors[-1].endswith("no video frame yet from drone 0: the stream has not decoded one"), errors[-1]
+    ans = _ask(client)  # the newest unit (seq 8) decoded from its group (6, 7, 8), as JPEG
+    assert ans.seq == 8 and ans.image.encoding == "jpeg" and ans.header.stamp_ns == units[7].stamp_ns
+    rgb = np.asarray(geometry.image_array(ans.image), np.float64)
+    assert rgb.shape == (H, W, 3)
+    err = [float(np.abs(rgb - p).mean()) for p in pictures[:9]]
+    # H.264 4:2:0 of random colour blocks: ~11 grey levels off the picture sent, ~80 off the others
+    assert int(np.argmin(err)) == 7 and err[7] < 20.0 and err[7] < 0.3 * min(err[:7]), err
+    f = math.hypot(W, H) / 2 / math.tan(math.radians(dl.settings.camera_dfov_deg) / 2)
+    assert ans.intrinsics.fx == pytest.approx(f) and ans.intrinsics.cx == pytest.approx((W - 1) / 2)
 
-    first, second = _frame(1), _frame(2)
-    port.show(7, first)
-    assert wait_until(lambda: _seq(client) == 7, 5.0)
-    port.show(8, second)
-    assert wait_until(lambda: _seq(client) == 8, 5.0)
-    got = _ask(client)  # the loop publishes nothing new without a new seq: still frame 8
-    assert got.seq == 8 and got.drone_id == "0"
-    assert got.header.frame_id == "drone/0/camera" and got.header.stamp_ns > 0
-    np.testing.assert_array_equal(geometry.image_array(got.image), second)
-    # the intrinsics of this frame's size from the diagonal FOV: f = (diagonal / 2) / tan(dfov / 2)
-    assert (got.intrinsics.width, got.intrinsics.height) == (96, 72)
-    f = 60.0 / math.tan(math.radians(dl.settings.camera_dfov_deg) / 2)
-    assert got.intrinsics.fx == pytest.approx(f) and got.intrinsics.fy == pytest.approx(f)
-    assert got.intrinsics.cx == pytest.approx(47.5) and got.intrinsics.cy == pytest.approx(35.5)
+    port.send(units[9])  # seq 9 lost on the way: nothing decodes until the key frame at seq 11
+    assert wait_until(lambda: "waiting for a key frame" in _refusal(client), 5.0), _refusal(client)
+    port.send(units[10])
+    assert wait_until(lambda: _refusal(client) == "answered seq 11", 5.0), _refusal(client)

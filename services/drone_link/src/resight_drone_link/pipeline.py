@@ -1,7 +1,8 @@
-"""drone_link's one composition, pure: a Tello's state in SI units → ``DroneState``, a decoded frame →
-``DroneVideoFrame``, a ``DroneCommand`` → the SDK text to send (:mod:`resight_drone_link.safety`) and the
-drone's answer → the command's outcome (and whether the drone now flies). The live service
-(:mod:`resight_drone_link.service`) and the lock-step evaluation both run these.
+"""drone_link's one composition, pure: a Tello's state in SI units → ``DroneState``, an H.264 access unit
+(or a decoded frame) → ``DroneVideoFrame``, a ``DroneCommand`` → the SDK text to send
+(:mod:`resight_drone_link.safety`) and the drone's answer → the command's outcome (and whether the drone
+now flies). The live service (:mod:`resight_drone_link.service`) and the lock-step evaluation both run
+these.
 """
 
 from __future__ import annotations
@@ -71,6 +72,27 @@ def video_message(
         msg.image.CopyFrom(common_pb2.Image(width=w, height=h, encoding="jpeg", data=buf.tobytes()))
     else:
         msg.image.CopyFrom(geometry.image_msg(rgb, "rgb8"))
+    return msg
+
+
+def h264_message(
+    drone_id: str,
+    seq: int,
+    unit: bytes,
+    intrinsics: common_pb2.CameraIntrinsics,
+    *,
+    keyframe: bool,
+    stamp_ns: int,
+) -> drone_pb2.DroneVideoFrame:
+    """One H.264 access unit as the drone sent it (Annex B, undecoded) as a DroneVideoFrame: the
+    picture size is the intrinsics' (the decoder checks it), ``seq`` counts units without gaps."""
+    msg = drone_pb2.DroneVideoFrame(drone_id=drone_id, seq=seq, keyframe=keyframe)
+    msg.header.stamp_ns = stamp_ns
+    msg.header.frame_id = f"drone/{drone_id}/camera"
+    msg.intrinsics.CopyFrom(intrinsics)
+    msg.image.CopyFrom(
+        common_pb2.Image(width=intrinsics.width, height=intrinsics.height, encoding="h264", data=unit)
+    )
     return msg
 
 

@@ -1,7 +1,8 @@
 """The drone behind an interface: :class:`TelloPort` and its one implementation on djitellopy 2.5.0.
 
-djitellopy is used unmodified (its sockets, receiver threads and PyAV decoder), composed so that none
-of its known faults reaches the rest of the system:
+djitellopy is used unmodified (its sockets and receiver threads), composed so that none of its known
+faults reaches the rest of the system; the video is received by :class:`~resight_drone_link.video.H264Receiver`
+instead of djitellopy's frame reader (why: that module's docstring):
 
 - **Replies matched by order only.** Every exchange drains the reply buffer first, sends once, and
   accepts only a reply of the expected shape (``ok``/``error…`` for a control command, a parsable
@@ -17,8 +18,8 @@ of its known faults reaches the rest of the system:
   skipped. State older than ``stale_after_s`` is reported stale.
 - **connect() waits 1 s for state.** We send ``command`` ourselves and wait as long as configured.
 - **Ints where floats are passed (TypeError).** We format the SDK text ourselves.
-- **Black placeholder frame / late first frames.** Frames are taken from djitellopy's queue, only with
-  the expected shape; a dead decoder thread is restarted.
+- **Black placeholder frame, late first frames, a reader dead after a slow probe.** Not djitellopy's
+  decoder: H.264 access units are passed on as received, in order (:meth:`TelloPort.next_unit`).
 - **~21 s hang in __del__ while "flying".** ``close()`` clears djitellopy's flags before ``end()``.
 """
 
@@ -26,7 +27,6 @@ from __future__ import annotations
 
 import ipaddress
 import logging
-import math
 import threading
 import time
 from collections import deque
@@ -34,11 +34,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-import numpy as np
-import numpy.typing as npt
-
 from resight_drone_link import tello_text
 from resight_drone_link.tello_text import StateSample, TelloParseError
+from resight_drone_link.video import AccessUnit, H264Receiver
 
 log = logging.getLogger(__name__)
 
@@ -91,8 +89,9 @@ class TelloPort(Protocol):
         """The last good state sample and its receive time (``time.monotonic()``)."""
         ...
 
-    def latest_frame(self) -> tuple[int, npt.NDArray[np.uint8]] | None:
-        """The newest decoded RGB frame (seq, H×W×3), or None before the first real frame."""
+    def next_unit(self, timeout_s: float) -> AccessUnit | None:
+        """The next H.264 access unit of the video, in order, or None after ``timeout_s``. Units the
+        consumer did not take in time are dropped oldest first (a gap in ``seq``)."""
         ...
 
     def start_video(self) -> None: ...
@@ -160,27 +159,15 @@ class DjiTelloPort:
         port: int = EMULATOR_PORT,
         *,
         video_port: int = 11111,
-        frame_shape: tuple[int, int] = (720, 960),
         stale_after_s: float = 0.35,
         quiet_library: bool = True,
-        video_open_timeout_s: float = 30.0,
+        video_queue: int = 90,
     ) -> None:
         from djitellopy import Tello
-
-        # djitellopy opens the video with PyAV's timeout=(FRAME_GRAB_TIMEOUT, None), 5 s. FFmpeg's UDP
-        # reader thread checks that interrupt too, and when probing the stream outlasts it (6-8 s on a
-        # loaded 2-core machine: the decoder probes 960 x 720 H.264 slowly) the thread stops for good
-        # while the open still succeeds; decoding then ends with "Immediate exit requested" once the
-        # buffered datagrams are used up, and each reopen costs the same probe again (seconds without
-        # frames, the track starved). The constant is read from the class when the video opens.
-        if not (math.isfinite(video_open_timeout_s) and video_open_timeout_s > 0):
-            raise ValueError(f"video_open_timeout_s must be > 0, got {video_open_timeout_s}")
-        Tello.FRAME_GRAB_TIMEOUT = float(video_open_timeout_s)
 
         self.drone_id = drone_id
         self.host = _numeric_host(host)
         self.port = int(port)
-        self.frame_shape = frame_shape
         self.stale_after_s = stale_after_s
         self._Tello = Tello
         _install_library_filter(Tello.LOGGER)
@@ -202,11 +189,11 @@ class DjiTelloPort:
         self._resync = False
         self._last_send = 0.0
         self._state: tuple[StateSample, float] | None = None
-        self._frame: tuple[int, npt.NDArray[np.uint8]] | None = None
-        self._frame_seq = 0
-        self._video_wanted = False
-        self._video_opening = False
-        self._video_retry_at = math.inf
+        self._units: deque[AccessUnit] = deque()
+        self._units_cond = threading.Condition()
+        self._video_queue = max(1, int(video_queue))
+        self.video_dropped = 0  # units the consumer did not take in time
+        self._receiver: H264Receiver | None = None
         # every SDK text this port put on the socket, newest last (tests check "nothing was sent")
         self.sent: deque[str] = deque(maxlen=256)
         self._closed = threading.Event()
@@ -404,69 +391,46 @@ class DjiTelloPort:
                     daemon=True,
                 )
                 restarter.start()
-            if self._video_wanted:
-                self._poll_video()
 
     # -- video ------------------------------------------------------------------------------
     def start_video(self) -> None:
-        """Start decoding (after a successful ``streamon``); frames appear in :meth:`latest_frame`."""
-        self._video_wanted = True
-        self._video_opening = True
-        threading.Thread(target=self._open_video, name=f"tello-video-{self.drone_id}", daemon=True).start()
+        """Receive the video (after a successful ``streamon``); units appear in :meth:`next_unit`.
+        Raises OSError naming the port when it cannot be bound."""
+        if self._receiver is None:
+            self._receiver = H264Receiver(self.drone_id, self.host, self.video_port, self._on_unit)
 
-    def _open_video(self) -> None:
-        self._video_opening = True
-        try:
-            self._tello.get_frame_read(with_queue=True, max_queue_len=2)
-        except Exception as exc:  # djitellopy raises TelloException / av errors when no stream comes
-            self._count("video_restarts", f"video open failed: {exc}")
-            log.warning("drone %s: video stream did not open: %s; retrying", self.drone_id, exc)
-            self._tello.background_frame_read = None
-            self._video_retry_at = time.monotonic() + 1.0
-        finally:
-            self._video_opening = False
+    def _on_unit(self, unit: AccessUnit) -> None:
+        with self._units_cond:
+            if len(self._units) >= self._video_queue:
+                self._units.popleft()
+                self.video_dropped += 1
+            self._units.append(unit)
+            self._units_cond.notify()
 
-    def _poll_video(self) -> None:
-        bfr = self._tello.background_frame_read
-        if bfr is None:
-            # the first open can fail while PyAV probes a stream that has not started yet: try again
-            if not self._video_opening and time.monotonic() >= self._video_retry_at:
-                self._video_retry_at = math.inf
-                threading.Thread(target=self._open_video, name=f"tello-video-{self.drone_id}", daemon=True).start()
-            return
-        worker = getattr(bfr, "worker", None)
-        if worker is not None and worker.ident is not None and not worker.is_alive():
-            self._count("video_restarts", "video decoder stopped")
-            log.warning("drone %s: video decoder stopped; reopening", self.drone_id)
-            # djitellopy's reader dies without closing its PyAV container, which keeps the video UDP
-            # port bound: close it here, or every reopen fails with "address already in use"
-            container = getattr(bfr, "container", None)
-            if container is not None:
-                try:
-                    container.close()
-                except Exception as exc:  # av raises its own error types on a half-open container
-                    log.debug("drone %s: closing the dead video container: %s", self.drone_id, exc)
-            self._tello.background_frame_read = None
-            threading.Thread(target=self._open_video, daemon=True).start()
-            return
-        frame = bfr.get_queued_frame()
-        if frame is None:
-            return
-        a = np.asarray(frame)
-        if a.dtype != np.uint8 or a.shape != (*self.frame_shape, 3):
-            return  # djitellopy's placeholder or a wrong-size frame
-        self._frame_seq += 1
-        self._frame = (self._frame_seq, a)
+    def next_unit(self, timeout_s: float) -> AccessUnit | None:
+        with self._units_cond:
+            if not self._units:
+                self._units_cond.wait(timeout_s)
+            return self._units.popleft() if self._units else None
 
-    def latest_frame(self) -> tuple[int, npt.NDArray[np.uint8]] | None:
-        return self._frame
+    def video_stats(self) -> dict[str, float]:
+        """The receiver's counters (empty before :meth:`start_video`)."""
+        r = self._receiver
+        if r is None:
+            return {}
+        st = r.stats
+        return {
+            "video.datagrams": float(st.datagrams),
+            "video.units": float(st.units),
+            "video.keyframes": float(st.keyframes),
+            "video.foreign_datagrams": float(st.foreign_datagrams),
+            "video.dropped_units": float(self.video_dropped),
+        }
 
     def stop_video(self) -> None:
-        self._video_wanted = False
-        bfr = self._tello.background_frame_read
-        if bfr is not None:
-            bfr.stop()
-        self._tello.background_frame_read = None
+        r, self._receiver = self._receiver, None
+        if r is not None:
+            r.close()
         self._tello.stream_on = False
 
     # -- shutdown ---------------------------------------------------------------------------

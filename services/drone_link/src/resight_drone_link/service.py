@@ -3,9 +3,12 @@
 Per drone ``{id}``:
 - publishes ``DroneState`` at ``state_rate_hz`` on ``resight/drone/{id}/state`` (``stale`` set once no
   datagram arrived for ``stale_after_s``), ``DroneLinkStatus`` on ``…/link`` (periodically and at once
-  when staleness changes), ``DroneVideoFrame`` (JPEG or rgb8) on ``…/video``;
-- answers ``…/video/latest`` queries (``Header`` → the newest ``DroneVideoFrame`` it published; an error
-  reply before the first) for a consumer that needs one frame rather than the stream;
+  when staleness changes), ``DroneVideoFrame`` on ``…/video``: every H.264 access unit as the drone
+  sent it, undecoded, in order (``seq`` without gaps but for units dropped here, ``keyframe`` set on
+  the units a decoder can start at); nothing here decodes the stream;
+- answers ``…/video/latest`` queries (``Header`` → the newest picture as a JPEG ``DroneVideoFrame``,
+  decoded on request from the units since the last key frame; an error reply before the first) for a
+  consumer that needs one frame rather than the stream;
 - answers ``DroneCommand`` queries on ``…/cmd`` with a ``DroneCommandAck`` when the command ended (also
   published on ``…/ack``); ``emergency`` bypasses everything, other commands run one at a time;
 - reads the tracker's ``TrackedPose`` on ``…/pose`` for the geofence and ``MissionStatus`` as the
@@ -21,7 +24,7 @@ import threading
 import time
 from collections.abc import Callable
 
-import numpy as np
+from resight import video
 from resight.bus import keys
 from resight.bus.channels import FifoChannel
 from resight.bus.node import Node
@@ -46,7 +49,7 @@ def default_port(spec: DroneSpec, settings: DroneLinkSettings) -> TelloPort:
         spec.port,
         video_port=spec.video_port,
         stale_after_s=settings.stale_after_s,
-        video_open_timeout_s=settings.video_open_timeout_s,
+        video_queue=settings.video_queue,
     )
 
 
@@ -68,9 +71,13 @@ class DroneLink:
         self._pose: tuple[tuple[float, float, float], float, float] | None = None  # position, yaw, t
         self._was_stale: bool | None = None
         self._threads: list[threading.Thread] = []
-        self._latest_video: drone_pb2.DroneVideoFrame | None = None  # the one last published, never mutated
+        # the units published since the last key frame (what "the latest frame" is decoded from)
+        self._group: list[drone_pb2.DroneVideoFrame] = []
+        self._group_lock = threading.Lock()
         self.connected = False
-        self.intrinsics = camera.intrinsics_from_dfov(960, 720, math.radians(settings.camera_dfov_deg))
+        self.intrinsics = camera.intrinsics_from_dfov(
+            settings.camera_width_px, settings.camera_height_px, math.radians(settings.camera_dfov_deg)
+        )
         self._state_pub = node.publisher(keys.drone_state(self.id), drone_pb2.DroneState)
         self._link_pub = node.publisher(keys.drone_link(self.id), drone_pb2.DroneLinkStatus)
         self._video_pub = node.publisher(keys.drone_video(self.id), drone_pb2.DroneVideoFrame)
@@ -344,39 +351,56 @@ class DroneLink:
                     )
 
     def _video_loop(self) -> None:
-        last_seq = 0
-        while not self._stop.wait(0.005):
-            fr = self.port.latest_frame()
-            if fr is None or fr[0] == last_seq:
+        """Every access unit, in order, published as it came (no decoding, no copy of the picture)."""
+        while not self._stop.is_set():
+            unit = self.port.next_unit(0.25)
+            if unit is None:
                 continue
-            last_seq, rgb = fr
-            msg = self.video_message(last_seq, rgb)
+            msg = pipeline.h264_message(
+                self.id, unit.seq, unit.data, self.intrinsics, keyframe=unit.keyframe, stamp_ns=unit.stamp_ns
+            )
             self._video_pub.put(msg)
-            self._latest_video = msg  # a reference: the query's reply serializes it, not this loop
+            with self._group_lock:
+                if unit.keyframe:
+                    self._group = []
+                if self._group and (
+                    self._group[-1].seq + 1 != unit.seq or len(self._group) >= self.settings.max_group_units
+                ):
+                    self._group = []  # a unit lost (or a group too long): nothing decodes until a key frame
+                if unit.keyframe or self._group:
+                    self._group.append(msg)
 
     def _on_video_latest(self, _ask: common_pb2.Header, _key: str) -> drone_pb2.DroneVideoFrame:
-        msg = self._latest_video
-        if msg is None:
+        with self._group_lock:
+            group = list(self._group)
+        pic = video.decode_group([(int(m.seq), m.image.data) for m in group]) if group else None
+        if pic is None:
             if not self.settings.video:
                 why = "video is off (RESIGHT_DRONE_LINK_VIDEO=false)"
             elif not self.connected:
                 why = "not connected to the drone"
+            elif not group:
+                why = "waiting for a key frame (none yet, or a unit was lost since the last)"
             else:
-                why = "the stream has not decoded one"
+                why = f"the {len(group)} units since the last key frame did not decode"
             raise ValueError(f"no video frame yet from drone {self.id}: {why}")
-        return msg
-
-    def video_message(self, seq: int, rgb: np.ndarray) -> drone_pb2.DroneVideoFrame:
-        h, w = rgb.shape[:2]
-        return pipeline.video_message(
+        last = next(m for m in reversed(group) if m.seq == pic.seq)
+        rgb = pic.rgb()
+        if (pic.width, pic.height) != (self.intrinsics.width, self.intrinsics.height):
+            raise ValueError(
+                f"drone {self.id}'s video decodes to {pic.width}x{pic.height}, not the configured "
+                f"{self.intrinsics.width}x{self.intrinsics.height} (RESIGHT_DRONE_LINK_CAMERA_WIDTH_PX/HEIGHT_PX)"
+            )
+        out = pipeline.video_message(
             self.id,
-            seq,
+            int(last.seq),
             rgb,
-            camera.intrinsics_from_dfov(w, h, math.radians(self.settings.camera_dfov_deg)),
-            stamp_ns=time.time_ns(),
-            encoding=self.settings.video_encoding,
+            self.intrinsics,
+            stamp_ns=last.header.stamp_ns,
+            encoding="jpeg",
             jpeg_quality=self.settings.jpeg_quality,
         )
+        return out
 
 
 class DroneLinkService:

@@ -62,11 +62,17 @@ class DroneLinkSettings(BaseSettings):
     mission_silence_s: float = 10.0  # land when neither a command nor MissionStatus came for this long
     mission_watchdog: bool = True
     video: bool = True
-    video_encoding: str = "jpeg"  # "jpeg" or "rgb8"
-    # how long PyAV may take to open the video (probe the H.264 stream); see DjiTelloPort's video_open_timeout_s
-    video_open_timeout_s: float = 30.0
-    jpeg_quality: int = 85
+    # the stream's picture size (the Tello EDU's 960 × 720): the size each frame says it has, checked by
+    # whoever decodes it, and the intrinsics attached to it
+    camera_width_px: int = Field(960, ge=16, le=8192)
+    camera_height_px: int = Field(720, ge=16, le=8192)
     camera_dfov_deg: float = TELLO_DFOV_DEG  # DIAGONAL field of view → intrinsics attached to each frame
+    # access units received but not yet published; more are dropped oldest first (a gap: consumers
+    # wait for the next key frame)
+    video_queue: int = Field(90, ge=2, le=10_000)
+    # the "latest frame" answer: decoded on request from the units since the last key frame, as JPEG
+    jpeg_quality: int = Field(90, ge=10, le=100)
+    max_group_units: int = Field(300, ge=1, le=10_000)  # units kept for it (a key frame every 30 on a Tello)
     # limits (see safety.Limits)
     max_move_m: float = 3.0
     max_speed_mps: float = 1.0
@@ -77,13 +83,6 @@ class DroneLinkSettings(BaseSettings):
     fence_max_m: tuple[float, float, float] = (6.0, 3.0, 2.4)
     pose_max_age_s: float = 1.0
     nominal_speed_mps: float = 0.3
-
-    @field_validator("video_encoding")
-    @classmethod
-    def _enc(cls, v: str) -> str:
-        if v not in ("jpeg", "rgb8"):
-            raise ValueError(f"RESIGHT_DRONE_LINK_VIDEO_ENCODING must be jpeg or rgb8, got {v!r}")
-        return v
 
     @model_validator(mode="after")
     def _check(self) -> DroneLinkSettings:
@@ -103,7 +102,6 @@ class DroneLinkSettings(BaseSettings):
             "mission_silence_s",
             "reconnect_period_s",
             "reconnect_after_stale_s",
-            "video_open_timeout_s",
         ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
