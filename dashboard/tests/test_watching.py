@@ -219,3 +219,78 @@ def test_telemetry_that_arrived_unwatched_is_in_the_state_and_reaches_the_next_b
                 if msg["topic"] == "drone/0/state":
                     seen.append(msg["data"]["battery_pct"])
         assert seen and seen[-1] == 40.0, seen
+
+
+def _h264_units(n: int, w: int = 480, h: int = 360) -> list[tuple[bytes, bool, int]]:
+    """(unit, key frame, green level) of n frames of ``video_frame``'s picture, as a Tello sends them:
+    libx264, a key frame every 10."""
+    from fractions import Fraction
+
+    import av
+    from resight import geometry, video
+
+    ctx = av.CodecContext.create("libx264", "w")
+    ctx.width, ctx.height, ctx.pix_fmt = w, h, "yuv420p"
+    ctx.time_base, ctx.framerate = Fraction(1, 30), Fraction(30, 1)
+    ctx.options = {
+        "preset": "ultrafast",
+        "tune": "zerolatency",
+        "x264-params": "keyint=10:min-keyint=10:scenecut=0:repeat-headers=1:threads=1",
+    }
+    out = []
+    for seq in range(1, n + 1):
+        rgb = np.asarray(geometry.image_array(video_frame(seq, w=w, h=h).image), np.uint8)
+        f = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+        f.pts = seq
+        unit = b"".join(bytes(p) for p in ctx.encode(f))
+        out.append((unit, video.is_keyframe(unit), 100 + (seq * 37) % 120))
+    return out
+
+
+def test_h264_drone_video_is_decoded_unit_by_unit_and_shown_at_the_image_rate(
+    make_node: Callable[..., Node], tmp_path: Path
+) -> None:
+    import cv2
+    from resight.v1 import common_pb2
+
+    settings = DashboardSettings(token=TOKEN, recorder=False, image_max_hz=10.0)
+    units = _h264_units(120)
+    with TestClient(create_app(settings, make_node(), recordings_dir=tmp_path / "r")) as client:
+        pub = make_node().publisher(keys.drone_video("0"), drone_pb2.DroneVideoFrame)
+        bridge = client.app.state.dash.bridge  # type: ignore[attr-defined]
+        with client.websocket_connect("/ws") as ws:
+            assert wait_until(lambda: pub._pub.matching_status.matching, 5.0)  # type: ignore[attr-defined]
+            t0 = time.monotonic()
+            for seq, (unit, key, _g) in enumerate(units, start=1):
+                pub.put(
+                    drone_pb2.DroneVideoFrame(
+                        header=common_pb2.Header(stamp_ns=time.time_ns(), frame_id="drone/0/camera"),
+                        drone_id="0",
+                        seq=seq,
+                        keyframe=key,
+                        image=common_pb2.Image(width=480, height=360, encoding="h264", data=unit),
+                        intrinsics=video_frame(seq).intrinsics,
+                    )
+                )
+                time.sleep(max(0.0, t0 + seq / 30 - time.monotonic()))
+            shown: list[tuple[int, float]] = []
+            deadline = time.monotonic() + 5.0
+            while time.monotonic() < deadline and (not shown or shown[-1][0] < 115):
+                m = ws.receive()
+                if not m.get("bytes"):
+                    continue
+                head, payload = parse_frame(m["bytes"])
+                if head["stream"] != "drone/0/video":
+                    continue
+                img = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_COLOR)
+                assert img is not None and img.shape == (360, 480, 3)  # within image_max_side_px: not scaled
+                # the picture of the unit it says (BGR: green is channel 1), decoded in order
+                shown.append((int(head["seq"]), float(np.median(img[:40, :40, 1]))))
+        dec = bridge._h264["0"]
+        assert (dec.decoded, dec.gaps, dec.errors) == (120, 0, 0)  # every unit decoded, shown or not
+    seqs = [s for s, _g in shown]
+    assert seqs == sorted(seqs) and len(seqs) >= 25
+    # 120 units at 30 fps = 4 s through a 10 Hz gate: ~40 pictures, never 120
+    assert len(seqs) <= 50, seqs
+    for seq, green in shown:
+        assert abs(green - units[seq - 1][2]) < 6.0, (seq, green, units[seq - 1][2])

@@ -29,9 +29,9 @@ import numpy as np
 import zenoh
 from google.protobuf import json_format
 from google.protobuf.message import Message
-from resight import geometry, vehicles
+from resight import geometry, vehicles, video
 from resight.bus import keys
-from resight.bus.channels import RingChannel, _Channel
+from resight.bus.channels import FifoChannel, RingChannel, _Channel
 from resight.bus.node import Node, RequestError
 from resight.v1 import (
     common_pb2,
@@ -189,6 +189,10 @@ class Bridge:
         self._traj_dirty = False
         self._services: dict[tuple[str, str], ServiceRow] = {}
         self._intrinsics: dict[str, common_pb2.CameraIntrinsics] = {}
+        # drone video: H.264 units must all be decoded, in order (one decoder per drone; the video
+        # worker thread alone uses these), and a picture is made at most image_max_hz
+        self._h264: dict[str, video.H264Decoder] = {}
+        self._video_gate = RateGate(settings.image_max_hz)
         self._tracked: dict[str, tracker_pb2.TrackedPose] = {}
         self._map_version: int | None = None
         self._map_fetched_version: int | None = None
@@ -412,10 +416,15 @@ class Bridge:
         with self._lock:
             return self.hub.n_clients > 0 or now < self._lease_until
 
-    def _camera_streams(self) -> list[tuple[str, type[Message], Callable[[Any, str], None]]]:
+    def _camera_streams(
+        self,
+    ) -> list[tuple[str, type[Message], Callable[[Any, str], None], Callable[[], _Channel[zenoh.Sample]]]]:
+        hz = self.settings.image_max_hz
         return [
-            (keys.vehicle_any("rover", "rgbd"), rover_pb2.RgbdFrame, self._on_rgbd),
-            (keys.vehicle_any("drone", "video"), drone_pb2.DroneVideoFrame, self._on_video),
+            # raw frames: what would not be shown is never copied or decoded
+            (keys.vehicle_any("rover", "rgbd"), rover_pb2.RgbdFrame, self._on_rgbd, lambda: GatedRing(2, hz)),
+            # H.264 units: every one (~1.5 ms each to decode), pictures made at image_max_hz
+            (keys.vehicle_any("drone", "video"), drone_pb2.DroneVideoFrame, self._on_video, lambda: FifoChannel(120)),
         ]
 
     def _watch_cameras(self, on: bool) -> None:
@@ -423,9 +432,9 @@ class Bridge:
         with self._lock:
             before = len(self._cameras)
         if on:
-            for key, msg_type, handler in self._camera_streams():
+            for key, msg_type, handler, channel in self._camera_streams():
                 if key not in self._cameras:
-                    ch = self.node.subscribe(key, msg_type, handler, channel=GatedRing(2, self.settings.image_max_hz))
+                    ch = self.node.subscribe(key, msg_type, handler, channel=channel())
                     with self._lock:
                         self._cameras[key] = ch
             if not before:
@@ -527,6 +536,19 @@ class Bridge:
         base = {"seq": msg.seq, "stamp_ns": msg.header.stamp_ns, "key": key}
         image, max_side = msg.image, self.settings.image_max_side_px
         try:
+            if image.encoding == "h264":
+                dec = self._h264.get(did)
+                if dec is None:
+                    dec = self._h264[did] = video.H264Decoder()
+                pic = dec.decode(image.data, int(msg.seq), msg.keyframe)  # every unit, shown or not
+                if pic is None or not self._video_gate.ready(stream, time.monotonic()):
+                    return
+                w, h = imaging.fit_size(pic.width, pic.height, max_side)
+                bgr = pic.frame.reformat(width=w, height=h, format="bgr24").to_ndarray()  # one swscale pass
+                self._post_image(stream, np.ascontiguousarray(bgr), "bgr", base)
+                return
+            if not self._video_gate.ready(stream, time.monotonic()):
+                return
             if image.encoding == "jpeg" and 0 < max(image.width, image.height) <= max_side:
                 self._post_jpeg(stream, bytes(image.data), {**base, "width": image.width, "height": image.height})
                 return

@@ -84,8 +84,9 @@ def test_a_lost_unit_waits_for_the_next_key_frame(stream: tuple[list[bytes], lis
     assert [s for s, ok in got.items() if not ok] == [6, 7, 8, 9, 10]
     assert got[11] and got[4]  # unit 11 is the key frame (index 10)
     assert dec.gaps == 1 and dec.waiting == 5
-    with pytest.raises(ValueError, match="in order"):
-        dec.decode(units[15], 3)
+    # seq going back: another stream (drone_link restarted), decoded afresh from its key frame
+    assert dec.decode(units[15], 3) is None and dec.restarts == 1 and not dec.synced
+    assert dec.decode(units[20], 4) is not None
 
 
 def test_starts_at_a_key_frame_and_survives_garbage(stream: tuple[list[bytes], list[np.ndarray]]) -> None:

@@ -3,7 +3,8 @@ needs pixels (the tracker its luma, the dashboard a preview, drone_link one colo
 
 A unit that is lost (a gap in the frames' ``seq``) or that does not decode breaks every later unit
 until the next key frame: :class:`H264Decoder` then withholds frames until a key frame comes, and
-counts why (``gaps``, ``errors``, ``waiting``). The decoder is FFmpeg's (PyAV), one thread.
+counts why (``gaps``, ``errors``, ``waiting``). A ``seq`` that goes back is another stream (drone_link
+restarted): the decoder starts afresh (``restarts``). The decoder is FFmpeg's (PyAV), one thread.
 """
 
 from __future__ import annotations
@@ -113,6 +114,7 @@ class H264Decoder:
         self.gaps = 0  # units missing between two that came
         self.errors = 0  # units FFmpeg refused
         self.waiting = 0  # units skipped while waiting for a key frame
+        self.restarts = 0  # times seq went back: a new stream
 
     @property
     def synced(self) -> bool:
@@ -123,9 +125,11 @@ class H264Decoder:
         until the next key frame, or when FFmpeg holds the picture back (it does not, for Tello-like
         streams without B frames). ``keyframe`` None: found from the unit's NAL types."""
         key = is_keyframe(data) if keyframe is None else keyframe
-        if self._last_seq is not None and seq != self._last_seq + 1 and self._synced:
-            if seq <= self._last_seq:
-                raise ValueError(f"h264 unit seq {seq} after {self._last_seq}: units must come in order")
+        if self._last_seq is not None and seq <= self._last_seq:
+            log.info("h264 unit seq %d after %d: a new stream; decoding afresh from its key frame", seq, self._last_seq)
+            self.restarts += 1
+            self.reset()
+        elif self._last_seq is not None and seq != self._last_seq + 1 and self._synced:
             self.gaps += seq - self._last_seq - 1
             self._synced = False
         self._last_seq = seq
