@@ -233,36 +233,54 @@ def ncc_match(
     through the peak; ``unique``: refuse a match with a second peak nearly as good (wide searches;
     a narrow search around a good guess has no room for one). Returns (N×2, found)."""
     h, w = src.shape
-    out = np.full((len(pts), 2), np.nan, np.float32)
-    ok = np.zeros(len(pts), bool)
+    n = len(pts)
+    out = np.full((n, 2), np.nan, np.float32)
+    ok = np.zeros(n, bool)
+    if n == 0:
+        return out, ok
     m = half_px + search_px
     g = pts if guess is None else guess
-    for i, ((x, y), (gx, gy)) in enumerate(zip(pts, g, strict=True)):
-        xi, yi = int(round(float(x))), int(round(float(y)))
-        if not (math.isfinite(float(gx)) and math.isfinite(float(gy))):
-            continue
-        gxi, gyi = int(round(float(gx))), int(round(float(gy)))
-        if xi - half_px < 0 or yi - half_px < 0 or xi + half_px >= w or yi + half_px >= h:
-            continue
-        if gxi - m < 0 or gyi - m < 0 or gxi + m >= w or gyi + m >= h:
-            continue
-        tpl = src[yi - half_px : yi + half_px + 1, xi - half_px : xi + half_px + 1]
-        if float(tpl.std()) < 2.0:
-            continue
-        r = cv2.matchTemplate(dst[gyi - m : gyi + m + 1, gxi - m : gxi + m + 1], tpl, cv2.TM_CCOEFF_NORMED)
+    # what can be decided for all points at once: rounding, bounds, the template's contrast (from
+    # integral images: the same population σ as ``tpl.std()``); the loop runs matchTemplate only
+    p = np.asarray(pts, np.float64).reshape(-1, 2)
+    q = np.asarray(g, np.float64).reshape(-1, 2)
+    fin = np.isfinite(q).all(axis=1) & np.isfinite(p).all(axis=1)
+    xi = np.where(fin, np.rint(p[:, 0]), -(10**6)).astype(np.int64)
+    yi = np.where(fin, np.rint(p[:, 1]), -(10**6)).astype(np.int64)
+    gxi = np.where(fin, np.rint(q[:, 0]), -(10**6)).astype(np.int64)
+    gyi = np.where(fin, np.rint(q[:, 1]), -(10**6)).astype(np.int64)
+    inside = fin & (xi - half_px >= 0) & (yi - half_px >= 0) & (xi + half_px < w) & (yi + half_px < h)
+    inside &= (gxi - m >= 0) & (gyi - m >= 0) & (gxi + m < w) & (gyi + m < h)
+    idx = np.flatnonzero(inside)
+    if len(idx) == 0:
+        return out, ok
+    s1, s2 = cv2.integral2(src, sdepth=cv2.CV_64F, sqdepth=cv2.CV_64F)
+    y0, y1, x0, x1 = yi[idx] - half_px, yi[idx] + half_px + 1, xi[idx] - half_px, xi[idx] + half_px + 1
+    area = float((2 * half_px + 1) ** 2)
+    tot = s1[y1, x1] - s1[y0, x1] - s1[y1, x0] + s1[y0, x0]
+    tot2 = s2[y1, x1] - s2[y0, x1] - s2[y1, x0] + s2[y0, x0]
+    sd = np.sqrt(np.maximum(tot2 / area - (tot / area) ** 2, 0.0))
+    idx = idx[sd >= 2.0]
+    for i, x, y, gx, gy in zip(
+        idx.tolist(), xi[idx].tolist(), yi[idx].tolist(), gxi[idx].tolist(), gyi[idx].tolist(), strict=True
+    ):
+        tpl = src[y - half_px : y + half_px + 1, x - half_px : x + half_px + 1]
+        r = cv2.matchTemplate(dst[gy - m : gy + m + 1, gx - m : gx + m + 1], tpl, cv2.TM_CCOEFF_NORMED)
         _mn, mx, _l, loc = cv2.minMaxLoc(r)
         bx, by = loc
         if mx < min_score or not (0 < bx < r.shape[1] - 1 and 0 < by < r.shape[0] - 1):
             continue
+        # float32 scalars, as the parabola has always been computed (float64 moves the sub-pixel by ~1e-7
+        # px, enough to change a RANSAC draw downstream)
+        c, lx, rx, uy, dy_ = r[by, bx], r[by, bx - 1], r[by, bx + 1], r[by - 1, bx], r[by + 1, bx]
         # the best match must be unique: no second peak nearly as good further than 2 px away
         if unique:
-            r2 = r.copy()
-            r2[max(0, by - 2) : by + 3, max(0, bx - 2) : bx + 3] = -1
-            if float(r2.max()) > mx - 0.05:
+            r[max(0, by - 2) : by + 3, max(0, bx - 2) : bx + 3] = -1
+            if float(r.max()) > mx - 0.05:
                 continue
-        dx = (r[by, bx - 1] - r[by, bx + 1]) / (2 * (r[by, bx - 1] - 2 * r[by, bx] + r[by, bx + 1]) - 1e-9)
-        dy = (r[by - 1, bx] - r[by + 1, bx]) / (2 * (r[by - 1, bx] - 2 * r[by, bx] + r[by + 1, bx]) - 1e-9)
-        out[i] = (gxi + bx - search_px + np.clip(dx, -0.5, 0.5), gyi + by - search_px + np.clip(dy, -0.5, 0.5))
+        dx = (lx - rx) / (2 * (lx - 2 * c + rx) - 1e-9)
+        dy = (uy - dy_) / (2 * (uy - 2 * c + dy_) - 1e-9)
+        out[i] = (gx + bx - search_px + min(0.5, max(-0.5, dx)), gy + by - search_px + min(0.5, max(-0.5, dy)))
         ok[i] = True
     return out, ok
 
