@@ -76,9 +76,7 @@ class _Conn:
 class _Pipe:
     """One direction of one connection: reader thread → timed queue → writer thread."""
 
-    def __init__(
-        self, link: LinkProxy, conn: int, src: socket.socket, dst: socket.socket, up: bool, name: str
-    ) -> None:
+    def __init__(self, link: LinkProxy, conn: int, src: socket.socket, dst: socket.socket, up: bool, name: str) -> None:
         self.link, self.conn, self.src, self.dst, self.up = link, conn, src, dst, up
         self.failed = False
         self.queue: deque[tuple[float, bytes]] = deque()
