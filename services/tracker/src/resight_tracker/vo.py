@@ -68,7 +68,9 @@ class VoParams:
     fast_threshold: int = 20
     max_short: int = 250
     redetect_below: int = 160
-    lk_win_px: int = 21
+    # 15 px: 2.4 ms per LK call of 500 points at 480 × 360 (21 px: 3.2 ms); lock-step seeds 0-19 land
+    # 20/20 either way (15 px: mean 1.39 cm, max 2.49 cm)
+    lk_win_px: int = 15
     lk_levels: int = 3
     fb_max_px: float = 1.0
     min_pnp: int = 15
