@@ -187,6 +187,7 @@ class TwoHosts:
     node: Node | None = None
 
     def __post_init__(self) -> None:
+        self.workdir.mkdir(parents=True, exist_ok=True)
         base = stack_env(self.cfg, self.workdir)
         for k in ("RESIGHT_LAUNCHER_PID", "RESIGHT_BUS_CONNECT", "RESIGHT_BUS_LISTEN", "RESIGHT_ROUTER_LISTEN"):
             base.pop(k, None)

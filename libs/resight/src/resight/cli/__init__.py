@@ -34,6 +34,7 @@ GROUPS: dict[str, dict[str, str]] = {
         "tracker": "resight_tracker.bench",
         "imports": "resight_evals.bench_imports",
         "live": "resight_evals.bench_live",
+        "link": "resight_evals.bench_link",
     },
     "eval": {
         "table1-sim": "resight_evals.table1_sim",
