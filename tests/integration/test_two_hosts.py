@@ -23,7 +23,7 @@ def test_mission_lands_with_map_renderer_and_dashboard_on_the_ground_host(tmp_pa
     if why is not None:
         pytest.skip(why)
     argv = [sys.executable, "-m", "resight_evals.two_hosts", "--workdir", str(tmp_path), "--timeout", "120"]
-    p = subprocess.run(private_argv(argv), capture_output=True, text=True, timeout=300)
+    p = subprocess.run(private_argv(argv), capture_output=True, text=True, timeout=240)
     logs = {name: (tmp_path / f"{name}.log") for name in ("rover", "sim", "ground")}
     text = {name: path.read_text(errors="replace") if path.exists() else "" for name, path in logs.items()}
     tails = "\n".join(f"--- {name}\n{t[-2000:]}" for name, t in text.items())

@@ -16,8 +16,11 @@ mission (START accepted → terminal state) is flown and measured:
   ``runs[].render`` says how many renders were asked for and how many were answered by the ground's
   renderer, rendered in-process instead (the fallback when the answer is late) or failed — a round trip
   that fell back to the local renderer is not the link's.
+- ``runs[].veth_*_Bps``: the kernel's byte counters of the rover's end of the veth pair over the same
+  window (IP and TCP headers and ACKs included): a second count of the same link.
 - ``runs[].by_key``: which keys crossed and how big, from the services' heartbeats (bytes and messages
-  each key's subscribers on the other host received, per second); what is left of the proxy's figure
+  each key's subscribers on the other host received, per second, the ring channels' drops included at
+  the mean size); what is left of the proxy's figure
   is Zenoh's framing, liveliness and the queries' answers (renders, map), which no counter lists.
 - ``runs[]``: per configuration the mission's outcome, the dashboard's bytes to the viewer, start-up time.
 
@@ -52,6 +55,7 @@ from resight_evals.two_hosts import (
     link_rates,
     private_argv,
     private_namespaces_available,
+    veth_bytes,
 )
 
 log = logging.getLogger(__name__)
@@ -84,7 +88,8 @@ def _wait_heartbeat(probe: Probe, service: str, after_ns: int, timeout_s: float)
 def _key_traffic(probe: Probe, services: list[str], t0_ns: int, t1_ns: int, outgoing: bool) -> dict[str, Any]:
     """Per key, bytes and messages per second the services published (``outgoing``) or received in
     [t0, t1], from their heartbeats' own counters; a key several of them received counts once (a router
-    sends one copy over a link), the largest."""
+    sends one copy over a link), the largest. Received bytes are counted for the samples a subscriber took
+    from its ring channel; those it dropped arrived too and are added at the mean size of those taken."""
     out: dict[str, Any] = {}
     for svc in services:
         pair = probe.window(svc, t0_ns, t1_ns)
@@ -99,11 +104,14 @@ def _key_traffic(probe: Probe, services: list[str], t0_ns: int, t1_ns: int, outg
             r0 = before.get((r.key, r.outgoing))
             n_bytes = r.bytes - (r0.bytes if r0 is not None else 0)
             count = r.count - (r0.count if r0 is not None else 0)
+            dropped = r.dropped - (r0.dropped if r0 is not None else 0)
+            # a subscriber counts bytes of the samples it took; those its ring channel dropped crossed too
+            arrived = n_bytes * (count + dropped) / count if count > 0 else 0.0
             key = keys.without_prefix(probe.prefix, r.key) if probe.prefix else r.key
-            entry = out.setdefault(key, {"Bps": 0.0, "hz": 0.0, "services": []})
+            entry = out.setdefault(key, {"Bps": 0.0, "hz": 0.0, "dropped_hz": 0.0, "services": []})
             entry["services"].append(svc)
-            if n_bytes / dt > entry["Bps"]:
-                entry.update(Bps=n_bytes / dt, hz=count / dt)
+            if arrived / dt > entry["Bps"]:
+                entry.update(Bps=arrived / dt, hz=(count + dropped) / dt, dropped_hz=dropped / dt)
     return dict(sorted(out.items(), key=lambda kv: -float(kv[1]["Bps"])))
 
 
@@ -138,9 +146,9 @@ def measure(workdir: Path, latency_s: float, cfg: LiveConfig) -> dict[str, Any]:
             mission_id, refused = runner.start_mission()
             if not mission_id:
                 raise LiveError(f"the mission never started: {refused}")
-            c0, v0, t0_ns = hosts.link.counters(), viewer.counts(), time.time_ns()
+            c0, v0, e0, t0_ns = hosts.link.counters(), viewer.counts(), veth_bytes(), time.time_ns()
             end = runner.follow(mission_id)
-            c1, v1, t1_ns = hosts.link.counters(), viewer.counts(), time.time_ns()
+            c1, v1, e1, t1_ns = hosts.link.counters(), viewer.counts(), veth_bytes(), time.time_ns()
             time.sleep(cfg.settle_s)
             landing = runner.score()
             # the tracker's first heartbeat after the end (1 Hz) closes the window
@@ -168,6 +176,9 @@ def measure(workdir: Path, latency_s: float, cfg: LiveConfig) -> dict[str, Any]:
         "rover_to_ground_bytes": c1.down_bytes - c0.down_bytes,
         "ground_to_rover_bytes": c1.up_bytes - c0.up_bytes,
         "link_connections": c1.connections,
+        # the kernel's count of the same link (IP + TCP headers, ACKs): a check on the proxy's
+        "veth_rover_to_ground_Bps": (e1[0] - e0[0]) / seconds if seconds > 0 else None,
+        "veth_ground_to_rover_Bps": (e1[1] - e0[1]) / seconds if seconds > 0 else None,
         "by_key": crossing(probe, t0_ns, t1_ns),
         "render": {
             "rtt_ms": {"p50": _counter(b, "tracker.render_ms_p50"), "p99": _counter(b, "tracker.render_ms_p99")},

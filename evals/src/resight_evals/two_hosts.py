@@ -329,6 +329,16 @@ class DashboardViewer:
         self._thread.join(timeout=5.0)
 
 
+def veth_bytes(dev: str = "rs-rover") -> tuple[int, int]:
+    """(sent, received) bytes of the rover's end of the veth pair, IP and TCP headers included (the
+    kernel's count of the same link the proxy counts above TCP)."""
+    p = subprocess.run(["ip", "-j", "-s", "link", "show", "dev", dev], capture_output=True, text=True, timeout=10)
+    if p.returncode != 0:
+        raise LiveError(f"ip link show {dev}: {p.stderr.strip()}")
+    stats = json.loads(p.stdout)[0]["stats64"]
+    return int(stats["tx"]["bytes"]), int(stats["rx"]["bytes"])
+
+
 def link_rates(a: Counters, b: Counters) -> dict[str, float]:
     """Bytes per second each way between two counter readings (up = ground → rover)."""
     dt = b.t - a.t
