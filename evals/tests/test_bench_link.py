@@ -41,19 +41,28 @@ def test_crossing_names_keys_with_their_drops_once_per_host() -> None:
         beat("renderer", 3.0, [(video, False, 30, 300_000, 0)]),
         beat("map_store", 1.0, [(stats, True, 0, 0, 0)]),
         beat("map_store", 3.0, [(stats, True, 2, 400, 0)]),
-        # rover side: the tracker received the ground's map stats and the rover's own video
+        # rover side: the tracker received the ground's map stats and the rover's own video; rover_sensing
+        # published 40 RGB-D frames (the dashboard's gate let 30 in), drone_link the video
         beat("tracker", 1.0, [(stats, False, 0, 0, 0), (video, False, 0, 0, 0)]),
         beat("tracker", 3.0, [(stats, False, 2, 400, 0), (video, False, 60, 600_000, 0)]),
+        beat("rover_sensing", 1.0, [("resight/rover/0/rgbd", True, 0, 0, 0)]),
+        beat("rover_sensing", 3.0, [("resight/rover/0/rgbd", True, 40, 60_000_000, 0)]),
+        beat("drone_link", 1.0, [("resight/drone/0/video", True, 0, 0, 0)]),
+        beat("drone_link", 3.0, [("resight/drone/0/video", True, 60, 600_000, 0)]),
     ):
         probe.on_health(m, "")
     out = crossing(probe, 0, 4 * S)
     to_ground, to_rover = out["rover_to_ground"], out["ground_to_rover"]
     assert list(to_ground) == [rgbd, video]  # largest first
-    assert to_ground[rgbd]["Bps"] == pytest.approx(45_000_000 / 2.0)  # 30 frames arrived at 1.5 MB
-    assert to_ground[rgbd]["hz"] == pytest.approx(15.0)
-    assert to_ground[rgbd]["dropped_hz"] == pytest.approx(5.0)
-    assert to_ground[video]["Bps"] == pytest.approx(300_000.0)
-    assert sorted(to_ground[video]["services"]) == ["dashboard", "renderer"]
+    r = to_ground[rgbd]
+    assert r["published_Bps"] == pytest.approx(30_000_000.0) and r["published_hz"] == pytest.approx(20.0)
+    assert r["publishers"] == ["rover_sensing"] and r["subscribers"] == ["dashboard"]
+    assert r["received_Bps"] == pytest.approx(45_000_000 / 2.0)  # 30 frames arrived at 1.5 MB
+    assert r["received_hz"] == pytest.approx(15.0) and r["received_dropped_hz"] == pytest.approx(5.0)
+    v = to_ground[video]
+    assert v["published_Bps"] == pytest.approx(300_000.0) and v["received_Bps"] == pytest.approx(300_000.0)
+    assert sorted(v["subscribers"]) == ["dashboard", "renderer"]
     # of what the rover's services received only the ground's publications crossed
     assert list(to_rover) == [stats]
-    assert to_rover[stats]["Bps"] == pytest.approx(200.0)
+    assert to_rover[stats]["published_Bps"] == pytest.approx(200.0)
+    assert to_rover[stats]["received_Bps"] == pytest.approx(200.0)

@@ -18,9 +18,9 @@ mission (START accepted → terminal state) is flown and measured:
   that fell back to the local renderer is not the link's.
 - ``runs[].veth_*_Bps``: the kernel's byte counters of the rover's end of the veth pair over the same
   window (IP and TCP headers and ACKs included): a second count of the same link.
-- ``runs[].by_key``: which keys crossed and how big, from the services' heartbeats (bytes and messages
-  each key's subscribers on the other host received, per second, the ring channels' drops included at
-  the mean size); what is left of the proxy's figure
+- ``runs[].by_key``: which keys crossed and how big, from the services' heartbeats: per key subscribed
+  on one host and published on the other, the publishers' bytes and messages per second (what the link
+  carries) and what the subscribers received (see :func:`crossing`); what is left of the proxy's figure
   is Zenoh's framing, liveliness and the queries' answers (renders, map), which no counter lists.
 - ``runs[]``: per configuration the mission's outcome, the dashboard's bytes to the viewer, start-up time.
 
@@ -41,6 +41,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import zenoh
 from resight.bus import keys
 from resight.bus.channels import FifoChannel
 from resight.launcher.profiles import profile_services
@@ -115,20 +116,40 @@ def _key_traffic(probe: Probe, services: list[str], t0_ns: int, t1_ns: int, outg
     return dict(sorted(out.items(), key=lambda kv: -float(kv[1]["Bps"])))
 
 
+def _intersects(a: str, b: str) -> bool:
+    return bool(zenoh.KeyExpr(a).intersects(zenoh.KeyExpr(b)))
+
+
 def crossing(probe: Probe, t0_ns: int, t1_ns: int) -> dict[str, Any]:
-    """What the services of each host received of the other's publications (queries' answers are not in
-    these counters: the tracker's renders and the map's answers travel ground → rover unlisted)."""
-    rover = ["sim"] + [s.name for s in profile_services("rover")]
-    ground = [s.name for s in profile_services("ground")]
-    published = {
-        h: set(_key_traffic(probe, svcs, t0_ns, t1_ns, True)) for h, svcs in (("rover", rover), ("ground", ground))
-    }
-    to_ground = _key_traffic(probe, ground, t0_ns, t1_ns, False)
-    to_rover = _key_traffic(probe, rover, t0_ns, t1_ns, False)
-    return {
-        "rover_to_ground": {k: v for k, v in to_ground.items() if k not in published["ground"]},
-        "ground_to_rover": {k: v for k, v in to_rover.items() if k in published["ground"]},
-    }
+    """Per key a service of one host subscribed to and a service of the other published: what its
+    subscribers received (``received_*``, see :func:`_key_traffic`) and what its publishers put
+    (``published_*``). A router forwards every sample a remote subscription matches, so the link carries
+    about ``published_Bps`` even when the subscriber admits fewer (the dashboard's camera gate discards
+    frames above ``IMAGE_MAX_HZ`` on arrival, uncounted). Queries' answers are in no counter: the
+    tracker's renders and the map's answers travel ground → rover unlisted."""
+    hosts = {"rover": ["sim"] + [s.name for s in profile_services("rover")]}
+    hosts["ground"] = [s.name for s in profile_services("ground")]
+    pub = {h: _key_traffic(probe, svcs, t0_ns, t1_ns, True) for h, svcs in hosts.items()}
+    sub = {h: _key_traffic(probe, svcs, t0_ns, t1_ns, False) for h, svcs in hosts.items()}
+
+    def one_way(src: str, dst: str) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for key, got in sub[dst].items():
+            puts = [v for k, v in pub[src].items() if _intersects(key, k)]
+            if not puts:
+                continue
+            out[key] = {
+                "published_Bps": sum(float(v["Bps"]) for v in puts),
+                "published_hz": sum(float(v["hz"]) for v in puts),
+                "publishers": sorted({svc for v in puts for svc in v["services"]}),
+                "received_Bps": got["Bps"],
+                "received_hz": got["hz"],
+                "received_dropped_hz": got["dropped_hz"],
+                "subscribers": got["services"],
+            }
+        return dict(sorted(out.items(), key=lambda kv: -max(kv[1]["published_Bps"], kv[1]["received_Bps"])))
+
+    return {"rover_to_ground": one_way("rover", "ground"), "ground_to_rover": one_way("ground", "rover")}
 
 
 def measure(workdir: Path, latency_s: float, cfg: LiveConfig) -> dict[str, Any]:
