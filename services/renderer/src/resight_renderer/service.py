@@ -60,7 +60,15 @@ class RendererService:
         far = req.max_depth_m if req.max_depth_m > 0 else self.settings.max_depth_m
         t0 = time.perf_counter()
         views = [
-            render(pmap, T, req.intrinsics, want=want, max_depth_m=far, hole_fill=self.settings.hole_fill_px)
+            render(
+                pmap,
+                T,
+                req.intrinsics,
+                want=want,
+                max_depth_m=far,
+                hole_fill=self.settings.hole_fill_px,
+                threads=self.settings.threads,
+            )
             for T in poses
         ]
         ms = (time.perf_counter() - t0) * 1e3

@@ -15,3 +15,6 @@ class RendererSettings(BaseSettings):
     sync_min_period_s: float = Field(1.0, ge=0.0)  # at most one map pull per period, seconds
     sync_timeout_s: float = Field(10.0, gt=0.0)  # map pull query timeout, seconds
     workers: int = Field(1, ge=1, le=8)  # concurrent render requests
+    # numba threads per render: 1 beside the other services on a 2-core machine (two threads then take
+    # about as long as one and more CPU); more on a ground station with idle cores
+    threads: int = Field(1, ge=1, le=64)
