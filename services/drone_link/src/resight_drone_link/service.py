@@ -26,7 +26,7 @@ from collections.abc import Callable
 
 from resight import video
 from resight.bus import keys
-from resight.bus.channels import FifoChannel
+from resight.bus.channels import FifoChannel, RingChannel
 from resight.bus.node import Node
 from resight.v1 import common_pb2, drone_pb2, mission_pb2, tracker_pb2
 
@@ -101,7 +101,8 @@ class DroneLink:
             self._start_stream()
         self.node.queryable(keys.drone_cmd(self.id), drone_pb2.DroneCommand, self._on_command, capacity=16, workers=3)
         self.node.queryable(keys.drone_video_latest(self.id), common_pb2.Header, self._on_video_latest, capacity=8)
-        self.node.subscribe(keys.drone_pose(self.id), tracker_pb2.TrackedPose, self._on_pose)
+        # every pose (30 Hz, a dict store each): none dropped when two come close together
+        self.node.subscribe(keys.drone_pose(self.id), tracker_pb2.TrackedPose, self._on_pose, channel=RingChannel(8))
         self.node.subscribe(keys.MISSION_STATUS, mission_pb2.MissionStatus, self._on_mission, channel=FifoChannel(8))
         for name, target in (
             ("state", self._state_loop),

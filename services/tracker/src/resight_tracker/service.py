@@ -27,7 +27,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 from resight.bus import keys
-from resight.bus.channels import Closed, FifoChannel
+from resight.bus.channels import Closed, FifoChannel, RingChannel
 from resight.bus.node import Node
 from resight.render import render, warmup
 from resight.render.client import RendererUnavailable, render_remote
@@ -100,7 +100,8 @@ class TrackerService:
         n.subscribe(
             keys.vehicle_any("drone", "handover"), tracker_pb2.Handover, self._on_handover, channel=FifoChannel(16)
         )
-        n.subscribe(keys.rover_rgbd(self.settings.rover_id), rover_pb2.RgbdFrame, self._on_rgbd)
+        # two deep: a frame that arrives while the detector works on the one before is not lost
+        n.subscribe(keys.rover_rgbd(self.settings.rover_id), rover_pb2.RgbdFrame, self._on_rgbd, channel=RingChannel(2))
         self._render_thread.start()
 
     @staticmethod
