@@ -28,7 +28,7 @@ class World:
         self.yaw = 0.0
         self.flying = False
         self.battery = 90.0
-        self.link_ok = True
+        self.link_cut_at: float | None = None  # no fresh drone state since
         self.lost = False
         self.outcome: str | None = None
         self.sent: list[drone_pb2.DroneCommand] = []
@@ -46,7 +46,7 @@ class World:
             flying=self.flying,
             tof_m=self.tof(),
             battery_pct=self.battery,
-            link_ok=self.link_ok,
+            state_silent_s=0.0 if self.link_cut_at is None else self.t - self.link_cut_at,
             position_m=self.pos.copy(),
             yaw_rad=self.yaw,
             sigma_m=0.01,
@@ -144,7 +144,7 @@ def test_full_sequence_lands_on_the_deck_centre() -> None:
         ({"tof_m": 0.9}, "not on the deck"),
         ({"battery_pct": 12.0}, "battery"),
         ({"flying": True}, "flying"),
-        ({"link_ok": False}, "link"),
+        ({"state_silent_s": math.inf}, "link"),
     ],
 )
 def test_impossible_missions_are_refused_with_the_reason(change: dict[str, object], why: str) -> None:
@@ -229,8 +229,8 @@ def test_link_silent_lands() -> None:
     w = started()
 
     def cut(world: World) -> None:
-        if world.m.state == State.EXPLORE:
-            world.link_ok = False
+        if world.m.state == State.EXPLORE and world.link_cut_at is None:
+            world.link_cut_at = world.t
 
     w.run(hook=cut)
     tr = w.m.history[-2]

@@ -8,9 +8,10 @@ tracker and the rover know now) and returns the :class:`Action` s to carry out (
 pre-flight, scene capture, rover drive). Each transition is recorded with its reason. The same
 object runs in the lock-step evaluation and in the live ``mission`` service.
 
-Failsafes: tracking lost → hover and re-acquire (land in place when it does not come back);
-battery low → return; drone link silent → land; operator abort → hover or land as asked;
-emergency → motors off.
+Failsafes: tracking lost → hover and re-acquire (land in place when it does not come back within
+``reacquire_timeout_s``); battery low → return; drone link silent (no fresh drone state for
+``link_silence_s``, as :attr:`Observation.state_silent_s` counts it) → land; operator abort → hover or
+land as asked; emergency → motors off.
 
 Landing: the drone comes back to an approach point in front of the rover, where the rover's
 camera sees it (its fused pose then carries the rover's observation, eq. 5), flies back over the
@@ -142,7 +143,9 @@ class Observation:
     flying: bool
     tof_m: float
     battery_pct: float
-    link_ok: bool  # drone state fresh
+    # seconds without a fresh DroneState (inf before the first): the link is silent once this reaches
+    # ``link_silence_s``; one stale sample (drone_link's 0.35 s display mark) is not silence
+    state_silent_s: float
     position_m: F64 | None  # fused drone pose, world
     yaw_rad: float
     sigma_m: float  # sqrt of the largest position variance
@@ -231,7 +234,7 @@ class MissionMachine:
         c = self.config
         if obs.map_points <= 0:
             return "no map yet: the rover has not reconstructed anything"
-        if not obs.link_ok:
+        if obs.state_silent_s >= c.link_silence_s:
             return "drone link silent: no fresh drone state"
         if obs.flying:
             return "drone is flying, not on the deck"
@@ -347,8 +350,12 @@ class MissionMachine:
 
     def _failsafes(self, obs: Observation) -> list[Action] | None:
         c = self.config
-        if not obs.link_ok:
-            return self._land(obs, f"drone link silent for more than {c.link_silence_s:g} s: land")
+        if obs.state_silent_s >= c.link_silence_s:
+            return self._land(
+                obs,
+                f"drone link silent: no fresh drone state for {obs.state_silent_s:.1f} s "
+                f"(limit {c.link_silence_s:g} s): land",
+            )
         if self._blind_since_s is not None:
             # flying home on the locomotion model: not "lost" until the rover's camera or the map fix it
             if obs.position_m is not None and not obs.tracking_lost and obs.sigma_m <= c.max_sigma_m:

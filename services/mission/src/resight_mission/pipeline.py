@@ -40,7 +40,10 @@ class MissionSetup:
     T_base_deck: F64 = field(default_factory=vehicles.T_base_deck)
     T_base_seat: F64 = field(default_factory=vehicles.T_base_seat)
     T_body_camera: F64 = field(default_factory=vehicles.T_body_camera)
-    state_timeout_s: float = 2.0  # no fresh drone state this long: the link is silent
+    # The link's silence is counted on the pipeline's own steps: a gap between two steps longer than this
+    # is the mission itself not running (a stalled process, a machine that froze), not evidence that the
+    # drone is silent, so at most this much of it counts (the states sent meanwhile are still queued).
+    max_step_gap_s: float = 0.5
     pose_timeout_s: float = 1.0  # a tracked pose older than this does not count
     handover_timeout_s: float = 10.0  # the tracker starts the track within this after the hand-over
     # Where the drone waits when it does not start on the deck (world T_world_body); None: the seat.
@@ -92,12 +95,15 @@ class MissionPipeline:
         self._handover: tuple[str, float, str] | None = None  # (id, sent at, reason) awaiting its pose
         self._scene: bool | None = None
         self._seen = 0
+        self._silent_s = math.inf  # without a fresh DroneState, as of ``_counted_to``
+        self._counted_to = -math.inf
 
     # -- inputs -------------------------------------------------------------------------------
     def on_state(self, m: drone_pb2.DroneState, now: float) -> None:
         self.latest.state = m
-        if not m.stale:
+        if not m.stale:  # a stale one (no datagram for drone_link's 0.35 s) changes nothing here
             self.latest.fresh_state_t = now
+            self._silent_s = 0.0
 
     def on_pose(self, m: tracker_pb2.TrackedPose, now: float) -> None:
         self.latest.pose, self.latest.pose_t = m, now
@@ -180,6 +186,15 @@ class MissionPipeline:
         T = T_wb @ self.setup.T_base_deck
         return T[:3, 3].copy(), geometry.yaw_of(T)
 
+    def state_silent_s(self, now: float, consume: bool = True) -> float:
+        """Seconds without a fresh DroneState up to ``now`` (inf before the first), counting at most
+        ``max_step_gap_s`` of any gap between two counts; ``consume`` advances the count to ``now``."""
+        mark = max(self._counted_to, self.latest.fresh_state_t)
+        silent = self._silent_s + min(max(0.0, now - mark), self.setup.max_step_gap_s)
+        if consume:
+            self._silent_s, self._counted_to = silent, max(now, self._counted_to)
+        return silent
+
     def observe(self, now: float, consume: bool = True) -> Observation:
         L, s = self.latest, self.setup
         st = L.state
@@ -201,7 +216,7 @@ class MissionPipeline:
             flying=bool(st.flying) if st is not None else False,
             tof_m=float(st.tof_m) if st is not None else math.nan,
             battery_pct=float(st.battery_pct) if st is not None else 0.0,
-            link_ok=now - L.fresh_state_t < s.state_timeout_s,
+            state_silent_s=self.state_silent_s(now, consume),
             position_m=pos,
             yaw_rad=yaw,
             sigma_m=sigma,

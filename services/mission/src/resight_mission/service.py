@@ -43,14 +43,15 @@ class MissionService:
     def __init__(self, node: Node, settings: MissionSettings) -> None:
         self.node, self.s = node, settings
         self.pipeline = MissionPipeline(
-            mission_config(settings.profile, rover_drive_m=settings.rover_drive_m),
+            mission_config(
+                settings.profile, rover_drive_m=settings.rover_drive_m, link_silence_s=settings.state_timeout_s
+            ),
             MissionSetup(
                 drone_id=settings.drone_id,
                 rover_id=settings.rover_id,
                 T_base_deck=geometry.make_T(np.eye(3), settings.deck_in_base_m),
                 T_base_seat=geometry.make_T(np.eye(3), settings.seat_in_base_m),
                 T_body_camera=geometry.make_T(geometry.R_BODY_CAMERA, settings.drone_camera_in_body_m),
-                state_timeout_s=settings.state_timeout_s,
                 pose_timeout_s=settings.pose_timeout_s,
             ),
         )
