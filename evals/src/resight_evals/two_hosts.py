@@ -21,7 +21,8 @@ to an address outside loopback and 198.18.0.0/30, which exist only in these name
 
 ``python -m resight_evals.two_hosts --json`` (run through :func:`private_argv`, as the two-host test
 does) starts both hosts, runs ``resight mission run --json`` on the rover and prints one JSON object:
-the mission's own output, the link's byte counters and where each host's log is.
+the mission's own output, the link's byte counters and where each host's log is. ``--latency-ms`` adds
+latency each way; ``--cut-after S --cut-for D`` cuts the link S seconds after the mission command for D.
 """
 
 from __future__ import annotations
@@ -350,15 +351,58 @@ def link_rates(a: Counters, b: Counters) -> dict[str, float]:
 
 
 # --- python -m resight_evals.two_hosts: one mission, for the two-host test -------------------
-def run_mission(workdir: Path, latency_s: float, timeout_s: float) -> dict[str, Any]:
+class CutLater:
+    """Cut the link ``after_s`` from :meth:`arm` for ``for_s`` seconds (on a timer thread)."""
+
+    def __init__(self, link: LinkProxy, after_s: float, for_s: float) -> None:
+        self.link, self.after_s, self.for_s = link, after_s, for_s
+        self.cut_at: float | None = None
+        self.restored_at: float | None = None
+        self._t0 = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="cut-later", daemon=True)
+
+    def arm(self) -> None:
+        self._t0 = time.monotonic()
+        self._thread.start()
+
+    def _run(self) -> None:
+        if self._stop.wait(self.after_s):
+            return
+        self.link.cut(True)
+        self.cut_at = time.monotonic() - self._t0
+        log.info("link cut for %.1f s", self.for_s)
+        self._stop.wait(self.for_s)
+        self.link.cut(False)
+        self.restored_at = time.monotonic() - self._t0
+        log.info("link restored")
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        self.link.cut(False)
+
+
+def run_mission(
+    workdir: Path, latency_s: float, timeout_s: float, cut_after_s: float | None = None, cut_for_s: float = 5.0
+) -> dict[str, Any]:
     hosts = TwoHosts(workdir, latency_s=latency_s)
+    cut: CutLater | None = None
     with hosts:
         startup_s = hosts.wait_alive()
         c0 = hosts.link.counters()
-        p = subprocess.run(
-            resight_argv("mission", "run", "--json", "--timeout", str(timeout_s), "--wait-ready", "90"),
-            env=hosts.rover.env, capture_output=True, text=True, timeout=timeout_s + 120,
-        )  # fmt: skip
+        if cut_after_s is not None:  # counted from the mission command (its pre-flight included)
+            cut = CutLater(hosts.link, cut_after_s, cut_for_s)
+            cut.arm()
+        try:
+            p = subprocess.run(
+                resight_argv("mission", "run", "--json", "--timeout", str(timeout_s), "--wait-ready", "90"),
+                env=hosts.rover.env, capture_output=True, text=True, timeout=timeout_s + 120,
+            )  # fmt: skip
+        finally:
+            if cut is not None:
+                cut.close()
         c1 = hosts.link.counters()
         hosts.check()
         connections = c1.connections
@@ -374,6 +418,7 @@ def run_mission(workdir: Path, latency_s: float, timeout_s: float) -> dict[str, 
         "startup_s": startup_s,
         "link": {**link_rates(c0, c1), "up_bytes": c1.up_bytes, "down_bytes": c1.down_bytes,
                  "connections": connections},
+        "cut": None if cut is None else {"at_s": cut.cut_at, "restored_at_s": cut.restored_at},
         "exit_codes": codes,
         "logs": {p.name: str(p.log_path) for p in hosts.processes()},
         "services": hosts.services,
@@ -385,12 +430,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workdir", type=Path, default=None, help="the hosts' folders and logs (default: temporary)")
     parser.add_argument("--latency-ms", type=float, default=0.0, help="added to the link each way")
     parser.add_argument("--timeout", type=float, default=150.0, help="seconds the mission may take")
-    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    parser.add_argument(
+        "--cut-after", type=float, default=None, help="cut the link this many s after the mission command"
+    )
+    parser.add_argument("--cut-for", type=float, default=5.0, help="seconds the cut lasts (default 5)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the only output)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(name)s: %(message)s")
     try:
         with _workdir(args.workdir) as work:
-            out = run_mission(work, args.latency_ms / 1000.0, args.timeout)
+            out = run_mission(work, args.latency_ms / 1000.0, args.timeout, args.cut_after, args.cut_for)
     except LiveError as exc:
         print(f"two hosts: {exc}", file=sys.stderr)
         return 1
