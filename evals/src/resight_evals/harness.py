@@ -457,7 +457,8 @@ class LockstepMission:
         self.tracker.on_state(self.drone_id, st)
         self._answer_renders()
         video = self.video_msg()
-        self.mission.on_video(video)  # as the live mission subscribes to the drone's video too
+        # the live mission asks drone_link for a frame when it needs one; here every frame is at hand
+        self.mission.on_video(video)
         self._emit(self.tracker.on_video(self.drone_id, video))
         self.mission.on_rover(self.rover.feedback())
         if step % self.cfg.rover_every == 0:
