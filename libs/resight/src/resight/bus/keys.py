@@ -34,6 +34,13 @@ def rover_rgbd(rover_id: str) -> str:
     return f"{ROOT}/rover/{_id('rover id', rover_id)}/rgbd"
 
 
+def rover_preview(rover_id: str) -> str:
+    """The rover camera for viewers: ``RgbdFrame`` with JPEG colour and 16-bit PNG depth, scaled down and
+    rate-limited by rover_sensing, made only while someone subscribes (what crosses a Wi-Fi link to a
+    ground dashboard instead of 1.5 MB raw frames)."""
+    return f"{ROOT}/rover/{_id('rover id', rover_id)}/preview"
+
+
 def rover_odom(rover_id: str) -> str:
     return f"{ROOT}/rover/{_id('rover id', rover_id)}/odom"
 
@@ -153,7 +160,7 @@ def with_prefix(prefix: str, key: str) -> str:
 
 # --- wildcards over vehicles (dashboard, recorder) -----------------------------------------
 _VEHICLE_TOPICS = {
-    "rover": ("rgbd", "odom", "pose", "cmd", "detection"),
+    "rover": ("rgbd", "preview", "odom", "pose", "cmd", "detection"),
     "drone": ("state", "video", "cmd", "ack", "link", "pose", "handover"),
 }
 

@@ -94,6 +94,12 @@ class Publisher(Generic[M]):
         self._pub.put(data)
         self._counter.add(len(data))
 
+    def matched(self) -> bool:
+        """Whether anyone subscribes (the router has a matching subscriber): a publisher whose messages
+        cost work to make (a preview to encode) makes them only then."""
+        status: Any = self._pub.matching_status  # a MatchingStatus at run time (the stub says bool)
+        return bool(status.matching)
+
     def undeclare(self) -> None:
         self._pub.undeclare()  # type: ignore[no-untyped-call]
 
