@@ -55,7 +55,7 @@ def _decode_jpeg(data: bytes) -> np.ndarray[Any, Any]:
 
 def test_rover_frames_become_jpegs_with_the_right_content(make_client: MakeClient) -> None:
     client, pub_node = make_client()
-    pub = pub_node.publisher(keys.rover_rgbd("0"), rover_pb2.RgbdFrame)
+    pub = pub_node.publisher(keys.rover_preview("0"), rover_pb2.RgbdFrame)
     assert client.get("/api/rovers/0/color.jpg").status_code == 404  # nothing yet, says which key
     assert "no data on" in client.get("/api/rovers/0/color.jpg").json()["detail"]
     seq = iter(range(1, 10_000))
@@ -311,7 +311,7 @@ def test_a_vehicle_seen_on_the_bus_becomes_known(make_client: MakeClient) -> Non
 
 def test_websocket_carries_meta_telemetry_and_image_frames(make_client: MakeClient) -> None:
     client, pub_node = make_client()
-    pub = pub_node.publisher(keys.rover_rgbd("0"), rover_pb2.RgbdFrame)
+    pub = pub_node.publisher(keys.rover_preview("0"), rover_pb2.RgbdFrame)
     stop = threading.Event()
 
     def publish() -> None:
@@ -327,7 +327,7 @@ def test_websocket_carries_meta_telemetry_and_image_frames(make_client: MakeClie
         with client.websocket_connect("/ws") as ws:
             first = json.loads(ws.receive_text())
             assert first["topic"] == "meta" and first["data"]["rovers"] == ["0"]
-            assert first["data"]["panels"]["rover/0/color"].endswith("resight/rover/0/rgbd")
+            assert first["data"]["panels"]["rover/0/color"].endswith("resight/rover/0/preview")
             seqs: dict[str, set[int]] = {}
             deadline = time.monotonic() + 10
             while (

@@ -94,7 +94,7 @@ def test_memory_stays_flat_with_a_client_that_never_reads(router: Router, tmp_pa
     sent = [0]
 
     def publish() -> None:
-        pub = pub_node.publisher(keys.rover_rgbd("0"), rover_pb2.RgbdFrame)
+        pub = pub_node.publisher(keys.rover_preview("0"), rover_pb2.RgbdFrame)
         t_next = time.monotonic()
         while not stop.is_set():
             f = frames[sent[0] % len(frames)]

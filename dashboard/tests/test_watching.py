@@ -25,14 +25,14 @@ from resight_dashboard.bridge import Bridge, RateGate, parse_frame
 from resight_dashboard.settings import DashboardSettings
 from resight_dashboard.testing import TOKEN, rgbd_frame, video_frame
 
-CAMERA_STREAMS = ("rover/0/rgbd", "drone/0/video")
+CAMERA_STREAMS = ("rover/0/preview", "drone/0/video")
 
 
 class Publishing:
     """Rover RGB-D and drone video at 30 Hz from a second session, until closed."""
 
     def __init__(self, node: Node) -> None:
-        self.rgbd: Publisher[rover_pb2.RgbdFrame] = node.publisher(keys.rover_rgbd("0"), rover_pb2.RgbdFrame)
+        self.rgbd: Publisher[rover_pb2.RgbdFrame] = node.publisher(keys.rover_preview("0"), rover_pb2.RgbdFrame)
         self.video: Publisher[drone_pb2.DroneVideoFrame] = node.publisher(
             keys.drone_video("0"), drone_pb2.DroneVideoFrame
         )
@@ -118,7 +118,7 @@ def test_cameras_reach_the_dashboard_only_while_a_browser_is_connected(setup: Ca
     # A new browser gets the newest stored frame at once, then the next frames again.
     with client.websocket_connect("/ws") as ws:
         _frames_until(ws, {"rover/0/color", "drone/0/video"}, after=watched_seq)
-        assert _counts(bridge)["rover/0/rgbd"] > frozen["rover/0/rgbd"]
+        assert _counts(bridge)["rover/0/preview"] > frozen["rover/0/preview"]
 
 
 def test_two_browsers_keep_the_cameras_until_the_last_one_leaves(setup: Callable[..., Any]) -> None:
@@ -129,8 +129,8 @@ def test_two_browsers_keep_the_cameras_until_the_last_one_leaves(setup: Callable
         _frames_until(a, {"rover/0/color"})
         time.sleep(0.3)
         assert bridge.cameras_subscribed() and pubs.routed()
-        seen = _counts(bridge)["rover/0/rgbd"]
-        assert wait_until(lambda: _counts(bridge)["rover/0/rgbd"] > seen, 5.0)
+        seen = _counts(bridge)["rover/0/preview"]
+        assert wait_until(lambda: _counts(bridge)["rover/0/preview"] > seen, 5.0)
     assert wait_until(lambda: not bridge.cameras_subscribed() and not pubs.routed(), 5.0)
 
 
@@ -156,7 +156,7 @@ def test_the_services_table_does_not_need_the_cameras(
 
     client, bridge, pubs = setup()
     other = make_node()
-    other.publisher(keys.rover_rgbd("9"), rover_pb2.RgbdFrame).put(rgbd_frame(1, rover_id="9"))
+    other.publisher(keys.rover_preview("9"), rover_pb2.RgbdFrame).put(rgbd_frame(1, rover_id="9"))
     hb = Heartbeat(other, "sim", "7", period_s=0.2)
     hb.start()
     try:
@@ -168,7 +168,7 @@ def test_the_services_table_does_not_need_the_cameras(
         assert wait_until(lambda: row() is not None, 10.0)
         got = row()
         assert got is not None
-        out = [r for r in got["rates"] if r["outgoing"] and r["key"].endswith("resight/rover/9/rgbd")]
+        out = [r for r in got["rates"] if r["outgoing"] and r["key"].endswith("resight/rover/9/preview")]
         assert out and out[0]["count"] == 1
         assert not bridge.cameras_subscribed()
     finally:

@@ -134,7 +134,7 @@ class FakeStack:
     def _run(self) -> None:
         n = self.node
         pubs = {
-            "rgbd": n.publisher(keys.rover_rgbd("0"), rover_pb2.RgbdFrame),
+            "rgbd": n.publisher(keys.rover_preview("0"), rover_pb2.RgbdFrame),
             "video": n.publisher(keys.drone_video("0"), drone_pb2.DroneVideoFrame),
             "state": n.publisher(keys.drone_state("0"), drone_pb2.DroneState),
             "pose": n.publisher(keys.drone_pose("0"), tracker_pb2.TrackedPose),

@@ -480,7 +480,7 @@ def create_app(
         response_class=Response,
     )
     async def rover_color(dash: D, rover_id: RoverId) -> Response:
-        return await _image(dash, "rover", rover_id, "color", keys.rover_rgbd(rover_id))
+        return await _image(dash, "rover", rover_id, "color", keys.rover_preview(rover_id))
 
     @app.get(
         "/api/rovers/{rover_id}/depth.jpg",
@@ -489,7 +489,7 @@ def create_app(
         response_class=Response,
     )
     async def rover_depth(dash: D, rover_id: RoverId) -> Response:
-        return await _image(dash, "rover", rover_id, "depth", keys.rover_rgbd(rover_id))
+        return await _image(dash, "rover", rover_id, "depth", keys.rover_preview(rover_id))
 
     @app.get(
         "/api/drones/{drone_id}/video.jpg",

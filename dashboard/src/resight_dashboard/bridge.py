@@ -258,8 +258,8 @@ class Bridge:
             "services": self.bus_key(keys.ALIVE_ALL),
         }
         for r in v["rovers"]:
-            panels[f"rover/{r}/color"] = self.bus_key(keys.rover_rgbd(r))
-            panels[f"rover/{r}/depth"] = self.bus_key(keys.rover_rgbd(r))
+            panels[f"rover/{r}/color"] = self.bus_key(keys.rover_preview(r))
+            panels[f"rover/{r}/depth"] = self.bus_key(keys.rover_preview(r))
             panels[f"rover/{r}/pose"] = self.bus_key(keys.rover_pose(r))
             panels[f"rover/{r}/odom"] = self.bus_key(keys.rover_odom(r))
             panels[f"rover/{r}/detection"] = self.bus_key(keys.rover_detection(r))
@@ -421,8 +421,9 @@ class Bridge:
     ) -> list[tuple[str, type[Message], Callable[[Any, str], None], Callable[[], _Channel[zenoh.Sample]]]]:
         hz = self.settings.image_max_hz
         return [
-            # raw frames: what would not be shown is never copied or decoded
-            (keys.vehicle_any("rover", "rgbd"), rover_pb2.RgbdFrame, self._on_rgbd, lambda: GatedRing(2, hz)),
+            # the rover camera's preview (rover_sensing makes it, compressed, only while someone
+            # subscribes; never the 1.5 MB raw frames); what would not be shown is never decoded
+            (keys.vehicle_any("rover", "preview"), rover_pb2.RgbdFrame, self._on_rgbd, lambda: GatedRing(2, hz)),
             # H.264 units: every one (~1.5 ms each to decode), pictures made at image_max_hz
             (keys.vehicle_any("drone", "video"), drone_pb2.DroneVideoFrame, self._on_video, lambda: FifoChannel(120)),
         ]
@@ -481,8 +482,8 @@ class Bridge:
         v = self._vehicle(key)
         if v is None:
             return
-        _, rid, _ = v
-        self._seen(f"rover/{rid}/rgbd", key)
+        _, rid, topic = v
+        self._seen(f"rover/{rid}/{topic}", key)
         base = {"seq": msg.seq, "stamp_ns": msg.header.stamp_ns, "key": key}
         try:
             if msg.color.data:
@@ -507,7 +508,7 @@ class Bridge:
         """The colourised depth: scaled (nearest) first, then coloured; 16UC1 by one table look-up."""
         depth = np.asarray(geometry.image_array(msg.depth))
         max_side, max_m = self.settings.image_max_side_px, self.settings.depth_max_m
-        if msg.depth.encoding == "16UC1":
+        if msg.depth.encoding == "16UC1" or (msg.depth.encoding == "png" and depth.dtype == np.uint16):
             small = imaging.downscale_nearest(depth, max_side)
             bgr = imaging.colorize_depth_u16_bgr(small, msg.depth_scale, max_m)
             ratio, median = imaging.depth_stats_u16(small, msg.depth_scale)

@@ -32,6 +32,11 @@ class RoverSensingSettings(BaseSettings):
     voxel_m: float = Field(0.01, ge=0.002, le=0.2)
     render_timeout_s: float = Field(1.0, gt=0.0)
     store_timeout_s: float = Field(5.0, gt=0.0)
+    # the camera for viewers (keys.rover_preview): made only while someone subscribes
+    preview_hz: float = Field(10.0, gt=0.0, le=60.0)
+    preview_max_side_px: int = Field(640, ge=16, le=4096)  # colour, JPEG
+    preview_depth_max_side_px: int = Field(320, ge=16, le=4096)  # depth, 16-bit PNG, nearest
+    preview_jpeg_quality: int = Field(80, ge=10, le=100)
 
     @model_validator(mode="after")
     def _tum_needs_dir(self) -> RoverSensingSettings:
