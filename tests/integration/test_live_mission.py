@@ -51,6 +51,9 @@ def test_live_mission_across_processes(tmp_path: Path) -> None:
         assert earlier in states and later in states and states.index(earlier) < states.index(later), states
     assert out["final_state"] == "LANDED", out
     assert out["landing_error_m"] is not None  # scored from the simulator's truth
+    print(f"landing error {100 * out['landing_error_m']:.2f} cm")  # noqa: T201 (shown with -s; kept in the log)
+    # on the deck (30 x 30 cm: within 15 cm of its centre), not just somewhere on the ground
+    assert out["landing_error_m"] < 0.15, out
     assert out["duration_s"] > 5.0
     # every service came up and the stack stopped cleanly
     for svc in ("sim", "rover_sensing", "map_store", "renderer", "drone_link", "tracker", "mission", "dashboard"):
