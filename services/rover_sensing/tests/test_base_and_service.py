@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import pytest
 from resight.bus import keys
 from resight.bus.node import Node
@@ -86,14 +86,19 @@ def test_service_publishes_frames_and_stores_keyframes(make_node: Callable[..., 
     svc = RoverSensingService(make_node(), settings, source=TumFolder(ICL))
     client = make_node()
     frames: list[rover_pb2.RgbdFrame] = []
-    client.subscribe(keys.rover_rgbd("0"), rover_pb2.RgbdFrame, lambda m, _k: frames.append(m))
+    five = threading.Event()
+
+    def on_frame(m: rover_pb2.RgbdFrame, _k: str) -> None:
+        frames.append(m)
+        if len(frames) >= 5:
+            five.set()
+
+    client.subscribe(keys.rover_rgbd("0"), rover_pb2.RgbdFrame, on_frame)
     time.sleep(0.3)
     svc.start()
     try:
-        t0 = time.monotonic()
-        while store.db.count() < 3 or len(frames) < 5:
-            assert time.monotonic() - t0 < 30, (store.db.count(), len(frames))
-            time.sleep(0.1)
+        assert svc.wait_keyframes_stored(3, 30.0), svc.keyframes_sent
+        assert five.wait(30.0), len(frames)
         assert [f.seq for f in frames] == sorted(f.seq for f in frames)
         assert frames[0].is_keyframe and frames[0].HasField("odom_T_world_camera")
         assert frames[0].depth.encoding == "16UC1" and frames[0].depth_scale == 5000.0
@@ -108,11 +113,11 @@ def test_service_publishes_frames_and_stores_keyframes(make_node: Callable[..., 
         )
         assert not ack.accepted and "no base" in ack.error
         assert svc.map is not None and len(svc.map) > 1000
-        # the store commits before it answers: the service counts a keyframe once the answer is back
-        t0 = time.monotonic()
-        while svc.keyframes_sent < store.db.count() and time.monotonic() - t0 < 10:
-            time.sleep(0.05)
-        np.testing.assert_equal(svc.keyframes_sent, store.db.count())
     finally:
+        # the store commits before it answers and the service counts a keyframe once the answer is back:
+        # compared while keyframes still flow, one may be stored and not yet counted. Closed (its keyframe
+        # thread has seen every answer), the two agree
         svc.close()
+        stored = store.db.count()
         store.close()
+    assert svc.keyframes_sent == stored >= 3

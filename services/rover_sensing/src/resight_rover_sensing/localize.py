@@ -4,7 +4,9 @@
   (``T_est ← T_est · T_odom_prev⁻¹ · T_odom``), so a correction is never undone by the next
   odometry message.
 - :meth:`RoverLocalizer.on_keyframe` relocalizes a keyframe against the map (render at the claimed
-  camera pose, SIFT, PnP), applies an accepted correction (planar: the base stays on the floor, so
+  camera pose, SIFT, PnP: :meth:`~RoverLocalizer.relocalize`, which reads no estimate and may run on
+  another thread while odometry goes on), applies (:meth:`~RoverLocalizer.apply_keyframe`) an
+  accepted correction (planar: the base stays on the floor, so
   only x, y and yaw change) and decides whether the keyframe is fused into the map: after an
   accepted correction, or when the claimed view is mostly new territory (the map covers less than
   ``new_area_ratio`` of it), never after a refused correction over known ground (that would
@@ -95,20 +97,42 @@ class RoverLocalizer:
         depth_m: npt.NDArray[np.float32] | None = None,
     ) -> KeyframeDecision:
         """Relocalize one keyframe (``render_fn`` None = empty map) and say whether to fuse it."""
-        T_claim_cam = self.T_world_camera
-        if render_fn is None:
-            return KeyframeDecision(self.T_world_base, T_claim_cam, True, None)
-        res = self.relocalizer.relocalize(render_fn, rgb, intr, T_claim_cam, depth_m)
+        T_claim = self.T_world_base.copy()
+        res = None if render_fn is None else self.relocalize(render_fn, rgb, intr, T_claim, depth_m)
+        return self.apply_keyframe(T_claim, res)
+
+    def relocalize(
+        self,
+        render_fn: Callable[[F64], View],
+        rgb: npt.NDArray[np.uint8],
+        intr: common_pb2.CameraIntrinsics,
+        T_claim_base: F64,
+        depth_m: npt.NDArray[np.float32] | None = None,
+    ) -> RelocResult:
+        """Render-and-compare at the claimed base pose; reads no estimate (may run beside odometry)."""
+        return self.relocalizer.relocalize(render_fn, rgb, intr, T_claim_base @ self.T_base_camera, depth_m)
+
+    def apply_keyframe(self, T_claim_base: F64, res: RelocResult | None) -> KeyframeDecision:
+        """A keyframe taken at ``T_claim_base`` and its relocalization (None: no map). An accepted correction
+        moves the estimate by the same jump, keeping the odometry since the keyframe
+        (``T_est ← T_kf · T_claim⁻¹ · T_est``); the decision's poses are the keyframe's own."""
+        T_claim_cam = T_claim_base @ self.T_base_camera
+        if res is None:
+            return KeyframeDecision(T_claim_base, T_claim_cam, True, None)
         if res.accepted:
             T_base = res.T_world_camera @ inv_T(self.T_base_camera)
             if self.planar_base:
                 T_base = planar(T_base)
-            dm, da = pose_delta(self.T_world_base, T_base)
-            self.T_world_base = T_base
+            dm, da = pose_delta(T_claim_base, T_base)
+            if np.array_equal(self.T_world_base, T_claim_base):  # no motion since (lock-step): exactly T_base
+                self.T_world_base = T_base
+            else:
+                T_now = T_base @ inv_T(T_claim_base) @ self.T_world_base
+                self.T_world_base = planar(T_now) if self.planar_base else T_now
             self.corrections += 1
-            return KeyframeDecision(T_base, self.T_world_camera, True, res, dm, da)
+            return KeyframeDecision(T_base, T_base @ self.T_base_camera, True, res, dm, da)
         fuse = res.coverage < self.new_area_ratio
-        return KeyframeDecision(self.T_world_base, T_claim_cam, fuse, res)
+        return KeyframeDecision(T_claim_base, T_claim_cam, fuse, res)
 
 
 def yaw_error_rad(T_a: F64, T_b: F64) -> float:

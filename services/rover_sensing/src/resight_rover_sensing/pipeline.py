@@ -8,6 +8,8 @@ service and the lock-step evaluation both drive this object).
   against the map (paper Fig. 5, through the caller's ``render_fn``: the renderer service, or the
   local map), an accepted correction spread over the keyframes fused since the last one
   (``PoseCorrection``), and the keyframe to store (``MapKeyframe``);
+  (:meth:`~RoverSensingPipeline.keyframe` in steps — job, relocalize, done, integrate — so a live
+  service can relocalize off the thread that carries odometry and frames);
 - :meth:`RoverSensingPipeline.keyframe_stored`: the map store acknowledged it;
 - :meth:`RoverSensingPipeline.reset`: the rover was put back at a known pose.
 """
@@ -26,7 +28,7 @@ from resight.v1 import common_pb2, map_pb2, rover_pb2
 from resight_rover_sensing.base import BaseFeedback
 from resight_rover_sensing.localize import KeyframeDecision, RoverLocalizer, keyframe_due, planar
 from resight_rover_sensing.odometry import WheelOdometer
-from resight_rover_sensing.relocalize import F64
+from resight_rover_sensing.relocalize import F64, RelocResult
 from resight_rover_sensing.tum import RgbdSample
 
 RenderFn = Callable[[F64], View]
@@ -57,6 +59,18 @@ class FrameOut:
     fused: list[str] = field(default_factory=list)
 
 
+@dataclass(frozen=True)
+class KeyframeJob:
+    """A keyframe on its way through relocalization (:meth:`RoverSensingPipeline.keyframe_job`)."""
+
+    sample: RgbdSample
+    stamp_ns: int
+    out: FrameOut
+    T_claim_base: F64  # the estimate when the frame was taken
+    epoch: int  # the pipeline's reset count then
+    relocalize: bool  # a map to relocalize against
+
+
 class RoverSensingPipeline:
     def __init__(self, setup: RoverSetup | None = None) -> None:
         self.setup = s = setup or RoverSetup()
@@ -70,6 +84,7 @@ class RoverSensingPipeline:
         self._seq = 0
         self._kf_seq = 0
         self.keyframes_stored = 0
+        self.epoch = 0  # resets so far: a keyframe begun before one is dropped
 
     # -- the base -----------------------------------------------------------------------------
     def on_feedback(self, fb: BaseFeedback) -> tuple[rover_pb2.WheelOdometry, rover_pb2.RoverPose]:
@@ -120,6 +135,7 @@ class RoverSensingPipeline:
         self._T_last_kf = None
         self._since_correction = []
         self.last_decision = None
+        self.epoch += 1
         if self.map is not None:
             self.map = PointMap(voxel_m=self.setup.voxel_m, version=self.map.version + 1)
         return self.pose_msg(stamp_ns, self.localizer.T_world_base.copy(), None)
@@ -162,18 +178,45 @@ class RoverSensingPipeline:
 
     def keyframe(self, sample: RgbdSample, stamp_ns: int, render_fn: RenderFn | None, out: FrameOut) -> FrameOut:
         """Relocalization against the map through ``render_fn`` (the map at a camera pose with the
-        frame's intrinsics; None: none), a correction to spread, the keyframe to store."""
-        intr = sample.intrinsics
+        frame's intrinsics; None: none), a correction to spread, the keyframe to store: in one call
+        :meth:`keyframe_job` → :meth:`relocalize` → :meth:`keyframe_done` → :meth:`integrate` (a live
+        service runs the middle and the last off the thread that carries odometry and frames)."""
+        job = self.keyframe_job(sample, stamp_ns, out)
+        self.keyframe_done(job, self.relocalize(job, render_fn))
+        self.integrate(job)
+        return out
+
+    def keyframe_job(self, sample: RgbdSample, stamp_ns: int, out: FrameOut) -> KeyframeJob:
+        """What a keyframe's processing needs, taken with the frame: the estimate it claims, the reset epoch."""
         have_map = self.map is not None and len(self.map) > 0
-        fn = render_fn if (self.setup.relocalize and have_map) else None
-        dec = self.localizer.on_keyframe(fn, sample.rgb, intr, sample.depth_m)
+        T_claim = self.localizer.T_world_base.copy()
+        return KeyframeJob(sample, stamp_ns, out, T_claim, self.epoch, self.setup.relocalize and have_map)
+
+    def relocalize(self, job: KeyframeJob, render_fn: RenderFn | None) -> RelocResult | None:
+        """The slow part (renders, SIFT, PnP): touches no estimate, so it may run beside :meth:`on_feedback`
+        and :meth:`frame`; None when there is no map (or no ``render_fn``) to relocalize against."""
+        if not job.relocalize or render_fn is None:
+            return None
+        s = job.sample
+        return self.localizer.relocalize(render_fn, s.rgb, s.intrinsics, job.T_claim_base, s.depth_m)
+
+    def keyframe_done(self, job: KeyframeJob, reloc: RelocResult | None, now_ns: int | None = None) -> FrameOut:
+        """Apply a keyframe's relocalization to the estimate as it is now (the odometry since the keyframe
+        kept) and build what goes out: the correction, the pose (stamped ``now_ns``, default the frame's),
+        the keyframe to store. A job from before a :meth:`reset` is dropped (nothing goes out)."""
+        out = job.out
+        if job.epoch != self.epoch:
+            return out
+        dec = self.localizer.apply_keyframe(job.T_claim_base, reloc)
         self.last_decision = out.decision = dec
         if dec.reloc is not None and dec.reloc.accepted:
             out.correction = self._spread_correction(dec)
-            out.pose = self.pose_msg(stamp_ns, dec.T_world_base, dec)
+            stamp = job.stamp_ns if now_ns is None else now_ns
+            out.pose = self.pose_msg(stamp, self.localizer.T_world_base.copy(), dec)
         if not dec.fuse:
             return out
         self._kf_seq += 1
+        sample, stamp_ns = job.sample, job.stamp_ns
         kid = f"{self.vehicle.replace('/', '-')}-{stamp_ns}-{self._kf_seq}"
         out.keyframe = map_pb2.MapKeyframe(
             header=common_pb2.Header(stamp_ns=stamp_ns, frame_id="world"),
@@ -181,14 +224,21 @@ class RoverSensingPipeline:
             vehicle_id=self.vehicle,
             source=map_pb2.MapKeyframe.SOURCE_ROVER,
             T_world_camera=T_to_pose(dec.T_world_camera),
-            intrinsics=intr,
+            intrinsics=sample.intrinsics,
             color=image_msg(sample.rgb, "rgb8"),
             depth=image_msg(sample.depth_raw, "16UC1"),
             depth_scale=sample.depth_scale,
         )
-        if self.map is not None:
-            self.map.integrate(sample.rgb, sample.depth_m, intr, dec.T_world_camera, max_depth_m=6.0)
         return out
+
+    def integrate(self, job: KeyframeJob) -> None:
+        """Fuse a keyframe :meth:`keyframe_done` decided to keep into the local map (slow; the map is read
+        only by :meth:`relocalize`'s renders: call both from one thread)."""
+        dec = job.out.decision
+        if self.map is None or job.epoch != self.epoch or job.out.keyframe is None or dec is None:
+            return
+        s = job.sample
+        self.map.integrate(s.rgb, s.depth_m, s.intrinsics, dec.T_world_camera, max_depth_m=6.0)
 
     def keyframe_stored(self, kf: map_pb2.MapKeyframe) -> None:
         """The map store acknowledged ``kf``: a later correction moves it too."""

@@ -22,6 +22,7 @@ import numpy as np
 import serial
 from resight import geometry
 from resight.bus import keys
+from resight.bus.channels import Closed, RingChannel
 from resight.bus.node import Node, RequestError
 from resight.geometry import pose_to_T, yaw_of
 from resight.paths import rover_serial_link
@@ -32,7 +33,8 @@ from resight.v1 import common_pb2, map_pb2, rover_pb2
 from resight_rover_sensing.base import RoverBasePort, UgvSerialBase
 from resight_rover_sensing.localize import RoverLocalizer
 from resight_rover_sensing.odometry import twist_to_wheels
-from resight_rover_sensing.pipeline import RoverSensingPipeline, RoverSetup
+from resight_rover_sensing.pipeline import KeyframeJob, RoverSensingPipeline, RoverSetup
+from resight_rover_sensing.preview import PreviewPublisher
 from resight_rover_sensing.relocalize import F64
 from resight_rover_sensing.settings import RoverSensingSettings
 from resight_rover_sensing.sources import RealSenseSource, RgbdSample, RgbdSource, SimCameraSource, TumFolder
@@ -48,6 +50,7 @@ class RoverSensingService:
         *,
         source: RgbdSource | None = None,
         base: RoverBasePort | None = None,
+        keyframe_queue: int = 2,
     ) -> None:
         self.node = node
         self.s = settings
@@ -71,12 +74,19 @@ class RoverSensingService:
                 poses_from_source=base is None and settings.base == "none",
             )
         )
-        self._lock = threading.Lock()  # the estimate, the odometer, the keyframe state
-        # held over one frame's whole processing (up to its keyframe's ack) and by a reset, so a reset
-        # falls between two frames: no keyframe of the old state reaches the map store after it
-        self._frame_lock = threading.Lock()
+        # the estimate, the odometer, the keyframe state: held only for the cheap steps, never over a
+        # relocalization, a render or a map-store round trip (odometry and frames must not wait)
+        self._lock = threading.Lock()
+        # held over one keyframe's whole processing (up to the store's ack) and by a reset, so a reset
+        # falls between two keyframes: no keyframe of the old state reaches the map store after it
+        self._keyframe_lock = threading.Lock()
+        # keyframes waiting for the keyframe thread; when it is behind, the oldest waiting one is dropped
+        self._keyframes: RingChannel[KeyframeJob] = RingChannel(keyframe_queue)
+        self.keyframes_dropped = 0
+        self._stored = threading.Condition()  # notified after each acknowledged keyframe
         self.resets = 0
         self._stop = threading.Event()
+        self._preview: PreviewPublisher | None = None  # the viewers' camera, from start()
         self._threads: list[threading.Thread] = []
         self._drive_until = 0.0
         self._drive_wheels = (0.0, 0.0)
@@ -102,12 +112,19 @@ class RoverSensingService:
             port = self.s.serial_port or str(rover_serial_link(self.rid))
             self._base = self._open_base(port)
         self._rgbd_pub = self.node.publisher(keys.rover_rgbd(self.rid), rover_pb2.RgbdFrame)
+        self._preview = PreviewPublisher(
+            self.node.publisher(keys.rover_preview(self.rid), rover_pb2.RgbdFrame),
+            self.s.preview_hz,
+            max_side_px=self.s.preview_max_side_px,
+            depth_max_side_px=self.s.preview_depth_max_side_px,
+            jpeg_quality=self.s.preview_jpeg_quality,
+        )
         self._odom_pub = self.node.publisher(keys.rover_odom(self.rid), rover_pb2.WheelOdometry)
         self._pose_pub = self.node.publisher(keys.rover_pose(self.rid), rover_pb2.RoverPose)
         self._corr_pub = self.node.publisher(keys.MAP_CORRECTION, map_pb2.PoseCorrection, sensor=False)
         self.node.queryable(keys.rover_cmd(self.rid), rover_pb2.RoverCommand, self._on_command)
         self.node.queryable(keys.rover_reset(self.rid), rover_pb2.RoverReset, self._on_reset, capacity=8)
-        loops = [("frames", self._frame_loop)]
+        loops = [("frames", self._frame_loop), ("keyframes", self._keyframe_loop)]
         if self._base is not None:
             loops += [("odometry", self._odom_loop), ("drive", self._drive_loop)]
         for name, fn in loops:
@@ -138,6 +155,9 @@ class RoverSensingService:
 
     def close(self) -> None:
         self._stop.set()
+        if self._preview is not None:
+            self._preview.close()
+        self._keyframes.close()
         for t in self._threads:
             t.join(timeout=5.0)
         if self._source is not None:
@@ -191,7 +211,7 @@ class RoverSensingService:
         the wheel odometer restart there, the next base feedback is the odometers' new baseline (a
         simulator reset restarts them from 0: that jump is not motion), the next camera frame is a
         keyframe, the local map is emptied, pending corrections and any timed drive are dropped."""
-        with self._frame_lock, self._lock:
+        with self._keyframe_lock, self._lock:
             pose = self.pipeline.reset(T_world_base, time.time_ns())
             self._drive_until, self._drive_wheels = 0.0, (0.0, 0.0)
             self.resets += 1
@@ -247,23 +267,50 @@ class RoverSensingService:
                 continue
             if sample is None:
                 continue
-            try:
-                with self._frame_lock:
-                    self._on_frame(sample)
-            except RequestError as exc:
-                log.warning("keyframe not stored (map store unavailable?): %s", exc)
+            self._on_frame(sample)
             if period:
                 self._stop.wait(period)
 
     def _on_frame(self, sample: RgbdSample) -> None:
+        """Stamp and publish the frame; a keyframe goes to the keyframe thread (this one never waits)."""
         stamp_ns = int(sample.stamp_s * 1e9) if sample.stamp_s > 0 else time.time_ns()
         with self._lock:
             out = self.pipeline.frame(sample, stamp_ns)
+            job = self.pipeline.keyframe_job(sample, stamp_ns, out) if out.frame.is_keyframe else None
         self._rgbd_pub.put(out.frame)
-        if not out.frame.is_keyframe:
-            return
+        if self._preview is not None:
+            self._preview.offer(out.frame)  # encoded on its own thread, only while someone watches
+        if job is not None:
+            dropped = self._keyframes.dropped
+            self._keyframes.put(job)
+            if self._keyframes.dropped > dropped:
+                self.keyframes_dropped += 1
+                log.debug("keyframe thread behind: the oldest waiting keyframe dropped")
+
+    def _keyframe_loop(self) -> None:
+        while True:
+            try:
+                job = self._keyframes.get(0.5)
+            except Closed:
+                return
+            if job is None:
+                continue
+            try:
+                with self._keyframe_lock:
+                    self._keyframe(job)
+            except RequestError as exc:
+                log.warning("keyframe not stored (map store unavailable?): %s", exc)
+
+    def _keyframe(self, job: KeyframeJob) -> None:
+        """Relocalize (renders), apply the result to the estimate as it is now, fuse, store: the slow
+        steps outside ``_lock``."""
         with self._lock:
-            self.pipeline.keyframe(sample, stamp_ns, self._render_fn(sample.intrinsics), out)
+            if job.epoch != self.pipeline.epoch:
+                return  # from before a reset
+        reloc = self.pipeline.relocalize(job, self._render_fn(job.sample.intrinsics))
+        with self._lock:
+            out = self.pipeline.keyframe_done(job, reloc, time.time_ns())
+        self.pipeline.integrate(job)
         dec = out.decision
         if out.correction is not None:
             out.correction.header.stamp_ns = time.time_ns()
@@ -281,6 +328,13 @@ class RoverSensingService:
             return
         with self._lock:
             self.pipeline.keyframe_stored(kf)
+        with self._stored:
+            self._stored.notify_all()
+
+    def wait_keyframes_stored(self, n: int, timeout_s: float) -> bool:
+        """Wait until ``n`` keyframes are acknowledged by the map store (tests, tools)."""
+        with self._stored:
+            return self._stored.wait_for(lambda: self.keyframes_sent >= n, timeout_s)
 
     def _render_fn(self, intr: common_pb2.CameraIntrinsics) -> Callable[[F64], View]:
         def fn(T: F64) -> View:
