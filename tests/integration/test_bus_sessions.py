@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 
 import pytest
-from resight.bus import FifoChannel, RequestError, codec, keys
+from resight.bus import FifoChannel, NobodyAnswers, RequestError, codec, keys
 from resight.bus.node import Node
 from resight.testing.bus import wait_until
 from resight.v1 import common_pb2, drone_pb2, map_pb2
@@ -75,14 +76,50 @@ def test_query_reply_and_error_reply(make_node: Callable[..., Node]) -> None:
         client.request(keys.MAP_QUERY, map_pb2.MapStats(), map_pb2.MapAnswer, timeout_s=2.0)
 
 
-def _retry(fn: Callable[[], map_pb2.MapAnswer], attempts: int = 20) -> map_pb2.MapAnswer:
-    for _ in range(attempts - 1):
+def _retry(fn: Callable[[], map_pb2.MapAnswer], timeout_s: float = 5.0) -> map_pb2.MapAnswer:
+    """``fn`` again while the queryable's declaration has not reached the router yet (nobody answers)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
         try:
             return fn()
-        except RequestError as exc:
-            if "no reply" not in str(exc):
+        except NobodyAnswers:
+            if time.monotonic() > deadline:
                 raise
-    return fn()
+
+
+def test_nobody_answers_is_said_at_once_and_a_timeout_only_after_the_timeout(make_node: Callable[..., Node]) -> None:
+    server, client = make_node(), make_node()
+    key = client.key(keys.MAP_QUERY)
+    t0 = time.monotonic()
+    with pytest.raises(NobodyAnswers, match=f"^nobody answers on {key}$"):
+        client.request(keys.MAP_QUERY, map_pb2.MapQuery(), map_pb2.MapAnswer, timeout_s=5.0)
+    assert time.monotonic() - t0 < 1.0  # not the 5 s timeout
+    # a queryable that takes longer than the asker waits: the timeout, named as such
+    release, entered = threading.Event(), threading.Event()
+
+    def slow(q: map_pb2.MapQuery, _k: str) -> map_pb2.MapAnswer:
+        entered.set()
+        release.wait(10.0)
+        return map_pb2.MapAnswer()
+
+    server.queryable(keys.MAP_QUERY, map_pb2.MapQuery, slow)
+    try:
+        while True:  # until the queryable's declaration has reached the router
+            t0 = time.monotonic()
+            try:
+                client.request(keys.MAP_QUERY, map_pb2.MapQuery(), map_pb2.MapAnswer, timeout_s=0.5)
+            except NobodyAnswers:
+                assert time.monotonic() - t0 < 0.4
+                assert not entered.is_set()
+                continue
+            except RequestError as exc:
+                assert entered.is_set()
+                assert str(exc) == f"no reply on {key} within 0.5 s"
+                assert time.monotonic() - t0 >= 0.5
+                break
+            raise AssertionError("the slow queryable answered within 0.5 s")
+    finally:
+        release.set()
 
 
 def test_wrong_schema_and_garbage_dropped_with_one_warning_each(

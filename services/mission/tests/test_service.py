@@ -113,7 +113,7 @@ def test_start_is_refused_with_the_reason_when_drone_link_does_not_answer(
     key = client.key(keys.drone_video_latest("0"))
     assert not ack.accepted
     assert ack.error == (
-        f"no drone video frame: drone_link: no reply on {key} within 1 s: the pre-flight needs the drone's camera"
+        f"no drone video frame: drone_link: nobody answers on {key}: the pre-flight needs the drone's camera"
     )
     assert mission.status().state == "IDLE"
 

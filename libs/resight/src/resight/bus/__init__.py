@@ -3,11 +3,12 @@
 from resight.bus import keys
 from resight.bus.channels import FifoChannel, RingChannel
 from resight.bus.codec import DecodeError, decode, encode
-from resight.bus.node import Node, Publisher, RequestError
+from resight.bus.node import NobodyAnswers, Node, Publisher, RequestError
 
 __all__ = [
     "DecodeError",
     "FifoChannel",
+    "NobodyAnswers",
     "Node",
     "Publisher",
     "RequestError",

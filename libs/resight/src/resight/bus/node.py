@@ -33,6 +33,10 @@ class RequestError(RuntimeError):
     """A query that got no usable reply (timeout, error reply, undecodable reply)."""
 
 
+class NobodyAnswers(RequestError):
+    """A query that no queryable received (none declared on its key, or none reachable)."""
+
+
 @dataclass
 class Counter:
     key: str
@@ -308,9 +312,13 @@ class Node:
         *,
         timeout_s: float = 5.0,
     ) -> R:
-        """Send a query and return the first decodable reply; raise :class:`RequestError` otherwise."""
+        """Send a query and return the first decodable reply; raise :class:`RequestError` otherwise: the
+        error replies, "nobody answers on <key>" at once when the query found no queryable (the reply
+        stream ended before the timeout without a reply), or "no reply on <key> within N s" when one
+        matched and did not answer in time."""
         key = self.key(key)
         data, enc = codec.encode(msg)
+        t0 = time.monotonic()
         replies = self.session.get(key, payload=data, encoding=enc, timeout=timeout_s)
         errors: list[str] = []
         for reply in replies:
@@ -323,8 +331,12 @@ class Node:
             else:
                 err = reply.err
                 errors.append(err.payload.to_string() if err is not None else "error reply")
-        if errors:
+        if errors and any(e != "Timeout" for e in errors):
             raise RequestError("; ".join(errors))
+        # zenoh ends the stream at once when no queryable matches; at the timeout (through a router: with
+        # an error reply "Timeout") when one matched and did not answer
+        if not errors and time.monotonic() - t0 < timeout_s - min(0.1, 0.1 * timeout_s):
+            raise NobodyAnswers(f"nobody answers on {key}")
         raise RequestError(f"no reply on {key} within {timeout_s:g} s")
 
     def liveliness_token(self, key: str) -> Any:

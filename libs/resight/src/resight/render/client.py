@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from resight.bus import keys
-from resight.bus.node import Node, RequestError
+from resight.bus.node import NobodyAnswers, Node, RequestError
 from resight.render.core import ALL, View, render
 from resight.render.pointmap import PointMap
 from resight.render.wire import render_request, view_from_msg
@@ -48,7 +48,7 @@ def render_remote(
         resp = node.request(keys.RENDER_VIEW, req, render_pb2.RenderResponse, timeout_s=timeout_s)
     except RequestError as exc:
         text = str(exc)
-        if text.startswith("no reply") or text == "Timeout":  # nobody answered in time
+        if isinstance(exc, NobodyAnswers) or text.startswith("no reply") or text == "Timeout":  # nobody answered
             raise RendererUnavailable(text) from None
         raise ValueError(text) from None
     if resp.error:
