@@ -7,6 +7,7 @@ import io
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -19,9 +20,10 @@ import pytest
 from resight.bus import FifoChannel, codec, keys
 from resight.bus.node import Node
 from resight.cli import main as resight_main
+from resight.launcher.cli_up import SetupError, launcher_id_setting, parse_added, select_services
 from resight.launcher.profiles import ServiceSpec
 from resight.launcher.status import collect
-from resight.launcher.supervisor import Launcher, RestartPolicy, client_endpoint
+from resight.launcher.supervisor import Launcher, RestartPolicy, client_endpoint, default_launcher_id
 from resight.testing.bus import (
     client_settings,
     endpoint,
@@ -417,3 +419,60 @@ def test_a_child_dies_with_its_launcher_and_one_started_by_another_stops_at_once
     t0 = time.monotonic()
     r = subprocess.run([sys.executable, "-c", child], env=dict(os.environ, RESIGHT_LAUNCHER_PID="1"), timeout=30)
     assert r.returncode == -signal.SIGTERM and time.monotonic() - t0 < 20.0
+
+
+def test_launcher_id_default_is_the_host_and_its_router() -> None:
+    assert default_launcher_id("a1b2c3d4e5f6", "rover.lan") == "rover-a1b2c3"
+    assert default_launcher_id("ffee00", "we/ird*host") == "we_ird_host-ffee00"  # one key chunk
+    assert default_launcher_id("123456789", "") == "host-123456"
+
+
+def test_two_hosts_launchers_are_told_apart(tmp_path: Path) -> None:
+    """Two routers joined as the rover and the ground station are (and as two network namespaces on one
+    machine, which share a hostname): each launcher announces its own identity, both are listed."""
+    prefix = unique_prefix("two-launchers")
+    p1, p2 = free_port(), free_port()
+    rover_bus = router_settings(p1).model_copy(update={"key_prefix": prefix})
+    ground_bus = router_settings(p2).model_copy(update={"key_prefix": prefix, "connect": [endpoint(p1)]})
+    rover = Launcher([], rover_bus, run_dir=tmp_path / "r", data_dir=tmp_path / "rd", out=io.StringIO())
+    ground = Launcher([], ground_bus, run_dir=tmp_path / "g", data_dir=tmp_path / "gd", out=io.StringIO())
+    rover.start()
+    ground.start()
+    node = Node(client_settings(endpoint(p2), prefix))
+    try:
+        assert rover.session is not None
+        host = socket.gethostname().split(".")[0]
+        assert rover.launcher_id == f"{host}-{str(rover.session.info.zid())[:6]}"
+        assert rover.launcher_id != ground.launcher_id
+
+        def launchers() -> set[str]:
+            return {s.instance for s in collect(node, wait_s=0.0).services if s.service == "launcher" and s.alive}
+
+        assert wait_until(lambda: launchers() == {rover.launcher_id, ground.launcher_id}, 10.0), launchers()
+    finally:
+        node.close()
+        ground.stop()
+        rover.stop()
+
+
+def test_launcher_id_setting_is_used_and_checked(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("RESIGHT_LAUNCHER_ID", "rover-a")
+    assert launcher_id_setting() == "rover-a"
+    monkeypatch.setenv("RESIGHT_LAUNCHER_ID", "rover/a")
+    with pytest.raises(SetupError, match="RESIGHT_LAUNCHER_ID"):
+        launcher_id_setting()
+    monkeypatch.delenv("RESIGHT_LAUNCHER_ID")
+    assert launcher_id_setting() is None
+
+
+def test_the_simulator_beside_the_rover_profile() -> None:
+    """``resight up --profile rover --add sim``: the rover host on the simulator (documented in the README)."""
+    names = [s.name for s in select_services("rover", "", parse_added(["sim"]))]
+    assert names == ["rover_sensing", "drone_link", "tracker", "mission", "sim"]
+    names = [s.name for s in select_services("rover", "sim,rover_sensing", parse_added(["sim"]))]
+    assert names == ["rover_sensing", "sim"]
+    assert [s.name for s in select_services("sim", "", parse_added(["sim"]))].count("sim") == 1
+    with pytest.raises(SetupError, match="--only: sim not in profile 'rover'"):
+        select_services("rover", "sim", [])
+    with pytest.raises(SetupError, match="give its name alone: --add sim"):
+        parse_added(["sim=resight_sim"])

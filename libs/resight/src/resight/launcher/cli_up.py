@@ -1,4 +1,8 @@
-"""``resight up [--profile sim|rover|ground] [--detach] [--only a,b] [--listen EP]``.
+"""``resight up [--profile sim|rover|ground] [--detach] [--only a,b] [--add NAME[=MODULE]] [--listen EP]``.
+
+``--add sim`` runs the simulator beside a profile without it (``resight up --profile rover --add sim``:
+the rover host on the simulator; the simulator and rover_sensing meet in the run folder, where the
+simulated base's serial link ``rover-<id>.tty`` lives, which the launcher gives every child).
 
 Foreground: runs the router and the profile's services until Ctrl-C or SIGTERM, then stops them all
 within 5 s. ``--detach``: starts the same thing in the background, writes ``launcher.pid`` and
@@ -8,7 +12,10 @@ Settings (environment): ``RESIGHT_ROUTER_LISTEN`` or ``RESIGHT_BUS_LISTEN`` (rou
 ``tcp/127.0.0.1:7447``), ``RESIGHT_ROUTER_CONFIG_FILE`` (JSON5 Zenoh config for the router, e.g.
 ``deploy/zenoh/rover.json5``; children never see it),
 ``RESIGHT_RUN_DIR`` (default ``~/.cache/resight/run``), ``RESIGHT_DATA_DIR`` (default
-``~/.local/share/resight``), ``RESIGHT_INSTANCE`` (default ``0``), ``RESIGHT_DASHBOARD_PORT``
+``~/.local/share/resight``), ``RESIGHT_INSTANCE`` (the services', default ``0``),
+``RESIGHT_LAUNCHER_ID`` (the launcher's own, in ``resight/alive/launcher/<id>``; default
+``<hostname>-<first 6 of its router's Zenoh id>``, so every host's launcher is told apart),
+``RESIGHT_DASHBOARD_PORT``
 (default 8765), ``RESIGHT_ROUTER_CONNECT`` (other routers to connect to, default none),
 ``RESIGHT_PROFILE`` (default ``sim``).
 """
@@ -74,8 +81,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--add",
         action="append",
         default=[],
-        metavar="NAME=MODULE",
-        help="also run `python -m MODULE` as service NAME (repeatable; --only may name it)",
+        metavar="NAME[=MODULE]",
+        help="also run a known service beside the profile (e.g. --add sim: the simulator beside the rover "
+        "profile) or `python -m MODULE` as service NAME (repeatable; --only may name it)",
     )
     parser.add_argument(
         "--detach", action="store_true", help="run in the background (stop with resight down)"
@@ -94,6 +102,16 @@ def dashboard_port() -> int:
     return port
 
 
+def launcher_id_setting() -> str | None:
+    """``RESIGHT_LAUNCHER_ID`` (None: unset, the launcher names itself ``<hostname>-<zid>``)."""
+    text = os.environ.get("RESIGHT_LAUNCHER_ID", "").strip()
+    if not text:
+        return None
+    if any(c in text for c in "/*$?#") or any(c.isspace() for c in text):
+        raise SetupError(f"RESIGHT_LAUNCHER_ID: {text!r} is not one key chunk (no '/', '*', '$', '?', '#', spaces)")
+    return text
+
+
 def dashboard_line(specs: list[ServiceSpec], port: int) -> str | None:
     """The line telling the operator where the dashboard is, when the dashboard is started."""
     if any(s.name == "dashboard" for s in specs):
@@ -102,26 +120,32 @@ def dashboard_line(specs: list[ServiceSpec], port: int) -> str | None:
 
 
 def parse_added(items: list[str]) -> list[ServiceSpec]:
-    """``NAME=MODULE`` items of ``--add`` as service specs."""
+    """``--add`` items as service specs: a known service's name (``sim``: the simulator beside the
+    ``rover`` profile) or ``NAME=MODULE``."""
     specs = []
     for item in items:
         name, sep, module = item.partition("=")
         name, module = name.strip(), module.strip()
+        if not sep and name in SERVICES:
+            specs.append(SERVICES[name])
+            continue
         if not sep or not name or not module or not all(p.isidentifier() for p in module.split(".")):
             raise SetupError(
-                f"--add: expected NAME=MODULE (e.g. echo=resight.testing.echo_service), got {item!r}"
+                f"--add: expected a known service ({', '.join(SERVICES)}) or NAME=MODULE "
+                f"(e.g. echo=resight.testing.echo_service), got {item!r}"
             )
         if name in SERVICES:
-            raise SetupError(f"--add: {name!r} is already a known service")
+            raise SetupError(f"--add: {name!r} is already a known service (give its name alone: --add {name})")
         specs.append(ServiceSpec(name, module))
     return specs
 
 
 def select_services(profile: str, only: str, added: list[ServiceSpec] | None = None) -> list[ServiceSpec]:
     try:
-        specs = profile_services(profile) + list(added or [])
+        specs = profile_services(profile)
     except ValueError as exc:
         raise SetupError(f"--profile / RESIGHT_PROFILE: {exc}") from None
+    specs += [a for a in added or [] if a not in specs]  # --add of a service the profile has: once
     if only:
         wanted = [w.strip() for w in only.split(",") if w.strip()]
         extra = {s.name for s in added or []}
@@ -196,6 +220,7 @@ def run(args: argparse.Namespace) -> int:
             specs = []
         bus = router_settings(args.listen, args.connect)
         port = dashboard_port()
+        launcher_id = launcher_id_setting()
     except SetupError as exc:
         err(f"resight up: {exc}")
         return 2
@@ -215,6 +240,7 @@ def run(args: argparse.Namespace) -> int:
             run_dir=paths.run_dir(),
             data_dir=paths.data_dir(),
             instance=os.environ.get("RESIGHT_INSTANCE", "0"),
+            launcher_id=launcher_id,
         )
     except ValueError as exc:
         err(f"resight up: {exc}")

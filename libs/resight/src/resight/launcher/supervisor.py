@@ -13,7 +13,9 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -74,6 +76,16 @@ class Child:
         return self.proc.pid if self.proc is not None and self.proc.poll() is None else None
 
 
+def default_launcher_id(zid: str, hostname: str | None = None) -> str:
+    """The launcher's identity when ``RESIGHT_LAUNCHER_ID`` is not set: the host's name and the first 6
+    characters of its router's Zenoh id (``rover-1a2b3c``), so two hosts' launchers — or two on one host
+    (network namespaces and containers share a hostname) — announce themselves apart. Characters a key
+    chunk cannot hold become ``_``."""
+    host = hostname if hostname is not None else socket.gethostname()
+    host = re.sub(r"[/*$?#\s]", "_", host.split(".")[0]) or "host"
+    return f"{host}-{zid[:6]}"
+
+
 class Launcher:
     """``start()`` opens the router and the children; ``wait(stop)`` supervises until ``stop`` is set;
     ``stop()`` takes everything down. Also a context manager."""
@@ -86,6 +98,7 @@ class Launcher:
         run_dir: Path,
         data_dir: Path,
         instance: str = "0",
+        launcher_id: str | None = None,
         out: IO[str] | None = None,
         extra_env: Mapping[str, str] | None = None,
         restart: RestartPolicy | None = None,
@@ -109,7 +122,9 @@ class Launcher:
         self.listen = str(listen[0])
         self.router_endpoint = client_endpoint(self.listen)
         self.run_dir, self.data_dir = run_dir, data_dir
-        self.instance = instance
+        self.instance = instance  # the children's RESIGHT_INSTANCE
+        self._launcher_id = launcher_id
+        self.launcher_id = launcher_id or ""  # its own (resight/alive/launcher/<id>), known once started
         self.out = out if out is not None else sys.stdout
         self.extra_env = dict(extra_env or {})
         self.restart = restart or RestartPolicy()
@@ -148,7 +163,8 @@ class Launcher:
         except zenoh.ZError as exc:
             raise RuntimeError(f"cannot open the router on {self.listen} (RESIGHT_BUS_LISTEN): {exc}") from exc
         self.node = Node(self.bus, session=self.session)
-        self._heartbeat = Heartbeat(self.node, "launcher", self.instance)
+        self.launcher_id = self._launcher_id or default_launcher_id(str(self.session.info.zid()))
+        self._heartbeat = Heartbeat(self.node, "launcher", self.launcher_id)
         self._heartbeat.start()
         log.info("router listening on %s", self.listen)
         for child in self.children.values():
