@@ -17,7 +17,7 @@ import uuid
 
 from resight import geometry, vehicles
 from resight.bus import keys
-from resight.bus.node import Node, RequestError
+from resight.bus.node import NobodyAnswers, Node, RequestError
 from resight.settings import BusSettings
 from resight.v1 import mission_pb2, sim_pb2
 
@@ -34,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=60.0,
         metavar="S",
-        help="while the mission refuses to start (no map yet, no drone video yet, ...), ask again for this long",
+        help="while the mission service is not up yet or refuses to start (no map yet, no drone video yet, ...), "
+        "ask again for this long",
     )
     run.add_argument("--drone", default="0")
     run.add_argument("--rover", default="0")
@@ -100,6 +101,15 @@ def run(args: argparse.Namespace) -> int:
             start.header.stamp_ns = time.time_ns()
             try:
                 ack = node.request(keys.MISSION_CMD, start, mission_pb2.MissionCommandAck, timeout_s=10.0)
+            except NobodyAnswers as exc:  # the mission service not up (yet): asked again while waiting
+                if time.monotonic() - t0 > args.wait_ready:
+                    print(f"resight mission run: no mission service answered: {exc}", file=sys.stderr)
+                    return 1
+                if not waited:
+                    print(f"resight mission run: waiting for the stack: {exc}", file=sys.stderr)
+                    waited = True
+                time.sleep(1.0)
+                continue
             except RequestError as exc:
                 print(f"resight mission run: no mission service answered: {exc}", file=sys.stderr)
                 return 1
