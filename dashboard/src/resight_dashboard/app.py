@@ -27,7 +27,7 @@ from google.protobuf.message import Message
 from pydantic import BaseModel, ConfigDict, Field
 from resight import paths
 from resight.bus import keys
-from resight.bus.node import Node, RequestError
+from resight.bus.node import NobodyAnswers, Node, RequestError
 from resight.settings import BusSettings, EnvSettings
 from resight.v1 import common_pb2, drone_pb2, mission_pb2, rover_pb2
 from starlette.websockets import WebSocketDisconnect
@@ -276,7 +276,7 @@ async def _control(
         timed_out = elapsed >= 0.9 * timeout_s or text.split(";")[0].strip() == "Timeout"
         if timed_out:
             code, detail = 504, f"no reply on {bus_key} within {timeout_s:g} s"
-        elif text.startswith("no reply"):
+        elif isinstance(exc, NobodyAnswers) or text.startswith("no reply"):
             code, detail = 503, f"no service answers on {bus_key} (is it running?)"
         else:
             code, detail = 503, f"the service on {bus_key} answered with an error: {text}"
