@@ -63,7 +63,8 @@ class H264Receiver:
         self._on_unit = on_unit
         self._datagram_bytes = datagram_bytes
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        # no SO_REUSEADDR: a second receiver on the port (another drone configured with the same
+        # video_port) must fail here, not share the datagrams
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
         try:
             self._sock.bind((bind_host, self.port))
@@ -84,10 +85,10 @@ class H264Receiver:
                 data, (src, _port) = self._sock.recvfrom(65536)
             except TimeoutError:
                 continue
-            except OSError:
-                if self._stop.is_set():
-                    return
-                raise
+            except OSError as exc:
+                if not self._stop.is_set():
+                    log.error("drone %s: video socket failed, no more video: %s", self.drone_id, exc)
+                return
             if src != self.host:
                 self.stats.foreign_datagrams += 1
                 continue
