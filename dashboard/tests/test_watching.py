@@ -224,25 +224,13 @@ def test_telemetry_that_arrived_unwatched_is_in_the_state_and_reaches_the_next_b
 def _h264_units(n: int, w: int = 480, h: int = 360) -> list[tuple[bytes, bool, int]]:
     """(unit, key frame, green level) of n frames of ``video_frame``'s picture, as a Tello sends them:
     libx264, a key frame every 10."""
-    from fractions import Fraction
-
-    import av
     from resight import geometry, video
+    from resight.testing.h264 import H264Stream
 
-    ctx = av.CodecContext.create("libx264", "w")
-    ctx.width, ctx.height, ctx.pix_fmt = w, h, "yuv420p"
-    ctx.time_base, ctx.framerate = Fraction(1, 30), Fraction(30, 1)
-    ctx.options = {
-        "preset": "ultrafast",
-        "tune": "zerolatency",
-        "x264-params": "keyint=10:min-keyint=10:scenecut=0:repeat-headers=1:threads=1",
-    }
+    enc = H264Stream(w, h, gop=10)
     out = []
     for seq in range(1, n + 1):
-        rgb = np.asarray(geometry.image_array(video_frame(seq, w=w, h=h).image), np.uint8)
-        f = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
-        f.pts = seq
-        unit = b"".join(bytes(p) for p in ctx.encode(f))
+        unit = enc.encode(np.asarray(geometry.image_array(video_frame(seq, w=w, h=h).image), np.uint8))
         out.append((unit, video.is_keyframe(unit), 100 + (seq * 37) % 120))
     return out
 

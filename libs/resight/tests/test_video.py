@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-from fractions import Fraction
-
-import av
 import numpy as np
 import pytest
 from resight import video
+from resight.testing.h264 import H264Stream
 
 W, H, GOP = 320, 240, 10
 
@@ -24,21 +22,11 @@ def _pattern(i: int) -> np.ndarray:
 
 
 def _stream(n: int = 40) -> tuple[list[bytes], list[np.ndarray]]:
-    ctx = av.CodecContext.create("libx264", "w")
-    ctx.width, ctx.height, ctx.pix_fmt = W, H, "yuv420p"
-    ctx.time_base, ctx.framerate = Fraction(1, 30), Fraction(30, 1)
-    ctx.bit_rate = 2_000_000
-    ctx.options = {
-        "preset": "ultrafast",
-        "tune": "zerolatency",
-        "x264-params": f"keyint={GOP}:min-keyint={GOP}:scenecut=0:repeat-headers=1:threads=1",
-    }
+    enc = H264Stream(W, H, gop=GOP, bit_rate=2_000_000)
     units, frames = [], []
     for i in range(n):
         rgb = _pattern(i)
-        f = av.VideoFrame.from_ndarray(rgb, format="rgb24")
-        f.pts = i
-        units.append(b"".join(bytes(p) for p in ctx.encode(f)))
+        units.append(enc.encode(rgb))
         frames.append(rgb[..., 0])
     return units, frames
 

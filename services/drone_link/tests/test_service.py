@@ -9,9 +9,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Iterator
-from fractions import Fraction
 
-import av
 import numpy as np
 import numpy.typing as npt
 import pytest
@@ -20,6 +18,7 @@ from resight.bus import keys
 from resight.bus.channels import FifoChannel
 from resight.bus.node import Node, RequestError
 from resight.testing.bus import wait_until
+from resight.testing.h264 import H264Stream
 from resight.v1 import common_pb2, drone_pb2
 from resight_drone_link.port import LinkStats, Reply
 from resight_drone_link.service import DroneLink
@@ -81,20 +80,10 @@ def _pictures(n: int) -> list[npt.NDArray[np.uint8]]:
 
 
 def _units(pictures: list[npt.NDArray[np.uint8]]) -> list[AccessUnit]:
-    ctx = av.CodecContext.create("libx264", "w")
-    ctx.width, ctx.height, ctx.pix_fmt = W, H, "yuv420p"
-    ctx.time_base, ctx.framerate = Fraction(1, 30), Fraction(30, 1)
-    ctx.options = {
-        "preset": "ultrafast",
-        "tune": "zerolatency",
-        "crf": "12",
-        "x264-params": f"keyint={GOP}:min-keyint={GOP}:scenecut=0:repeat-headers=1:threads=1",
-    }
+    enc = H264Stream(W, H, gop=GOP, crf=12)
     out = []
     for i, rgb in enumerate(pictures):
-        f = av.VideoFrame.from_ndarray(rgb, format="rgb24")
-        f.pts = i
-        data = b"".join(bytes(p) for p in ctx.encode(f))
+        data = enc.encode(rgb)
         out.append(AccessUnit(i + 1, data, i % GOP == 0, 1_000_000_000 + i * 33_333_333))
     return out
 

@@ -6,26 +6,17 @@ from __future__ import annotations
 
 import socket
 import threading
-from fractions import Fraction
 
-import av
 import numpy as np
 import pytest
+from resight.testing.h264 import H264Stream
 from resight_drone_link.video import DATAGRAM_BYTES, AccessUnit, H264Receiver
 
 
 def _units(n: int) -> list[bytes]:
-    ctx = av.CodecContext.create("libx264", "w")
-    ctx.width, ctx.height, ctx.pix_fmt = 160, 120, "yuv420p"
-    ctx.time_base, ctx.framerate = Fraction(1, 30), Fraction(30, 1)
-    ctx.options = {"preset": "ultrafast", "tune": "zerolatency", "x264-params": "keyint=4:scenecut=0:repeat-headers=1"}
+    enc = H264Stream(160, 120, gop=4)
     rng = np.random.default_rng(2)
-    out = []
-    for i in range(n):
-        f = av.VideoFrame.from_ndarray(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), format="rgb24")
-        f.pts = i
-        out.append(b"".join(bytes(p) for p in ctx.encode(f)))
-    return out
+    return [enc.encode(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)) for _ in range(n)]
 
 
 def _free_port() -> int:

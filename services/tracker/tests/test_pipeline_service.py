@@ -51,28 +51,15 @@ class H264Frames:
     every 15 units), encoded in order."""
 
     def __init__(self) -> None:
-        from fractions import Fraction
+        from resight.testing.h264 import H264Stream
 
-        import av
-
-        ctx = av.CodecContext.create("libx264", "w")
-        ctx.width, ctx.height, ctx.pix_fmt = W, H, "yuv420p"
-        ctx.time_base, ctx.framerate = Fraction(1, 15), Fraction(15, 1)
-        ctx.bit_rate = 1_000_000
-        ctx.options = {
-            "preset": "ultrafast",
-            "tune": "zerolatency",
-            "x264-params": "keyint=15:min-keyint=15:scenecut=0:repeat-headers=1:threads=1",
-        }
-        self._ctx, self._av = ctx, av
+        self._enc = H264Stream(W, H, gop=15, fps=15, bit_rate=1_000_000)
 
     def __call__(self, T_wb: np.ndarray, stamp_ns: int, seq: int) -> drone_pb2.DroneVideoFrame:
         from resight import video
 
         rgb, _ = SCENE.render(T_wb @ T_BC, K, W, H)
-        f = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
-        f.pts = seq
-        unit = b"".join(bytes(p) for p in self._ctx.encode(f))
+        unit = self._enc.encode(rgb)
         return drone_pb2.DroneVideoFrame(
             header=common_pb2.Header(stamp_ns=stamp_ns),
             drone_id="0",

@@ -106,10 +106,10 @@ class H264Decoder:
         import av  # PyAV: only the processes that decode load FFmpeg
 
         self._av = av
-        self._ctx: Any = av.CodecContext.create("h264", "r")
-        self._ctx.thread_count = 1
+        self._ctx: Any = None
         self._last_seq: int | None = None
         self._synced = False
+        self.reset()
         self.decoded = 0
         self.gaps = 0  # units missing between two that came
         self.errors = 0  # units FFmpeg refused
@@ -163,7 +163,5 @@ def decode_group(units: list[tuple[int, bytes]]) -> DecodedFrame | None:
     dec = H264Decoder()
     last: DecodedFrame | None = None
     for seq, data in units:
-        f = dec.decode(data, seq)
-        if f is not None:
-            last = DecodedFrame(f.seq, f.frame)
+        last = dec.decode(data, seq) or last
     return last

@@ -386,22 +386,20 @@ class DroneLink:
                 why = f"the {len(group)} units since the last key frame did not decode"
             raise ValueError(f"no video frame yet from drone {self.id}: {why}")
         last = next(m for m in reversed(group) if m.seq == pic.seq)
-        rgb = pic.rgb()
         if (pic.width, pic.height) != (self.intrinsics.width, self.intrinsics.height):
             raise ValueError(
                 f"drone {self.id}'s video decodes to {pic.width}x{pic.height}, not the configured "
                 f"{self.intrinsics.width}x{self.intrinsics.height} (RESIGHT_DRONE_LINK_CAMERA_WIDTH_PX/HEIGHT_PX)"
             )
-        out = pipeline.video_message(
+        return pipeline.video_message(
             self.id,
             int(last.seq),
-            rgb,
+            pic.rgb(),
             self.intrinsics,
             stamp_ns=last.header.stamp_ns,
             encoding="jpeg",
             jpeg_quality=self.settings.jpeg_quality,
         )
-        return out
 
 
 class DroneLinkService:
