@@ -1,4 +1,5 @@
-"""The pyserial UGV driver against the simulator's pty; the service end to end with a TUM folder."""
+"""The pyserial UGV driver against the simulator's serial line (a pty, a TCP port by URL); the service
+end to end with a TUM folder."""
 
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ from resight_rover_sensing.settings import RoverSensingSettings
 from resight_rover_sensing.tum import TumFolder
 from resight_sim.lockstep import SimConfig, Simulation
 from resight_sim.realtime import RealtimeRunner
-from resight_sim.ugv import UgvBase
+from resight_sim.ugv import TcpLink, UgvBase
 
 ICL = Path("/work/shared/data/icl_livingroom5")
 
@@ -37,13 +38,22 @@ def test_feedback_parsing_converts_units() -> None:
         parse_feedback(b"{T:1001", 0)
 
 
-def test_driver_drives_the_simulated_base(tmp_path: Path) -> None:
+def _simulated_base(runner: RealtimeRunner, line: str, tmp_path: Path) -> tuple[UgvBase, str]:
+    """The simulator's base on a pty (its link's path) or on a TCP port of 127.0.0.1 (its URL)."""
+    if line == "pty":
+        return UgvBase(runner, tmp_path / "rover.tty"), str(tmp_path / "rover.tty")
+    tcp = TcpLink("127.0.0.1", 0)
+    return UgvBase(runner, serial=tcp), f"socket://127.0.0.1:{tcp.port}"
+
+
+@pytest.mark.parametrize("line", ["pty", "tcp"])
+def test_driver_drives_the_simulated_base(line: str, tmp_path: Path) -> None:
     sim = Simulation(SimConfig(seed=0, drones=0))
     runner = RealtimeRunner(sim, time_scale=1.0)
-    ugv = UgvBase(runner, tmp_path / "rover.tty")
+    ugv, port = _simulated_base(runner, line, tmp_path)
     runner.start()
     ugv.start()
-    driver = UgvSerialBase(tmp_path / "rover.tty")
+    driver = UgvSerialBase(port)
     try:
         odo = WheelOdometer(0.26)
         first = driver.wait_feedback(0, 3.0)
@@ -73,6 +83,47 @@ def test_driver_drives_the_simulated_base(tmp_path: Path) -> None:
     finally:
         driver.close()
         ugv.close()
+        runner.close()
+
+
+def test_driver_reopens_a_tcp_line_after_the_base_restarts() -> None:
+    """The simulator restarts (its TCP line closes, a new base listens on the same port): the driver
+    opens the line again and the odometers of the new base reach it."""
+    sim = Simulation(SimConfig(seed=0, drones=0))
+    runner = RealtimeRunner(sim, time_scale=1.0)
+    first = UgvBase(runner, serial=TcpLink("127.0.0.1", 0))
+    assert isinstance(first.serial, TcpLink)
+    port = first.serial.port
+    runner.start()
+    first.start()
+    driver = UgvSerialBase(f"socket://127.0.0.1:{port}")
+    second: UgvBase | None = None
+    try:
+        fb = driver.wait_feedback(0, 3.0)
+        assert fb is not None
+        for _ in range(20):  # drive 1 s at 0.4 m/s so the odometers count
+            driver.set_wheel_speeds(0.4, 0.4)
+            time.sleep(0.05)
+        before = driver.wait_feedback(driver.latest().stamp_ns, 1.0)  # type: ignore[union-attr]
+        assert before is not None and before.left_distance_m > 0.02
+        first.close()
+        runner.swap(Simulation(SimConfig(seed=1, drones=0)))  # a new world: odometers from 0 again
+        second = UgvBase(runner, serial=TcpLink("127.0.0.1", port))
+        second.start()
+        deadline = time.monotonic() + 5.0
+        after = before
+        while time.monotonic() < deadline and (after.left_distance_m > 0.01 or driver.reopened == 0):
+            got = driver.wait_feedback(after.stamp_ns, 0.5)
+            after = got if got is not None else after
+        assert driver.reopened == 1
+        assert after.left_distance_m < 0.01  # the new base's feedback, not the old one's
+        assert isinstance(second.serial, TcpLink) and second.serial.connections == 1
+        assert driver.bad_lines == 0
+    finally:
+        driver.close()
+        first.close()
+        if second is not None:
+            second.close()
         runner.close()
 
 

@@ -1,4 +1,4 @@
-"""pyserial drives the simulated rover base over its pseudo-terminal (Waveshare UGV JSON)."""
+"""pyserial drives the simulated rover base (Waveshare UGV JSON) over its pseudo-terminal and over TCP."""
 
 from __future__ import annotations
 
@@ -6,20 +6,21 @@ import json
 import time
 from pathlib import Path
 
+import pytest
 import serial
 from resight_sim.lockstep import SimConfig, Simulation
 from resight_sim.realtime import RealtimeRunner
-from resight_sim.ugv import UgvBase
+from resight_sim.ugv import TcpLink, UgvBase
 from resight_sim.world import World
 
 
-def _latest(port: serial.Serial) -> dict[str, float]:
+def _latest(port: serial.SerialBase) -> dict[str, float]:
     port.reset_input_buffer()
     port.readline()  # maybe a partial line
     return _feedback(port, 2)[-1]
 
 
-def _feedback(port: serial.Serial, n: int) -> list[dict[str, float]]:
+def _feedback(port: serial.SerialBase, n: int) -> list[dict[str, float]]:
     out = []
     while len(out) < n:
         line = port.readline()
@@ -62,3 +63,45 @@ def test_pyserial_drives_the_base(world: World, tmp_path: Path) -> None:
         base.close()
         runner.close()
     assert not link.exists()
+
+
+def test_pyserial_drives_the_base_over_tcp(world: World) -> None:
+    """``socket://`` on 127.0.0.1: the same feedback and commands as on the pty; a second connection
+    takes the line over (the first is hung up), as a replugged cable would."""
+    sim = Simulation(SimConfig(seed=3, drones=0), world=world)
+    runner = RealtimeRunner(sim, time_scale=1.0)
+    tcp = TcpLink("127.0.0.1", 0)
+    base = UgvBase(runner, feedback_hz=20.0, serial=tcp)
+    assert base.device == f"socket://127.0.0.1:{tcp.port}" and base.link is None
+    runner.start()
+    base.start()
+    try:
+        port = serial.serial_for_url(base.device, timeout=2.0)
+        fb = _feedback(port, 5)
+        assert all(f["T"] == 1001 and set(f) == {"T", "L", "R", "odl", "odr", "r", "p", "y", "v"} for f in fb)
+        port.write(b"garbage\n")
+        for _ in range(8):
+            port.write(b'{"T":13,"X":0.25,"Z":0.0}\n')  # linear / angular speed
+            time.sleep(0.2)
+        fb = _latest(port)
+        assert abs(fb["L"] - 0.25) < 0.02 and abs(fb["R"] - 0.25) < 0.02
+        with runner.lock:
+            x, odl = sim.rover.x, sim.rover.odometer_left_m
+        assert 0.2 < x < 0.5 and abs(fb["odl"] - odl) < 0.05
+        assert base.garbage_lines == 1 and base.commands >= 8 and tcp.connections == 1
+
+        second = serial.serial_for_url(base.device, timeout=2.0)
+        assert _feedback(second, 3)[-1]["T"] == 1001
+        assert tcp.connections == 2
+        port.timeout = 0.5
+        with pytest.raises(serial.SerialException, match="disconnected"):  # the first was hung up
+            for _ in range(40):
+                port.read(4096)
+        second.write(b'{"T":0}\n')
+        time.sleep(0.3)
+        assert _latest(second)["L"] == 0.0
+        port.close()
+        second.close()
+    finally:
+        base.close()
+        runner.close()

@@ -77,12 +77,16 @@ def parse_feedback(line: bytes, stamp_ns: int) -> BaseFeedback | None:
 
 
 class UgvSerialBase:
-    """``RoverBasePort`` over a serial device (a real UGV's UART, or the simulator's pty link)."""
+    """``RoverBasePort`` over a serial port: any pyserial URL — a device (a real UGV's UART,
+    ``/dev/ttyUSB0``, or the simulator's pty link), ``socket://host:port`` (the simulator's TCP line,
+    a ser2net), ``rfc2217://host:port``. A line that fails (the peer restarted, the cable was
+    replugged) is reopened until it answers again."""
 
     def __init__(self, port: str | Path, baudrate: int = 115200, max_wheel_mps: float = 0.8) -> None:
         self.port = str(port)
         self.max_wheel_mps = max_wheel_mps
-        self._ser = serial.Serial(self.port, baudrate=baudrate, timeout=0.1, write_timeout=0.5)
+        self._ser = serial.serial_for_url(self.port, baudrate=baudrate, timeout=0.1, write_timeout=0.5)
+        self.reopened = 0  # times the line failed and was opened again
         self._cond = threading.Condition()
         self._latest: BaseFeedback | None = None
         # every feedback line of the last few seconds, in order: a reader that wakes late still gets
@@ -130,8 +134,8 @@ class UgvSerialBase:
                 chunk = self._ser.read(max(1, self._ser.in_waiting))
             except (serial.SerialException, OSError) as exc:
                 if not self._stop.is_set():
-                    log.warning("rover base serial read failed on %s: %s", self.port, exc)
-                    time.sleep(0.5)
+                    self._reopen(exc)
+                buf = b""
                 continue
             if not chunk:
                 continue
@@ -158,6 +162,20 @@ class UgvSerialBase:
             if len(buf) > 65536:
                 buf = b""
                 self.bad_lines += 1
+
+    def _reopen(self, exc: BaseException) -> None:
+        """Open the failed line again, every 0.5 s until it opens or the driver closes."""
+        log.warning("rover base serial line %s failed (%s); reopening it", self.port, exc)
+        while not self._stop.wait(0.5):
+            try:
+                self._ser.close()
+                self._ser.open()
+            except (serial.SerialException, OSError) as again:
+                log.debug("rover base serial line %s still closed: %s", self.port, again)
+                continue
+            self.reopened += 1
+            log.info("rover base serial line %s open again", self.port)
+            return
 
     def close(self) -> None:
         self._stop.set()

@@ -18,7 +18,9 @@ class RoverSensingSettings(BaseSettings):
     tum_dir: Path | None = None  # with source=tum
     tum_rate_hz: float = Field(5.0, gt=0.0)  # playback rate of a TUM folder, Hz
     base: Literal["serial", "none"] = "serial"
-    serial_port: str | None = None  # default: resight.paths.rover_serial_link(id)
+    # the base's serial port: a device or a pyserial URL (socket://host:port, rfc2217://host:port);
+    # default: resight.paths.rover_serial_link(id)
+    serial_port: str | None = None
     baudrate: int = 115200
     track_m: float = Field(vehicles.ROVER_TRACK_M, gt=0.0)  # wheel track, metres
     camera_in_base_m: tuple[float, float, float] = vehicles.ROVER_CAMERA_IN_BASE_M  # camera origin on the base, metres

@@ -1,6 +1,7 @@
 """The ``sim`` service: the world in real time behind the real protocols.
 
-- the rover base on a pseudo-terminal (Waveshare UGV JSON), linked at ``rover_serial_link``;
+- the rover base (Waveshare UGV JSON) on a pseudo-terminal linked at ``rover_serial_link``, or on a
+  TCP port (``RESIGHT_SIM_SERIAL_LINK=tcp``);
 - one Tello SDK emulator per drone on 127.0.0.(1+i):``tello_port``;
 - the rover's raw camera as ``resight.v1.RgbdFrame`` on ``keys.sim_camera(rover_id)`` at
   ``camera_hz`` (depth 16UC1, depth_scale 1000);
@@ -29,7 +30,7 @@ from resight_sim.realtime import RealtimeRunner
 from resight_sim.rover import RgbdSensor
 from resight_sim.settings import SimSettings
 from resight_sim.tello.emulator import TelloEmulator
-from resight_sim.ugv import UgvBase
+from resight_sim.ugv import TcpLink, UgvBase
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +84,10 @@ class SimService:
     def start(self) -> None:
         s = self.s
         if s.serial:
-            self.ugv = UgvBase(self.runner, paths.rover_serial_link(s.rover_id), s.ugv_hz)
+            if s.serial_link == "tcp":
+                self.ugv = UgvBase(self.runner, feedback_hz=s.ugv_hz, serial=TcpLink(s.serial_host, s.serial_tcp_port))
+            else:
+                self.ugv = UgvBase(self.runner, paths.rover_serial_link(s.rover_id), s.ugv_hz)
             self.ugv.start()
         for i, did in enumerate(self.sim.drone_ids):
             emu = TelloEmulator(

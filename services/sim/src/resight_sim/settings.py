@@ -28,7 +28,13 @@ class SimSettings(BaseSettings):
     video_fps: int = Field(30, ge=1, le=30)  # H.264 frames per second
     drone_render_hz: float = Field(30.0, gt=0.0, le=30.0)  # fresh drone-camera renders per second
     ugv_hz: float = Field(20.0, gt=0.0, le=100.0)  # UGV feedback
-    serial: bool = True  # create the UGV pty and its link
+    serial: bool = True  # serve the UGV base on a serial line
+    # the line: pty = a pseudo-terminal linked at resight.paths.rover_serial_link (a driver on this
+    # machine); tcp = a TCP port on serial_host:serial_tcp_port, opened as socket://host:port (a driver
+    # in another container or on another host)
+    serial_link: Literal["pty", "tcp"] = "pty"
+    serial_host: str = "127.0.0.1"
+    serial_tcp_port: int = Field(7450, ge=0, le=65535)  # 0 = any free port (tests)
     # seat drone "0" by hand at start (the seed's placement error, as the lock-step evaluation and a
     # reset over the bus do), so the stack's first world is reproducible too; off = the nominal seat
     seat_by_hand: bool = False
