@@ -5,6 +5,7 @@ the lock-step tests')."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -424,3 +425,84 @@ def test_a_far_waypoint_is_flown_in_legs_no_longer_than_max_leg_m() -> None:
     assert act is not None and act.command is not None
     t = act.command.target_m
     assert (t.x, t.y, t.z) == pytest.approx((1.7, 0.0, 1.03))
+
+
+# -- the checkpoint: a mission survives its process ----------------------------------------------
+
+
+def fly_until(w: World, state: State, dt: float = 0.5) -> None:
+    for _ in range(400):
+        if w.m.state == state:
+            return
+        for a in w.m.step(w.obs()):
+            if a.kind == "drone" and a.command is not None:
+                w.apply(a.command)
+            elif a.kind == "preflight":
+                w.preflight = True
+            elif a.kind == "capture":
+                w.scene = True
+        w.t += dt
+    raise AssertionError(f"never reached {state}; at {w.m.state}")
+
+
+def reborn(w: World) -> MissionMachine:
+    """The machine's checkpoint through JSON into a new machine, restored at the world's time."""
+    snap = json.loads(json.dumps(w.m.snapshot()))
+    m = machine()
+    m.restore(snap, w.t)
+    return m
+
+
+@pytest.mark.parametrize("at", [State.LEAVE_ROVER, State.EXPLORE, State.RETURN, State.APPROACH, State.DESCEND])
+def test_a_mission_restored_in_flight_goes_on_to_the_deck(at: State) -> None:
+    w = World(machine())
+    assert w.m.request(MC.KIND_START, w.obs())[0]
+    fly_until(w, at)
+    before = [t.to_state for t in w.m.history]
+    w.m = reborn(w)
+    assert w.m.state == at and [t.to_state for t in w.m.history] == before
+    w.run()
+    assert w.m.state == State.LANDED
+    assert np.hypot(*(w.pos[:2] - DECK[:2])) <= 0.02 + 1e-9
+    # every request id after the restart is new: drone_link never takes one for a repeat of another
+    ids = [c.request_id for c in w.sent]
+    assert len(ids) == len(set(ids))
+
+
+def test_restored_in_preflight_runs_the_preflight_again_and_in_capture_the_capture() -> None:
+    w = World(machine())
+    assert w.m.request(MC.KIND_START, w.obs())[0]
+    w.m.step(w.obs())  # → PREFLIGHT, the pre-flight asked (and lost with the process)
+    assert w.m.state == State.PREFLIGHT
+    m = reborn(w)
+    assert [a.kind for a in m.step(w.obs())] == ["preflight"]
+    w.m, w.preflight = m, True  # the pre-flight asked again is done
+    fly_until(w, State.CAPTURE)
+    w.scene = None
+    w.m = reborn(w)
+    assert [a.kind for a in w.m.step(w.obs())] == ["capture"]
+
+
+def test_restored_in_takeoff_waits_for_the_drone_to_fly_then_fails_on_the_deck() -> None:
+    w = World(machine())
+    assert w.m.request(MC.KIND_START, w.obs())[0]
+    w.preflight = True
+    w.m.step(w.obs())
+    w.m.step(w.obs())
+    assert w.m.state == State.TAKEOFF
+    w.m = reborn(w)  # the take-off never went out: the drone stays on the deck
+    t_restored = w.t
+    for _ in range(20):
+        assert w.m.step(w.obs()) == []
+        if w.t - t_restored < 8.0:
+            assert w.m.state == State.TAKEOFF
+        w.t += 0.5
+    assert w.m.state == State.FAILED and "never took off" in w.m.history[-1].reason
+
+
+def test_a_checkpoint_of_another_machine_is_refused_by_name() -> None:
+    m = machine()
+    with pytest.raises(ValueError, match="does not fit"):
+        m.restore({"state": "SOARING", "history": [], "plan": [], "resume": None}, 0.0)
+
+

@@ -76,10 +76,19 @@ def run(args: argparse.Namespace) -> int:
         status: list[mission_pb2.MissionStatus] = []
         truth: dict[str, sim_pb2.TruthPose] = {}
         done = threading.Event()
+        ours: list[str] = []  # the mission id once START is accepted
+        since: list[float] = []  # when START was accepted
+        lost: list[str] = []  # why our mission is gone (a mission service that came back without it)
 
         def on_status(m: mission_pb2.MissionStatus, _k: str) -> None:
             status.append(m)
-            if m.state in TERMINAL and m.mission_id:
+            if not ours:
+                return
+            if m.mission_id == ours[0] and m.state in TERMINAL:
+                done.set()
+            elif m.mission_id != ours[0] and m.drone_id == args.drone and time.monotonic() - since[0] > 3.0:
+                # (a status sent just before our START was accepted may still arrive after it)
+                lost.append(f"the mission service reports mission {m.mission_id or '-'} ({m.state}): ours is gone")
                 done.set()
 
         def on_truth(m: sim_pb2.TruthPose, key: str) -> None:
@@ -130,7 +139,9 @@ def run(args: argparse.Namespace) -> int:
             }
             print(json.dumps(out) if args.json else f"refused: {ack.error}")
             return 1
-        done.wait(args.timeout)
+        since.append(time.monotonic())
+        ours.append(ack.mission_id)
+        timed_out = not done.wait(args.timeout)
         time.sleep(1.5)  # the drone settles; truth keeps coming
         last = next((s for s in reversed(status) if s.mission_id == ack.mission_id), None)
         states = [{"from": t.from_state, "to": t.to_state, "reason": t.reason} for t in last.history] if last else []
@@ -145,11 +156,17 @@ def run(args: argparse.Namespace) -> int:
             "duration_s": time.monotonic() - t0,
             "mission_id": ack.mission_id,
             "final_state": last.state if last else None,
+            "timed_out": timed_out,  # not over within --timeout
+            "lost": lost[0] if lost else "",
         }
         if args.json:
             print(json.dumps(out))
         else:
             for s in states:
                 print(f"{s['from']:>16} → {s['to']:<16} {s['reason']}")
+            if timed_out:
+                print(f"mission not over within {args.timeout:.0f} s (last state {out['final_state']})")
+            if lost:
+                print(lost[0])
             print(f"landed: {landed}, landing error: {err * 100:.1f} cm, {out['duration_s']:.0f} s")
         return 0 if landed else 1

@@ -201,6 +201,84 @@ class MissionMachine:
     _blind_since_s: float | None = None  # flying home on the locomotion model since
     last_land_error: str = ""
 
+    _resumed: bool = False  # restored from a checkpoint: the first step re-issues what was lost
+    _unconfirmed_takeoff_s: float | None = None  # restored in TAKEOFF at: the take-off may never have gone out
+
+    # -- checkpoint ---------------------------------------------------------------------------------
+    def snapshot(self) -> dict[str, object]:
+        """Everything the mission in flight needs to go on in another process (JSON-able). Times are
+        the caller's clock (monotonic live: one clock for every process of the host)."""
+        return {
+            "state": self.state.value,
+            "history": [[t.t_s, t.from_state.value, t.to_state.value, t.reason] for t in self.history],
+            "plan": [[w.x_m, w.y_m, w.z_m, w.yaw_rad, w.capture] for w in self._plan],
+            "tof_deck_m": self._tof_deck_m,
+            "corrections": self._corrections,
+            "lost_since_s": self._lost_since_s,
+            "resume": self._resume.value if self._resume is not None else None,
+            "seq": self._seq,
+            "entered_s": self._entered_s,
+            "retries": self._retries,
+            "blind_since_s": self._blind_since_s,
+            "action_pending": self._action_pending,
+        }
+
+    def restore(self, snap: dict[str, object], now_s: float) -> None:
+        """Go on from :meth:`snapshot` at ``now_s``. What was in flight when the process died is lost
+        with it: a drone command's answer (drone_link still carries the command out; the next step
+        waits a settle time and re-plans from the estimate), a land (sent again), the pre-flight or
+        the capture (run again). ValueError names a checkpoint that does not fit."""
+
+        def num(key: str, default: float | None) -> float | None:
+            v = snap.get(key, default)
+            return None if v is None else float(v)  # type: ignore[arg-type]
+
+        try:
+            state = State(str(snap["state"]))
+            history = [Transition(float(t), State(a), State(b), str(r)) for t, a, b, r in snap["history"]]  # type: ignore[attr-defined]
+            plan = [
+                Waypoint(float(x), float(y), float(z), None if yaw is None else float(yaw), bool(cap))
+                for x, y, z, yaw, cap in snap["plan"]  # type: ignore[attr-defined]
+            ]
+            resume = None if snap["resume"] is None else State(str(snap["resume"]))
+            tof, lost, blind = num("tof_deck_m", None), num("lost_since_s", None), num("blind_since_s", None)
+            corrections, seq, retries = (
+                int(num("corrections", 0) or 0),
+                int(num("seq", 0) or 0),
+                int(num("retries", 0) or 0),
+            )
+            entered = num("entered_s", now_s)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"mission checkpoint does not fit this mission machine: {exc!r}") from None
+        self.state, self.history, self._plan, self._resume = state, history, plan, resume
+        self._tof_deck_m, self._lost_since_s, self._blind_since_s = tof, lost, blind
+        self._corrections, self._retries = corrections, retries
+        self._seq = seq + 1000  # never reuse a request id of the process before
+        self._entered_s = now_s if entered is None else entered
+        self._action_pending = bool(snap.get("action_pending", False))
+        self._waiting, self._land_sent, self._request = False, False, None
+        self._ready_at_s = now_s + self.config.settle_s
+        self._resumed = state not in TERMINAL and state != State.IDLE
+
+    def end(self, t_s: float, reason: str) -> None:
+        """The mission is over without a step (a checkpoint too old to go on from): FAILED, with why."""
+        self.history.append(Transition(t_s, self.state, State.FAILED, reason))
+        self.state, self._resumed, self._action_pending = State.FAILED, False, False
+
+    def _after_restore(self, obs: Observation) -> list[Action] | None:
+        """The first step after :meth:`restore`: re-issue what the process before had in flight."""
+        self._resumed = False
+        if self.state == State.PREFLIGHT:
+            self._action_pending = True
+            return [Action("preflight", reason="mission service restarted: the pre-flight again")]
+        if self.state == State.CAPTURE:
+            self._action_pending = True
+            return [Action("capture", reason="mission service restarted: the scene again")]
+        if self.state == State.TAKEOFF:
+            # the take-off may or may not have gone out: wait a while for the drone to fly
+            self._unconfirmed_takeoff_s = obs.t_s
+        return None
+
     # -- operator -------------------------------------------------------------------------------
     def request(self, kind: int, obs: Observation | None = None) -> tuple[bool, str]:
         """An operator's mission command; returns (accepted, reason when refused)."""
@@ -313,6 +391,10 @@ class MissionMachine:
                 return acts
         if self.state in TERMINAL or self.state in (State.IDLE, State.HOVERING):
             return acts
+        if self._resumed:
+            again = self._after_restore(obs)
+            if again is not None:
+                return again
         if self.state in FLYING_STATES:
             fail = self._failsafes(obs)
             if fail is not None:
@@ -419,7 +501,12 @@ class MissionMachine:
 
     def _s_takeoff(self, obs: Observation) -> list[Action]:
         if not obs.flying:
+            t = self._unconfirmed_takeoff_s
+            if t is not None and obs.t_s - t > 8.0:
+                self._unconfirmed_takeoff_s = None
+                self._go_to(State.FAILED, obs, "mission service restarted and the drone never took off")
             return []
+        self._unconfirmed_takeoff_s = None
         self._tof_deck_m = obs.tof_m
         if not self.config.start_on_deck:
             self._go_to(State.APPROACH, obs, f"airborne from the floor (ToF {obs.tof_m:.2f} m): head for the rover")

@@ -46,6 +46,8 @@ class MissionSetup:
     max_step_gap_s: float = 0.5
     pose_timeout_s: float = 1.0  # a tracked pose older than this does not count
     handover_timeout_s: float = 10.0  # the tracker starts the track within this after the hand-over
+    # after a restart the mission goes on once a fresh drone state and a tracked pose came, or this long
+    resume_grace_s: float = 3.0
     # Where the drone waits when it does not start on the deck (world T_world_body); None: the seat.
     start_T_world_body: F64 | None = None
     # seat placement by hand: the σ the hand-over's covariance starts from (position m, yaw rad)
@@ -97,6 +99,7 @@ class MissionPipeline:
         self._seen = 0
         self._silent_s = math.inf  # without a fresh DroneState, as of ``_counted_to``
         self._counted_to = -math.inf
+        self._resumed_at: float | None = None  # restored from a checkpoint at; waiting for fresh inputs
 
     # -- inputs -------------------------------------------------------------------------------
     def on_state(self, m: drone_pb2.DroneState, now: float) -> None:
@@ -242,8 +245,61 @@ class MissionPipeline:
                 f"the tracker did not start the track from hand-over {h[0]} within {self.setup.handover_timeout_s:g} s",
             )
 
+    # -- checkpoint ---------------------------------------------------------------------------------
+    def snapshot(self) -> dict[str, object]:
+        """The mission in flight as JSON-able data (:meth:`restore` goes on from it in a new process)."""
+        return {
+            "version": 1,
+            "drone_id": self.setup.drone_id,
+            "mission_id": self.mission_id,
+            "rover_until": self.rover_until if math.isfinite(self.rover_until) else None,
+            "machine": self.machine.snapshot(),
+        }
+
+    @property
+    def resuming(self) -> bool:
+        """Restored from a checkpoint and waiting for the first fresh inputs."""
+        return self._resumed_at is not None
+
+    def restore(self, snap: dict[str, object], now: float, *, too_old: str = "") -> None:
+        """Go on with the mission of :meth:`snapshot` (ValueError: it is not one of this drone's). Until
+        a fresh drone state and a tracked pose arrive (at most ``resume_grace_s``), the machine is not
+        stepped: the restarted process has heard nothing yet, which is not the drone being silent.
+        ``too_old``: why the mission cannot go on (the service was down too long): it ends FAILED."""
+        if snap.get("version") != 1 or snap.get("drone_id") != self.setup.drone_id:
+            raise ValueError(
+                f"mission checkpoint is for drone {snap.get('drone_id')!r} (version {snap.get('version')!r}); "
+                f"this mission flies drone {self.setup.drone_id!r} (version 1)"
+            )
+        machine = snap.get("machine")
+        if not isinstance(machine, dict):
+            raise ValueError("mission checkpoint has no machine state")
+        self.machine.restore(machine, now)
+        self.mission_id = str(snap.get("mission_id", ""))
+        until = snap.get("rover_until")
+        self.rover_until = -math.inf if until is None else float(until)  # type: ignore[arg-type]
+        self._seen = len(self.machine.history)
+        if too_old and self.machine.state not in (State.IDLE, State.LANDED, State.FAILED, State.ABORTED):
+            self.machine.end(now, too_old)
+        if self.machine.state not in (State.IDLE, State.LANDED, State.FAILED, State.ABORTED):
+            self._resumed_at = now
+            self._silent_s, self._counted_to = 0.0, now
+
+    def _waiting_after_restore(self, now: float) -> bool:
+        t = self._resumed_at
+        if t is None:
+            return False
+        L = self.latest
+        if (L.fresh_state_t >= t and L.pose_t >= t) or now - t > self.setup.resume_grace_s:
+            self._resumed_at = None
+            self._silent_s, self._counted_to = 0.0, now
+            return False
+        return True
+
     def step(self, now: float) -> tuple[list[Action], bool]:
         """The machine's actions now, and whether a transition happened (publish the status)."""
+        if self._waiting_after_restore(now):
+            return [], False
         actions = self.machine.step(self.observe(now))
         changed = len(self.machine.history) != self._seen
         self._seen = len(self.machine.history)

@@ -12,19 +12,27 @@ the captured scene as a MapKeyframe query on ``map/keyframe``; rover drives as R
 
 Everything between input and output is :class:`resight_mission.pipeline.MissionPipeline`; this module
 decodes, calls it, and carries out what it asks (queries on their own threads).
+
+The mission survives its process: after every step that changed it, the pipeline's checkpoint is
+written to ``$RESIGHT_RUN_DIR/mission-{drone}.json`` (atomically: a new file renamed over the old), and a
+service that starts where a checkpoint of a mission in flight lies goes on with it (same mission id,
+same state, same plan; what was in flight is asked again, see :meth:`MissionMachine.restore`).
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 import threading
 import time
 import uuid
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 import numpy as np
-from resight import geometry
+from resight import geometry, paths
 from resight.bus import keys
 from resight.bus.node import Node, RequestError
 from resight.render.wire import map_from_answer, whole_map_query
@@ -60,6 +68,9 @@ class MissionService:
         self._status = node.publisher(keys.MISSION_STATUS, mission_pb2.MissionStatus, sensor=False)
         self._handover = node.publisher(keys.drone_handover(settings.drone_id), tracker_pb2.Handover, sensor=False)
         self._thread = threading.Thread(target=self._loop, name="mission", daemon=True)
+        self.checkpoint_path = paths.run_dir() / f"mission-{settings.drone_id}.json"
+        self._written, self._written_t = "", -1.0
+        self.resumed: str = ""  # the mission id taken over from a checkpoint, "" when none was
 
     # -- wiring -------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -72,7 +83,55 @@ class MissionService:
         sub(keys.rover_detection(r), tracker_pb2.DroneDetection, self._locked(lambda m: P.on_detection(m, now())))
         sub(keys.MAP_STATS, map_pb2.MapStats, self._locked(P.on_stats))
         self.node.queryable(keys.MISSION_CMD, mission_pb2.MissionCommand, self._on_command)
+        self._load_checkpoint()
         self._thread.start()
+
+    # -- the checkpoint --------------------------------------------------------------------------------
+    def _load_checkpoint(self) -> None:
+        path = self.checkpoint_path
+        try:
+            text = path.read_text()
+        except FileNotFoundError:
+            return
+        except OSError as exc:
+            log.warning("mission checkpoint %s unreadable (%s): starting without it", path, exc)
+            return
+        try:
+            snap = json.loads(text)
+            if not isinstance(snap, dict):
+                raise ValueError("not a JSON object")
+            age_s = (time.time_ns() - int(snap.get("saved_ns", 0))) * 1e-9
+            limit = self.s.resume_within_s
+            too_old = f"the mission service was down {age_s:.0f} s (resumes within {limit:g} s): mission over"
+            with self._lock:
+                self.pipeline.restore(snap, time.monotonic(), too_old=too_old if age_s > limit else "")
+                state = self.pipeline.machine.state
+                mission_id = self.pipeline.mission_id
+        except ValueError as exc:
+            bad = path.with_suffix(".bad.json")
+            os.replace(path, bad)
+            log.warning("mission checkpoint %s does not fit (%s): kept as %s, starting without it", path, exc, bad)
+            return
+        if self.pipeline.resuming:
+            self.resumed = mission_id
+            log.warning("resuming mission %s in %s (checkpoint %s)", mission_id, state.value, path)
+        else:
+            log.info("last mission %s ended %s (checkpoint %s)", mission_id or "-", state.value, path)
+
+    def _save_checkpoint(self, snap: dict[str, object]) -> None:
+        """Written when it changed, and once a second anyway (its ``saved_ns`` says how fresh it is)."""
+        text = json.dumps(snap, separators=(",", ":"))
+        now = time.monotonic()
+        if text == self._written and now - self._written_t < 1.0:
+            return
+        tmp: Path = self.checkpoint_path.with_suffix(".tmp")
+        try:
+            tmp.write_text(json.dumps({**snap, "saved_ns": time.time_ns()}, separators=(",", ":")))
+            os.replace(tmp, self.checkpoint_path)
+        except OSError as exc:
+            self.node.warn_once("mission checkpoint", f"mission checkpoint {self.checkpoint_path} not written: {exc}")
+            return
+        self._written, self._written_t = text, now
 
     def close(self) -> None:
         self._stop.set()
@@ -229,6 +288,9 @@ class MissionService:
             with self._lock:
                 actions, changed = self.pipeline.step(time.monotonic())
                 status = self.pipeline.status(time.time_ns())
+                snap = self.pipeline.snapshot()
+            self._save_checkpoint(snap)
+            with self._lock:
                 m = self.pipeline.machine
                 last = m.history[-1] if changed and m.history else None
             for a in actions:

@@ -29,6 +29,9 @@ class MissionSettings(BaseSettings):
     state_timeout_s: float = Field(2.0, gt=0)
     pose_timeout_s: float = Field(1.0, gt=0)
     command_margin_s: float = Field(10.0, gt=0)
+    # a restarted service goes on with the mission in flight from its checkpoint when that was saved
+    # within this many seconds (a Tello lands by itself 15 s after its last command)
+    resume_within_s: float = Field(10.0, ge=0)
     # the drone's newest frame is asked of drone_link (drone/{id}/video/latest) and waited for this long
     video_timeout_s: float = Field(2.0, gt=0)
     bus: BusSettings = Field(default_factory=BusSettings)
