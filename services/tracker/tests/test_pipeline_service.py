@@ -303,3 +303,75 @@ def test_video_frames_are_decoded_once_to_the_grey_the_vo_uses() -> None:
         gray_frame(common_pb2.Image(width=100, height=72, encoding="jpeg", data=buf.tobytes()))
     with pytest.raises(ValueError, match="must be jpeg, rgb8 or mono8"):
         gray_frame(geometry.image_msg(np.zeros((4, 4), np.uint16), "16UC1"))
+
+
+def test_a_restarted_tracker_takes_the_track_over_from_its_checkpoint_in_flight() -> None:
+    """A tracker killed 0.8 s into a 0.6 m move (told 0.8 m) and started again 0.6 s later: the new
+    pipeline takes over from the checkpoint (through JSON, as the service writes it) at its first frame
+    while the drone flies — the estimate carried forward by the move under way, its covariance grown —
+    and the map's anchors bring it to the truth; the track keeps its hand-over id, the move's ack is
+    known to it. On the ground it waits for the next pre-flight instead."""
+    import json
+
+    p = TrackerPipeline(TrackerConfig(seed=1))
+    flying = drone_pb2.DroneState(drone_id="0", flying=True)
+    p.on_state("0", flying)
+    p.on_video("0", frame(body(0.0), 0, 0))
+    asks = p.on_handover(handover_msg(body(0.0), hid="h7")).renders
+    p.on_render(asks[0], scene_view(asks[0]))
+    p.on_cmd_sent(
+        "0",
+        drone_pb2.DroneCommand(
+            header=common_pb2.Header(stamp_ns=0),
+            request_id="m1",
+            kind=drone_pb2.DroneCommand.KIND_MOVE,
+            direction=drone_pb2.DroneCommand.DIRECTION_FORWARD,
+            distance_m=0.8,
+        ),
+    )
+
+    def truth_x(i: int) -> float:
+        return 0.6 * min(1.0, i / 30)
+
+    def fly(pl: TrackerPipeline, frames: range) -> tracker_pb2.TrackedPose:
+        est = None
+        for i in frames:
+            out = pl.on_video("0", frame(body(truth_x(i)), int(i * 1e9 / 15), i))
+            for ask in out.renders:
+                pl.on_render(ask, scene_view(ask))
+            if out.poses:
+                est = out.poses[-1]
+        assert est is not None
+        return est
+
+    fly(p, range(1, 13))
+    snap = p.drones["0"].checkpoint()
+    assert snap is not None and snap["handover_id"] == "h7" and snap["motion"] is not None
+    snap = json.loads(json.dumps(snap))
+
+    on_ground = TrackerPipeline(TrackerConfig(seed=1))
+    on_ground.drone("0").resume(snap)
+    out = on_ground.on_video("0", frame(body(0.0), int(21e9 / 15), 21))
+    assert out.renders == [] and on_ground.drones["0"].tracker is None  # not flying: nothing taken over
+
+    q = TrackerPipeline(TrackerConfig(seed=1))
+    q.drone("0").resume(snap)
+    q.on_state("0", flying)
+    # frames 13..20 went by while nobody tracked; the first one after the restart asks the take-over's render
+    out = q.on_video("0", frame(body(truth_x(21)), int(21e9 / 15), 21))
+    assert [a.purpose for a in out.renders] == ["handover"]
+    # carried forward by the move under way: nearer the truth than where the checkpoint left it
+    T_ask = out.renders[0].T_world_camera @ geometry.inv_T(T_BC)
+    assert abs(T_ask[0, 3] - truth_x(21)) < abs(float(snap["position_m"][0]) - truth_x(21))
+    first = q.on_render(out.renders[0], scene_view(out.renders[0])).poses[0]
+    assert first.handover_id == "h7"
+    assert geometry.position_sigma_m(np.asarray(first.covariance)) > geometry.position_sigma_m(
+        np.asarray(snap["covariance"])
+    )
+    est = fly(q, range(22, 50))
+    assert abs(est.position_m.x - 0.6) < 0.03, est.position_m
+    assert est.handover_id == "h7" and not est.lost and q.drones["0"].resumed == 1
+    # the ack of the move that was under way is the track's, not "a command the tracker never saw"
+    q.on_ack("0", drone_pb2.DroneCommandAck(request_id="m1", sent="forward 80", kind=drone_pb2.DroneCommand.KIND_MOVE))
+    with pytest.raises(ValueError, match="does not fit"):
+        q.drone("0").resume({**snap, "drone_id": "1"})

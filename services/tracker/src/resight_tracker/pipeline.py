@@ -32,7 +32,7 @@ import numpy.typing as npt
 from resight import commands, geometry, vehicles, video
 from resight.v1 import common_pb2, drone_pb2, rover_pb2, tracker_pb2
 
-from resight_tracker.core import DroneTracker, Estimate, TrackerParams
+from resight_tracker.core import DroneTracker, Estimate, Motion, TrackerParams
 from resight_tracker.detect import Detection, DroneDetector
 from resight_tracker.vo import RenderedView
 
@@ -136,6 +136,11 @@ class DroneTrackPipeline:
         self.frames_seen = 0  # of those, frames this pipeline took (a live tracker behind skips some)
         self.frames_tracked = 0  # of those, frames a track was updated with (after a hand-over)
         self.h264: video.H264Decoder | None = None  # this drone's decoder, for h264 frames
+        self.flying = False  # the latest fresh DroneState says so
+        self._resume: dict[str, object] | None = None  # a checkpoint to go on from (see resume())
+        self._latest_stamp_ns = 0  # of the frame in latest_image
+        self.resumed = 0  # tracks taken over from a checkpoint
+        self._resume_motion: tuple[F64, float, float, str] | None = None
 
     # -- time ---------------------------------------------------------------------------------
     def t_s(self, stamp_ns: int) -> float:
@@ -162,6 +167,7 @@ class DroneTrackPipeline:
         if not np.all(np.isfinite(T)):
             raise ValueError(f"hand-over {msg.handover_id!r}: T_world_body is not finite")
         self._handover = msg
+        self._resume, self._resume_motion = None, None  # a hand-over of the mission's replaces a take-over
         # whatever was asked for the previous track is of no use to this one
         self._asked = {k: v for k, v in self._asked.items() if v != "anchor"}
         return self._ask_handover_render()
@@ -204,7 +210,10 @@ class DroneTrackPipeline:
         self.frames_seen += 1
         first = self.intrinsics is None
         self.latest_image, self.intrinsics = img, msg.intrinsics
+        self._latest_stamp_ns = int(msg.header.stamp_ns)
         out = self._ask_handover_render() if first else Outputs()
+        if self._resume is not None and self.tracker is None and self._handover is None:
+            out.extend(self._resume_handover())
         tr = self.tracker
         if tr is None:
             return out
@@ -218,8 +227,114 @@ class DroneTrackPipeline:
         return out
 
     def on_state(self, msg: drone_pb2.DroneState) -> None:
+        if not msg.stale:
+            self.flying = bool(msg.flying)
         if self.tracker is not None and not msg.stale:
             self.tracker.set_attitude(msg.roll_rad, msg.pitch_rad)
+
+    # -- the checkpoint: a track survives its process ----------------------------------------------
+    def checkpoint(self) -> dict[str, object] | None:
+        """The track as JSON-able data (None before a hand-over): the last estimate with its covariance,
+        its hand-over id, and the commanded motion under way (the locomotion model goes on from it)."""
+        tr = self.tracker
+        if tr is None or tr.filter is None or self._t0_ns is None:
+            return None
+        f = tr.filter
+        snap: dict[str, object] = {
+            "version": 1,
+            "drone_id": self.id,
+            "handover_id": self.handover_id,
+            "stamp_ns": self._t0_ns + int(round(tr.t_s * 1e9)),
+            "position_m": [float(v) for v in f.position],
+            "yaw_rad": float(f.yaw),
+            "covariance": [float(v) for v in f.position_cov.ravel()],
+            "yaw_var_rad2": float(f.yaw_var),
+            "motion": None,
+        }
+        m = tr.motion
+        if m is not None:
+            snap["motion"] = {
+                "request_id": self._motion_request,
+                "displacement_body_m": [float(v) for v in m.displacement_body_m],
+                "yaw_rad": float(m.yaw_rad),
+                "duration_s": float(m.duration_s),
+                "t0_ns": self._t0_ns + int(round(m.t0_s * 1e9)),
+                "yaw0_rad": float(m.yaw0_rad),
+            }
+        return snap
+
+    def resume(self, snap: dict[str, object]) -> None:
+        """Go on with the track of :meth:`checkpoint` (a tracker that was restarted in flight): at the
+        first frame taken while the drone flies, a hand-over from the checkpoint's estimate carried
+        forward by the motion under way, its covariance grown by the time since. ValueError names a
+        checkpoint that does not fit."""
+        try:
+            if snap.get("version") != 1 or snap.get("drone_id") != self.id:
+                raise ValueError(f"it is for drone {snap.get('drone_id')!r}, version {snap.get('version')!r}")
+            pos = np.asarray(snap["position_m"], np.float64).reshape(3)
+            cov = np.asarray(snap["covariance"], np.float64).reshape(3, 3)
+            float(snap["yaw_rad"]), int(snap["stamp_ns"]), float(snap["yaw_var_rad2"])  # type: ignore[arg-type,call-overload]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"tracker checkpoint for drone {self.id} does not fit: {exc}") from None
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(cov))):
+            raise ValueError(f"tracker checkpoint for drone {self.id} does not fit: non-finite estimate")
+        self._resume = snap
+
+    def _resume_handover(self) -> Outputs:
+        snap = self._resume
+        assert snap is not None
+        if not self.flying:
+            return Outputs()  # on the ground: the next pre-flight's hand-over starts the track
+        self._resume = None
+        now_ns = self._latest_stamp_ns
+        age_s = max(0.0, (now_ns - int(snap["stamp_ns"])) * 1e-9)  # type: ignore[call-overload]
+        pos = np.asarray(snap["position_m"], np.float64)
+        yaw = float(snap["yaw_rad"])  # type: ignore[arg-type]
+        cov = np.asarray(snap["covariance"], np.float64).reshape(3, 3)
+        yaw_var = float(snap["yaw_var_rad2"])  # type: ignore[arg-type]
+        motion = snap.get("motion")
+        left: tuple[F64, float, float, str] | None = None  # the motion's rest: world displacement, yaw, s, id
+        if isinstance(motion, dict):
+            m = Motion(
+                np.asarray(motion["displacement_body_m"], np.float64),
+                float(motion["yaw_rad"]),
+                float(motion["duration_s"]),
+                int(motion["t0_ns"]) * 1e-9,
+                float(motion["yaw0_rad"]),
+            )
+            t_then, t_now = int(snap["stamp_ns"]) * 1e-9, now_ns * 1e-9  # type: ignore[call-overload]
+            f_then, f_now = m.progress(t_then), m.progress(t_now)
+            pos = pos + m.world_displacement(f_now) - m.world_displacement(f_then)
+            yaw = yaw + m.yaw_rad * (f_now - f_then)
+            if f_now < 1.0:
+                rest_s = max(0.0, m.t0_s + m.duration_s - t_now)
+                left = (m.world_displacement(1.0) - m.world_displacement(f_now), m.yaw_rad * (1.0 - f_now), rest_s,
+                        str(motion.get("request_id", "")))  # fmt: skip
+            # the locomotion model's error over what it carried the estimate: 15 % of the way
+            way = float(np.linalg.norm(m.world_displacement(f_now) - m.world_displacement(f_then)))
+            cov = cov + np.eye(3) * (0.15 * way) ** 2
+        # hover drift while nobody tracked (a Tello holds ~0.1 m/s at worst over its downward flow)
+        cov = cov + np.eye(3) * (0.1 * age_s) ** 2
+        yaw_var += math.radians(2.0 * age_s) ** 2
+        self.resumed += 1
+        log.warning(
+            "drone %s: taking over track %s from the checkpoint %.1f s old (σ %.0f cm)",
+            self.id,
+            snap.get("handover_id"),
+            age_s,
+            100 * geometry.position_sigma_m(cov),
+        )
+        h = tracker_pb2.Handover(
+            header=common_pb2.Header(stamp_ns=now_ns, frame_id="world"),
+            drone_id=self.id,
+            handover_id=str(snap.get("handover_id", "")),
+            T_world_body=geometry.T_to_pose(geometry.body_pose(float(pos[0]), float(pos[1]), float(pos[2]), yaw)),
+            covariance=[float(v) for v in cov.ravel()],
+            yaw_var_rad2=yaw_var,
+        )
+        out = self.on_handover(h)
+        self._resume_motion = left
+        return out
 
     def on_cmd_sent(self, msg: drone_pb2.DroneCommand) -> None:
         if msg.request_id:
@@ -277,6 +392,14 @@ class DroneTrackPipeline:
         self.tracker, self.handover_id = tr, h.handover_id
         self._seen.clear()
         self._motion_request = ""
+        left, self._resume_motion = self._resume_motion, None
+        if left is not None:  # a resumed track: the command under way goes on in the locomotion model
+            d_world, dyaw, rest_s, request_id = left
+            c, s_ = math.cos(tr.filter.yaw), math.sin(tr.filter.yaw)  # type: ignore[union-attr]
+            d_body = np.array([c * d_world[0] + s_ * d_world[1], -s_ * d_world[0] + c * d_world[1], d_world[2]])
+            tr.command(self.t_s(stamp), d_body, dyaw, duration_s=rest_s)
+            self._motion_request = request_id
+            self._seen.add(request_id)
         est = tr.estimate()
         out.poses.append(self.pose_msg(est, stamp))
         return out

@@ -9,6 +9,12 @@ tracked, the others counted in ``tracker.frames_skipped``),
 
 Outputs: ``TrackedPose`` on ``drone/{id}/pose``; ``DroneDetection`` on ``rover/{rover}/detection``.
 
+A track survives its process: every drone's track (estimate, covariance, hand-over id, the commanded motion
+under way) is written to ``$RESIGHT_RUN_DIR/tracker-{id}.json`` at ``checkpoint_hz``; a tracker started
+where a checkpoint saved within ``resume_within_s`` lies takes the track over at its first frame while the
+drone flies (a hand-over from the checkpoint's estimate carried forward, its covariance grown by the time
+since; the map's anchors and the rover's detections then pull it back in).
+
 Renders of the map (the hand-over's depth, the VO's anchors) are queries to the renderer service
 (``render/view``), answered asynchronously on the render thread; when the service misses
 ``render_deadline_s`` (or ``RESIGHT_TRACKER_RENDER=local``) the view is rendered here from the
@@ -18,14 +24,19 @@ counted in the health message (``tracker.local_renders``).
 
 from __future__ import annotations
 
+import json
 import logging
+import math
+import os
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
+from resight import paths
 from resight.bus import keys
 from resight.bus.channels import Closed, FifoChannel, RingChannel
 from resight.bus.node import Node
@@ -74,9 +85,12 @@ class TrackerService:
         self._stats_lock = threading.Lock()  # _emit runs on the subscriber threads and the render thread
         self._pose_pubs = {d: node.publisher(keys.drone_pose(d), tracker_pb2.TrackedPose) for d in settings.drone_ids}
         self._det_pub = node.publisher(keys.rover_detection(settings.rover_id), tracker_pb2.DroneDetection)
+        self._stop = threading.Event()
+        self._checkpoint_thread = threading.Thread(target=self._checkpoint_loop, name="tracker:checkpoint", daemon=True)
 
     def start(self) -> None:
         n = self.node
+        self._load_checkpoints()
         threading.Thread(target=self._preload, name="tracker:preload", daemon=True).start()
         self.map.start()
         for d in self.settings.drone_ids:
@@ -103,6 +117,50 @@ class TrackerService:
         # two deep: a frame that arrives while the detector works on the one before is not lost
         n.subscribe(keys.rover_rgbd(self.settings.rover_id), rover_pb2.RgbdFrame, self._on_rgbd, channel=RingChannel(2))
         self._render_thread.start()
+        self._checkpoint_thread.start()
+
+    # -- the checkpoint -------------------------------------------------------------------------------
+    def checkpoint_path(self, drone_id: str) -> Path:
+        return paths.run_dir() / f"tracker-{drone_id}.json"
+
+    def _load_checkpoints(self) -> None:
+        for d in self.settings.drone_ids:
+            path = self.checkpoint_path(d)
+            try:
+                snap = json.loads(path.read_text())
+            except FileNotFoundError:
+                continue
+            except (OSError, ValueError) as exc:
+                log.warning("tracker checkpoint %s unreadable (%s): not resumed", path, exc)
+                continue
+            age_s = (time.time_ns() - int(snap.get("saved_ns", 0))) * 1e-9 if isinstance(snap, dict) else math.inf
+            if age_s > self.settings.resume_within_s:
+                log.info("tracker checkpoint %s is %.0f s old: not resumed", path, age_s)
+                continue
+            try:
+                self.pipeline.drone(d).resume(snap)
+            except ValueError as exc:
+                log.warning("%s: not resumed", exc)
+                continue
+            log.warning("drone %s: track %s checkpointed %.1f s ago: taken over at the next frame in flight",
+                        d, snap.get("handover_id"), age_s)  # fmt: skip
+
+    def _checkpoint_loop(self) -> None:
+        period = 1.0 / self.settings.checkpoint_hz
+        while not self._stop.wait(period):
+            for d, track in self.pipeline.drones.items():
+                with self._lock:
+                    snap = track.checkpoint()
+                if snap is None:
+                    continue
+                text = json.dumps({**snap, "saved_ns": time.time_ns()}, separators=(",", ":"))
+                path = self.checkpoint_path(d)
+                tmp = path.with_suffix(".tmp")
+                try:
+                    tmp.write_text(text)
+                    os.replace(tmp, path)
+                except OSError as exc:
+                    self.node.warn_once("tracker checkpoint", f"tracker checkpoint {path} not written: {exc}")
 
     @staticmethod
     def _preload() -> None:
@@ -112,6 +170,7 @@ class TrackerService:
         warmup()
 
     def close(self) -> None:
+        self._stop.set()
         self._renders.close()
         self._render_thread.join(timeout=3.0)
         self.map.close()
@@ -135,6 +194,7 @@ class TrackerService:
             "tracker.failed_renders": float(self.failed_renders),
             "tracker.stale_renders": float(self.stale_renders),
             "tracker.map_points": float(len(self.map.map)),
+            "tracker.resumed": float(sum(d.resumed for d in self.pipeline.drones.values())),
         }
 
     # -- inputs -------------------------------------------------------------------------------

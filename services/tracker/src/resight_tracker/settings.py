@@ -30,6 +30,10 @@ class TrackerSettings(BaseSettings):
     # drone frames waiting to be decoded (every H.264 unit must be: a refused one costs the frames up
     # to the next key frame); 60 = 2 s of the Tello's 30 fps
     video_queue: int = Field(60, ge=2, le=1000)
+    # every track's checkpoint is written this often (RESIGHT_RUN_DIR/tracker-{id}.json); a restarted
+    # tracker takes over a track checkpointed within resume_within_s while its drone flies
+    checkpoint_hz: float = Field(5.0, gt=0.0, le=50.0)
+    resume_within_s: float = Field(10.0, ge=0.0)
 
     @field_validator("drone_ids", mode="before")
     @classmethod
