@@ -22,7 +22,9 @@ M = TypeVar("M", bound=Message)
 
 
 class DecodeError(ValueError):
-    """A payload that cannot be turned into the expected message."""
+    """A payload that cannot be turned into the expected message. The text up to its first colon is the
+    kind of problem (not tagged, schema mismatch, malformed), the same for every payload of that kind, so
+    that a subscriber warns once per key and kind."""
 
 
 def schema_name(msg_type: type[Message] | Message) -> str:
@@ -44,9 +46,9 @@ def encode(msg: Message) -> tuple[bytes, zenoh.Encoding]:
 def schema_of(encoding: object) -> str | None:
     """The message name carried by an encoding, or None when it is not a protobuf encoding."""
     text = str(encoding) if encoding is not None else ""
-    if not text.startswith(PROTOBUF):
+    mime, _, schema = text.partition(";")
+    if mime != PROTOBUF:  # "application/protobufx;…" is not the tag
         return None
-    _, _, schema = text.partition(";")
     return schema or None
 
 
@@ -55,14 +57,14 @@ def decode(payload: bytes, encoding: object, expected: type[M]) -> M:
     schema = schema_of(encoding)
     want = schema_name(expected)
     if schema is None:
-        raise DecodeError(f"payload is not tagged {PROTOBUF};{want} (encoding {str(encoding)!r})")
+        raise DecodeError(f"payload not tagged {PROTOBUF};{want}: its encoding is {str(encoding)!r}")
     if schema != want:
         raise DecodeError(f"schema mismatch: got {schema}, expected {want}")
     msg = expected()
     try:
         msg.ParseFromString(payload)
     except _PbDecodeError as exc:
-        raise DecodeError(f"malformed {want} payload ({len(payload)} bytes): {exc}") from exc
+        raise DecodeError(f"malformed {want} payload: {len(payload)} bytes: {exc}") from exc
     return msg
 
 

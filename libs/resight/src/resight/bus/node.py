@@ -140,7 +140,9 @@ class Node:
             return list(self._counters.values())
 
     def warn_once(self, key: str, problem: str) -> None:
-        """One WARNING per (key, kind of problem); later ones are only counted."""
+        """One WARNING per (key, kind of problem); later ones are only counted. The kind is the text up to
+        the first colon: a payload that does not decode is one of three kinds (:class:`codec.DecodeError`),
+        anything a subscriber's handler refuses (``ValueError``) one more, whatever the reason."""
         kind = problem.split(":", 1)[0]
         with self._lock:
             if (key, kind) in self._warned:
@@ -196,9 +198,9 @@ class Node:
                     continue
                 try:
                     handler(msg, key)
-                except ValueError as exc:  # bad input the handler refused: dropped, named once
+                except ValueError as exc:  # bad input the handler refused: dropped, named once per key
                     counter.rejected += 1
-                    self.warn_once(key, str(exc))
+                    self.warn_once(key, f"refused: {exc}")
                 except Exception:
                     log.exception("handler for %s failed on one message; continuing", key)
 
