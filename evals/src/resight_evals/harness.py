@@ -28,7 +28,7 @@ import numpy.typing as npt
 from resight import geometry, vehicles
 from resight.render import PointMap, View, render
 from resight.v1 import common_pb2, drone_pb2, mission_pb2, rover_pb2, tracker_pb2
-from resight_drone_link import camera, pipeline, safety, tello_text
+from resight_drone_link import pipeline, safety, tello_text
 from resight_drone_link.settings import DroneLinkSettings
 from resight_map_store.db import KeyframeDb
 from resight_map_store.mapping import MapBuilder
@@ -190,8 +190,10 @@ class LockstepMission:
             self._place_by_hand()
         self.rover = rover if rover is not None else RoverSide(self.sim)
         self.T_bc = T_body_camera()
-        full = camera.intrinsics_from_dfov(960, 720, math.radians(camera.TELLO_DFOV_DEG))
-        self.drone_intr = full  # what drone_link says the camera is
+        # what drone_link says the camera is (RESIGHT_DRONE_LINK_CAMERA_FILE: a calibration, by default the
+        # published Tello one), not what the simulator's lens is (RESIGHT_SIM_CAMERA_LENS / _FILE)
+        full = DroneLinkSettings().camera_intrinsics()
+        self.drone_intr = full
         self.vo_intr = geometry.scaled_intrinsics(full, cfg.drone_image_scale)
         self.tracker = TrackerPipeline(
             TrackerConfig(drone_ids=(drone_id,), rover_id=self.sim.rover.rover_id, seed=cfg.seed)
@@ -250,9 +252,8 @@ class LockstepMission:
     def drone_frame(self, intr: common_pb2.CameraIntrinsics) -> U8:
         if self.sim.t_s < self._blind_until:
             return np.zeros((intr.height, intr.width, 3), np.uint8)
-        d = self.sim.drone(self.drone_id)
-        rgb, _ = self.sim.world.render(d.T_world_camera, intr, exclude=(d.name,))
-        return rgb
+        # the simulator's camera path (its lens and sensor, as the live video frames), at the asked size
+        return self.sim.drone_image(self.drone_id, scale=intr.width / self.sim.drone_camera_model.width)
 
     def video_msg(self, full: bool = False) -> drone_pb2.DroneVideoFrame:
         """The drone camera's frame as drone_link publishes it (rgb8: the lock-step skips the codec);

@@ -93,7 +93,7 @@ def link(make_node: Callable[..., Node]) -> Iterator[tuple[DroneLink, FakePort]]
     port = FakePort()
     # no state ever comes from the fake: keep the guard from calling the drone lost and reconnecting
     settings = DroneLinkSettings(
-        mission_watchdog=False, reconnect_after_stale_s=1e9, camera_width_px=W, camera_height_px=H
+        mission_watchdog=False, reconnect_after_stale_s=1e9, camera_width_px=W, camera_height_px=H, camera_file="fov"
     )
     dl = DroneLink(make_node(), DroneSpec(), settings, port)
     dl.start()

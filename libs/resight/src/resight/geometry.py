@@ -183,8 +183,9 @@ def intrinsics_from_hfov(width: int, height: int, hfov_rad: float) -> common_pb2
 
 
 def scaled_intrinsics(intr: common_pb2.CameraIntrinsics, s: float) -> common_pb2.CameraIntrinsics:
-    """The same camera at ``s`` times the resolution (pixel centres stay pixel centres)."""
-    return intrinsics(
+    """The same camera at ``s`` times the resolution (pixel centres stay pixel centres); a lens's
+    distortion, on normalised coordinates, is the same at any scale and is kept."""
+    out = intrinsics(
         round(intr.width * s),
         round(intr.height * s),
         intr.fx * s,
@@ -192,6 +193,9 @@ def scaled_intrinsics(intr: common_pb2.CameraIntrinsics, s: float) -> common_pb2
         (intr.cx + 0.5) * s - 0.5,
         (intr.cy + 0.5) * s - 0.5,
     )
+    out.distortion_model = intr.distortion_model
+    out.distortion.extend(intr.distortion)
+    return out
 
 
 def check_intrinsics(intr: common_pb2.CameraIntrinsics, max_side: int = 8192) -> None:

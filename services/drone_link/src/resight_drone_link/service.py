@@ -30,7 +30,7 @@ from resight.bus.channels import FifoChannel, RingChannel
 from resight.bus.node import Node
 from resight.v1 import common_pb2, drone_pb2, mission_pb2, tracker_pb2
 
-from resight_drone_link import camera, pipeline, safety
+from resight_drone_link import pipeline, safety
 from resight_drone_link.port import DjiTelloPort, TelloPort
 from resight_drone_link.settings import DroneLinkSettings, DroneSpec
 
@@ -40,6 +40,12 @@ Kind = drone_pb2.DroneCommand.Kind
 Outcome = drone_pb2.DroneCommandAck.Outcome
 
 PortFactory = Callable[[DroneSpec, DroneLinkSettings], TelloPort]
+
+
+def kind_name(kind: int) -> str:
+    """A command kind's name, or its number when it is none of ours (garbage, or a newer sender's):
+    ``Kind.Name`` raises for those, which turned a refusal's acknowledgement into an error reply."""
+    return Kind.Name(kind) if kind in Kind.values() else f"kind {kind}"  # type: ignore[arg-type]
 
 
 def default_port(spec: DroneSpec, settings: DroneLinkSettings) -> TelloPort:
@@ -75,9 +81,7 @@ class DroneLink:
         self._group: list[drone_pb2.DroneVideoFrame] = []
         self._group_lock = threading.Lock()
         self.connected = False
-        self.intrinsics = camera.intrinsics_from_dfov(
-            settings.camera_width_px, settings.camera_height_px, math.radians(settings.camera_dfov_deg)
-        )
+        self.intrinsics = settings.camera_intrinsics()
         self._state_pub = node.publisher(keys.drone_state(self.id), drone_pb2.DroneState)
         self._link_pub = node.publisher(keys.drone_link(self.id), drone_pb2.DroneLinkStatus)
         self._video_pub = node.publisher(keys.drone_video(self.id), drone_pb2.DroneVideoFrame)
@@ -160,7 +164,7 @@ class DroneLink:
         )
         self._ack_pub.put(ack)
         if outcome != Outcome.OUTCOME_OK:  # a refused or failed command, with its reason (about 1 Hz at most)
-            log.info("drone %s: %s %s: %s", self.id, Kind.Name(cmd.kind), Outcome.Name(outcome), error)  # type: ignore[arg-type]
+            log.info("drone %s: %s %s: %s", self.id, kind_name(cmd.kind), Outcome.Name(outcome), error)  # type: ignore[arg-type]
         return ack
 
     def _send(self, plan: safety.Plan) -> tuple[int, str, float]:
@@ -192,7 +196,7 @@ class DroneLink:
                 f"busy: {self._busy_with} still running (one command at a time; emergency always goes)",
             )
         try:
-            self._busy_with = Kind.Name(cmd.kind)
+            self._busy_with = kind_name(cmd.kind)
             try:
                 plan = safety.plan(cmd, self.context(), self.limits)
             except safety.Rejected as exc:

@@ -8,7 +8,9 @@ import math
 from pydantic import BaseModel, Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 from resight.bus import keys
+from resight.v1 import common_pb2
 
+from resight_drone_link import camera
 from resight_drone_link.camera import TELLO_DFOV_DEG
 from resight_drone_link.port import EMULATOR_HOST, EMULATOR_PORT
 from resight_drone_link.safety import Limits
@@ -66,7 +68,11 @@ class DroneLinkSettings(BaseSettings):
     # whoever decodes it, and the intrinsics attached to it
     camera_width_px: int = Field(960, ge=16, le=8192)
     camera_height_px: int = Field(720, ge=16, le=8192)
-    camera_dfov_deg: float = TELLO_DFOV_DEG  # DIAGONAL field of view → intrinsics attached to each frame
+    # the camera model attached to each frame (resight_drone_link.camera): "tello" = a published Tello
+    # calibration (shipped), a path = a camera_info YAML (resight calibrate camera), "fov" = the pinhole of
+    # CAMERA_DFOV_DEG alone (the DIAGONAL field of view), no distortion
+    camera_file: str = "tello"
+    camera_dfov_deg: float = TELLO_DFOV_DEG
     # access units received but not yet published; more are dropped oldest first (a gap: consumers
     # wait for the next key frame)
     video_queue: int = Field(90, ge=2, le=10_000)
@@ -108,9 +114,17 @@ class DroneLinkSettings(BaseSettings):
                 raise ValueError(f"RESIGHT_DRONE_LINK_{name.upper()} must be > 0, got {v}")
         if self.keepalive_period_s >= 15.0:
             raise ValueError("RESIGHT_DRONE_LINK_KEEPALIVE_PERIOD_S must be < 15 s (the Tello's auto-land)")
+        try:
+            camera.camera_model(self.camera_file, self.camera_width_px, self.camera_height_px, self.camera_dfov_deg)
+        except ValueError as exc:
+            raise ValueError(f"RESIGHT_DRONE_LINK_CAMERA_FILE: {exc}") from None
         if any(lo >= hi for lo, hi in zip(self.fence_min_m, self.fence_max_m, strict=True)):
             raise ValueError("RESIGHT_DRONE_LINK_FENCE_MIN_M must be below FENCE_MAX_M on every axis")
         return self
+
+    def camera_intrinsics(self) -> common_pb2.CameraIntrinsics:
+        """The intrinsics (and distortion) each video frame carries."""
+        return camera.intrinsics(self.camera_file, self.camera_width_px, self.camera_height_px, self.camera_dfov_deg)
 
     def limits(self) -> Limits:
         return Limits(

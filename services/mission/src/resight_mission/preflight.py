@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import numpy.typing as npt
-from resight import geometry
+from resight import camera_model, geometry
 from resight.render import PointMap, render
 from resight.v1 import common_pb2
 
@@ -215,6 +215,17 @@ def _refine(X: F64, uv: F64, K: F64, T_world_body: F64, T_body_camera: F64, tol_
     return T_new if np.hypot(d[0], d[1]) < 0.06 and score(T_new) >= score(T_world_body) else T_world_body
 
 
+def rectified(drone_rgb: U8, intr: common_pb2.CameraIntrinsics) -> tuple[U8, common_pb2.CameraIntrinsics]:
+    """The drone's frame mapped onto the pinhole of its camera (same fx, fy, cx, cy) when the lens
+    distorts (``intr.distortion``), with the pinhole's intrinsics: the rendered scene it is matched to and
+    the offset search's projection are a pinhole's. The image is undistorted once (the pre-flight runs
+    once; SIFT then matches like with like); a pinhole's frame passes as it is."""
+    if not camera_model.is_distorted(intr):
+        return drone_rgb, intr
+    u = camera_model.Undistorter(intr)
+    return u.image(drone_rgb), u.pinhole
+
+
 def preflight(
     drone_rgb: U8,
     pmap: PointMap,
@@ -225,6 +236,7 @@ def preflight(
     min_points: int = 30,
 ) -> PreflightResult:
     """Scene generation at the nominal seat, SIFT, the 2σ rule and the pose-offset search."""
+    drone_rgb, intr = rectified(drone_rgb, intr)
     K = geometry.K_of(intr)
     T_nom_wc = T_world_body_nominal @ T_body_camera
     view = render(pmap, T_nom_wc, intr)

@@ -18,7 +18,8 @@ import numpy.typing as npt
 from resight.geometry import intrinsics, intrinsics_from_hfov, make_T, rot_z
 from resight.v1 import common_pb2
 
-from resight_sim import bodies
+from resight_sim import bodies, props
+from resight_sim.camera import DroneCamera, DroneCameraConfig, i420_to_rgb
 from resight_sim.drone import DroneModel, DroneParams
 from resight_sim.rover import DepthParams, RgbdSensor, RoverModel, RoverParams
 from resight_sim.settings import SimSettings
@@ -40,6 +41,7 @@ def rover_intrinsics() -> common_pb2.CameraIntrinsics:
 
 
 def drone_intrinsics() -> common_pb2.CameraIntrinsics:
+    """The ideal pinhole of the 82.6° diagonal field of view (the drone camera with ``CAMERA_LENS=off``)."""
     f = math.hypot(960, 720) / 2 / math.tan(TELLO_DFOV_RAD / 2)
     return intrinsics(960, 720, f, f, 479.5, 359.5)
 
@@ -55,6 +57,9 @@ class SimConfig:
     rover: RoverParams = field(default_factory=RoverParams)
     depth: DepthParams = field(default_factory=DepthParams)
     drone: DroneParams = field(default_factory=DroneParams)
+    camera: DroneCameraConfig | None = None  # the drone cameras; None = the RESIGHT_SIM_CAMERA_* settings
+    board: props.BoardSpec | None = None  # a calibration board prop (placed with Simulation.place_board)
+    board_T_world: F64 | None = None  # where; None = 1 m ahead of the rover's start, at hover height
 
 
 class Simulation:
@@ -64,13 +69,17 @@ class Simulation:
         self.config = config = config or SimConfig()
         if config.drones < 0:
             raise ValueError(f"drones must be >= 0, got {config.drones}")
+        settings = SimSettings() if world is None or config.camera is None else None
         if world is None:
-            renderer = config.renderer or SimSettings().renderer
+            assert settings is not None
+            renderer = config.renderer or settings.renderer
             world = World.load(config.scene, config.seed, renderer)
         self.world = world
         self.t_s = 0.0
+        cam = config.camera if config.camera is not None else (settings or SimSettings()).drone_camera()
         self.rover_intrinsics = rover_intrinsics()
-        self.drone_intrinsics = drone_intrinsics()
+        # the drone cameras' true intrinsics and distortion (what a perfect calibration would give)
+        self._cameras: dict[str, DroneCamera] = {}
         self._sensor_rng = np.random.default_rng([config.seed, 1])
         self._rgbd = RgbdSensor(self._sensor_rng, config.depth)
         x, y, yaw = config.rover_start
@@ -93,7 +102,20 @@ class Simulation:
                 bx, by = -0.6, 0.4 * (i - (config.drones) / 2)
                 d.place(x + c * bx - s * by, y + s * bx + c * by, 0.0, yaw)
             self._drones[did] = d
+            self._cameras[did] = DroneCamera(cam, np.random.default_rng([config.seed, 30 + i]))
+        self.drone_camera_model = cam.lens
+        self.drone_intrinsics = cam.lens.intrinsics()
         mine = {self.rover.name} | {d.name for d in self._drones.values()}
+        if config.board is not None:
+            if props.BOARD_BODY not in self.world.body_names():
+                self.world.add_body(props.BOARD_BODY, props.board_quads(config.board))
+            x, y, yaw = config.rover_start
+            T_board = config.board_T_world
+            if T_board is None:
+                ahead = (x + 1.6 * math.cos(yaw), y + 1.6 * math.sin(yaw), 0.9)
+                T_board = props.facing(ahead, yaw)
+            self.world.set_body_pose(props.BOARD_BODY, T_board)
+            mine.add(props.BOARD_BODY)
         for name in self.world.body_names():
             if name not in mine:
                 self.world.set_body_pose(name, None)  # a shared world: hide other runs' vehicles
@@ -189,17 +211,64 @@ class Simulation:
     def drone_snapshot(self, drone_id: str | int) -> Snapshot:
         return self.drone(drone_id).T_world_camera, self.world.body_poses()
 
-    def drone_image(self, drone_id: str | int, snapshot: Snapshot | None = None) -> U8:
-        """The drone's forward camera, 720 x 960 x 3 RGB (Tello field of view)."""
-        d = self.drone(drone_id)
-        T, poses = snapshot or self.drone_snapshot(drone_id)
-        return self.world.render_rgb(T, self.drone_intrinsics, exclude=(d.name,), poses=poses)
+    def drone_camera(self, drone_id: str | int) -> DroneCamera:
+        """A drone's camera (lens and sensor state, ``resight_sim.camera``)."""
+        self.drone(drone_id)
+        return self._cameras[str(drone_id)]
 
-    def drone_video_frame(self, drone_id: str | int, snapshot: Snapshot | None = None) -> U8:
-        """``drone_image`` as YUV 4:2:0 planes for the H.264 encoder ((3 x 720 / 2) x 960: Y, U, V)."""
+    def place_board(self, T_world_board: F64 | None) -> None:
+        """Move the calibration board (``SimConfig.board``) to a pose; None hides it."""
+        if self.config.board is None:
+            raise ValueError("this simulation has no calibration board (SimConfig.board)")
+        self.world.set_body_pose(props.BOARD_BODY, T_world_board)
+
+    def board_views(
+        self, drone_id: str | int, n: int, seed: int, at: tuple[float, float, float, float] = (1.0, 0.0, 0.8, 0.0)
+    ) -> list[tuple[U8, F64]]:
+        """A calibration session: the drone held still at ``at`` (x, y, belly z in m, yaw in rad) and the
+        board (``SimConfig.board``) shown to its camera at ``n`` seeded poses (``props.board_poses_in_camera``:
+        whole board in view, tilted, near the centre and the corners). Each: the camera's picture
+        (``drone_image``, the lens and sensor included) and the true ``T_camera_board``."""
+        board = self.config.board
+        if board is None:
+            raise ValueError("this simulation has no calibration board (SimConfig.board)")
         d = self.drone(drone_id)
+        d.place(*at)
+        self._sync_world()
+        model = self.drone_camera(drone_id).model
+        poses = props.board_poses_in_camera(
+            board, model.project, model.width, model.height, n, np.random.default_rng(seed)
+        )
+        out = []
+        T_world_camera = d.T_world_camera
+        for T_camera_board in poses:
+            self.place_board(T_world_camera @ T_camera_board)
+            out.append((self.drone_image(drone_id), T_camera_board))
+        return out
+
+    def drone_image(self, drone_id: str | int, snapshot: Snapshot | None = None, scale: float = 1.0) -> U8:
+        """The drone's forward camera, RGB (720 x 960 x 3 at scale 1): its lens and sensor
+        (``resight_sim.camera``) applied to the world's picture, as the video decoder hands it over
+        (``drone_video_frame`` converted to RGB). ``scale`` renders the same camera at a lower resolution."""
+        cam = self.drone_camera(drone_id)
+        if cam.identity:
+            d = self.drone(drone_id)
+            T, poses = snapshot or self.drone_snapshot(drone_id)
+            return self.world.render_rgb(T, cam.maps(scale).render, exclude=(d.name,), poses=poses)
+        return i420_to_rgb(self.drone_video_frame(drone_id, snapshot, scale))
+
+    def drone_video_frame(self, drone_id: str | int, snapshot: Snapshot | None = None, scale: float = 1.0) -> U8:
+        """The drone camera's picture as YUV 4:2:0 planes for the H.264 encoder ((3 x 720 / 2) x 960:
+        Y, U, V): the world drawn as a pinhole a little wider than the lens, then bent by the lens and
+        exposed by the sensor (``DroneCamera.process``)."""
+        d = self.drone(drone_id)
+        cam = self._cameras[d.drone_id]
         T, poses = snapshot or self.drone_snapshot(drone_id)
-        return self.world.render_i420(T, self.drone_intrinsics, exclude=(d.name,), poses=poses)
+        planes = self.world.render_i420(T, cam.maps(scale).render, exclude=(d.name,), poses=poses)
+        if cam.identity:
+            return planes
+        cam.observe(self.t_s, T[:3, :3])
+        return cam.process(planes, scale)
 
     def drone_send(self, drone_id: str | int, text: str) -> str | None:
         """A Tello SDK command: the immediate reply (reads, errors), or None while a manoeuvre

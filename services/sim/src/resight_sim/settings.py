@@ -8,6 +8,8 @@ from typing import Literal
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from resight_sim.camera import CameraEffects, DroneCameraConfig, lens
+
 
 class SimSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="RESIGHT_SIM_", extra="ignore")
@@ -38,3 +40,29 @@ class SimSettings(BaseSettings):
     # seat drone "0" by hand at start (the seed's placement error, as the lock-step evaluation and a
     # reset over the bus do), so the stack's first world is reproducible too; off = the nominal seat
     seat_by_hand: bool = False
+    # the drone camera (resight_sim.camera): each a strength, off / nominal / harder
+    camera_lens: Literal["off", "nominal", "harder"] = "nominal"  # off = the ideal 82.6° pinhole
+    camera_file: Path | None = None  # a camera_info YAML for the simulated lens (wins over CAMERA_LENS)
+    camera_auto_exposure: Literal["off", "nominal", "harder"] = "nominal"
+    camera_white_balance: Literal["off", "nominal", "harder"] = "nominal"
+    camera_vignetting: Literal["off", "nominal", "harder"] = "nominal"
+    camera_noise: Literal["off", "nominal", "harder"] = "nominal"
+    camera_motion_blur: Literal["off", "nominal", "harder"] = "nominal"
+    camera_rolling_shutter: Literal["off", "nominal", "harder"] = "nominal"
+    # a calibration board prop (resight_sim.props): "chessboard:COLSxROWS:SQUARE_M" (inner corners),
+    # placed 1 m in front of the rover's start at the drone camera's height; "" = none
+    calibration_board: str = ""
+
+    def drone_camera(self) -> DroneCameraConfig:
+        """The drone camera these settings describe."""
+        return DroneCameraConfig(
+            lens(self.camera_lens, self.camera_file),
+            CameraEffects(
+                self.camera_auto_exposure,
+                self.camera_white_balance,
+                self.camera_vignetting,
+                self.camera_noise,
+                self.camera_motion_blur,
+                self.camera_rolling_shutter,
+            ),
+        )

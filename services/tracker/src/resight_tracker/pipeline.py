@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import numpy.typing as npt
-from resight import commands, geometry, vehicles, video
+from resight import camera_model, commands, geometry, vehicles, video
 from resight.v1 import common_pb2, drone_pb2, rover_pb2, tracker_pb2
 
 from resight_tracker.core import DroneTracker, Estimate, Motion, TrackerParams
@@ -141,6 +141,7 @@ class DroneTrackPipeline:
         self._latest_stamp_ns = 0  # of the frame in latest_image
         self.resumed = 0  # tracks taken over from a checkpoint
         self._resume_motion: tuple[F64, float, float, str] | None = None
+        self._undistorter: camera_model.Undistorter | None = None  # the lens of the frames, when they are distorted
 
     # -- time ---------------------------------------------------------------------------------
     def t_s(self, stamp_ns: int) -> float:
@@ -209,7 +210,7 @@ class DroneTrackPipeline:
             return Outputs()
         self.frames_seen += 1
         first = self.intrinsics is None
-        self.latest_image, self.intrinsics = img, msg.intrinsics
+        self.latest_image, self.intrinsics = self._rectified(img, msg.intrinsics)
         self._latest_stamp_ns = int(msg.header.stamp_ns)
         out = self._ask_handover_render() if first else Outputs()
         if self._resume is not None and self.tracker is None and self._handover is None:
@@ -225,6 +226,18 @@ class DroneTrackPipeline:
             out.renders.append(self._ask("anchor", T))
             self.anchor_renders += 1
         return out
+
+    def _rectified(self, img: U8, intr: common_pb2.CameraIntrinsics) -> tuple[U8, common_pb2.CameraIntrinsics]:
+        """A distorting lens's frame mapped onto its pinhole (same fx, fy, cx, cy), with the pinhole's
+        intrinsics: the renders the VO anchors on, its PnP and the locomotion model's projection are a
+        pinhole's. One ``cv2.remap`` of the grey image (maps built once per camera); a pinhole's frame
+        passes as it is."""
+        if not camera_model.is_distorted(intr):
+            return img, intr
+        u = self._undistorter
+        if u is None or u.source != intr:
+            u = self._undistorter = camera_model.Undistorter(intr)
+        return u.image(img), u.pinhole
 
     def on_state(self, msg: drone_pb2.DroneState) -> None:
         if not msg.stale:

@@ -44,6 +44,9 @@ GROUPS: dict[str, dict[str, str]] = {
         "landing": "resight_evals.landing",
         "all": "resight_evals.all",
     },
+    "calibrate": {
+        "camera": "resight.calibration",
+    },
 }
 
 

@@ -3,8 +3,10 @@
 isort:skip_file
 """
 
+from collections import abc as _abc
 from google.protobuf import descriptor as _descriptor
 from google.protobuf import message as _message
+from google.protobuf.internal import containers as _containers
 import builtins as _builtins
 import sys
 import typing as _typing
@@ -129,7 +131,9 @@ Global___Pose: _TypeAlias = Pose  # noqa: Y015
 
 @_typing.final
 class CameraIntrinsics(_message.Message):
-    """Pinhole intrinsics in pixels; distortion-free (images are rectified at the driver edge)."""
+    """Pinhole intrinsics in pixels (OpenCV camera frame: x right, y down, z forward), and the lens's
+    distortion when the image is not rectified.
+    """
 
     DESCRIPTOR: _descriptor.Descriptor
 
@@ -139,12 +143,21 @@ class CameraIntrinsics(_message.Message):
     FY_FIELD_NUMBER: _builtins.int
     CX_FIELD_NUMBER: _builtins.int
     CY_FIELD_NUMBER: _builtins.int
+    DISTORTION_MODEL_FIELD_NUMBER: _builtins.int
+    DISTORTION_FIELD_NUMBER: _builtins.int
     width: _builtins.int
     height: _builtins.int
     fx: _builtins.float
     fy: _builtins.float
     cx: _builtins.float
     cy: _builtins.float
+    distortion_model: _builtins.str
+    """"" or "none": the image is distortion-free (a pinhole); "plumb_bob": OpenCV's radial-tangential
+    model with `distortion` = [k1, k2, p1, p2, k3] (ROS camera_info's names and order), unitless, on
+    normalised image coordinates (so the same at any image scale).
+    """
+    @_builtins.property
+    def distortion(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
     def __init__(
         self,
         *,
@@ -154,10 +167,12 @@ class CameraIntrinsics(_message.Message):
         fy: _builtins.float = ...,
         cx: _builtins.float = ...,
         cy: _builtins.float = ...,
+        distortion_model: _builtins.str = ...,
+        distortion: _abc.Iterable[_builtins.float] | None = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["cx", b"cx", "cy", b"cy", "fx", b"fx", "fy", b"fy", "height", b"height", "width", b"width"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["cx", b"cx", "cy", b"cy", "distortion", b"distortion", "distortion_model", b"distortion_model", "fx", b"fx", "fy", b"fy", "height", b"height", "width", b"width"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
