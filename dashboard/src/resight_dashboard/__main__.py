@@ -10,7 +10,7 @@ import sys
 import uvicorn
 from resight import logs
 from resight.bus.node import Node
-from resight.runtime import Heartbeat, die_with_launcher, install_stop_signals
+from resight.runtime import Heartbeat, die_with_launcher, install_stop_signals, stand_by
 from resight.settings import BusSettings, EnvSettings
 
 from resight_dashboard.app import create_app
@@ -33,6 +33,8 @@ def bind(host: str, port: int) -> socket.socket:
 def main() -> int:
     die_with_launcher()
     logs.configure("dashboard")
+    if os.environ.get("RESIGHT_STANDBY") == "1" and not stand_by("dashboard", None):
+        return 0
     try:
         settings, env, bus = DashboardSettings(), EnvSettings(), BusSettings()
         token, generated = resolve_token(settings, env)

@@ -125,6 +125,23 @@ def install_stop_signals() -> threading.Event:
     return stop
 
 
+def stand_by(name: str, prepare: Callable[[], None] | None) -> bool:
+    """A standby: warm up, then wait for the launcher's ``go`` (True) or anything else (False)."""
+    t0 = time.monotonic()
+    if prepare is not None:
+        prepare()
+    log.info("%s standing by (pid %d, ready in %.1f s): takes over when the running one exits",
+             name, os.getpid(), time.monotonic() - t0)  # fmt: skip
+    try:
+        line = sys.stdin.readline()
+    except (OSError, ValueError, KeyboardInterrupt):
+        return False
+    if line.strip() != "go":
+        return False
+    log.info("%s: standby taking over (pid %d)", name, os.getpid())
+    return True
+
+
 def run_service(
     name: str,
     factory: Callable[[Node], Service],
@@ -132,13 +149,20 @@ def run_service(
     bus: BusSettings | None = None,
     instance: str | None = None,
     stop: threading.Event | None = None,
+    prepare: Callable[[], None] | None = None,
 ) -> None:
-    """Open the session, start the service with a heartbeat, wait for a stop signal, close."""
+    """Open the session, start the service with a heartbeat, wait for a stop signal, close.
+
+    ``prepare``: what the service would otherwise load on its first use (JIT kernels, lazily imported
+    libraries). A standby process (``RESIGHT_STANDBY=1``, started by the launcher) runs it, then waits
+    for ``go`` on its stdin before it opens its session; any other line or end of file ends it quietly."""
     die_with_launcher()
     logs.configure(name)
     # `kill -USR1 <pid>` prints every thread's stack to stderr (the launcher prefixes it): a stuck
     # service can be diagnosed in place
     faulthandler.register(signal.SIGUSR1, all_threads=True)
+    if os.environ.get("RESIGHT_STANDBY") == "1" and not stand_by(name, prepare):
+        return
     bus = bus or BusSettings()
     instance = instance or os.environ.get("RESIGHT_INSTANCE", "0")
     stop = stop or install_stop_signals()

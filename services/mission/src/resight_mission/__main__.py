@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from resight.render import warmup
 from resight.runtime import run_service
 
 from resight_mission.service import MissionService
@@ -10,7 +11,7 @@ from resight_mission.settings import MissionSettings
 
 def main() -> None:
     settings = MissionSettings()
-    run_service("mission", lambda node: MissionService(node, settings), bus=settings.bus)
+    run_service("mission", lambda node: MissionService(node, settings), bus=settings.bus, prepare=warmup)
 
 
 if __name__ == "__main__":

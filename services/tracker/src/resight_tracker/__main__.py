@@ -10,7 +10,7 @@ from resight_tracker.settings import TrackerSettings
 
 def main() -> None:
     settings = TrackerSettings()
-    run_service("tracker", lambda node: TrackerService(node, settings))
+    run_service("tracker", lambda node: TrackerService(node, settings), prepare=TrackerService.preload)
 
 
 if __name__ == "__main__":

@@ -91,7 +91,7 @@ class TrackerService:
     def start(self) -> None:
         n = self.node
         self._load_checkpoints()
-        threading.Thread(target=self._preload, name="tracker:preload", daemon=True).start()
+        threading.Thread(target=self.preload, name="tracker:preload", daemon=True).start()
         self.map.start()
         for d in self.settings.drone_ids:
             # every frame, in order (an H.264 unit lost breaks the units after it): each is decoded,
@@ -163,7 +163,7 @@ class TrackerService:
                     self.node.warn_once("tracker checkpoint", f"tracker checkpoint {path} not written: {exc}")
 
     @staticmethod
-    def _preload() -> None:
+    def preload() -> None:
         """What the first hand-over needs, loaded while nothing waits for it: filterpy (scipy.stats)
         and the render kernels (the local fallback)."""
         fusion.preload()

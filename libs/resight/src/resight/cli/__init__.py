@@ -42,6 +42,7 @@ GROUPS: dict[str, dict[str, str]] = {
         "relocalization": "resight_evals.relocalization",
         "scene-matching": "resight_evals.scene_matching",
         "landing": "resight_evals.landing",
+        "chaos": "resight_evals.chaos",
         "all": "resight_evals.all",
     },
     "calibrate": {

@@ -17,7 +17,11 @@ Settings (environment): ``RESIGHT_ROUTER_LISTEN`` or ``RESIGHT_BUS_LISTEN`` (rou
 ``<hostname>-<first 6 of its router's Zenoh id>``, so every host's launcher is told apart),
 ``RESIGHT_DASHBOARD_PORT``
 (default 8765), ``RESIGHT_ROUTER_CONNECT`` (other routers to connect to, default none),
-``RESIGHT_PROFILE`` (default ``sim``).
+``RESIGHT_PROFILE`` (default ``sim``), ``RESIGHT_LAUNCHER_SPARES`` (services that get a standby process,
+warmed up and waiting, that takes over at once when the running one dies: ``all`` — the default, every
+service but the simulator —, ``none``, or a comma-separated list; each costs the memory of one more process
+of that service), ``RESIGHT_LAUNCHER_SPARE_DELAY_S`` (the stack's age before the first standby starts, and
+the wait before a used one is replaced; default 10).
 """
 
 from __future__ import annotations
@@ -213,6 +217,31 @@ def router_settings(listen: list[str] | None, connect: list[str] | None) -> BusS
     return BusSettings(**kwargs)  # type: ignore[arg-type]
 
 
+def spares_setting(names: list[str]) -> tuple[list[str], float]:
+    """``RESIGHT_LAUNCHER_SPARES`` against the services this launcher runs, and the standby delay."""
+    raw = os.environ.get("RESIGHT_LAUNCHER_SPARES", "all").strip().lower()
+    if raw in ("", "all"):
+        spares = [n for n in names if n != "sim"]  # the simulator is the world: a new one is a new world
+    elif raw == "none":
+        spares = []
+    else:
+        spares = [n.strip() for n in raw.split(",") if n.strip()]
+        unknown = sorted(set(spares) - set(names))
+        if unknown:
+            raise SetupError(
+                f"RESIGHT_LAUNCHER_SPARES: {', '.join(unknown)} not in this stack ({', '.join(names)}); "
+                "or all / none"
+            )
+    text = os.environ.get("RESIGHT_LAUNCHER_SPARE_DELAY_S", "10")
+    try:
+        delay = float(text)
+    except ValueError:
+        raise SetupError(f"RESIGHT_LAUNCHER_SPARE_DELAY_S: not a number of seconds: {text!r}") from None
+    if not delay >= 0:
+        raise SetupError(f"RESIGHT_LAUNCHER_SPARE_DELAY_S must be >= 0, got {text!r}")
+    return spares, delay
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         specs = select_services(args.profile, args.only, parse_added(args.add))
@@ -234,6 +263,11 @@ def run(args: argparse.Namespace) -> int:
     if not available and not args.router_only:
         log.warning("profile %s has no installed service yet; running the router alone", args.profile)
     try:
+        spares, spare_delay_s = spares_setting([s.name for s in available])
+    except SetupError as exc:
+        err(f"resight up: {exc}")
+        return 2
+    try:
         launcher = Launcher(
             available,
             bus,
@@ -241,6 +275,8 @@ def run(args: argparse.Namespace) -> int:
             data_dir=paths.data_dir(),
             instance=os.environ.get("RESIGHT_INSTANCE", "0"),
             launcher_id=launcher_id,
+            spares=spares,
+            spare_delay_s=spare_delay_s,
         )
     except ValueError as exc:
         err(f"resight up: {exc}")

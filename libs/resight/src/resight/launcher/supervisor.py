@@ -4,6 +4,13 @@ Each child is ``sys.executable -m <module>`` in its own process group (so a term
 only the launcher, and stopping a child also stops whatever it spawned), with its stdout and stderr
 merged and every line prefixed ``[name] ``. A child that exits while the stack is up is restarted
 after a back-off: 0.1 s first, doubling up to 10 s, reset once it has stayed up for 30 s.
+
+Standby processes: for the services named in ``spares`` (``RESIGHT_LAUNCHER_SPARES``), once the stack has
+been up ``spare_delay_s`` a second process of the service is started with ``RESIGHT_STANDBY=1``: it
+imports and warms up everything (:func:`resight.runtime.run_service`'s ``prepare``), then waits on its
+stdin. When the running one exits, the standby is told ``go`` and takes over within a fraction of a second
+(no interpreter start, no imports, no JIT caches to load), and a new standby is started ``spare_delay_s``
+later. A standby has no session and costs memory only.
 :meth:`Launcher.stop` sends SIGTERM to every child's process group, SIGKILL after 4 s, and then
 kills any descendant that escaped its group, so nothing is left behind.
 """
@@ -70,6 +77,10 @@ class Child:
     last_exit: int | None = None
     reader: threading.Thread | None = None
     history: list[int] = field(default_factory=list)  # pids, oldest first
+    spare: subprocess.Popen[bytes] | None = None  # a standby process of the service, ready to take over
+    spare_reader: threading.Thread | None = None
+    spare_at: float | None = None  # when to start the next standby (None: this service has none)
+    takeovers: int = 0  # exits answered by the standby taking over
 
     @property
     def pid(self) -> int | None:
@@ -104,6 +115,8 @@ class Launcher:
         restart: RestartPolicy | None = None,
         term_timeout_s: float = 4.0,
         poll_s: float = 0.05,
+        spares: Sequence[str] = (),
+        spare_delay_s: float = 10.0,
     ) -> None:
         if bus.mode != "router":
             raise ValueError(f"the launcher's session must be mode=router, got {bus.mode!r}")
@@ -131,6 +144,11 @@ class Launcher:
         self.term_timeout_s = term_timeout_s
         self.poll_s = poll_s
         self.children: dict[str, Child] = {s.name: Child(s) for s in specs}
+        unknown = sorted(set(spares) - set(names))
+        if unknown:
+            raise ValueError(f"RESIGHT_LAUNCHER_SPARES: no such service in this stack: {', '.join(unknown)}")
+        self.spares = tuple(spares)
+        self.spare_delay_s = spare_delay_s
         self.session: zenoh.Session | None = None
         self.node: Node | None = None
         self._out_lock = threading.Lock()
@@ -164,11 +182,14 @@ class Launcher:
             raise RuntimeError(f"cannot open the router on {self.listen} (RESIGHT_BUS_LISTEN): {exc}") from exc
         self.node = Node(self.bus, session=self.session)
         self.launcher_id = self._launcher_id or default_launcher_id(str(self.session.info.zid()))
-        self._heartbeat = Heartbeat(self.node, "launcher", self.launcher_id)
+        self._heartbeat = Heartbeat(self.node, "launcher", self.launcher_id, counters=self)
         self._heartbeat.start()
         log.info("router listening on %s", self.listen)
-        for child in self.children.values():
+        now = time.monotonic()
+        for i, child in enumerate(self.children.values()):
             self._spawn(child)
+            if child.spec.name in self.spares:  # after the stack is up, one at a time
+                child.spare_at = now + self.spare_delay_s + 2.0 * i
         self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
         self._supervisor.start()
 
@@ -193,12 +214,23 @@ class Launcher:
         env.pop("RESIGHT_BUS_CONFIG_FILE", None)
         return env
 
-    def _spawn(self, child: Child) -> None:
-        spec = child.spec
-        proc = subprocess.Popen(
+    def health_counters(self) -> dict[str, float]:
+        with self._lock:
+            ready = sum(c.spare is not None and c.spare.poll() is None for c in self.children.values())
+            return {
+                "launcher.spares_ready": float(ready),
+                "launcher.takeovers": float(sum(c.takeovers for c in self.children.values())),
+                "launcher.restarts": float(sum(c.restarts for c in self.children.values())),
+            }
+
+    def _popen(self, spec: ServiceSpec, standby: bool) -> subprocess.Popen[bytes]:
+        env = self.child_env(spec)
+        if standby:
+            env["RESIGHT_STANDBY"] = "1"
+        return subprocess.Popen(
             [sys.executable, "-m", spec.module],
-            env=self.child_env(spec),
-            stdin=subprocess.DEVNULL,
+            env=env,
+            stdin=subprocess.PIPE if standby else subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             # no preexec function: Python code between fork and exec in this threaded process can
@@ -206,6 +238,38 @@ class Launcher:
             # in pthread_cond_destroy); the child asks for PDEATHSIG itself (runtime.die_with_launcher)
             start_new_session=True,
         )
+
+    def _spawn_spare(self, child: Child) -> None:
+        proc = self._popen(child.spec, standby=True)
+        assert proc.stdout is not None
+        child.spare, child.spare_at = proc, None
+        child.spare_reader = threading.Thread(
+            target=self._pump, args=(child.spec.name, proc.stdout), name=f"out:{child.spec.name}:spare", daemon=True
+        )
+        child.spare_reader.start()
+        log.info("started a standby %s (pid %d)", child.spec.name, proc.pid)
+
+    def _take_over(self, child: Child, now: float) -> bool:
+        """The standby of ``child`` takes over from the process that exited; False when it cannot."""
+        spare, child.spare = child.spare, None
+        if spare is None or spare.poll() is not None or spare.stdin is None:
+            return False
+        try:
+            spare.stdin.write(b"go\n")
+            spare.stdin.close()
+        except OSError:
+            return False
+        child.proc, child.reader, child.started_at, child.restart_at = spare, child.spare_reader, now, None
+        child.spare_reader = None
+        child.history.append(spare.pid)
+        child.restarts += 1
+        child.takeovers += 1
+        child.spare_at = now + self.spare_delay_s
+        return True
+
+    def _spawn(self, child: Child) -> None:
+        spec = child.spec
+        proc = self._popen(spec, standby=False)
         assert proc.stdout is not None
         child.proc, child.started_at, child.restart_at = proc, time.monotonic(), None
         child.history.append(proc.pid)
@@ -225,16 +289,34 @@ class Launcher:
                     self._check(child, now)
 
     def _check(self, child: Child, now: float) -> None:
+        spare = child.spare
+        if spare is not None and spare.poll() is not None:  # a standby that died standing by
+            log.warning("standby %s exited with %s; another in %.0f s", child.spec.name,
+                        _describe_exit(spare.returncode), self.spare_delay_s)  # fmt: skip
+            self._reap_group(spare.pid)
+            child.spare, child.spare_at = None, now + self.spare_delay_s
         proc = child.proc
         if proc is not None and child.restart_at is None:
             code = proc.poll()
             if code is None:
+                if child.spare is None and child.spare_at is not None and now >= child.spare_at:
+                    self._spawn_spare(child)
                 return
             uptime = now - child.started_at
             child.last_exit = code
+            self._reap_group(proc.pid)
+            if self._take_over(child, now):
+                assert child.proc is not None
+                log.warning(
+                    "%s exited with %s after %.1f s; its standby (pid %d) took over",
+                    child.spec.name,
+                    _describe_exit(code),
+                    uptime,
+                    child.proc.pid,
+                )
+                return
             child.delay_s = self.restart.next_delay(child.delay_s, uptime)
             child.restart_at = now + child.delay_s
-            self._reap_group(proc.pid)
             log.warning(
                 "%s exited with %s after %.1f s; restarting in %.2f s",
                 child.spec.name,
@@ -267,6 +349,7 @@ class Launcher:
         if self._supervisor is not None:
             self._supervisor.join(timeout=2.0)
         procs = [c.proc for c in self.children.values() if c.proc is not None]
+        procs += [c.spare for c in self.children.values() if c.spare is not None]
         descendants = _descendants([p.pid for p in procs])
         for p in procs:
             if p.poll() is None:
@@ -292,8 +375,9 @@ class Launcher:
             except psutil.Error:
                 pass
         for c in self.children.values():
-            if c.reader is not None:
-                c.reader.join(timeout=1.0)
+            for reader in (c.reader, c.spare_reader):
+                if reader is not None:
+                    reader.join(timeout=1.0)
         if self._heartbeat is not None:
             self._heartbeat.close()
         if self.node is not None:
