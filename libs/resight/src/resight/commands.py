@@ -47,6 +47,8 @@ class CommandedMotion:
 
 
 def _cm(v_m: float) -> float:
+    if not math.isfinite(v_m * 100.0):
+        raise ValueError(f"command distance {v_m:g} m is not finite or out of range")
     return round(v_m * 100.0) / 100.0
 
 
@@ -63,6 +65,6 @@ def commanded_motion(
     if cmd.kind == Kind.KIND_GO:
         t = cmd.target_m
         return CommandedMotion(np.array([_cm(t.x), _cm(t.y), _cm(t.z)]), 0.0)
-    if cmd.kind == Kind.KIND_ROTATE and math.isfinite(cmd.angle_rad):
+    if cmd.kind == Kind.KIND_ROTATE and math.isfinite(math.degrees(cmd.angle_rad)):
         return CommandedMotion(np.zeros(3), math.radians(round(math.degrees(cmd.angle_rad))))
     return None

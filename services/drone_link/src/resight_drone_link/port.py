@@ -124,13 +124,28 @@ class _ExceptionToText(logging.Filter):
     """djitellopy logs the exception OBJECT (``LOGGER.error(e)``) when its state thread dies. A handler
     that keeps records (pytest's log capture, a MemoryHandler, a queue) then keeps the exception's
     traceback, its frame, and the dead receiver's still-bound socket on port 8890 — so the restarted
-    receiver could never bind. Turning the message into text drops that reference."""
+    receiver could never bind. Turning the message into text drops that reference.
+
+    It also lets each kind of djitellopy warning or error (its text up to the first colon) through once:
+    it logs one for every bad state datagram, which the port counts itself (``LinkStats``)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._seen: set[tuple[int, str]] = set()
+        self._lock = threading.Lock()
 
     def filter(self, record: logging.LogRecord) -> bool:
         if isinstance(record.msg, BaseException):
             exc = record.msg
             record.msg = f"{type(exc).__name__}: {exc}"
             record.args = None
+        if record.levelno < logging.WARNING:
+            return True
+        kind = (record.levelno, record.getMessage().split(":", 1)[0])
+        with self._lock:
+            if kind in self._seen:
+                return False
+            self._seen.add(kind)
         return True
 
 
@@ -186,6 +201,7 @@ class DjiTelloPort:
         self._interrupt = threading.Event()  # set by emergency: the exchange in progress stops waiting
         self._stats_lock = threading.Lock()
         self._stats = LinkStats()
+        self._warned: set[str] = set()  # the kinds of bad input warned about (_bad)
         self._resync = False
         self._last_send = 0.0
         self._state: tuple[StateSample, float] | None = None
@@ -209,6 +225,16 @@ class DjiTelloPort:
         with self._stats_lock:
             setattr(self._stats, what, getattr(self._stats, what) + 1)
             self._stats.last_error = error
+
+    def _bad(self, what: str, kind: str, error: str) -> None:
+        """Count one bad input in ``LinkStats.<what>``; the first of each ``kind`` is warned about, the
+        later ones only counted (a drone, or anything on its address, sending garbage floods no log)."""
+        self._count(what, error)
+        with self._stats_lock:
+            first = kind not in self._warned
+            self._warned.add(kind)
+        if first:
+            log.warning("drone %s: %s: %s (the next ones only counted in %s)", self.drone_id, kind, error, what)
 
     def _udp(self) -> dict[str, Any] | None:
         drones = self._tello_module().drones
@@ -359,21 +385,18 @@ class DjiTelloPort:
                 time.sleep(0.05)
                 continue
             failing_since = None
-            self._count("bad_datagrams", "state receiver ended on a bad datagram")
             self._count("state_restarts", "state receiver restarted")
-            log.warning("drone %s: djitellopy's state receiver stopped on a bad datagram; restarted", self.drone_id)
+            self._bad("bad_datagrams", "djitellopy's state receiver stopped on a bad datagram", "restarted")
 
     def _on_state(self, st: object) -> None:
         """Each state dict djitellopy parsed (in its receiver thread): ours to convert, or count."""
         if not isinstance(st, dict) or not st:  # {} = djitellopy's answer to an "ok" datagram
-            self._count("bad_datagrams", f"empty or unparsable state datagram: {st!r}")
-            log.warning("drone %s: skipped an empty state datagram", self.drone_id)
+            self._bad("bad_datagrams", "skipped an empty state datagram", f"no fields: {st!r}"[:80])
             return
         try:
             self._state = (tello_text.state_from_fields(st), time.monotonic())
         except TelloParseError as exc:
-            self._count("bad_datagrams", str(exc))
-            log.warning("drone %s: skipped a bad state datagram: %s", self.drone_id, exc)
+            self._bad("bad_datagrams", "skipped a bad state datagram", str(exc))
 
     def _watch(self) -> None:
         restarter: threading.Thread | None = None
@@ -382,9 +405,8 @@ class DjiTelloPort:
             if udp is None:
                 continue
             if (restarter is None or not restarter.is_alive()) and not self._state_receiver_alive():
-                self._count("bad_datagrams", "state receiver died")
                 self._count("state_restarts", "state receiver restarted")
-                log.warning("drone %s: djitellopy's state receiver died (bad datagram); restarting it", self.drone_id)
+                self._bad("bad_datagrams", "djitellopy's state receiver died (bad datagram)", "restarting it")
                 restarter = threading.Thread(
                     target=self._state_receiver_loop,
                     name=f"resight-{self.drone_id} ({STATE_RECEIVER_NAME})",
@@ -424,6 +446,7 @@ class DjiTelloPort:
             "video.units": float(st.units),
             "video.keyframes": float(st.keyframes),
             "video.foreign_datagrams": float(st.foreign_datagrams),
+            "video.garbage": float(st.garbage),
             "video.dropped_units": float(self.video_dropped),
         }
 

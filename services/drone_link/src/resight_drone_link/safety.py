@@ -76,8 +76,8 @@ class Plan:
 
 
 def _cm(value_m: float, what: str) -> int:
-    if not math.isfinite(value_m):
-        raise Rejected(f"{what} is not finite")
+    if not math.isfinite(value_m * 100.0):  # 1e307 m is finite, its centimetres are not
+        raise Rejected(f"{what} is not finite" if not math.isfinite(value_m) else f"{what} {value_m:g} m out of range")
     return int(round(value_m * 100.0))
 
 
@@ -148,8 +148,8 @@ def plan(cmd: drone_pb2.DroneCommand, ctx: Context, limits: Limits) -> Plan:
         timeout = limits.reply_margin_s + 2.0 * (cm / 100.0) / limits.nominal_speed_mps
         return Plan(f"{word} {cm}", timeout)
     if kind == Kind.KIND_ROTATE:
-        if not math.isfinite(cmd.angle_rad):
-            raise Rejected("rotate angle_rad is not finite")
+        if not math.isfinite(math.degrees(cmd.angle_rad)):  # 1e308 rad is finite, its degrees are not
+            raise Rejected(f"rotate angle_rad {cmd.angle_rad:g} is not finite or out of range")
         deg = int(round(math.degrees(abs(cmd.angle_rad))))
         if not SDK_ROTATE_DEG[0] <= deg <= SDK_ROTATE_DEG[1]:
             raise Rejected(

@@ -422,3 +422,22 @@ class DroneLinkService:
     def close(self) -> None:
         for link in self.links.values():
             link.close()
+
+    def health_counters(self) -> dict[str, float]:
+        """Over every drone: state datagrams and replies that did not parse (garbage is counted here and
+        warned once), receiver restarts, and the video receiver's counters (``video.garbage``: datagram
+        runs that are not H.264)."""
+        out: dict[str, float] = {}
+        for link in self.links.values():
+            st = link.port.stats()
+            counters = {
+                "link.bad_datagrams": float(st.bad_datagrams),
+                "link.bad_replies": float(st.bad_replies),
+                "link.state_restarts": float(st.state_restarts),
+            }
+            video_stats = getattr(link.port, "video_stats", None)  # DjiTelloPort's; not every TelloPort has one
+            if callable(video_stats):
+                counters.update(video_stats())
+            for k, v in counters.items():
+                out[k] = out.get(k, 0.0) + v
+        return out

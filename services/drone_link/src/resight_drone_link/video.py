@@ -25,6 +25,7 @@ log = logging.getLogger(__name__)
 
 DATAGRAM_BYTES = 1460  # the Tello's video datagram size: a shorter one ends an access unit
 MAX_UNIT_BYTES = 2_000_000  # a unit this big without a short datagram is not a Tello stream
+START_CODES = (b"\x00\x00\x01", b"\x00\x00\x00\x01")  # Annex B
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,7 @@ class ReceiverStats:
     keyframes: int = 0
     foreign_datagrams: int = 0  # from another address than the drone's
     oversized: int = 0  # bytes thrown away: no unit end within MAX_UNIT_BYTES
+    garbage: int = 0  # datagram runs (up to a short one) from the drone that are not H.264: no start code first
     last_unit_monotonic: float = 0.0
 
 
@@ -101,9 +103,21 @@ class H264Receiver:
                     buf.clear()
                 continue
             stamp = time.time_ns()
-            for unit in video.split_access_units(bytes(buf)):
-                self._emit(unit, stamp)
+            data = bytes(buf)
             buf.clear()
+            if not data.startswith(START_CODES):  # every unit the drone sends begins with one
+                self.stats.garbage += 1
+                if self.stats.garbage == 1:
+                    log.warning(
+                        "drone %s: %d video bytes that are not H.264 (no start code first: %r); dropped, "
+                        "the next ones only counted (video.garbage)",
+                        self.drone_id,
+                        len(data),
+                        data[:8],
+                    )
+                continue
+            for unit in video.split_access_units(data):
+                self._emit(unit, stamp)
 
     def _emit(self, data: bytes, stamp_ns: int) -> None:
         self._seq += 1
