@@ -53,6 +53,11 @@ class MissionSetup:
     # seat placement by hand: the σ the hand-over's covariance starts from (position m, yaw rad)
     seat_sigma_m: float = 0.01
     seat_sigma_rad: float = math.radians(1.0)
+    # Where a drone that landed on the deck may sit: its centre within this of the deck's centre on each
+    # axis (half the deck, 0.15 m, less half the drone). The pre-flight's fallback seats span it.
+    landing_spread_m: float = 0.10
+    deck_size_m: float = vehicles.DECK_SIZE_M  # square, centred on T_base_deck, its top at T_base_deck's z
+    guard_height_m: float = vehicles.GUARD_HEIGHT_M  # the guards round the deck stand this high above it
 
 
 @dataclass(frozen=True)
@@ -62,11 +67,20 @@ class PreflightInputs:
     T_world_body_nominal: F64
     T_body_camera: F64
     min_points: int
+    fallback_seats: tuple[F64, ...] = ()  # where to search from when the nominal seat's scene does not do
+    deck_edges: tuple[F64, ...] = ()  # the deck guards' top edges (world): the drone's own rover, not matched
 
     def run(self, pmap: PointMap) -> PreflightResult:
         """Scene generation at the nominal seat, SIFT, the 2σ rule and the pose-offset search (pure)."""
         return preflight(
-            self.image, pmap, self.T_world_body_nominal, self.T_body_camera, self.intrinsics, min_points=self.min_points
+            self.image,
+            pmap,
+            self.T_world_body_nominal,
+            self.T_body_camera,
+            self.intrinsics,
+            min_points=self.min_points,
+            fallback_seats=self.fallback_seats,
+            deck_edges=self.deck_edges,
         )
 
 
@@ -100,6 +114,9 @@ class MissionPipeline:
         self._silent_s = math.inf  # without a fresh DroneState, as of ``_counted_to``
         self._counted_to = -math.inf
         self._resumed_at: float | None = None  # restored from a checkpoint at; waiting for fresh inputs
+        # where the drone touched down at the end of the last mission, rover base frame (T_base_body; it
+        # moves with the rover); None before any landing and once the drone flies again
+        self.touchdown_in_base: F64 | None = None
 
     # -- inputs -------------------------------------------------------------------------------
     def on_state(self, m: drone_pb2.DroneState, now: float) -> None:
@@ -107,6 +124,8 @@ class MissionPipeline:
         if not m.stale:  # a stale one (no datagram for drone_link's 0.35 s) changes nothing here
             self.latest.fresh_state_t = now
             self._silent_s = 0.0
+            if m.flying:
+                self.touchdown_in_base = None
 
     def on_pose(self, m: tracker_pb2.TrackedPose, now: float) -> None:
         self.latest.pose, self.latest.pose_t = m, now
@@ -114,6 +133,7 @@ class MissionPipeline:
         if h is not None and m.handover_id == h[0]:
             self._handover = None
             self._preflight = (True, h[2])
+        self._remember_touchdown(m)
 
     def on_video(self, m: drone_pb2.DroneVideoFrame) -> None:
         self.latest.video, self.latest.video_error = m, ""
@@ -311,14 +331,76 @@ class MissionPipeline:
         return actions, changed
 
     # -- the pre-flight and the capture ---------------------------------------------------------------
+    def _T_world_base(self) -> F64:
+        rover = self.latest.rover
+        return geometry.pose_to_T(rover.T_world_base) if rover is not None else np.eye(4)
+
+    def _remember_touchdown(self, m: tracker_pb2.TrackedPose) -> None:
+        """While the drone lands and once it is down, its tracked pose is where the next pre-flight
+        starts: kept in the rover's base frame (the deck carries it when the rover drives), on the deck's
+        surface (the seat's height, level), the last one before the next take-off."""
+        if self.machine.state not in (State.LANDING, State.LANDED) or m.lost or not m.HasField("T_world_body"):
+            return
+        T_base_body = geometry.inv_T(self._T_world_base()) @ geometry.pose_to_T(m.T_world_body)
+        if not np.all(np.isfinite(T_base_body)):
+            return
+        yaw = geometry.yaw_of(T_base_body)
+        seat_z = float(self.setup.T_base_seat[2, 3])
+        self.touchdown_in_base = geometry.make_T(geometry.rot_z(yaw), (T_base_body[0, 3], T_base_body[1, 3], seat_z))
+
+    def _touchdown_on_deck(self) -> F64 | None:
+        """The remembered touchdown, when it lies on the deck (a drone landed in place elsewhere is not)."""
+        T = self.touchdown_in_base
+        if T is None:
+            return None
+        d = T[:2, 3] - self.setup.T_base_deck[:2, 3]
+        return T if bool(np.all(np.abs(d) <= self.setup.landing_spread_m + 0.02)) else None
+
     def nominal_seat(self) -> F64:
-        """Where the drone is expected before take-off: its seat on the deck (from the rover's pose) or
-        its known waiting place."""
+        """Where the drone is expected before take-off: its known waiting place, or on the deck (from the
+        rover's pose) where it touched down after the last mission, or its seat when it has not landed
+        there yet (put on the deck by hand)."""
         if self.setup.start_T_world_body is not None:
             return self.setup.start_T_world_body
-        rover = self.latest.rover
-        T_wb = geometry.pose_to_T(rover.T_world_base) if rover is not None else np.eye(4)
-        return T_wb @ self.setup.T_base_seat
+        touchdown = self._touchdown_on_deck()
+        return self._T_world_base() @ (touchdown if touchdown is not None else self.setup.T_base_seat)
+
+    def fallback_seats(self) -> tuple[F64, ...]:
+        """Where else on the deck the pre-flight searches from when the nominal seat's scene does not do
+        (world frame): the seat, the deck's centre and a ring around it at 0.6 × the landing spread
+        (with the search's own reach they cover the deck), each level at the seat's height and heading,
+        nearest the seat first; none for a drone that waits off the deck."""
+        if self.setup.start_T_world_body is not None:
+            return ()
+        s = self.setup
+        seat, deck = s.T_base_seat, s.T_base_deck
+        r = 0.6 * s.landing_spread_m
+        ring = [(dx, dy) for dx in (r, 0.0, -r) for dy in (0.0, r, -r) if (dx, dy) != (0.0, 0.0)]
+        places = [(float(seat[0, 3]), float(seat[1, 3]))] + [
+            (float(deck[0, 3]) + dx, float(deck[1, 3]) + dy) for dx, dy in [(0.0, 0.0), *ring]
+        ]
+        T_wb, nominal = self._T_world_base(), self.nominal_seat()
+        out = []
+        for x, y in places:
+            T = T_wb @ geometry.make_T(seat[:3, :3], (x, y, float(seat[2, 3])))
+            if float(np.linalg.norm(T[:2, 3] - nominal[:2, 3])) > 0.01:
+                out.append(T)
+        return tuple(out)
+
+    def deck_edges(self) -> tuple[F64, ...]:
+        """The top edges of the four guards round the deck (world, (2, 3) each, from the rover's pose): what
+        the drone sees of its own rover, which the rover's reconstruction does not hold; none for a drone
+        that waits off the deck."""
+        if self.setup.start_T_world_body is not None:
+            return ()
+        s = self.setup
+        h = s.deck_size_m / 2
+        corners = np.array([[h, h], [h, -h], [-h, -h], [-h, h]])
+        top = (
+            np.column_stack([corners, np.full(4, s.guard_height_m), np.ones(4)])
+            @ (self._T_world_base() @ s.T_base_deck).T
+        )
+        return tuple(np.stack([top[i, :3], top[(i + 1) % 4, :3]]) for i in range(4))
 
     def preflight_inputs(self) -> PreflightInputs | None:
         """What the pre-flight works on, taken now: the drone's latest frame and the nominal seat
@@ -331,7 +413,15 @@ class MissionPipeline:
         # from the floor the drone's camera is 25 cm below the rover's: fewer of its features match the
         # generated scene than on the seat, right behind the rover's camera; 15 still fix a pose
         min_points = 30 if self.setup.start_T_world_body is None else 15
-        return PreflightInputs(image, video.intrinsics, self.nominal_seat(), self.setup.T_body_camera, min_points)
+        return PreflightInputs(
+            image,
+            video.intrinsics,
+            self.nominal_seat(),
+            self.setup.T_body_camera,
+            min_points,
+            self.fallback_seats(),
+            self.deck_edges(),
+        )
 
     def preflight_done(self, res: PreflightResult, now: float) -> tracker_pb2.Handover | None:
         """The search's result: the Handover to publish (the pre-flight is done once the tracker's
