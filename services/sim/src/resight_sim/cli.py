@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+from pathlib import Path
 
 from resight import logs
 from resight.runtime import install_stop_signals, run_service
@@ -23,6 +24,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--video-fps", type=int, default=30)
     t.add_argument("--render-hz", type=float, default=15.0, help="fresh camera renders per second")
     t.add_argument("--seated", action="store_true", help="start on the rover's deck (default: on the floor)")
+    b = sub.add_parser(
+        "board-views",
+        help="photos of a calibration board by the simulated drone camera (for resight calibrate camera)",
+    )
+    b.add_argument("--out", type=Path, required=True, help="folder for the PNGs (made if missing)")
+    b.add_argument("--board", default="chessboard:9x6:0.04", help="chessboard:COLSxROWS:SQUARE_M (inner corners)")
+    b.add_argument("--views", type=int, default=20, help="board poses")
+    b.add_argument("--seed", type=int, default=0, help="the world's and the poses' seed")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -33,7 +42,31 @@ def run(args: argparse.Namespace) -> int:
         settings = SimSettings()
         run_service("sim", lambda node: SimService(node, settings))
         return 0
+    if args.what == "board-views":
+        return _board_views(args)
     return _tello(args)
+
+
+def _board_views(args: argparse.Namespace) -> int:
+    """The drone held still 1 m ahead of the rover, the board shown to its camera at seeded poses; its
+    pictures through the simulated lens and sensor (RESIGHT_SIM_CAMERA_*), one PNG each."""
+    import cv2
+
+    from resight_sim import props
+    from resight_sim.lockstep import SimConfig, Simulation
+
+    logs.configure("sim-board-views")
+    try:
+        board = props.parse_board(args.board)
+    except ValueError as exc:
+        log.error("%s", exc)
+        return 2
+    sim = Simulation(SimConfig(seed=args.seed, drones=1, board=board))
+    args.out.mkdir(parents=True, exist_ok=True)
+    for k, (rgb, _) in enumerate(sim.board_views("0", args.views, args.seed)):
+        cv2.imwrite(str(args.out / f"board{k:03d}.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    log.info("%d board views in %s (lens %s)", args.views, args.out, sim.drone_camera_model.name)
+    return 0
 
 
 def _tello(args: argparse.Namespace) -> int:

@@ -25,6 +25,7 @@ from resight.bus.node import Node
 from resight.geometry import T_to_pose, image_msg, vec3
 from resight.v1 import common_pb2, rover_pb2, sim_pb2
 
+from resight_sim import props
 from resight_sim.lockstep import SimConfig, Simulation, Snapshot
 from resight_sim.realtime import RealtimeRunner
 from resight_sim.rover import RgbdSensor
@@ -43,7 +44,13 @@ def build_world(settings: SimSettings, seed: int, seat_by_hand: bool) -> Simulat
     """The world of ``seed``, as the lock-step evaluation builds it (optionally with drone "0" seated
     by hand with the seed's placement error)."""
     cfg = SimConfig(
-        seed=seed, scene=settings.scene, drones=settings.drones, rover_id=settings.rover_id, renderer=settings.renderer
+        seed=seed,
+        scene=settings.scene,
+        drones=settings.drones,
+        rover_id=settings.rover_id,
+        renderer=settings.renderer,
+        camera=settings.drone_camera(),
+        board=props.parse_board(settings.calibration_board) if settings.calibration_board else None,
     )
     sim = Simulation(cfg)
     if seat_by_hand and sim.drone_ids:
