@@ -241,7 +241,10 @@ def image_array(msg: common_pb2.Image) -> npt.NDArray[np.generic]:
         import cv2
 
         buf = np.frombuffer(msg.data, np.uint8)
-        img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+        try:
+            img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if len(buf) else None
+        except cv2.error:  # OpenCV refuses some garbage by raising (a header naming a picture too big)
+            img = None
         if img is None:
             raise ValueError(f"undecodable {msg.encoding} image ({len(msg.data)} bytes)")
         if img.ndim == 3:

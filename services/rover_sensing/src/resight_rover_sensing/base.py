@@ -49,20 +49,39 @@ class RoverBasePort(Protocol):
     def close(self) -> None: ...
 
 
+# the largest magnitude of each feedback field a UGV can send: wheel speeds m/s, odometers m, IMU degrees, volts
+FEEDBACK_LIMITS = {"L": 10.0, "R": 10.0, "odl": 1e7, "odr": 1e7, "r": 3600.0, "p": 3600.0, "y": 3600.0, "v": 1000.0}
+
+
+def _finite(v: object) -> bool:
+    """A JSON number (not a bool) that is a finite float: ``10**400`` is an int no float holds."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
+
+
 def parse_feedback(line: bytes, stamp_ns: int) -> BaseFeedback | None:
-    """A T=1001 feedback line, or None for other messages; ValueError for malformed feedback."""
+    """A T=1001 feedback line, or None for the base's other messages; ValueError for anything else
+    (not JSON, not a message with a numeric ``T``, malformed feedback)."""
     try:
         msg = json.loads(line)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"not JSON: {line[:60]!r} ({exc})") from None
-    if not isinstance(msg, dict) or msg.get("T") != 1001:
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, UnicodeDecodeError; "[[[[…" nested too deep
+        raise ValueError(f"not JSON: {line[:60]!r} ({type(exc).__name__}: {str(exc)[:60]})") from None
+    if not isinstance(msg, dict) or not _finite(msg.get("T")):
+        raise ValueError(f"not a UGV message (a JSON object with a numeric T): {line[:60]!r}")
+    if msg["T"] != 1001:
         return None
     vals = {}
-    for k in ("L", "R", "odl", "odr", "r", "p", "y", "v"):
+    for k, limit in FEEDBACK_LIMITS.items():
         v = msg.get(k)
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ValueError(f"feedback field {k!r} missing or not a finite number: {v!r}")
-        vals[k] = float(v)
+        if not _finite(v):
+            raise ValueError(f"feedback field {k!r} missing or not a finite number: {str(v)[:30]}")
+        vals[k] = float(v)  # type: ignore[arg-type]
+        if abs(vals[k]) > limit:  # a finite 1e300 odometer would make the odometry's pose infinite
+            raise ValueError(f"feedback field {k!r} = {vals[k]:g} beyond any UGV's (|{k}| <= {limit:g})")
     return BaseFeedback(
         stamp_ns,
         vals["L"],
@@ -148,9 +167,7 @@ class UgvSerialBase:
                 try:
                     fb = parse_feedback(line, time.time_ns())
                 except ValueError as exc:
-                    self.bad_lines += 1
-                    if self.bad_lines == 1:
-                        log.warning("rover base sent a malformed line (further ones only counted): %s", exc)
+                    self._bad_line(str(exc))
                     continue
                 if fb is not None:
                     with self._cond:
@@ -160,8 +177,14 @@ class UgvSerialBase:
                         self._recent.append(fb)
                         self._cond.notify_all()
             if len(buf) > 65536:
+                self._bad_line(f"{len(buf)} bytes without a line end: {buf[:30]!r}")
                 buf = b""
-                self.bad_lines += 1
+
+    def _bad_line(self, why: str) -> None:
+        """Count a line that is no UGV message (``bad_lines``); only the first is warned about."""
+        self.bad_lines += 1
+        if self.bad_lines == 1:
+            log.warning("rover base sent a malformed line (further ones only counted in bad_lines): %s", why)
 
     def _reopen(self, exc: BaseException) -> None:
         """Open the failed line again, every 0.5 s until it opens or the driver closes."""

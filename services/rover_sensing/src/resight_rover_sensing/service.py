@@ -222,7 +222,13 @@ class RoverSensingService:
         self._pose_pub.put(pose)
 
     def health_counters(self) -> dict[str, float]:
-        return {"rover_sensing.resets": float(self.resets), "rover_sensing.keyframes_sent": float(self.keyframes_sent)}
+        return {
+            "rover_sensing.resets": float(self.resets),
+            "rover_sensing.keyframes_sent": float(self.keyframes_sent),
+            # garbage from the hardware side: lines of the base that were no UGV message, frames refused
+            "rover_sensing.base_bad_lines": float(getattr(self._base, "bad_lines", 0)),
+            "rover_sensing.frames_rejected": float(getattr(self._source, "rejected", 0)),
+        }
 
     def _drive_loop(self) -> None:
         """Renew a command with a duration every 0.2 s (the base stops after 1 s without one)."""

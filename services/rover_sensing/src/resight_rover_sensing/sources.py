@@ -40,8 +40,8 @@ def sample_from_frame(msg: rover_pb2.RgbdFrame) -> RgbdSample:
         raise ValueError(f"colour is {rgb.shape} {rgb.dtype}, intrinsics say {intr.width}x{intr.height} rgb8")
     raw = np.asarray(image_array(msg.depth))
     check_depth_image(raw, intr, f"RgbdFrame seq {msg.seq}")
-    if not msg.depth_scale > 0:
-        raise ValueError(f"RgbdFrame seq {msg.seq}: depth_scale must be positive, got {msg.depth_scale}")
+    if not 1e-3 <= msg.depth_scale <= 1e9:  # units a metre; 5e-324 made every depth infinite, NaN none
+        raise ValueError(f"RgbdFrame seq {msg.seq}: depth_scale must be 1e-3..1e9 units a metre, got {msg.depth_scale}")
     depth_m = (raw.astype(np.float32) / np.float32(msg.depth_scale)).astype(np.float32)
     odom = pose_to_T(msg.odom_T_world_camera) if msg.HasField("odom_T_world_camera") else None
     return RgbdSample(
@@ -82,7 +82,8 @@ class SimCameraSource:
             return sample_from_frame(msg)
         except ValueError as exc:
             self.rejected += 1
-            log.warning("simulated camera frame rejected: %s", exc)
+            if self.rejected == 1:  # a stream of bad frames floods no log: the later ones only counted
+                log.warning("simulated camera frame rejected (further ones only counted): %s", exc)
             return None
 
     def close(self) -> None:
