@@ -46,6 +46,7 @@ import zenoh
 from resight.bus import keys
 from resight.bus.channels import RingChannel
 from resight.bus.node import Node
+from resight.launcher.cli_up import SetupError, spares_setting
 from resight.launcher.profiles import profile_services
 from resight.launcher.status import collect
 from resight.v1 import drone_pb2, rover_pb2, tracker_pb2
@@ -145,6 +146,14 @@ def _pid(node: Node, service: str, tries: int = 3) -> int | None:
     return None
 
 
+def _spares_ready(node: Node) -> float | None:
+    """The launcher's count of standby processes ready (its heartbeat; None: not heard)."""
+    for s in collect(node, wait_s=1.2).services:
+        if s.service == "launcher" and s.health is not None:
+            return s.health.counters.get("launcher.spares_ready")
+    return None
+
+
 def _exits(log_text: str, killed: str) -> list[str]:
     """Services the launcher saw exit, other than the one killed ("<name> exited with ..." lines)."""
     out = []
@@ -212,6 +221,17 @@ class ChaosRunner:
             ok = self._alive_cv.wait_for(lambda: self._appeared.get(service, -math.inf) > killed_t, timeout_s)
             return self._appeared[service] - killed_t if ok else None
 
+    spares_ready: float | None = None
+
+    def wait_spares(self, want: int, timeout_s: float = 90.0) -> None:
+        """Until the launcher's standbys are all ready (what a stack that has been up a while has)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.spares_ready = _spares_ready(self.node)
+            if self.spares_ready is not None and self.spares_ready >= want:
+                return
+        log.warning("only %s of %d standbys ready after %.0f s", self.spares_ready, want, timeout_s)
+
     def one(self, service: str, seed: int) -> dict[str, Any]:
         lv = self.live
         log_start = self.stack.log_path.stat().st_size if self.stack.log_path.exists() else 0
@@ -221,6 +241,7 @@ class ChaosRunner:
         row.update(back_s=None, killed_in=None, max_pose_gap_s=None, keyframes_before=None, keyframes_after=None)
         if not mission_id:
             return row
+        row["spares_ready"] = self.spares_ready
         t0 = time.monotonic()
         self.flight.start()
         state = self._wait_flying(mission_id, t0)
@@ -296,6 +317,10 @@ def run_chaos(cfg: ChaosConfig) -> dict[str, Any]:
         raise ValueError(f"--kill-after must be >= 0, got {cfg.kill_after_s}")
     rows: list[dict[str, Any]] = []
     t_start = time.monotonic()
+    try:
+        spared, _delay = spares_setting(sorted(known))  # the standbys the stack's launcher will keep
+    except SetupError as exc:
+        raise ValueError(str(exc)) from None
     with _workdir(cfg.live.workdir) as work:
         stack = Stack(work, stack_env(cfg.live, work))
         node: Node | None = None
@@ -308,6 +333,7 @@ def run_chaos(cfg: ChaosConfig) -> dict[str, Any]:
             for i, service in enumerate(cfg.services):
                 bar.set_postfix_str(service)
                 seed = cfg.live.seed + i
+                runner.wait_spares(len(spared))
                 try:
                     rows.append(runner.one(service, seed))
                 except LiveError as exc:

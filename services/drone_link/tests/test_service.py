@@ -154,3 +154,54 @@ def test_units_are_published_as_sent_and_the_latest_picture_decoded_on_request(
     assert wait_until(lambda: "waiting for a key frame" in _refusal(client), 5.0), _refusal(client)
     port.send(units[10])
     assert wait_until(lambda: _refusal(client) == "answered seq 11", 5.0), _refusal(client)
+
+
+class StatePort(FakePort):
+    """A drone whose state datagrams the test sets (the motors' run time ``time:`` among them)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.motor_s = 5
+        self.sent: list[str] = []
+
+    def latest_state(self) -> tuple[StateSample, float] | None:
+        from resight_drone_link.tello_text import parse_state
+
+        text = (
+            "pitch:0;roll:0;yaw:0;vgx:0;vgy:0;vgz:0;templ:60;temph:62;tof:80;h:80;bat:90;baro:1.00;"
+            f"time:{self.motor_s};agx:0;agy:0;agz:-1000;\r\n"
+        )
+        return parse_state(text.encode()), time.monotonic()
+
+    def control(self, text: str, timeout_s: float) -> Reply:
+        self.sent.append(text)
+        return Reply("ok", "ok", text, 0.0)
+
+
+def test_a_drone_link_started_while_the_drone_flies_learns_it_from_the_motors_run_time(
+    make_node: Callable[..., Node],
+) -> None:
+    """drone_link (re)started in flight thinks the drone is on the deck until the state's motor time moves:
+    then it is flying (its commands are no longer refused "not flying"); a drone that came down by itself
+    (motor time still for motor_stop_s) is on the ground again. A time that never moved says nothing."""
+    port = StatePort()
+    settings = DroneLinkSettings(mission_watchdog=False, camera_file="fov", motor_stop_s=3.0)
+    dl = DroneLink(make_node(), DroneSpec(), settings, port)
+    dl._follow_motors()
+    dl._follow_motors()
+    assert not dl.flying  # on the deck: the time stands still, nothing learnt
+    port.motor_s = 6
+    dl._follow_motors()
+    assert dl.flying
+    cmd = drone_pb2.DroneCommand(drone_id="0", request_id="r1", kind=drone_pb2.DroneCommand.KIND_ROTATE)
+    cmd.angle_rad = math.radians(30.0)
+    ack = dl._on_command(cmd, "")
+    assert ack.outcome == drone_pb2.DroneCommandAck.OUTCOME_OK, ack.error
+    assert port.sent and port.sent[-1] == "ccw 30"
+    dl._follow_motors()
+    dl._motor_changed_t -= 2.0  # two seconds without a new whole second: still flying
+    dl._follow_motors()
+    assert dl.flying
+    dl._motor_changed_t -= 1.5  # 3.5 s: the motors stopped
+    dl._follow_motors()
+    assert not dl.flying

@@ -82,6 +82,10 @@ class DroneLink:
         self._group_lock = threading.Lock()
         self.connected = False
         self.intrinsics = settings.camera_intrinsics()
+        # the motors' run time in the Tello's state (``time:``, whole seconds) and when it last changed:
+        # a drone_link started while the drone flies learns it from there (see _follow_motors)
+        self._motor_time_s: float | None = None
+        self._motor_changed_t = 0.0
         self._state_pub = node.publisher(keys.drone_state(self.id), drone_pb2.DroneState)
         self._link_pub = node.publisher(keys.drone_link(self.id), drone_pb2.DroneLinkStatus)
         self._video_pub = node.publisher(keys.drone_video(self.id), drone_pb2.DroneVideoFrame)
@@ -262,6 +266,7 @@ class DroneLink:
         n = 0
         next_t = time.monotonic()
         while not self._stop.is_set():
+            self._follow_motors()
             msg = self.state_message()
             self._state_pub.put(msg)
             if msg.stale != self._was_stale or n % link_every == 0:
@@ -276,6 +281,34 @@ class DroneLink:
             n += 1
             next_t += period
             self._stop.wait(max(0.0, next_t - time.monotonic()))
+
+    def _follow_motors(self) -> None:
+        """Flying or not from the motors' run time when our own record cannot know it: a drone_link
+        (re)started while the drone flies sees the time advance (flying, so the keep-alive and the
+        commands go on), and a drone that came down by itself (its 15 s auto-land, a low battery) stops
+        it for longer than ``motor_stop_s`` while we think it flies (on the ground)."""
+        st = self.port.latest_state()
+        if st is None or not math.isfinite(st[0].flight_time_s):
+            return
+        s, t = st
+        if time.monotonic() - t > self.settings.stale_after_s:
+            return  # no news: nothing to tell from a time that does not move
+        now = time.monotonic()
+        before, self._motor_time_s = self._motor_time_s, s.flight_time_s
+        if before is None or s.flight_time_s != before:
+            self._motor_changed_t = now
+            if before is not None and s.flight_time_s > before and not self.flying and not self._in_motion:
+                log.warning("drone %s: its motors run (time %.0f s): flying", self.id, s.flight_time_s)
+                self.flying = True
+            return
+        if self.flying and not self._in_motion and now - self._motor_changed_t > self.settings.motor_stop_s:
+            log.warning(
+                "drone %s: its motors have not run for %.1f s (time %.0f s): on the ground",
+                self.id,
+                now - self._motor_changed_t,
+                s.flight_time_s,
+            )
+            self.flying = False
 
     def _reconnect(self) -> None:
         """Send ``command`` again (the drone came up after us, or its first answer was lost)."""

@@ -55,6 +55,9 @@ class DroneLinkSettings(BaseSettings):
     drones: list[DroneSpec] = Field(default_factory=lambda: [DroneSpec()])
     state_rate_hz: float = 10.0
     stale_after_s: float = 0.35  # state older than this is reported stale (within 0.5 s)
+    # flying while the motors' run time (the state's whole-second ``time:``) has not moved this long: on
+    # the ground (the drone came down by itself)
+    motor_stop_s: float = Field(3.0, gt=1.0)
     link_status_rate_hz: float = 2.0
     connect_state_timeout_s: float = 5.0
     reconnect_period_s: float = 1.0  # while not connected, `command` is sent again this often
