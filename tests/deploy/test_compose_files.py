@@ -65,44 +65,68 @@ def test_every_service_has_its_own_image_from_its_own_target(compose: dict[str, 
     assert len(images) == len(SERVICES)
 
 
+# packages an image may leave out, by the module they install, when the service never imports them:
+# numba (with llvmlite) is resight.render's kernel and the simulator's, av is resight.video's decoder,
+# the rest are Open3D's Jupyter widgets (its import and its ray caster never load them)
+MAY_LEAVE_OUT = {
+    "numba": "numba", "llvmlite": "llvmlite", "av": "av",
+    "ipywidgets": "ipywidgets", "widgetsnbextension": "widgetsnbextension",
+    "jupyterlab-widgets": "jupyterlab_widgets", "ipython": "IPython",
+    "ipython-pygments-lexers": "ipython_pygments_lexers", "jedi": "jedi", "parso": "parso",
+    "matplotlib-inline": "matplotlib_inline", "pexpect": "pexpect", "ptyprocess": "ptyprocess",
+    "prompt-toolkit": "prompt_toolkit", "wcwidth": "wcwidth", "stack-data": "stack_data",
+    "executing": "executing", "asttokens": "asttokens", "pure-eval": "pure_eval", "comm": "comm",
+    "traitlets": "traitlets", "jupyter-core": "jupyter_core", "nbformat": "nbformat",
+    "fastjsonschema": "fastjsonschema", "jsonschema": "jsonschema",
+    "jsonschema-specifications": "jsonschema_specifications", "referencing": "referencing",
+    "rpds-py": "rpds", "pygments": "pygments", "configargparse": "configargparse",
+}  # fmt: skip
+
+
 def test_venvs_hold_each_service_and_leave_out_only_what_it_never_imports() -> None:
     for name in SERVICES:
         stage = _stage(f"venv-{name}")
         package = "resight-" + name.replace("_", "-")
         assert f"uv sync --frozen --no-dev --no-editable --package {package}" in stage, name
         left_out = set(re.findall(r"--no-install-package (\S+)", stage))
+        assert left_out <= set(MAY_LEAVE_OUT), (name, left_out - set(MAY_LEAVE_OUT))
         src = ROOT / ("dashboard" if name == "dashboard" else f"services/{name}") / "src"
         code = "\n".join(p.read_text() for p in src.rglob("*.py"))
         if "numba" in left_out:
             assert "llvmlite" in left_out, name
-            # numba is the renderer's kernel (resight.render) and the simulator's
-            assert not re.search(r"^\s*(import numba|from numba|from resight\.render|import resight\.render)", code, re.M)
+            renders = r"^\s*(import numba|from numba|from resight\.render|import resight\.render)"
+            assert not re.search(renders, code, re.M), name
         if "av" in left_out:
-            assert not re.search(r"^\s*(import av|from resight import .*\bvideo\b|from resight\.video)", code, re.M)
-        assert left_out <= {"numba", "llvmlite", "av"}, (name, left_out)
+            decodes = r"^\s*(import av|from resight import .*\bvideo\b|from resight\.video)"
+            assert not re.search(decodes, code, re.M), name
         if left_out:
-            # and nothing the service imports at start loads them
-            blocked = ";".join(f"sys.modules[{m!r}] = None" for m in sorted(left_out))
+            # and nothing the service loads at start imports them
+            blocked = ";".join(f"sys.modules[{MAY_LEAVE_OUT[p]!r}] = None" for p in sorted(left_out))
             module = SERVICES[name].module + (".app" if name == "dashboard" else ".service")
             run = subprocess.run(
                 [sys.executable, "-c", f"import sys; {blocked}; import {module}"], capture_output=True, text=True
             )
             assert run.returncode == 0, (name, run.stderr[-2000:])
-    # the simulator alone imports Open3D and the GL cameras: only its image installs their system libraries
-    for lib in ("libegl1=", "libgl1-mesa-dri=", "libgomp1=", "libusb-1.0-0="):
+    # the simulator alone imports Open3D and draws with GL: only its image installs their system libraries
+    for lib in ("libegl1=", "libgl1-mesa-dri=", "libusb-1.0-0="):
         assert lib in _stage("sim")
         assert DOCKERFILE.count(lib) == 1, lib
+    # numba's services run on OpenMP: libgomp in the runtime they start from, and only there
+    assert "libgomp1=" in _stage("runtime-numba") and DOCKERFILE.count("libgomp1=") == 1
+    for name in SERVICES:
+        base = "runtime" if name in ("drone_link", "dashboard") else "runtime-numba"
+        assert f"FROM {base} AS {name}\n" in DOCKERFILE, name
 
 
-def test_apt_versions_pinned_and_numba_cache_writable() -> None:
+def test_apt_versions_pinned_and_caches_writable() -> None:
     for dockerfile in (DEPLOY / "Dockerfile", DEPLOY / "stand-in/zenoh/Dockerfile"):
         text = dockerfile.read_text().replace("\\\n", " ")
         for install in re.findall(r"apt-get install ([^&\n]*)", text):
             pkgs = [w for w in install.split() if not w.startswith("-")]
             assert pkgs and all("=" in p for p in pkgs), (dockerfile.name, pkgs)  # hadolint DL3008
     runtime = _stage("runtime")
-    assert "NUMBA_CACHE_DIR=/var/cache/resight/numba" in runtime
-    assert "chown 10001:0 /run/resight /data /var/cache/resight/numba" in runtime
+    assert "NUMBA_CACHE_DIR=/var/cache/resight/numba" in runtime and "XDG_CACHE_HOME=/var/cache/resight" in runtime
+    assert "chown -R 10001:0 /run/resight /data /var/cache/resight" in runtime
 
 
 def test_everything_on_loopback(compose: dict[str, dict[str, dict[str, object]]]) -> None:
@@ -177,8 +201,15 @@ def test_stand_in_router_answers_the_healthcheck_and_rest_gets() -> None:
 
         session = zenoh.open(client_settings(endpoint).zenoh_config())
         session.declare_queryable("demo/answer", lambda q: q.reply("demo/answer", json.dumps({"x": 42})))
-        with urllib.request.urlopen(f"http://127.0.0.1:{rest}/demo/answer", timeout=5) as r:
-            got = json.load(r)
+
+        def get() -> list[dict[str, object]]:
+            with urllib.request.urlopen(f"http://127.0.0.1:{rest}/demo/answer", timeout=5) as r:
+                data: list[dict[str, object]] = json.load(r)
+                return data
+
+        # the queryable's declaration reaches the router a moment after it is made
+        assert wait_until(get, timeout_s=10.0, period_s=0.1), "the REST get never reached the queryable"
+        got = get()
         assert got == [{"key": "demo/answer", "value": {"x": 42}, "encoding": got[0]["encoding"]}]
     finally:
         if session is not None:

@@ -1,7 +1,7 @@
-"""compose.yaml, deploy/ (Dockerfile, systemd units, Zenoh configs) agree with the launcher's services.
+"""deploy/ (systemd units, Zenoh configs, env.example) agrees with the launcher's services.
 
-No Docker engine runs here, so compose is checked by parsing it; the Zenoh configs are loaded by
-Zenoh itself, and the ground config is used for real to join a second router.
+The Zenoh configs are loaded by Zenoh itself, and the ground config is used for real to join a second
+router. compose.yaml and the Dockerfile: tests/deploy (their files) and `make compose-test` (the stack).
 """
 
 from __future__ import annotations
@@ -23,50 +23,6 @@ from resight.v1 import drone_pb2
 
 ROOT = Path(__file__).resolve().parents[2]
 DEPLOY = ROOT / "deploy"
-
-
-@pytest.fixture(scope="module")
-def compose() -> dict[str, object]:
-    data = yaml.safe_load((ROOT / "compose.yaml").read_text())
-    assert isinstance(data, dict)
-    return data
-
-
-def test_compose_has_every_launcher_service_with_same_command_and_bus(compose: dict[str, object]) -> None:
-    services = compose["services"]
-    assert isinstance(services, dict)
-    assert set(services) == set(SERVICES) | {"router"}
-    for name, spec in SERVICES.items():
-        svc = services[name]
-        assert svc["command"] == ["python", "-m", spec.module], name
-        env = svc["environment"]
-        assert env["RESIGHT_BUS_MODE"] == "client", name
-        assert env["RESIGHT_BUS_CONNECT"] == "tcp/router:7447", name
-        for key, value in spec.env.items():
-            assert env[key] == value, (name, key)
-        assert svc["depends_on"]["router"]["condition"] == "service_healthy", name
-        assert svc["build"]["dockerfile"] == "deploy/Dockerfile"
-        assert svc["stop_signal"] == "SIGTERM"
-
-
-def test_compose_router_is_zenoh_and_healthchecked(compose: dict[str, object]) -> None:
-    router = compose["services"]["router"]  # type: ignore[index]
-    assert router["image"].startswith("eclipse/zenoh:")
-    assert "--no-multicast-scouting" in router["command"]
-    assert "tcp/0.0.0.0:7447" in router["command"]
-    assert router["healthcheck"]["test"][0] in ("CMD", "CMD-SHELL")
-    # published ports bind the host's loopback only
-    ports = [p for svc in compose["services"].values() for p in svc.get("ports", [])]  # type: ignore[attr-defined]
-    assert ports and all(p.startswith("127.0.0.1:") for p in ports), ports
-
-
-def test_dockerfile_builds_the_locked_workspace() -> None:
-    text = (DEPLOY / "Dockerfile").read_text()
-    assert re.search(r"^FROM python:3\.11-slim", text, re.M)
-    for pkg in ("libusb-1.0-0", "libgl1", "libgomp1"):
-        assert pkg in text
-    assert "uv sync --frozen --all-packages --no-dev" in text
-    assert "RESIGHT_BUS_CONNECT=tcp/router:7447" in text
 
 
 def _unit(name: str) -> configparser.ConfigParser:
