@@ -56,7 +56,7 @@ class RunConfig:
     dt_s: float = 1.0 / 15.0
     rover_every: int = 3  # rover RGB-D frames at dt·3 (5 Hz)
     drone_image_scale: float = 0.5  # the VO works at half resolution; render the truth there
-    max_sim_s: float = 240.0
+    max_sim_s: float = 240.0  # one mission, START to its end (simulated s)
     map_frames: int = 3
     # The drone is put on its seat by hand (paper IV.A): seeded placement error, σ per axis / yaw.
     seat_sigma_m: float = 0.012
@@ -217,6 +217,7 @@ class LockstepMission:
         self.seat_error_m = float("nan")
         self._rover_twist: tuple[float, float, float] | None = None  # (v, ω, until sim s)
         self._blind_until = -math.inf  # failsafe injection: the drone's camera sees nothing
+        self._t0 = 0.0  # simulated time the current mission started at
 
     def _place_by_hand(self) -> None:
         """Scenario set-up: a person seats the drone near, not exactly at, its nominal seat (the
@@ -492,7 +493,11 @@ class LockstepMission:
             self._rover_twist = None
 
     def run(self, on_step: Callable[[LockstepMission], None] | None = None) -> RunResult:
+        """One mission from where the drone is now: the first from the seat it was put on, each further
+        call (missions back to back, no reset) from where the last one landed it, on the same map."""
         wall0 = time.perf_counter()
+        self.samples, self.seat_error_m = [], float("nan")
+        self._t0 = self.sim.t_s
         self.build_map()
         self._track(0)  # the drone's first state and frame
         ack = self.mission.command(
@@ -500,9 +505,10 @@ class LockstepMission:
         )
         if not ack.accepted:
             return self._result(wall0, refused=ack.error)
-        step = 0
-        while (
-            self.machine.state not in (State.LANDED, State.FAILED, State.ABORTED) and self.sim.t_s < self.cfg.max_sim_s
+        step, t_end = 0, self.sim.t_s + self.cfg.max_sim_s
+        # step 0 always runs: after an earlier mission the machine leaves LANDED on its first step
+        while step == 0 or (
+            self.machine.state not in (State.LANDED, State.FAILED, State.ABORTED) and self.sim.t_s < t_end
         ):
             actions, _changed = self.mission.step(self.sim.t_s)
             self._apply(actions)
@@ -514,7 +520,7 @@ class LockstepMission:
             self._track(step)
             if on_step is not None:
                 on_step(self)
-            if self.machine.state == State.HOVERING and self.sim.t_s > self.cfg.max_sim_s - 1:
+            if self.machine.state == State.HOVERING and self.sim.t_s > t_end - 1:
                 break
         # let the drone come to rest before scoring
         for _ in range(int(1.0 / self.cfg.dt_s)):
@@ -542,7 +548,7 @@ class LockstepMission:
             missed,
             off,
             states,
-            self.sim.t_s,
+            self.sim.t_s - self._t0,
             time.perf_counter() - wall0,
             self.mission.last_preflight,
             self.samples,

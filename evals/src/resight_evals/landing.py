@@ -9,6 +9,10 @@ Paper: 13.2 cm mean, σ 5.1 cm over 10 runs.
 
 ``--live`` flies the same seeds on the real multi-process stack instead, each run from a world reset
 over the bus (:mod:`resight_evals.landing_live`): the same keys plus ``durations_s`` and ``mode: "live"``.
+
+``--back-to-back`` flies the runs one after another in one world of ``--seed`` with one map and no reset: the
+first mission from the seat the drone was put on by hand, each next one from wherever the last one landed it
+(lock-step or ``--live``); each row adds the pre-flight's 3-D points and where the drone sat before it started.
 """
 
 from __future__ import annotations
@@ -19,10 +23,13 @@ import math
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from tqdm import tqdm
+
+if TYPE_CHECKING:
+    from resight_evals.harness import LockstepMission
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,15 +62,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="fly the runs on the real multi-process stack (resight up --profile sim), each from a world "
         "reset over the bus (see resight_evals.landing_live)",
     )
-    parser.add_argument(
-        "--timeout", type=float, default=300.0, help="--live: seconds a mission may take (default 300)"
-    )
+    parser.add_argument("--timeout", type=float, default=300.0, help="--live: seconds a mission may take (default 300)")
     parser.add_argument(
         "--live-dir",
         type=Path,
         default=None,
         metavar="DIR",
         help="--live: keep the stack's run and data folders and its log (stack.log) here (default: a temporary folder)",
+    )
+    parser.add_argument(
+        "--back-to-back",
+        action="store_true",
+        help="fly the runs one after another in one world (--seed) and one map, no reset: each mission from "
+        "where the last one landed the drone",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -76,9 +87,19 @@ def one_run(seed: int, profile: str, rover_drive_m: float = 0.0) -> dict[str, An
     m = LockstepMission(
         RunConfig(seed=seed, profile=profile, mission=mission_config(profile, rover_drive_m=rover_drive_m))
     )
+    return _fly(m, seed)
+
+
+def _fly(m: LockstepMission, seed: int) -> dict[str, Any]:
+    """One mission of ``m`` from where its drone is now, as a row."""
+    from resight import geometry, vehicles
+
     start = m.sim.rover.T_world_base[:3, 3].copy()
+    T_deck = m.sim.rover.T_world_base @ vehicles.T_base_deck()
+    sits = geometry.inv_T(T_deck) @ np.append(m.sim.drone(m.drone_id).T_world_body[:3, 3], 1.0)
     r = m.run()
     err = [float(np.linalg.norm(s.est_m - s.truth_m)) for s in r.samples]
+    pf = r.preflight
     return {
         "seed": seed,
         "landed": bool(r.landed),
@@ -93,7 +114,29 @@ def one_run(seed: int, profile: str, rover_drive_m: float = 0.0) -> dict[str, An
         "track_err_max_m": float(np.max(err)) if err else None,
         "refused": r.refused,
         "rover_moved_m": float(np.linalg.norm(m.sim.rover.T_world_base[:3, 3] - start)),
+        "start_in_deck_m": [float(sits[0]), float(sits[1])],  # where the drone sat before the start (truth)
+        "preflight_ok": bool(pf is not None and pf.ok),
+        "preflight_points": int(pf.points_world.shape[0]) if pf is not None else None,
+        "preflight_inliers": int(pf.inliers) if pf is not None else None,
+        "seat_error_m": None if math.isnan(r.seat_error_m) else r.seat_error_m,
     }
+
+
+def run_back_to_back(runs: int, seed: int, profile: str, rover_drive_m: float = 0.0) -> dict[str, Any]:
+    """``runs`` missions one after another in one lock-step world and map, no reset between them."""
+    from resight_mission.machine import mission_config
+
+    from resight_evals.harness import LockstepMission, RunConfig
+
+    m = LockstepMission(
+        RunConfig(seed=seed, profile=profile, mission=mission_config(profile, rover_drive_m=rover_drive_m))
+    )
+    rows = []
+    for _ in tqdm(range(runs), desc="landing (back to back)", unit="mission", file=sys.stderr):
+        rows.append(_fly(m, seed))
+    out = summarise(rows)
+    out.update(back_to_back=True, preflight_points=[r["preflight_points"] for r in rows])
+    return out
 
 
 def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -147,6 +190,8 @@ def run_two(runs: int, seed: int, profile: str) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.back_to_back and args.drones == 2:
+        raise SystemExit("resight eval landing --back-to-back: one drone only")
     if args.live and args.drones == 2:
         raise SystemExit("resight eval landing --live: one drone only (--drones 2 is lock-step)")
     if args.drones == 2:
@@ -163,13 +208,22 @@ def run(args: argparse.Namespace) -> int:
         if args.rover_drive or args.jobs != 1:
             raise SystemExit("resight eval landing --live: --rover-drive and --jobs are lock-step options")
         cfg = LiveConfig(
-            runs=args.runs, seed=args.seed, profile=args.profile, mission_timeout_s=args.timeout, workdir=args.live_dir
+            runs=args.runs,
+            seed=args.seed,
+            profile=args.profile,
+            mission_timeout_s=args.timeout,
+            workdir=args.live_dir,
+            back_to_back=args.back_to_back,
         )
         try:
             out = run_live(cfg)
         except (LiveError, ValueError) as exc:
             print(f"resight eval landing --live: {exc}", file=sys.stderr)
             return 1
+    elif args.back_to_back:
+        if args.jobs != 1:
+            raise SystemExit("resight eval landing --back-to-back: one mission after another (no --jobs)")
+        out = run_back_to_back(args.runs, args.seed, args.profile, args.rover_drive)
     else:
         out = run_all(args.runs, args.seed, args.profile, args.jobs, args.rover_drive)
     if args.json:

@@ -16,6 +16,11 @@ default (``short``). Once every service of the profile holds its liveliness toke
 5. lets the drone settle (1.5 s) and scores its resting position against the deck from the simulator's
    truth (:func:`resight.vehicles.deck_landing`: a guard counts 0.15 m, off the deck is a failure).
 
+``back_to_back``: one world, one map, no reset between missions: the world is reset once (step 1-3 for seed
+``S``), then each mission starts from where the last one left the drone (step 3 waits only for a fresh state
+and video of the drone at rest, step 4 and 5 as above); a row then also says where the drone sat before its
+start (``start_in_deck_m``, the deck frame, truth) and how many 3-D points its pre-flight handed over.
+
 Output: the lock-step evaluation's keys (``runs, errors_m, mean_m, std_m, max_m, success_rate, ...``)
 plus ``durations_s`` (wall time of each mission, START accepted → terminal state), ``mode: "live"`` and
 ``per_run`` rows. The stack is stopped at the end (SIGINT to the launcher, as Ctrl-C does).
@@ -51,7 +56,7 @@ from resight.bus.node import Node, R, RequestError
 from resight.launcher.profiles import profile_services
 from resight.launcher.status import collect
 from resight.settings import BusSettings
-from resight.v1 import common_pb2, drone_pb2, map_pb2, mission_pb2, rover_pb2, sim_pb2
+from resight.v1 import common_pb2, drone_pb2, map_pb2, mission_pb2, rover_pb2, sim_pb2, tracker_pb2
 from tqdm import tqdm
 
 log = logging.getLogger(__name__)
@@ -96,6 +101,7 @@ class LiveConfig:
     drain_s: float = 0.5  # camera frames of the old world leave the pipeline before rover_sensing resets
     video_settle_s: float = 1.5  # drone video of the new world only: frames this long after the reset
     workdir: Path | None = None  # run/data folders and the stack's log; None = a temporary folder
+    back_to_back: bool = False  # one world and map for every mission, the drone where it landed (no reset)
 
 
 @dataclass
@@ -109,6 +115,7 @@ class _Seen:
     video_t: float = -math.inf  # when the latest drone video frame arrived (monotonic s)
     stats: map_pb2.MapStats | None = None
     status: dict[str, mission_pb2.MissionStatus] = field(default_factory=dict)  # by mission id
+    handover_points: dict[str, int] = field(default_factory=dict)  # pre-flight's 3-D points, by hand-over id
     changed: threading.Condition = field(init=False)
 
     def __post_init__(self) -> None:
@@ -267,6 +274,12 @@ class LiveRunner:
                     self.seen.status[m.mission_id] = m
                 self.seen.changed.notify_all()
 
+        def on_handover(m: tracker_pb2.Handover, _k: str) -> None:
+            with self.seen.changed:
+                self.seen.handover_points[m.handover_id] = int(m.matched_points)
+                self.seen.changed.notify_all()
+
+        node.subscribe(keys.drone_handover(d), tracker_pb2.Handover, on_handover)
         node.subscribe(keys.SIM_TRUTH_ALL, sim_pb2.TruthPose, on_truth, channel=RingChannel(64))
         node.subscribe(keys.drone_state(d), drone_pb2.DroneState, on_state)
         node.subscribe(keys.drone_video(d), drone_pb2.DroneVideoFrame, on_video)
@@ -339,6 +352,43 @@ class LiveRunner:
                 f"≥ {version}?; drone state: {'none' if st is None else f'stale={st.stale} flying={st.flying}'}; "
                 f"drone video: {video})"
             )
+
+    def wait_at_rest(self) -> None:
+        """Back to back: the drone's state fresh and on the ground, its video coming, the map not empty
+        (nothing is reset: the drone is where the last mission left it)."""
+        c = self.cfg
+        t0 = time.monotonic()
+
+        def ready() -> bool:
+            s, st, now = self.seen.stats, self.seen.drone_state, time.monotonic()
+            return bool(
+                s is not None
+                and s.points > 0
+                and st is not None
+                and now - self.seen.drone_state_t < 1.0
+                and not st.stale
+                and not st.flying
+                and self.seen.video_t > t0
+                and now - self.seen.video_t < 1.0
+            )
+
+        if not self.seen.wait_for(ready, c.ready_timeout_s):
+            st = self.seen.drone_state
+            raise LiveError(
+                f"drone not at rest with fresh state and video within {c.ready_timeout_s:.0f} s "
+                f"(state: {'none' if st is None else f'stale={st.stale} flying={st.flying}'})"
+            )
+
+    def start_in_deck(self) -> list[float] | None:
+        """Where the drone sits now, the deck frame (x forward, y left, m; truth)."""
+        with self.seen.lock:
+            rover = self.seen.truth.get(f"rover/{self._rover}")
+            drone = self.seen.truth.get(f"drone/{self.cfg.drone_id}")
+        if rover is None or drone is None:
+            return None
+        T_deck = geometry.pose_to_T(rover.T_world_body) @ vehicles.T_base_deck()
+        p = geometry.inv_T(T_deck) @ np.append(geometry.from_vec3(drone.T_world_body.position_m), 1.0)
+        return [float(p[0]), float(p[1])]
 
     def _reset_rover(self) -> None:
         ack = self._ask(
@@ -415,11 +465,16 @@ class LiveRunner:
         T_deck = geometry.pose_to_T(rover.T_world_body) @ vehicles.T_base_deck()
         return vehicles.deck_landing(T_deck, geometry.from_vec3(drone.T_world_body.position_m))
 
-    def one_run(self, seed: int) -> dict[str, Any]:
+    def one_run(self, seed: int, reset: bool = True) -> dict[str, Any]:
+        """One mission: from a world reset to ``seed`` or (``reset`` False) from where the drone is."""
         t_run = time.monotonic()
-        self.reset(seed)
+        if reset:
+            self.reset(seed)
+        else:
+            self.wait_at_rest()
+        start_in_deck = self.start_in_deck()
         mission_id, refused = self.start_mission()
-        row = blank_row(seed, mission_id=mission_id, refused=refused)
+        row = blank_row(seed, mission_id=mission_id, refused=refused, start_in_deck_m=start_in_deck)
         if not mission_id:
             row["run_wall_s"] = time.monotonic() - t_run
             return row
@@ -431,12 +486,14 @@ class LiveRunner:
             row["final_state"] = last.state
             row["states"] = [{"from": t.from_state, "to": t.to_state, "reason": t.reason} for t in last.history]
         row["timed_out"] = end is None
+        row["preflight_points"] = next(
+            (n for h, n in self.seen.handover_points.items() if f"-{mission_id}-" in h), None
+        )
+        row["preflight"] = next((s["reason"] for s in row["states"] if s["from"] == "PREFLIGHT"), "")
         time.sleep(self.cfg.settle_s)  # the drone settles; truth keeps coming
         s = self.score()
         if s is not None:
-            row.update(
-                landing_error_m=s.error_m, on_guard=s.on_guard, missed=not s.on_deck, offset_m=list(s.offset_m)
-            )
+            row.update(landing_error_m=s.error_m, on_guard=s.on_guard, missed=not s.on_deck, offset_m=list(s.offset_m))
         # landed = the mission ended by itself, says so, and the drone rests on the rover's deck
         row["landed"] = bool(end is not None and end.state == "LANDED" and s is not None and s.on_deck)
         row["run_wall_s"] = time.monotonic() - t_run
@@ -475,10 +532,10 @@ def run_live(cfg: LiveConfig) -> dict[str, Any]:
             startup_s = wait_alive(node, stack, services, cfg.startup_timeout_s)
             runner = LiveRunner(node, cfg, stack)
             for i in range(cfg.runs):
-                seed = cfg.seed + i
-                bar.set_postfix_str(f"seed {seed}")
+                seed = cfg.seed if cfg.back_to_back else cfg.seed + i
+                bar.set_postfix_str(f"mission {i + 1}" if cfg.back_to_back else f"seed {seed}")
                 try:
-                    rows.append(runner.one_run(seed))
+                    rows.append(runner.one_run(seed, reset=not cfg.back_to_back or i == 0))
                 except LiveError as exc:  # this run could not be flown; the next world may be
                     stack.check()  # ... unless the stack itself is gone
                     log.warning("seed %d: %s", seed, exc)
@@ -493,6 +550,8 @@ def run_live(cfg: LiveConfig) -> dict[str, Any]:
     out = summarise(rows)
     out.update(
         mode="live",
+        back_to_back=cfg.back_to_back,
+        preflight_points=[r.get("preflight_points") for r in rows],
         profile=cfg.profile,
         durations_s=[r["duration_s"] for r in rows],
         startup_s=startup_s,

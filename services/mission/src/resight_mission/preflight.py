@@ -220,6 +220,7 @@ def offset_search(
     levels: int = 3,
     tol_px: float = TOL_PX,
     coarse_tol_px: float = 2.0 * TOL_PX,
+    seeds: int = 12,
 ) -> tuple[F64, float, int]:
     """Brute-force search of the seat offset (dx, dy, dyaw) around the nominal seat.
 
@@ -228,31 +229,49 @@ def offset_search(
     matched 3-D points; its score is how many land within the tolerance of their drone keypoints (robust
     to wrong matches), ties broken by their mean error. The first level tries every offset within
     ±``span_m`` × ±``span_rad`` at ``step_m`` / ``step_rad`` (wide enough for anywhere on the deck from
-    its centre; the tolerance ``coarse_tol_px``, what half a step moves a near point), each further
-    level ±4 steps of a quarter of the previous step round the best so far at ``tol_px``. Returns the
-    best body pose, the median re-projection error of its inliers (px) and the number of candidates.
+    its centre; the tolerance ``coarse_tol_px``, what half a step moves a near point); up to ``seeds``
+    distinct good ones (more than 1.5 steps apart) are each refined by the further levels, ±4 steps of
+    half, then a quarter of the previous step round the best so far at ``tol_px``, and the best refined
+    one wins. Returns the best body pose, the median re-projection error of its inliers (px) and the
+    number of candidates.
     """
     nx = max(1, round(span_m / step_m))
     na = max(1, round(span_rad / step_rad))
     ax = np.arange(-nx, nx + 1) * step_m
     xy = np.array(list(itertools.product(ax, ax)), np.float64)
     yaws: F64 = np.asarray(np.arange(-na, na + 1) * step_rad, np.float64)
-    centre = np.zeros(3)
-    tried = 0
-    step = np.array([step_m, step_m, step_rad])
+    n, e = _scores(X, uv_drone, K, T_world_body_nominal, T_body_camera, xy, yaws, coarse_tol_px)
+    tried = n.size
+    scale = 1.01 * max(tol_px, coarse_tol_px)
+    key = n - e / scale  # more inliers first, then the smaller mean error
+    # Far points cannot tell a sideways offset from a turn: the coarse scores lie on a ridge, and only the
+    # near points (resolved at the finer steps) say where on it the seat is. Every distinct good start on
+    # the coarse grid is refined, the best after refinement wins.
+    starts: list[F64] = []
+    for flat in np.argsort(key, axis=None)[::-1]:
+        i, j = np.unravel_index(int(flat), key.shape)
+        c = np.array([xy[j, 0], xy[j, 1], yaws[i]])
+        if all(np.abs(c[:2] - q[:2]).max() > 1.5 * step_m or abs(c[2] - q[2]) > 1.5 * step_rad for q in starts):
+            starts.append(c)
+        if len(starts) == seeds or key.flat[flat] < 0.5 * key.max():
+            break
     fine = np.arange(-4, 5, dtype=np.float64)
-    for level in range(levels):
-        if level > 0:
-            step = step / 4.0
-            xy = centre[:2] + np.array(list(itertools.product(fine, fine)), np.float64) * step[:2]
-            yaws = np.asarray(centre[2] + fine * step[2], np.float64)
-        n, e = _scores(
-            X, uv_drone, K, T_world_body_nominal, T_body_camera, xy, yaws, coarse_tol_px if level == 0 else tol_px
-        )
-        tried += n.size
-        key = n - e / (1.01 * max(tol_px, coarse_tol_px))  # more inliers first, then the smaller mean error
-        i, j = np.unravel_index(int(np.argmax(key)), key.shape)
-        centre = np.array([xy[j, 0], xy[j, 1], yaws[i]])
+    grid = np.array(list(itertools.product(fine, fine)), np.float64)
+    best_key, centre = -math.inf, starts[0] if starts else np.zeros(3)
+    for start in starts:
+        c, step = start, np.array([step_m, step_m, step_rad])
+        k_here = -math.inf
+        for level in range(1, levels):
+            step = step / (2.0 if level == 1 else 4.0)
+            xy_l = c[:2] + grid * step[:2]
+            yaws_l = np.asarray(c[2] + fine * step[2], np.float64)
+            n, e = _scores(X, uv_drone, K, T_world_body_nominal, T_body_camera, xy_l, yaws_l, tol_px)
+            tried += n.size
+            k = n - e / scale
+            i, j = np.unravel_index(int(np.argmax(k)), k.shape)
+            c, k_here = np.array([xy_l[j, 0], xy_l[j, 1], yaws_l[i]]), float(k[i, j])
+        if k_here > best_key:
+            best_key, centre = k_here, c
     T = _candidate(T_world_body_nominal, centre)
     T = _refine(X, uv_drone, K, T, T_body_camera, tol_px)
     uv, _ = _project(X, K, T @ T_body_camera)
@@ -404,29 +423,23 @@ def _search(
     edges: Sequence[F64],
 ) -> _Fix:
     """The offset search around the seat ``scene`` was generated at, then scene generation again at the
-    winner (Fig. 11) and the search polished on the points of whichever scene has more of them."""
-    X, uv = scene.points_world, scene.uv_drone
-    T1, score, tried = offset_search(X, uv, K, scene.T_world_body, T_body_camera, span_m=span_m, span_rad=span_rad)
-    again = generate(drone, pmap, T1, T_body_camera, intr, edges)
-    if len(again.points_world) >= len(X):
-        T2, score2, tried2 = offset_search(
-            again.points_world,
-            again.uv_drone,
-            K,
-            T1,
-            T_body_camera,
-            span_m=0.02,
-            span_rad=math.radians(2.0),
-            step_m=0.005,
-            step_rad=math.radians(0.5),
-            levels=2,
-            coarse_tol_px=TOL_PX,
+    winner (Fig. 11); while the new scene holds more 3-D points than the one searched (it was generated
+    nearer the drone), the search again on its points round the winner (at most twice more)."""
+    searched = scene
+    T, score, tried = offset_search(
+        scene.points_world, scene.uv_drone, K, scene.T_world_body, T_body_camera, span_m=span_m, span_rad=span_rad
+    )
+    final = generate(drone, pmap, T, T_body_camera, intr, edges)
+    for _ in range(2):
+        if len(final.points_world) <= len(searched.points_world):
+            break
+        searched = final
+        T, score, t = offset_search(
+            final.points_world, final.uv_drone, K, T, T_body_camera, span_m=span_m, span_rad=span_rad
         )
-        if explained(again, K, T2, T_body_camera) >= explained(again, K, T1, T_body_camera):
-            T1, score = T2, score2
-        tried += tried2
-        return _Fix(T1, score, explained(again, K, T1, T_body_camera), tried, again, again)
-    return _Fix(T1, score, explained(scene, K, T1, T_body_camera), tried, scene, again)
+        tried += t
+        final = generate(drone, pmap, T, T_body_camera, intr, edges)
+    return _Fix(T, score, explained(searched, K, T, T_body_camera), tried, searched, final)
 
 
 def rectified(drone_rgb: U8, intr: common_pb2.CameraIntrinsics) -> tuple[U8, common_pb2.CameraIntrinsics]:
