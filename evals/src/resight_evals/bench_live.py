@@ -49,7 +49,9 @@ import numpy as np
 from resight.bus import keys
 from resight.bus.channels import FifoChannel
 from resight.bus.node import Node
+from resight.launcher.cli_up import spares_setting
 from resight.launcher.profiles import profile_services
+from resight.launcher.status import wait_spares
 from resight.v1 import health_pb2, tracker_pb2
 
 from resight_evals.landing_live import (
@@ -332,6 +334,8 @@ def run_bench(seconds: float, seed: int, mission_timeout_s: float, workdir: Path
             stack.start()
             node = open_node(stack, cfg.startup_timeout_s)
             startup_s = wait_alive(node, stack, services, cfg.startup_timeout_s)
+            # the launcher's standbys warm up outside the measured windows (they then only wait)
+            wait_spares(node, len(spares_setting(services)[0]), cfg.startup_timeout_s)
             probe = Probe(node.settings.key_prefix, cfg.drone_id)
             node.subscribe(keys.HEALTH_ALL, health_pb2.ServiceHealth, probe.on_health, channel=FifoChannel(256))
             node.subscribe(

@@ -48,7 +48,7 @@ from resight.bus.channels import RingChannel
 from resight.bus.node import Node
 from resight.launcher.cli_up import SetupError, spares_setting
 from resight.launcher.profiles import profile_services
-from resight.launcher.status import collect
+from resight.launcher.status import collect, wait_spares
 from resight.v1 import drone_pb2, rover_pb2, tracker_pb2
 from tqdm import tqdm
 
@@ -146,14 +146,6 @@ def _pid(node: Node, service: str, tries: int = 3) -> int | None:
     return None
 
 
-def _spares_ready(node: Node) -> float | None:
-    """The launcher's count of standby processes ready (its heartbeat; None: not heard)."""
-    for s in collect(node, wait_s=1.2).services:
-        if s.service == "launcher" and s.health is not None:
-            return s.health.counters.get("launcher.spares_ready")
-    return None
-
-
 def _exits(log_text: str, killed: str) -> list[str]:
     """Services the launcher saw exit, other than the one killed ("<name> exited with ..." lines)."""
     out = []
@@ -225,12 +217,9 @@ class ChaosRunner:
 
     def wait_spares(self, want: int, timeout_s: float = 90.0) -> None:
         """Until the launcher's standbys are all ready (what a stack that has been up a while has)."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            self.spares_ready = _spares_ready(self.node)
-            if self.spares_ready is not None and self.spares_ready >= want:
-                return
-        log.warning("only %s of %d standbys ready after %.0f s", self.spares_ready, want, timeout_s)
+        self.spares_ready = wait_spares(self.node, want, timeout_s)
+        if self.spares_ready is None or self.spares_ready < want:
+            log.warning("only %s of %d standbys ready after %.0f s", self.spares_ready, want, timeout_s)
 
     def one(self, service: str, seed: int) -> dict[str, Any]:
         lv = self.live

@@ -126,3 +126,16 @@ def format_table(status: StackStatus) -> str:
 
 def _n(value: object, fmt: str = "") -> str:
     return "-" if value is None else format(value, fmt)
+
+
+def wait_spares(node: Node, want: int, timeout_s: float = 90.0) -> float | None:
+    """Until the launcher says ``want`` standby processes are ready (``launcher.spares_ready`` in its
+    heartbeat; see :mod:`resight.launcher.supervisor`) or ``timeout_s`` passed; the last count heard."""
+    deadline = time.monotonic() + timeout_s
+    ready: float | None = None
+    while True:
+        for st in collect(node, wait_s=1.2).services:
+            if st.service == "launcher" and st.health is not None:
+                ready = st.health.counters.get("launcher.spares_ready")
+        if (ready is not None and ready >= want) or time.monotonic() > deadline:
+            return ready
