@@ -148,6 +148,10 @@ class MissionPipeline:
         return f"no drone video frame: {e}" if e else "no drone video frame yet"
 
     def on_rover(self, m: rover_pb2.RoverPose) -> None:
+        """The rover's pose (where the deck is); ValueError names one that is no pose (kept out: every
+        later step would fail on it)."""
+        if m.HasField("T_world_base"):
+            geometry.pose_to_T(m.T_world_base)  # raises naming a non-finite value or a zero quaternion
         self.latest.rover = m
 
     def on_detection(self, m: tracker_pb2.DroneDetection, now: float) -> None:
@@ -189,7 +193,10 @@ class MissionPipeline:
         """drone_link's answer to a command of ours."""
         Outcome = drone_pb2.DroneCommandAck.Outcome
         ok = ack.outcome == Outcome.OUTCOME_OK
-        self.command_done("ok" if ok else f"{Outcome.Name(ack.outcome)}: {ack.error}")
+        # an outcome none of ours (a newer drone_link's, garbage) is not OK: Outcome.Name raised on it in the
+        # service's command thread, and the mission waited for that command's end for ever
+        name = Outcome.Name(ack.outcome) if ack.outcome in Outcome.values() else f"outcome {ack.outcome}"
+        self.command_done("ok" if ok else f"{name}: {ack.error}")
 
     def drive_started(self, duration_s: float, now: float) -> None:
         self.rover_until = now + duration_s + 1.0  # + the base coming to rest

@@ -47,6 +47,13 @@ log = logging.getLogger(__name__)
 M = TypeVar("M")
 
 
+def kind_name(kind: int) -> str:
+    """A mission command kind's name, or its number when it is none of ours (``Kind.Name`` raises on those:
+    the refusal's acknowledgement became an error reply)."""
+    Kind = mission_pb2.MissionCommand.Kind
+    return Kind.Name(kind) if kind in Kind.values() else f"kind {kind}"  # type: ignore[arg-type]
+
+
 class MissionService:
     def __init__(self, node: Node, settings: MissionSettings) -> None:
         self.node, self.s = node, settings
@@ -169,7 +176,7 @@ class MissionService:
         log.info(
             "operator %r: %s → %s",
             cmd.operator or "?",
-            mission_pb2.MissionCommand.Kind.Name(cmd.kind),
+            kind_name(cmd.kind),
             "accepted" if ack.accepted else f"refused: {ack.error}",
         )
         return ack

@@ -40,6 +40,7 @@ log = logging.getLogger(__name__)
 
 F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
+MAX_COMMANDED_M = 10.0  # longer than any command drone_link sends (the Tello SDK's go: 5 m a side)
 F32 = npt.NDArray[np.float32]
 
 
@@ -169,8 +170,9 @@ class DroneTrackPipeline:
             raise ValueError(f"hand-over {msg.handover_id!r}: T_world_body is not finite")
         self._handover = msg
         self._resume, self._resume_motion = None, None  # a hand-over of the mission's replaces a take-over
-        # whatever was asked for the previous track is of no use to this one
-        self._asked = {k: v for k, v in self._asked.items() if v != "anchor"}
+        # whatever was asked for the previous track is of no use to this one, nor a render of the
+        # previous hand-over's seat still on its way (its depth is from another pose): asked anew
+        self._asked = {}
         return self._ask_handover_render()
 
     def _ask_handover_render(self) -> Outputs:
@@ -240,6 +242,9 @@ class DroneTrackPipeline:
         return u.image(img), u.pinhole
 
     def on_state(self, msg: drone_pb2.DroneState) -> None:
+        if not msg.stale and not all(math.isfinite(a) and abs(a) <= math.pi for a in (msg.roll_rad, msg.pitch_rad)):
+            # a NaN or 1e300 tilt prior poisoned every later frame's predicted pose (math domain errors)
+            raise ValueError(f"drone state roll {msg.roll_rad:g} / pitch {msg.pitch_rad:g} rad is no attitude")
         if not msg.stale:
             self.flying = bool(msg.flying)
         if self.tracker is not None and not msg.stale:
@@ -353,6 +358,10 @@ class DroneTrackPipeline:
         if msg.request_id:
             self._seen.add(msg.request_id)
         motion = commands.commanded_motion(msg, self.config.takeoff_height_m)
+        if motion is not None and not float(np.max(np.abs(motion.displacement_body_m))) <= MAX_COMMANDED_M:
+            # drone_link sends no such command (the SDK's moves end at 5 m): a 1e15 m one moved the estimate
+            d = motion.displacement_body_m
+            raise ValueError(f"command {msg.request_id!r} sent moves {d} m: no Tello command does")
         if self.tracker is None or self.tracker.filter is None or motion is None:
             return
         self._motion_request = msg.request_id
