@@ -53,16 +53,19 @@ def test_the_preflight_finds_the_drone_anywhere_on_the_deck(
     assert yaw_err < math.radians(1.5)
 
 
-def test_a_wrong_nominal_seat_falls_back_to_the_seats_over_the_deck(mapped: LockstepMission) -> None:
-    """A nominal seat 25 cm off (beyond the search's reach: a remembered touchdown that is wrong) gives a
-    scene the search cannot explain; the fallback seats over the deck find the drone."""
+def test_a_nominal_seat_whose_scene_does_not_match_falls_back_to_the_seats_over_the_deck(
+    mapped: LockstepMission,
+) -> None:
+    """A nominal seat whose generated scene shows something else (a touchdown remembered turned half
+    round: the search's ±10° cannot reach it) gives too few matches or a winner that explains too few;
+    the fallback seats over the deck find the drone."""
     m = mapped
     T_base_body = vehicles.T_base_seat() @ geometry.make_T(np.eye(3), (-0.08, 0.02, 0.0))
     m.sim.drone(m.drone_id).seat_on(m.sim.rover.name, T_base_body)
     m.sim.step(m.cfg.dt_s)
     m.mission.on_rover(m.rover.feedback())
     truth = m.sim.drone(m.drone_id).T_world_body
-    wrong = truth @ geometry.make_T(np.eye(3), (0.0, 0.25, 0.0))
+    wrong = truth @ geometry.make_T(geometry.rot_z(math.pi / 2), (0.0, 0.0, 0.0))
     res = preflight(
         m.drone_frame(m.drone_intr),
         m.pmap,
@@ -72,8 +75,9 @@ def test_a_wrong_nominal_seat_falls_back_to_the_seats_over_the_deck(mapped: Lock
         fallback_seats=m.mission.fallback_seats(),
         deck_edges=m.mission.deck_edges(),
     )
-    assert res.ok and res.seat_index > 0, res.reason
+    assert res.ok and res.seat_index > 0 and res.seats_tried == 10, res.reason
     assert float(np.linalg.norm(res.T_world_body[:2, 3] - truth[:2, 3])) < 0.02, res.reason
+    assert abs(geometry.wrap_angle(geometry.yaw_of(res.T_world_body) - geometry.yaw_of(truth))) < math.radians(1.5)
 
 
 def test_three_missions_back_to_back_all_land() -> None:
