@@ -69,8 +69,8 @@ def decode_keyframe(kf: map_pb2.MapKeyframe) -> Decoded:
             raise ValueError(f"depth: {exc}") from None
         if raw.dtype != np.uint16 or raw.shape != (h, w):
             raise ValueError(f"depth is {raw.shape} {raw.dtype}, intrinsics say {w}x{h} 16-bit")
-        if not (kf.depth_scale > 0 and np.isfinite(kf.depth_scale)):
-            raise ValueError(f"depth_scale must be positive, got {kf.depth_scale}")
+        if not 1e-3 <= kf.depth_scale <= 1e9:  # units a metre: 5e-324 passed '> 0' and made every depth infinite
+            raise ValueError(f"depth_scale must be 1e-3..1e9 units a metre, got {kf.depth_scale}")
         depth = (raw.astype(np.float32) / np.float32(kf.depth_scale)).astype(np.float32)
     elif kf.source != map_pb2.MapKeyframe.SOURCE_DRONE:
         raise ValueError("a rover keyframe needs depth (only drone scenes may come without)")

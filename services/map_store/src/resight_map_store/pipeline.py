@@ -25,6 +25,14 @@ log = logging.getLogger(__name__)
 class MapStorePipeline:
     def __init__(self, db: KeyframeDb, builder: MapBuilder) -> None:
         self.db, self.builder = db, builder
+        self.refused: dict[str, int] = {}  # bad input by kind ("keyframe refused", "pose correction ignored", ...)
+
+    def _refuse(self, kind: str, why: str) -> None:
+        """Count one bad input of ``kind``; only the first of each kind is warned about (a sender of garbage
+        floods no log; the counts are in the health message)."""
+        n = self.refused[kind] = self.refused.get(kind, 0) + 1
+        if n == 1:
+            log.warning("%s: %s (the next ones only counted)", kind, why)
 
     def keyframe(self, kf: map_pb2.MapKeyframe) -> tuple[map_pb2.KeyframeAck, Decoded | None]:
         """(the ack, the keyframe to fuse) — committed (fsynced) before this returns when stored."""
@@ -32,8 +40,8 @@ class MapStorePipeline:
         try:
             decoded = decode_keyframe(kf)
         except ValueError as exc:
-            ack.error = f"keyframe {kf.keyframe_id!r} refused: {exc}"
-            log.warning("%s", ack.error)
+            ack.error = f"keyframe {kf.keyframe_id[:60]!r} refused: {exc}"
+            self._refuse("keyframe refused", ack.error)
             return ack, None
         new = self.db.insert(kf)
         ack.stored = True
@@ -46,11 +54,9 @@ class MapStorePipeline:
     def correction(self, msg: map_pb2.PoseCorrection) -> bool:
         """Rewrite the poses a correction names; True when a stored keyframe moved (rebuild)."""
         if len(msg.keyframe_ids) != len(msg.T_world_camera):
-            log.warning(
-                "pose correction from %s has %d ids but %d poses; ignored",
-                msg.vehicle_id,
-                len(msg.keyframe_ids),
-                len(msg.T_world_camera),
+            self._refuse(
+                "pose correction ignored",
+                f"from {msg.vehicle_id[:40]!r}: {len(msg.keyframe_ids)} ids but {len(msg.T_world_camera)} poses",
             )
             return False
         poses: dict[str, common_pb2.Pose] = {}
@@ -58,13 +64,13 @@ class MapStorePipeline:
             try:
                 pose_to_T(pose)
             except ValueError as exc:
-                log.warning("pose correction for keyframe %s ignored: %s", kid, exc)
+                self._refuse("pose correction ignored", f"for keyframe {kid[:60]!r}: {exc}")
                 continue
             poses[kid] = pose
         found = self.db.update_poses(poses)
         missing = set(poses) - set(found)
         if missing:
-            log.warning("pose correction names %d unknown keyframes (e.g. %s)", len(missing), sorted(missing)[0])
+            self._refuse("pose correction names unknown keyframes", f"{len(missing)}, e.g. {sorted(missing)[0][:60]!r}")
         return bool(found)
 
     def rebuild(self) -> int:

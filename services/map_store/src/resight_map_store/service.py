@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from resight.bus import keys
 from resight.bus.channels import FifoChannel
 from resight.bus.node import Node
+from resight.render import PointMap
 from resight.v1 import common_pb2, map_pb2
 
 from resight_map_store.db import KeyframeDb
@@ -50,6 +51,9 @@ class MapStoreService:
         self.settings = settings
         self.db = KeyframeDb(settings.db_path())
         self.builder = MapBuilder(settings.voxel_m, settings.max_depth_m, settings.drone_color_weight)
+        # map versions keep counting up across this process's restarts too: the copies elsewhere (renderer,
+        # tracker) compare them with the last reset's, and a restarted store must not look older than it
+        self.builder.map = PointMap(voxel_m=settings.voxel_m, version=self.db.next_epoch() << 32)
         self.pipeline = MapStorePipeline(self.db, self.builder)
         self._map_lock = threading.RLock()
         # taken around "store a keyframe + queue it" and around a reset, so a reset falls between
@@ -174,7 +178,12 @@ class MapStoreService:
             return self.builder.stats()
 
     def health_counters(self) -> dict[str, float]:
-        return {"map_store.resets": float(self.resets)}
+        refused = self.pipeline.refused
+        return {
+            "map_store.resets": float(self.resets),
+            "map_store.keyframes_refused": float(refused.get("keyframe refused", 0)),
+            "map_store.corrections_ignored": float(refused.get("pose correction ignored", 0)),
+        }
 
     def _stats_loop(self) -> None:
         while not self._stop.is_set():
