@@ -96,3 +96,18 @@ def test_three_missions_back_to_back_all_land() -> None:
         assert r.landing_error_m <= 0.15, story
     # after the first mission the drone never sat on the seat it was put on
     assert m.mission.touchdown_in_base is not None
+
+
+def test_a_drone_off_the_deck_fails_the_preflight_instead_of_a_guess(mapped: LockstepMission) -> None:
+    """A drone that landed in place on the floor behind the rover (ToF reads "landed" there too): no seat on
+    the deck explains its image, and the pre-flight says so rather than hand over a pose it did not find."""
+    m = mapped
+    d = m.sim.drone(m.drone_id)
+    d.place(-0.45, -0.05, 0.0, 0.05)
+    m.sim.step(m.cfg.dt_s)
+    m.mission.on_rover(m.rover.feedback())
+    m.mission.on_video(m.video_msg(full=True))
+    inputs = m.mission.preflight_inputs()
+    assert inputs is not None
+    res = inputs.run(m.pmap)
+    assert not res.ok and res.seats_tried == 10, res.reason

@@ -467,9 +467,10 @@ def preflight(
     deck_edges: Sequence[F64] = (),
 ) -> PreflightResult:
     """Scene generation at the nominal seat, SIFT, the 2σ rule and the pose-offset search (±``span_m``,
-    ±``span_rad``); when that is not trusted (fewer than ``min_points`` 3-D points, or the winner explains
+    ±``span_rad``). When that is not trusted (fewer than ``min_points`` 3-D points, or the winner explains
     fewer than ``TRUSTED_SHARE`` of them), the same from the ``fallback_seats`` scene with the most 2σ
-    matches. ``deck_edges``: the top edges of the deck's guards (world, (2, 3) each), what the drone sees
+    matches. It fails unless the winner re-projects ``min_points`` of its 3-D points within ``TOL_PX`` of
+    their drone keypoints. ``deck_edges``: the top edges of the deck's guards (world, (2, 3) each), what the drone sees
     of its own rover is not matched (:func:`occluded`). ``offset_m`` / ``offset_yaw_rad`` are the
     estimate's, relative to the nominal seat."""
     drone_rgb, intr = rectified(drone_rgb, intr)
@@ -494,11 +495,18 @@ def preflight(
             alt = _search(drone, pmap, scenes[i], K, T_body_camera, intr, span_m, span_rad, deck_edges)
             if fix is None or alt.inliers > fix.inliers:
                 fix, index = alt, i + 1
-    if fix is None:
+    if fix is None or fix.inliers < min_points:
         tried_where = f" (best of {seats} seats over the deck)" if seats > 1 else ""
+        why = (
+            f"only {best_n} matched 3-D points (need {min_points}){tried_where}"
+            if fix is None
+            # no seat within reach re-projects enough of them: the drone is not where it was looked for
+            else f"the seat search explains only {fix.inliers} of {len(fix.points.points_world)} matched 3-D "
+            f"points within {TOL_PX:g} px (need {min_points}){tried_where}"
+        )
         return PreflightResult(
             False,
-            f"only {best_n} matched 3-D points (need {min_points}){tried_where}",
+            why,
             T_world_body_nominal,
             np.zeros(3),
             0.0,
