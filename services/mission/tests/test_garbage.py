@@ -7,15 +7,25 @@ raise (the service's loop would stop); and valid input after the garbage is stil
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Callable
+
 import numpy as np
 import pytest
+import zenoh
+from google.protobuf.message import Message
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from resight import geometry
+from resight.bus import codec, keys
+from resight.bus.node import Counter, Node
 from resight.testing import garbage as g
+from resight.testing.bus import wait_until
 from resight.v1 import common_pb2, drone_pb2, map_pb2, mission_pb2, rover_pb2, tracker_pb2
 from resight_mission.machine import MissionConfig, State, Waypoint
 from resight_mission.pipeline import MissionPipeline, MissionSetup
+from resight_mission.service import MissionService
+from resight_mission.settings import MissionSettings
 
 FUZZ = settings(
     max_examples=60,
@@ -166,3 +176,57 @@ def test_a_command_kind_of_no_name_is_logged_by_its_number() -> None:
     from resight_mission.service import kind_name
 
     assert kind_name(mission_pb2.MissionCommand.KIND_START) == "KIND_START" and kind_name(99) == "kind 99"
+
+
+def test_garbage_on_the_live_services_keys_is_counted_and_warned_once_per_key(
+    make_node: Callable[..., Node], caplog: pytest.LogCaptureFixture
+) -> None:
+    """The whole chain on a real router: the service's handler refuses a rover pose that is no pose
+    (ValueError), a DroneState key gets a payload of another type; each is counted in its key's
+    ``rejected`` and warned once, however many come, and a valid rover pose after them is the one read."""
+    caplog.set_level(logging.WARNING, logger="resight.bus.node")
+    svc = MissionService(make_node(), MissionSettings(rate_hz=20.0))
+    svc.start()
+    pub = make_node()
+    try:
+        rover_key, state_key = pub.key(keys.rover_pose("0")), pub.key(keys.drone_state("0"))
+        bad_pose = rover_pb2.RoverPose(rover_id="0", T_world_base=common_pb2.Pose())  # a zero quaternion
+        wrong = map_pb2.MapStats(points=3)
+        good = geometry.make_T(np.eye(3), (0.5, 0.25, 0.0))
+
+        def counter(key: str) -> Counter:
+            return next(c for c in svc.node.counters() if c.key == key and not c.outgoing)
+
+        def put(key: str, msg: Message) -> None:
+            data, enc = codec.encode(msg)
+            pub.session.put(key, data, encoding=enc, congestion_control=zenoh.CongestionControl.BLOCK)
+
+        def valid_seen() -> bool:
+            put(rover_key, rover_pb2.RoverPose(rover_id="0", T_world_base=geometry.T_to_pose(good)))
+            with svc._lock:
+                return svc.pipeline.latest.rover is not None
+
+        assert wait_until(valid_seen)  # the subscriber is matched
+        rover, state = counter(rover_key), counter(state_key)
+        assert rover.channel is not None and state.channel is not None
+        r0, s0, rd0, sd0 = rover.rejected, state.rejected, rover.channel.dropped, state.channel.dropped
+        for _ in range(5):
+            put(rover_key, bad_pose)
+            put(state_key, wrong)
+        moved = geometry.make_T(np.eye(3), (1.5, -0.5, 0.0))
+        put(rover_key, rover_pb2.RoverPose(rover_id="0", T_world_base=geometry.T_to_pose(moved)))
+        # a sensor stream keeps the newest (RingChannel(1)): each bad one is refused, or dropped unseen
+        assert wait_until(lambda: state.rejected - s0 + state.channel.dropped - sd0 == 5)  # type: ignore[union-attr]
+        assert state.rejected > s0 and 0 < rover.rejected - r0 <= 5
+        want = (moved @ svc.pipeline.setup.T_base_deck)[:3, 3]
+        assert wait_until(lambda: np.allclose(svc.pipeline.deck()[0], want))  # the valid one after is read
+        assert rover.rejected - r0 + rover.channel.dropped - rd0 >= 5
+        with svc._lock:
+            deck, _ = svc.pipeline.deck()
+        assert deck == pytest.approx((moved @ svc.pipeline.setup.T_base_deck)[:3, 3])
+    finally:
+        svc.close()
+    warned = [r.getMessage() for r in caplog.records if rover_key in r.getMessage() or state_key in r.getMessage()]
+    assert len([w for w in warned if rover_key in w and "refused: pose has a zero quaternion" in w]) == 1, warned
+    assert len([w for w in warned if state_key in w and "schema mismatch" in w]) == 1, warned
+    assert len(warned) == 2, warned
