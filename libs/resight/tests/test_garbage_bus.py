@@ -236,16 +236,16 @@ def test_garbage_to_a_queryable(make_node: Callable[..., Node], caplog: pytest.L
             text = reply.err.payload.to_string()
             assert g.kind in text, text
         assert len(handled) - n_handled == (g.kind in (None, REFUSED))
-        # a payload that does not decode is counted; a refusal is the handler's answer, told to the asker
-        assert counter.rejected - before == (g.kind not in (None, REFUSED))
-        if g.kind not in (None, REFUSED):
+        # a payload that does not decode and a request the handler refused: each counted
+        assert counter.rejected - before == (g.kind is not None)
+        if g.kind is not None:
             seen.add(g.kind)
         # a valid query after the garbage is still answered
         assert cli.request("garbage/cmd", REQ(request_id="ok", kind=1), REP, timeout_s=5.0).sent == "kind 1"
 
     run()
-    assert seen == {NOT_TAGGED, MISMATCH, "malformed"}
-    assert counter.rejected - before_all >= 3
+    assert seen == {NOT_TAGGED, MISMATCH, "malformed", REFUSED}
+    assert counter.rejected - before_all >= 4
     assert warnings_by_kind(caplog, key) == {k: 1 for k in seen}
 
 

@@ -245,8 +245,9 @@ class Node:
         """Answer queries whose payload is ``request_type`` with the message ``handler`` returns.
 
         Queries wait in a FIFO; when it is full a query is answered with an error ("busy").
-        A handler that raises ``ValueError`` answers with an error reply naming the problem.
-        """
+        A request that does not decode, or that the handler refuses by raising ``ValueError``, is answered
+        with an error reply naming the problem, counted in the key's ``rejected`` and warned once per kind
+        (as a subscriber's)."""
         key_expr = self.key(key_expr)
         ch: FifoChannel[zenoh.Query] = FifoChannel(capacity)
         counter = self._counter(key_expr, outgoing=False)
@@ -296,7 +297,9 @@ class Node:
             return
         try:
             reply = handler(req, key)
-        except ValueError as exc:
+        except ValueError as exc:  # a request the handler refused: told to the asker, counted, named once
+            counter.rejected += 1
+            self.warn_once(key, f"refused: {exc}")
             query.reply_err(f"{key}: {exc}")
             return
         except Exception as exc:
