@@ -67,8 +67,14 @@ def _stats(node: Node, timeout_s: float = 2.0) -> map_pb2.MapStats:
 
 
 def _wait(pred: Callable[[], bool], timeout_s: float = 10.0) -> None:
+    """Until ``pred`` holds; a query in it that times out (a store busy fusing) is asked again."""
     t0 = time.monotonic()
-    while not pred():
+    while True:
+        try:
+            if pred():
+                return
+        except RequestError:
+            pass
         if time.monotonic() - t0 > timeout_s:
             raise AssertionError("condition not met in time")
         time.sleep(0.05)
@@ -190,6 +196,8 @@ def test_kill9_loses_no_acknowledged_keyframe(router: Router, key_prefix: str, t
         )
 
     client = Node(BusSettings(mode="client", connect=[router.endpoint], key_prefix=key_prefix))
+    published: list[map_pb2.MapStats] = []
+    client.subscribe(keys.MAP_STATS, map_pb2.MapStats, lambda m, _k: published.append(m), channel=FifoChannel(1000))
     proc = spawn()
     try:
         _wait(lambda: _ping(client), timeout_s=60)
@@ -217,6 +225,7 @@ def test_kill9_loses_no_acknowledged_keyframe(router: Router, key_prefix: str, t
         t.start()
         _wait(lambda: len(acked) >= 15, timeout_s=60)
         os.kill(proc.pid, signal.SIGKILL)  # mid-stream: queries are in flight
+        version_before = max(m.map_version for m in published)
         proc.wait(timeout=10)
         stop.set()
         t.join(timeout=10)
@@ -230,6 +239,9 @@ def test_kill9_loses_no_acknowledged_keyframe(router: Router, key_prefix: str, t
         _wait(lambda: _stats(client).keyframes == len(stored), timeout_s=60)
         s = _stats(client)
         assert s.points > 1000 and s.keyframes >= n_acked
+        # the rebuilt map's version is above every one before the kill: the renderer's and the tracker's
+        # copies (which ignore versions older than the last reset's) take it
+        assert s.map_version > version_before
     finally:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -281,8 +293,10 @@ def test_reset_forgets_everything_also_after_a_restart(
         _wait(lambda: _stats(client).keyframes == 1)
         assert _stats(client).map_version > ack.map_version
         assert _reset(client, "again").done
+        last_version = _stats(client).map_version
     finally:
         store.close()
+        store.node.close()  # its queryables go with its session: only the restarted store answers
     # a restart on the same database finds nothing
     with sqlite3.connect(tmp_path / "map.sqlite") as con:
         assert con.execute("SELECT COUNT(*) FROM keyframes").fetchone()[0] == 0
@@ -293,6 +307,8 @@ def test_reset_forgets_everything_also_after_a_restart(
         time.sleep(0.5)  # the start-up rebuild ran
         s = _stats(client)
         assert s.keyframes == 0 and s.points == 0
+        # and its versions go on above the last one before (copies ignore a version older than the last reset's)
+        assert s.map_version > last_version
     finally:
         again.close()
 

@@ -22,6 +22,10 @@ from pathlib import Path
 from resight.v1 import common_pb2, map_pb2
 
 SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (
+    key          TEXT PRIMARY KEY,
+    value        INTEGER NOT NULL
+);
 CREATE TABLE IF NOT EXISTS keyframes (
     seq          INTEGER PRIMARY KEY AUTOINCREMENT,
     keyframe_id  TEXT NOT NULL UNIQUE,
@@ -49,6 +53,24 @@ class KeyframeDb:
         mode = self._con.execute("PRAGMA journal_mode").fetchone()[0]
         if str(mode).lower() != "wal":
             raise RuntimeError(f"{self.path}: SQLite refused WAL mode (got {mode!r})")
+
+    def next_epoch(self) -> int:
+        """One more than the last call's answer, durably (1 the first time): a store process counts its
+        map versions from ``epoch << 32`` up, above every version any process before it published."""
+        with self._lock:
+            self._con.execute("BEGIN IMMEDIATE")
+            try:
+                row = self._con.execute("SELECT value FROM meta WHERE key = 'epoch'").fetchone()
+                epoch = (int(row[0]) if row else 0) + 1
+                self._con.execute(
+                    "INSERT INTO meta (key, value) VALUES ('epoch', ?) ON CONFLICT(key) DO UPDATE SET value = ?",
+                    (epoch, epoch),
+                )
+                self._con.execute("COMMIT")
+            except BaseException:
+                self._con.execute("ROLLBACK")
+                raise
+            return epoch
 
     def insert(self, kf: map_pb2.MapKeyframe) -> bool:
         """Commit a keyframe; False when its id was already stored (idempotent re-send)."""
