@@ -68,3 +68,30 @@ def test_any_render_request_is_answered_or_refused_by_name(make_node: Callable[.
     depth = np.frombuffer(view.depth.data, np.float32 if view.depth.encoding == "32FC1" else np.uint16)
     centre = depth.reshape(12, 16)[6, 8] / (1.0 if view.depth.encoding == "32FC1" else view.depth_scale)
     assert centre == pytest.approx(2.0, abs=0.02)
+
+
+def test_garbage_map_stats_do_not_make_every_copy_stale(make_node: Callable[..., Node]) -> None:
+    """A MapStats of any content (a reset announced at version 2^64-1, say) lasts only until the next pull
+    of the store's map: its answer's version bounds any reset; a real reset stays known."""
+    from resight.render.follow import MapFollower
+    from resight.v1 import map_pb2
+
+    f = MapFollower(make_node())
+    stats = st.one_of(
+        g.parsed(map_pb2.MapStats),
+        st.builds(map_pb2.MapStats, points=st.sampled_from([0, 1]), map_version=st.integers(0, 2**64 - 1)),
+    )
+
+    @settings(max_examples=100, deadline=None, database=None, derandomize=True)
+    @given(st.lists(stats, max_size=4))
+    def run(garbage: list[map_pb2.MapStats]) -> None:
+        f.reset_version = -1
+        f._on_stats(map_pb2.MapStats(points=5000, map_version=6), "k")
+        f._on_stats(map_pb2.MapStats(points=0, map_version=7), "k")  # the store was reset at 7
+        for m in garbage:
+            f._on_stats(m, "k")
+        f.pulled(PointMap(version=9))  # the store's answer to the follower's pull: its map is at version 9
+        assert f.current(9) and f.map.version == 9
+        assert not f.current(6)  # the real reset is still known: a copy from before it is not current
+
+    run()

@@ -52,6 +52,14 @@ class MapFollower:
         with self._lock:
             self._map = pmap
 
+    def pulled(self, pmap: PointMap) -> None:
+        """The store's whole map as its query answered it: the copy from now on. No reset lies beyond the
+        store's own version: a reset announced later than that was none (a garbage MapStats, points 0 at
+        version 2^64-1, had made every copy stale for good), forgotten here."""
+        self.reset_version = min(self.reset_version, pmap.version)
+        self.set_map(pmap)
+        self.pulls += 1
+
     def start(self) -> None:
         self.node.subscribe(keys.MAP_STATS, map_pb2.MapStats, self._on_stats)
         self._sync_needed.set()  # pull whatever the store has now
@@ -90,6 +98,5 @@ class MapFollower:
             except ValueError as exc:
                 log.warning("%s sync: unusable answer from the map store: %s", self.name, exc)
                 continue
-            self.set_map(pmap)
-            self.pulls += 1
+            self.pulled(pmap)
             log.debug("%s synced: version %d, %d surfels", self.name, pmap.version, len(pmap))
