@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from resight import geometry, vehicles
@@ -209,6 +210,11 @@ def test_garbage_into_every_tracker_input(before: list[tuple[str, object]], afte
     for what, msg in after:
         if what != "handover":  # a plausible hand-over legitimately starts another track
             feed(p, what, msg)
+    # a hand-over whose covariance is NaN would start a track whose every pose is NaN: refused
+    bad = handover("nan")
+    bad.covariance[0] = math.nan
+    with pytest.raises(ValueError, match="covariance must be 9 finite values"):
+        p.on_handover(bad, "0")
     # and a valid frame after more garbage still tracks: a finite pose
     out = p.on_video("0", frame(2 * 10**9, 2))
     est = out.poses[-1]

@@ -168,6 +168,17 @@ class DroneTrackPipeline:
         T = geometry.pose_to_T(msg.T_world_body)
         if not np.all(np.isfinite(T)):
             raise ValueError(f"hand-over {msg.handover_id!r}: T_world_body is not finite")
+        cov = np.asarray(msg.covariance, np.float64)
+        if (
+            cov.size not in (0, 9)
+            or not np.all(np.isfinite(cov))
+            or not (math.isfinite(msg.yaw_var_rad2) and msg.yaw_var_rad2 >= 0)
+        ):
+            # a NaN covariance started a track whose every pose was NaN
+            raise ValueError(
+                f"hand-over {msg.handover_id!r}: covariance must be 9 finite values (got {cov.size}) and "
+                f"yaw_var_rad2 finite, >= 0 (got {msg.yaw_var_rad2:g})"
+            )
         self._handover = msg
         self._resume, self._resume_motion = None, None  # a hand-over of the mission's replaces a take-over
         # whatever was asked for the previous track is of no use to this one, nor a render of the
