@@ -178,6 +178,42 @@ def test_tracking_lost_away_from_the_map_flies_home_blind_and_lands_on_the_deck(
     assert np.hypot(*(w.pos[:2] - DECK[:2])) <= MissionConfig().land_tolerance_m + 1e-9
 
 
+def test_no_pose_at_all_while_flying_home_blind_hovers_and_goes_on_when_a_pose_is_back() -> None:
+    """Flying home on the locomotion model, the pose stops altogether (a tracker or map store restarting):
+    hover; when a pose is back — still flagged lost, as the locomotion model's is — the way home goes on
+    (this once killed the mission's loop: HOVER_REACQUIRE reached the state handlers)."""
+    w = started(reacquire_timeout_s=3.0)
+    phase = {"gone": 0}
+
+    def lose(world: World) -> None:
+        if world.m.state == State.EXPLORE:
+            world.lost = True
+        if world.m.state == State.RETURN and phase["gone"] == 0 and world.m._blind_since_s is not None:
+            phase["gone"] = 1  # no pose at all for a few steps
+        if phase["gone"] == 1 and world.m.state == State.HOVER_REACQUIRE:
+            phase["gone"] = 2
+        if world.m.state == State.APPROACH:
+            world.lost = False
+
+    real_obs = w.obs
+
+    def obs() -> Observation:
+        o = real_obs()
+        if phase["gone"] == 1:
+            o.position_m, o.sigma_m = None, math.inf
+        return o
+
+    w.obs = obs  # type: ignore[method-assign]
+    w.run(hook=lose)
+    tr = [(t.from_state, t.to_state) for t in w.m.history]
+    assert phase["gone"] == 2
+    assert (State.RETURN, State.HOVER_REACQUIRE) in tr
+    back = [t for t in w.m.history if t.from_state == State.HOVER_REACQUIRE and t.to_state == State.RETURN]
+    assert any(t.reason.startswith("a pose again") for t in back), w.m.history
+    assert w.m.state == State.LANDED
+    assert np.hypot(*(w.pos[:2] - DECK[:2])) <= MissionConfig().land_tolerance_m + 1e-9
+
+
 def test_tracking_lost_hovers_then_lands_when_it_does_not_come_back() -> None:
     w = started(reacquire_timeout_s=3.0)
 

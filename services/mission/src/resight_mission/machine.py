@@ -446,6 +446,10 @@ class MissionMachine:
                 self._blind_since_s = None
                 return self._land(obs, f"not re-acquired within {c.blind_return_timeout_s:g} s of flying home: land")
             elif obs.position_m is not None:
+                if self.state == State.HOVER_REACQUIRE:  # the pose had stopped altogether: it is back
+                    resume = self._resume or State.RETURN
+                    self._go_to(resume, obs, "a pose again: flying home on the locomotion model")
+                    self._plan = self._plan if resume in (State.EXPLORE, State.RETURN) else []
                 return None
         if obs.tracking_lost or obs.position_m is None:
             if self.state != State.HOVER_REACQUIRE:
@@ -563,6 +567,9 @@ class MissionMachine:
                 return [Action("capture", reason="drone image + fused pose → map store")]
         self._go_to(done, obs, reason)
         return []
+
+    def _s_hover_reacquire(self, obs: Observation) -> list[Action]:
+        return []  # the failsafes hover, time the re-acquire and leave this state
 
     def _s_explore(self, obs: Observation) -> list[Action]:
         return self._follow(obs, State.RETURN, "exploration done")

@@ -77,6 +77,7 @@ class MissionService:
         self._thread = threading.Thread(target=self._loop, name="mission", daemon=True)
         self.checkpoint_path = paths.run_dir() / f"mission-{settings.drone_id}.json"
         self._written, self._written_t = "", -1.0
+        self.step_errors = 0  # steps that raised (a defect: logged with its traceback once)
         self.resumed: str = ""  # the mission id taken over from a checkpoint, "" when none was
 
     # -- wiring -------------------------------------------------------------------------------------
@@ -94,6 +95,9 @@ class MissionService:
         self._thread.start()
 
     # -- the checkpoint --------------------------------------------------------------------------------
+    def health_counters(self) -> dict[str, float]:
+        return {"mission.step_errors": float(self.step_errors), "mission.resumed": float(bool(self.resumed))}
+
     def _load_checkpoint(self) -> None:
         path = self.checkpoint_path
         try:
@@ -293,7 +297,15 @@ class MissionService:
         next_status = 0.0
         while not self._stop.wait(period):
             with self._lock:
-                actions, changed = self.pipeline.step(time.monotonic())
+                try:
+                    actions, changed = self.pipeline.step(time.monotonic())
+                except Exception as exc:  # a fault of ours must not end the loop: the status goes on
+                    actions, changed = [], False
+                    self.step_errors += 1
+                    if self.step_errors == 1:
+                        log.exception("mission step failed (counted in mission.step_errors; going on)")
+                    else:
+                        self.node.warn_once("mission step", f"mission step failed again: {exc!r}")
                 status = self.pipeline.status(time.time_ns())
                 snap = self.pipeline.snapshot()
             self._save_checkpoint(snap)
