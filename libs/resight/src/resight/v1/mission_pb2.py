@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from resight.v1 import common_pb2 as resight_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18resight/v1/mission.proto\x12\nresight.v1\x1a\x17resight/v1/common.proto\"\xae\x02\n\x0eMissionCommand\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.resight.v1.Header\x12\x12\n\nrequest_id\x18\x02 \x01(\t\x12-\n\x04kind\x18\x03 \x01(\x0e\x32\x1f.resight.v1.MissionCommand.Kind\x12\x11\n\tdrone_ids\x18\x04 \x03(\t\x12\x10\n\x08rover_id\x18\x05 \x01(\t\x12\x10\n\x08operator\x18\x06 \x01(\t\"~\n\x04Kind\x12\x14\n\x10KIND_UNSPECIFIED\x10\x00\x12\x0e\n\nKIND_START\x10\x01\x12\x14\n\x10KIND_ABORT_HOVER\x10\x02\x12\x13\n\x0fKIND_ABORT_LAND\x10\x03\x12\x11\n\rKIND_LAND_NOW\x10\x04\x12\x12\n\x0eKIND_EMERGENCY\x10\x05\"\x80\x01\n\x11MissionCommandAck\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.resight.v1.Header\x12\x12\n\nrequest_id\x18\x02 \x01(\t\x12\x10\n\x08\x61\x63\x63\x65pted\x18\x03 \x01(\x08\x12\r\n\x05\x65rror\x18\x04 \x01(\t\x12\x12\n\nmission_id\x18\x05 \x01(\t\"m\n\x11MissionTransition\x12\x10\n\x08stamp_ns\x18\x01 \x01(\x03\x12\x12\n\nfrom_state\x18\x02 \x01(\t\x12\x10\n\x08to_state\x18\x03 \x01(\t\x12\x0e\n\x06reason\x18\x04 \x01(\t\x12\x10\n\x08\x64rone_id\x18\x05 \x01(\t\"\xe1\x01\n\rMissionStatus\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.resight.v1.Header\x12\x12\n\nmission_id\x18\x02 \x01(\t\x12\r\n\x05state\x18\x03 \x01(\t\x12\x0e\n\x06reason\x18\x04 \x01(\t\x12\x0e\n\x06\x61\x63tive\x18\x05 \x01(\x08\x12.\n\x07history\x18\x06 \x03(\x0b\x32\x1d.resight.v1.MissionTransition\x12\x10\n\x08\x64rone_id\x18\x07 \x01(\t\x12\x0e\n\x06landed\x18\x08 \x01(\x08\x12\x17\n\x0flanding_error_m\x18\t \x01(\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18resight/v1/mission.proto\x12\nresight.v1\x1a\x17resight/v1/common.proto\"\xbe\x02\n\x0eMissionCommand\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.resight.v1.Header\x12\x12\n\nrequest_id\x18\x02 \x01(\t\x12-\n\x04kind\x18\x03 \x01(\x0e\x32\x1f.resight.v1.MissionCommand.Kind\x12\x11\n\tdrone_ids\x18\x04 \x03(\t\x12\x10\n\x08rover_id\x18\x05 \x01(\t\x12\x10\n\x08operator\x18\x06 \x01(\t\"\x8d\x01\n\x04Kind\x12\x14\n\x10KIND_UNSPECIFIED\x10\x00\x12\x0e\n\nKIND_START\x10\x01\x12\x14\n\x10KIND_ABORT_HOVER\x10\x02\x12\x13\n\x0fKIND_ABORT_LAND\x10\x03\x12\x11\n\rKIND_LAND_NOW\x10\x04\x12\x12\n\x0eKIND_EMERGENCY\x10\x05\x12\r\n\tKIND_PARK\x10\x06\"\x80\x01\n\x11MissionCommandAck\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.resight.v1.Header\x12\x12\n\nrequest_id\x18\x02 \x01(\t\x12\x10\n\x08\x61\x63\x63\x65pted\x18\x03 \x01(\x08\x12\r\n\x05\x65rror\x18\x04 \x01(\t\x12\x12\n\nmission_id\x18\x05 \x01(\t\"m\n\x11MissionTransition\x12\x10\n\x08stamp_ns\x18\x01 \x01(\x03\x12\x12\n\nfrom_state\x18\x02 \x01(\t\x12\x10\n\x08to_state\x18\x03 \x01(\t\x12\x0e\n\x06reason\x18\x04 \x01(\t\x12\x10\n\x08\x64rone_id\x18\x05 \x01(\t\"\xe1\x01\n\rMissionStatus\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.resight.v1.Header\x12\x12\n\nmission_id\x18\x02 \x01(\t\x12\r\n\x05state\x18\x03 \x01(\t\x12\x0e\n\x06reason\x18\x04 \x01(\t\x12\x0e\n\x06\x61\x63tive\x18\x05 \x01(\x08\x12.\n\x07history\x18\x06 \x03(\x0b\x32\x1d.resight.v1.MissionTransition\x12\x10\n\x08\x64rone_id\x18\x07 \x01(\t\x12\x0e\n\x06landed\x18\x08 \x01(\x08\x12\x17\n\x0flanding_error_m\x18\t \x01(\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -33,13 +33,13 @@ _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'resight.v1.mission_pb2', _g
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_MISSIONCOMMAND']._serialized_start=66
-  _globals['_MISSIONCOMMAND']._serialized_end=368
-  _globals['_MISSIONCOMMAND_KIND']._serialized_start=242
-  _globals['_MISSIONCOMMAND_KIND']._serialized_end=368
-  _globals['_MISSIONCOMMANDACK']._serialized_start=371
-  _globals['_MISSIONCOMMANDACK']._serialized_end=499
-  _globals['_MISSIONTRANSITION']._serialized_start=501
-  _globals['_MISSIONTRANSITION']._serialized_end=610
-  _globals['_MISSIONSTATUS']._serialized_start=613
-  _globals['_MISSIONSTATUS']._serialized_end=838
+  _globals['_MISSIONCOMMAND']._serialized_end=384
+  _globals['_MISSIONCOMMAND_KIND']._serialized_start=243
+  _globals['_MISSIONCOMMAND_KIND']._serialized_end=384
+  _globals['_MISSIONCOMMANDACK']._serialized_start=387
+  _globals['_MISSIONCOMMANDACK']._serialized_end=515
+  _globals['_MISSIONTRANSITION']._serialized_start=517
+  _globals['_MISSIONTRANSITION']._serialized_end=626
+  _globals['_MISSIONSTATUS']._serialized_start=629
+  _globals['_MISSIONSTATUS']._serialized_end=854
 # @@protoc_insertion_point(module_scope)

@@ -38,6 +38,8 @@ class MissionCommand(_message.Message):
         KIND_ABORT_LAND: MissionCommand._Kind.ValueType  # 3
         KIND_LAND_NOW: MissionCommand._Kind.ValueType  # 4
         KIND_EMERGENCY: MissionCommand._Kind.ValueType  # 5
+        KIND_PARK: MissionCommand._Kind.ValueType  # 6
+        """the drone on the deck flies to its waiting place and lands there"""
 
     class Kind(_Kind, metaclass=_KindEnumTypeWrapper): ...
     KIND_UNSPECIFIED: MissionCommand.Kind.ValueType  # 0
@@ -46,6 +48,8 @@ class MissionCommand(_message.Message):
     KIND_ABORT_LAND: MissionCommand.Kind.ValueType  # 3
     KIND_LAND_NOW: MissionCommand.Kind.ValueType  # 4
     KIND_EMERGENCY: MissionCommand.Kind.ValueType  # 5
+    KIND_PARK: MissionCommand.Kind.ValueType  # 6
+    """the drone on the deck flies to its waiting place and lands there"""
 
     HEADER_FIELD_NUMBER: _builtins.int
     REQUEST_ID_FIELD_NUMBER: _builtins.int
