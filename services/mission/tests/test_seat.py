@@ -58,6 +58,10 @@ def test_the_touchdown_is_the_next_nominal_seat_and_moves_with_the_rover() -> No
     # a lost pose changes nothing; once the drone flies, where it sat is forgotten
     p.on_pose(pose_at(T_moved @ geometry.body_pose(0.5, 0.0, 0.3, 0.0), lost=True), 2.0)
     np.testing.assert_allclose(p.nominal_seat(), T_moved @ on_deck, atol=1e-9)
+    # a landing's last states still say "flying" (they may come after its last pose): kept
+    p.on_state(drone_pb2.DroneState(flying=True), 2.5)
+    np.testing.assert_allclose(p.nominal_seat(), T_moved @ on_deck, atol=1e-9)
+    p.machine.state = State.TAKEOFF
     p.on_state(drone_pb2.DroneState(flying=True), 3.0)
     np.testing.assert_allclose(p.nominal_seat(), T_moved @ vehicles.T_base_seat(), atol=1e-12)
 

@@ -142,7 +142,9 @@ def test_preflight_runs_on_the_frame_asked_for_at_preflight_time(
     assert mission.pipeline.latest.video is not None and mission.pipeline.latest.video.seq == at_start + 1
     # an empty map: the real search finds nothing to match from the nominal seat or any fallback, and says so
     assert status.mission_id == ack.mission_id
-    assert status.reason == "pre-flight failed: only 0 matched 3-D points (need 30) (best of 10 seats over the deck)"
+    assert status.reason == (
+        "pre-flight failed: only 0 matched 3-D points (need 30) (best of 10 seats over the deck); nominal: the seat"
+    )
 
 
 def test_preflight_fails_with_the_reason_when_the_ask_for_a_frame_fails(

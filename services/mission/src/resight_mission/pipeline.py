@@ -117,6 +117,7 @@ class MissionPipeline:
         # where the drone touched down at the end of the last mission, rover base frame (T_base_body; it
         # moves with the rover); None before any landing and once the drone flies again
         self.touchdown_in_base: F64 | None = None
+        self.nominal_from = ""  # where the last pre-flight's nominal seat came from (for its reason)
 
     # -- inputs -------------------------------------------------------------------------------
     def on_state(self, m: drone_pb2.DroneState, now: float) -> None:
@@ -124,8 +125,8 @@ class MissionPipeline:
         if not m.stale:  # a stale one (no datagram for drone_link's 0.35 s) changes nothing here
             self.latest.fresh_state_t = now
             self._silent_s = 0.0
-            if m.flying:
-                self.touchdown_in_base = None
+            if m.flying and self.machine.state not in (State.LANDING, State.LANDED):
+                self.touchdown_in_base = None  # off again (a landing's states say "flying" until it is down)
 
     def on_pose(self, m: tracker_pb2.TrackedPose, now: float) -> None:
         self.latest.pose, self.latest.pose_t = m, now
@@ -372,6 +373,11 @@ class MissionPipeline:
         touchdown = self._touchdown_on_deck()
         return self._T_world_base() @ (touchdown if touchdown is not None else self.setup.T_base_seat)
 
+    def _nominal_from(self) -> str:
+        if self.setup.start_T_world_body is not None:
+            return "the waiting place"
+        return "the last touchdown" if self._touchdown_on_deck() is not None else "the seat"
+
     def fallback_seats(self) -> tuple[F64, ...]:
         """Where else on the deck the pre-flight searches from when the nominal seat's scene does not do
         (world frame): the seat, the deck's centre and a ring around it at 0.6 × the landing spread
@@ -420,6 +426,7 @@ class MissionPipeline:
         # from the floor the drone's camera is 25 cm below the rover's: fewer of its features match the
         # generated scene than on the seat, right behind the rover's camera; 15 still fix a pose
         min_points = 30 if self.setup.start_T_world_body is None else 15
+        self.nominal_from = self._nominal_from()
         return PreflightInputs(
             image,
             video.intrinsics,
@@ -435,7 +442,7 @@ class MissionPipeline:
         pose of it arrives), or None when the pre-flight failed (its reason goes to the machine)."""
         self.last_preflight = res
         if not res.ok:
-            self._preflight = (False, res.reason)
+            self._preflight = (False, f"{res.reason}; nominal: {self.nominal_from}")
             return None
         s = self.setup
         # the hand-over's uncertainty: the re-projection residual at the points' depth, never below
@@ -445,7 +452,7 @@ class MissionPipeline:
         fx = float(video.intrinsics.fx) if video is not None and video.intrinsics.fx > 0 else 700.0
         sigma = max(0.5 * s.seat_sigma_m, res.score_px / fx * zmed)
         hid = f"{s.drone_id}-{self.mission_id or 'x'}-{uuid.uuid4().hex[:8]}"
-        self._handover = (hid, now, res.reason)
+        self._handover = (hid, now, f"{res.reason}; nominal: {self.nominal_from}")
         return tracker_pb2.Handover(
             header=common_pb2.Header(frame_id="world"),
             drone_id=s.drone_id,
