@@ -41,7 +41,7 @@ def test_every_kill_still_lands_on_the_deck(tmp_path: Path) -> None:
         assert r["killed_in"] is not None, story  # killed while the drone flew
         assert r["back_s"] is not None, story  # its liveliness token came back
         assert r["landed"] and r["landing_error_m"] < 0.15, story
-        assert r["other_exits"] == [], story  # nothing else crashed
+        assert r["other_exits"] == [] and r["tracebacks"] == [], story  # nothing else crashed
         # never without a pose for longer than the mission's re-acquire time while flying
         assert r["max_pose_gap_s"] is not None and r["max_pose_gap_s"] < 8.0, story
         assert r["keyframes_after"] >= r["keyframes_before"], story

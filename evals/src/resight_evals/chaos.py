@@ -16,7 +16,8 @@ Per run: ``landed`` (the mission says LANDED and the drone rests on the deck), `
 ``back_s``, ``max_pose_gap_s`` (the longest stretch without a tracked pose while the drone flew),
 ``keyframes_before``/``keyframes_after`` (the map store's count at the kill and at the end: an
 acknowledged keyframe is never lost, so the second is never below the first), ``other_exits`` (services
-that exited without being killed: crashes), ``mission_kept`` (the mission went on under the id it
+that exited without being killed: crashes), ``tracebacks`` (threads that died of an exception: crashes
+too), ``mission_kept`` (the mission went on under the id it
 started with). The JSON: ``{"runs": [...], "landed", "all_landed", "max_back_s", "crashes",
 "keyframes_lost", "max_pose_gap_s", "blind_flights", ...}``; a blind flight is one with a pose gap longer
 than the mission's re-acquire time (8 s), after which it would have landed in place.
@@ -270,7 +271,10 @@ class ChaosRunner:
         row["mission_kept"] = last is not None and last.state in ("LANDED", "FAILED", "ABORTED")
         with open(self.stack.log_path, "rb") as f:
             f.seek(log_start)
-            row["other_exits"] = _exits(f.read().decode(errors="replace"), service)
+            text = f.read().decode(errors="replace")
+        row["other_exits"] = _exits(text, service)
+        # an exception that ended a thread (a service can lose a loop and stay alive): a crash too
+        row["tracebacks"] = [ln.strip() for ln in text.splitlines() if "Exception in thread" in ln]
         return row
 
 
@@ -290,7 +294,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "landing_errors_m": [r["landing_error_m"] for r in rows],
         "max_back_s": max(backs) if backs else None,
         "not_back": [r["service"] for r in rows if r.get("killed_in") and r.get("back_s") is None],
-        "crashes": sum(len(r.get("other_exits", [])) for r in rows),
+        "crashes": sum(len(r.get("other_exits", [])) + len(r.get("tracebacks", [])) for r in rows),
         "keyframes_lost": lost,
         "max_pose_gap_s": max(gaps) if gaps else None,
         "blind_flights": sum(g > REACQUIRE_S for g in gaps),
