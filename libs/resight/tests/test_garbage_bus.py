@@ -283,3 +283,26 @@ def test_a_handler_that_crashes_is_logged_and_the_subscriber_goes_on(
     errors = [r for r in caplog.records if r.levelno == logging.ERROR and "handler for" in r.getMessage()]
     assert len(errors) == 2 and all(r.exc_info for r in errors)  # a bug is logged each time, with its traceback
     assert rejected(sub, "garbage/crash").rejected == 0  # it is not bad input
+
+
+def test_garbage_under_a_wildcard_is_warned_once_per_concrete_key(
+    make_node: Callable[..., Node], caplog: pytest.LogCaptureFixture
+) -> None:
+    """A subscriber on ``garbage/*/state`` (as the tracker's on ``drone/*/handover``): garbage on two keys
+    under it is warned once on each key, all of it counted on the subscription's counter."""
+    caplog.set_level(logging.WARNING, logger="resight.bus.node")
+    sub, pub = make_node(), make_node()
+    got: list[str] = []
+    sub.subscribe("garbage/*/state", SUB, lambda m, _k: got.append(m.drone_id), channel=FifoChannel(256))
+    hello = Garbage(SUB(drone_id="hello").SerializeToString(), tagged(SUB), None)
+    assert wait_until(lambda: put(pub.session, pub.key("garbage/a/state"), hello) or got)
+    counter = rejected(sub, "garbage/*/state")
+    before = counter.rejected
+    for _ in range(3):
+        for k in ("a", "b"):
+            put(pub.session, pub.key(f"garbage/{k}/state"), Garbage(b"\xff\xff", tagged(SUB), "malformed"))
+    put(pub.session, pub.key("garbage/b/state"), Garbage(SUB(drone_id="end").SerializeToString(), tagged(SUB), None))
+    assert wait_until(lambda: got[-1:] == ["end"])
+    assert counter.rejected - before == 6
+    for k in ("a", "b"):
+        assert warnings_by_kind(caplog, pub.key(f"garbage/{k}/state")) == {"malformed": 1}
