@@ -2,13 +2,15 @@
 (8890, fixed) from the drone's own address, through drone_link's port. Each datagram either parses as a
 state or is counted once in ``LinkStats.bad_datagrams`` (also the ones that kill djitellopy's receiver
 thread: it is started again), the warnings come once per kind, and a valid state after the garbage is
-the port's latest."""
+the port's latest. Garbage replies to a command, from the drone's address, likewise: counted, warned once,
+the ``ok`` after them the command's answer."""
 
 from __future__ import annotations
 
 import logging
 import os
 import socket
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
@@ -16,6 +18,7 @@ from collections.abc import Callable, Iterator
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from resight_drone_link import tello_text
 from resight_drone_link.port import DjiTelloPort
 
 STATE_PORT = 8890  # djitellopy's, fixed: hence the namespace
@@ -39,15 +42,48 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0) -> bool:
     return True
 
 
+class Drone:
+    """The drone's command port: each command is answered with the replies queued for it, then ``ok``."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.garbage: list[bytes] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                _text, client = self.sock.recvfrom(1024)
+            except TimeoutError:
+                continue
+            for g in self.garbage:
+                self.sock.sendto(g, client)
+            self.sock.sendto(b"ok", client)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        self.sock.close()
+
+
 @pytest.fixture(scope="module")
-def port() -> Iterator[DjiTelloPort]:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as nobody:  # the drone's command port: no answers
-        nobody.bind(("127.0.0.1", 0))
-        p = DjiTelloPort("0", "127.0.0.1", nobody.getsockname()[1])
-        try:
-            yield p
-        finally:
-            p.close()
+def drone() -> Iterator[Drone]:
+    d = Drone()
+    yield d
+    d.close()
+
+
+@pytest.fixture(scope="module")
+def port(drone: Drone) -> Iterator[DjiTelloPort]:
+    p = DjiTelloPort("0", "127.0.0.1", drone.sock.getsockname()[1])
+    try:
+        yield p
+    finally:
+        p.close()
 
 
 VALID = state_datagram(50)
@@ -109,3 +145,34 @@ def test_garbage_state_datagrams(port: DjiTelloPort, caplog: pytest.LogCaptureFi
     assert mine and all(n == 1 for n in mine.values()), mine
     theirs = Counter(r.getMessage().split(":", 1)[0] for r in caplog.records if r.name == "djitellopy")
     assert all(n == 1 for n in theirs.values()), theirs
+
+
+def _no_answer(g: bytes) -> bool:
+    """Whether ``g`` answers no control command (the port must skip and count it)."""
+    try:
+        text = tello_text.decode_reply(g)
+    except tello_text.TelloParseError:
+        return True
+    return not (tello_text.is_ok(text) or tello_text.is_error(text))
+
+
+def test_garbage_replies_to_commands(port: DjiTelloPort, drone: Drone, caplog: pytest.LogCaptureFixture) -> None:
+    """Garbage from the drone's address before each answer (non-UTF-8, control bytes, text that answers
+    nothing): each counted once in ``bad_replies``, warned once per kind, and the ``ok`` after it is the
+    command's answer."""
+    caplog.set_level(logging.WARNING, logger="resight_drone_link.port")
+
+    @settings(
+        max_examples=15, deadline=None, database=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+    )
+    @given(st.lists(st.binary(min_size=1, max_size=40).filter(_no_answer), min_size=1, max_size=3))
+    def run(garbage: list[bytes]) -> None:
+        drone.garbage = garbage
+        bad0 = port.stats().bad_replies
+        reply = port.control("command", 3.0)
+        assert reply.outcome == "ok", reply
+        assert port.stats().bad_replies - bad0 == len(garbage)
+
+    run()
+    kinds = Counter(r.getMessage().split(":", 2)[1].strip() for r in caplog.records if "bad_replies" in r.getMessage())
+    assert kinds and all(n == 1 for n in kinds.values()), kinds

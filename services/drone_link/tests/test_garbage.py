@@ -330,7 +330,7 @@ def _netns_ok() -> bool:
 
 
 @pytest.mark.netns
-def test_garbage_state_datagrams_in_netns() -> None:
+def test_garbage_state_datagrams_and_replies_in_netns() -> None:
     if not _netns_ok():
         pytest.skip("unshare -rn (user + network namespaces) is not available here")
     if importlib.util.find_spec("djitellopy") is None:

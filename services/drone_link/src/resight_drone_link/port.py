@@ -249,8 +249,7 @@ class DjiTelloPort:
     def _drain(self, responses: list[bytes]) -> None:
         while responses:
             data = responses.pop(0)
-            self._count("bad_replies", f"unexpected reply drained: {data[:30]!r}")
-            log.warning("drone %s: drained an unexpected reply %r", self.drone_id, data[:30])
+            self._bad("bad_replies", "drained an unexpected reply", f"{data[:30]!r}")
 
     def _exchange(self, text: str, timeout_s: float, accept: Callable[[str], bool]) -> tuple[str | None, float]:
         udp = self._udp()
@@ -279,13 +278,11 @@ class DjiTelloPort:
                 try:
                     reply = tello_text.decode_reply(data)
                 except TelloParseError as exc:
-                    self._count("bad_replies", str(exc))
-                    log.warning("drone %s: skipped a garbage reply to %r: %s", self.drone_id, text, exc)
+                    self._bad("bad_replies", "skipped a garbage reply", f"to {text!r}: {exc}")
                     continue
                 if accept(reply):
                     return reply, time.monotonic() - t0
-                self._count("bad_replies", f"reply {reply[:30]!r} does not answer {text!r}")
-                log.warning("drone %s: skipped reply %r (not an answer to %r)", self.drone_id, reply[:30], text)
+                self._bad("bad_replies", "skipped a reply that answers nothing sent", f"{reply[:30]!r} to {text!r}")
             self._resync = True
             return None, time.monotonic() - t0
 
