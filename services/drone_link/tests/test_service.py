@@ -140,6 +140,10 @@ def test_units_are_published_as_sent_and_the_latest_picture_decoded_on_request(
     assert [m.header.stamp_ns for m in got] == [u.stamp_ns for u in units[:8]]
     assert (got[0].image.width, got[0].image.height, got[0].intrinsics.width) == (W, H, W)
 
+    # a consumer joining mid-group gets the units since the key frame, undecoded, in order
+    grp = client.request(keys.drone_video_group("0"), common_pb2.Header(), drone_pb2.DroneVideoGroup, timeout_s=5.0)
+    assert [f.seq for f in grp.frames] == [6, 7, 8] and grp.frames[0].keyframe
+    assert [f.image.data for f in grp.frames] == [u.data for u in units[5:8]]
     ans = _ask(client)  # the newest unit (seq 8) decoded from its group (6, 7, 8), as JPEG
     assert ans.seq == 8 and ans.image.encoding == "jpeg" and ans.header.stamp_ns == units[7].stamp_ns
     rgb = np.asarray(geometry.image_array(ans.image), np.float64)

@@ -375,3 +375,38 @@ def test_a_restarted_tracker_takes_the_track_over_from_its_checkpoint_in_flight(
     q.on_ack("0", drone_pb2.DroneCommandAck(request_id="m1", sent="forward 80", kind=drone_pb2.DroneCommand.KIND_MOVE))
     with pytest.raises(ValueError, match="does not fit"):
         q.drone("0").resume({**snap, "drone_id": "1"})
+
+
+def test_a_tracker_joining_the_stream_mid_group_catches_up_from_drone_links_units(
+    make_node: Callable[..., Node],
+) -> None:
+    """A tracker that starts (or loses a unit) between two key frames asks drone_link for the units since
+    the last one (``drone/{id}/video/group``) and decodes those first: the very next unit gives a picture,
+    where it would otherwise wait for the next key frame (15 units here)."""
+    frames = H264Frames()  # a key frame every 15 units
+    sent = [frames(body(0.0), 1_000_000 + i, i) for i in range(8)]  # seq 1..8, the first a key frame
+    assert sent[0].keyframe and not any(f.keyframe for f in sent[1:])
+    asked = threading.Event()
+
+    def group(_ask: common_pb2.Header, _k: str) -> drone_pb2.DroneVideoGroup:
+        asked.set()
+        return drone_pb2.DroneVideoGroup(drone_id="0", frames=sent[:6])  # drone_link holds seq 1..6 so far
+
+    link = make_node()
+    link.queryable(keys.drone_video_group("0"), common_pb2.Header, group)
+    tracker = TrackerService(make_node(), TrackerSettings())
+    tracker.start()
+    try:
+        video = link.publisher(keys.drone_video("0"), drone_pb2.DroneVideoFrame)
+        time.sleep(0.5)  # the subscription reaches the router
+        video.put(sent[5])  # seq 6: mid-group; the tracker never saw its key frame
+        track = tracker.pipeline.drones["0"]
+        assert _wait(lambda: track.frames_seen >= 1, 10.0)
+        assert asked.is_set() and tracker.video_catch_ups == 1
+        assert track.h264 is not None and track.h264.synced and track.h264.waiting == 0
+        assert track.latest_image is not None and track.latest_image.shape == (H, W)
+        video.put(sent[6])  # and the stream goes on from there
+        assert _wait(lambda: track.frames_seen >= 2, 10.0)
+        assert track.h264.decoded == 7 and track.h264.gaps == 0  # seq 1..5 from the group, then 6, 7
+    finally:
+        tracker.close()

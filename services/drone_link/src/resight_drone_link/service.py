@@ -109,6 +109,7 @@ class DroneLink:
             self._start_stream()
         self.node.queryable(keys.drone_cmd(self.id), drone_pb2.DroneCommand, self._on_command, capacity=16, workers=3)
         self.node.queryable(keys.drone_video_latest(self.id), common_pb2.Header, self._on_video_latest, capacity=8)
+        self.node.queryable(keys.drone_video_group(self.id), common_pb2.Header, self._on_video_group, capacity=8)
         # every pose (30 Hz, a dict store each): none dropped when two come close together
         self.node.subscribe(keys.drone_pose(self.id), tracker_pb2.TrackedPose, self._on_pose, channel=RingChannel(8))
         self.node.subscribe(keys.MISSION_STATUS, mission_pb2.MissionStatus, self._on_mission, channel=FifoChannel(8))
@@ -407,6 +408,16 @@ class DroneLink:
                     self._group = []  # a unit lost (or a group too long): nothing decodes until a key frame
                 if unit.keyframe or self._group:
                     self._group.append(msg)
+
+    def _on_video_group(self, _ask: common_pb2.Header, _key: str) -> drone_pb2.DroneVideoGroup:
+        """The units since the last key frame, undecoded (a consumer catching up mid-group)."""
+        with self._group_lock:
+            group = list(self._group)
+        if not group:
+            raise ValueError(f"no video group yet from drone {self.id}: waiting for a key frame")
+        return drone_pb2.DroneVideoGroup(
+            header=common_pb2.Header(stamp_ns=time.time_ns()), drone_id=self.id, frames=group
+        )
 
     def _on_video_latest(self, _ask: common_pb2.Header, _key: str) -> drone_pb2.DroneVideoFrame:
         with self._group_lock:

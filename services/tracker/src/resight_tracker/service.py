@@ -39,14 +39,14 @@ import numpy as np
 from resight import paths
 from resight.bus import keys
 from resight.bus.channels import Closed, FifoChannel, RingChannel
-from resight.bus.node import Node
+from resight.bus.node import Node, RequestError
 from resight.render import render, warmup
 from resight.render.client import RendererUnavailable, render_remote
 from resight.render.follow import MapFollower
-from resight.v1 import drone_pb2, rover_pb2, tracker_pb2
+from resight.v1 import common_pb2, drone_pb2, rover_pb2, tracker_pb2
 
 from resight_tracker import fusion
-from resight_tracker.pipeline import Outputs, RenderAsk, TrackerConfig, TrackerPipeline
+from resight_tracker.pipeline import DroneTrackPipeline, Outputs, RenderAsk, TrackerConfig, TrackerPipeline
 from resight_tracker.settings import TrackerSettings
 from resight_tracker.vo import RenderedView
 
@@ -79,6 +79,8 @@ class TrackerService:
         self.stale_renders = 0
         self.render_requests = 0
         self.frames_skipped = 0  # decoded drone frames not tracked: a newer one was waiting
+        self.video_catch_ups = 0  # H.264 streams joined mid-group from drone_link's units since the key frame
+        self._caught_up_at: dict[str, float] = {}
         # how long each render took as the tracker sees it (queued → answer in hand), the last 2048
         self._render_ms: deque[float] = deque(maxlen=2048)
         self._queued_at: dict[str, float] = {}
@@ -194,6 +196,7 @@ class TrackerService:
             "tracker.failed_renders": float(self.failed_renders),
             "tracker.stale_renders": float(self.stale_renders),
             "tracker.map_points": float(len(self.map.map)),
+            "tracker.video_catch_ups": float(self.video_catch_ups),
             "tracker.resumed": float(sum(d.resumed for d in self.pipeline.drones.values())),
         }
 
@@ -212,6 +215,7 @@ class TrackerService:
 
         def handler(msg: drone_pb2.DroneVideoFrame, _key: str) -> None:
             # decoded outside the lock (only this thread decodes this drone's video), tracked under it
+            self._catch_up(drone_id, track, msg)
             img = track.decode(msg)
             if img is None:
                 return
@@ -225,6 +229,36 @@ class TrackerService:
             self._emit(out)
 
         return handler
+
+    def _catch_up(self, drone_id: str, track: DroneTrackPipeline, msg: drone_pb2.DroneVideoFrame) -> None:
+        """Joining an H.264 stream mid-group (a restarted tracker, a lost unit): rather than wait up to a
+        group for the next key frame, ask drone_link for the units since the last one and decode those
+        before ``msg`` (counted in ``tracker.video_catch_ups``; at most once a second)."""
+        if msg.image.encoding != "h264" or msg.keyframe or (track.h264 is not None and track.h264.synced):
+            return
+        now = time.monotonic()
+        if now - self._caught_up_at.get(drone_id, -math.inf) < 1.0:
+            return
+        self._caught_up_at[drone_id] = now
+        try:
+            group = self.node.request(
+                keys.drone_video_group(drone_id), common_pb2.Header(stamp_ns=time.time_ns()),
+                drone_pb2.DroneVideoGroup, timeout_s=0.5,
+            )  # fmt: skip
+        except RequestError as exc:
+            log.debug("drone %s: no video group to catch up with: %s", drone_id, exc)
+            return
+        units = [f for f in group.frames if f.seq < msg.seq]
+        if not units or not units[0].keyframe:
+            return
+        for unit in units:
+            try:
+                track.decode(unit)
+            except ValueError as exc:
+                self.node.warn_once(keys.drone_video_group(drone_id), str(exc))
+                return
+        self.video_catch_ups += 1
+        log.info("drone %s: caught up with the video stream from %d units since its key frame", drone_id, len(units))
 
     def _on_handover(self, msg: tracker_pb2.Handover, key: str) -> None:
         _kind, drone_id, _topic = keys.parse_vehicle(key, self.node.settings.key_prefix)

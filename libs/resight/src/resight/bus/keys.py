@@ -71,6 +71,12 @@ def drone_video(drone_id: str) -> str:
     return f"{ROOT}/drone/{_id('drone id', drone_id)}/video"
 
 
+def drone_video_group(drone_id: str) -> str:
+    """Query key: drone_link's ``DroneVideoGroup`` of a drone (``Header`` → the H.264 units since its last
+    key frame), for a consumer joining the stream mid-group."""
+    return f"{ROOT}/drone/{_id('drone id', drone_id)}/video/group"
+
+
 def drone_video_latest(drone_id: str) -> str:
     """Query key: drone_link's newest ``DroneVideoFrame`` of a drone (``Header`` → the frame), for a
     consumer that needs one frame rather than the stream."""

@@ -3,8 +3,10 @@
 isort:skip_file
 """
 
+from collections import abc as _abc
 from google.protobuf import descriptor as _descriptor
 from google.protobuf import message as _message
+from google.protobuf.internal import containers as _containers
 from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
 from resight.v1 import common_pb2 as _common_pb2
 import builtins as _builtins
@@ -327,6 +329,40 @@ class DroneVideoFrame(_message.Message):
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
 Global___DroneVideoFrame: _TypeAlias = DroneVideoFrame  # noqa: Y015
+
+@_typing.final
+class DroneVideoGroup(_message.Message):
+    """The H.264 units since the drone's last key frame, in order (drone_link's answer on
+    resight/drone/{id}/video/group): what a consumer that joins the stream mid-group — a restarted
+    tracker, one that lost a unit — decodes to catch up at once instead of waiting for the next key frame.
+    """
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    HEADER_FIELD_NUMBER: _builtins.int
+    DRONE_ID_FIELD_NUMBER: _builtins.int
+    FRAMES_FIELD_NUMBER: _builtins.int
+    drone_id: _builtins.str
+    @_builtins.property
+    def header(self) -> _common_pb2.Header: ...
+    @_builtins.property
+    def frames(self) -> _containers.RepeatedCompositeFieldContainer[Global___DroneVideoFrame]:
+        """the first is a key frame; seq consecutive"""
+
+    def __init__(
+        self,
+        *,
+        header: _common_pb2.Header | None = ...,
+        drone_id: _builtins.str = ...,
+        frames: _abc.Iterable[Global___DroneVideoFrame] | None = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _typing.Literal["header", b"header"]  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["drone_id", b"drone_id", "frames", b"frames", "header", b"header"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___DroneVideoGroup: _TypeAlias = DroneVideoGroup  # noqa: Y015
 
 @_typing.final
 class DroneLinkStatus(_message.Message):
