@@ -31,9 +31,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("-l", "--listen", action="append", default=[], help="endpoint to listen on (repeatable)")
     p.add_argument("-e", "--connect", action="append", default=[], help="endpoint to connect to (repeatable)")
     p.add_argument("--no-multicast-scouting", action="store_true", help="disable multicast scouting")
-    p.add_argument(
-        "--rest-http-port", default="8000", help="REST port: a number, <ip>:<port>, or none (default 8000)"
-    )
+    p.add_argument("--rest-http-port", default="8000", help="REST port: a number, <ip>:<port>, or none (default 8000)")
     return p.parse_args(argv)
 
 
