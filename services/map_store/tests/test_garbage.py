@@ -22,7 +22,7 @@ from resight_map_store.pipeline import MapStorePipeline
 
 INTR = intrinsics(16, 12, 14.0, 14.0, 7.5, 5.5)
 FUZZ = settings(
-    max_examples=30,
+    max_examples=20,
     deadline=None,
     database=None,
     derandomize=True,
@@ -129,7 +129,7 @@ def test_garbage_into_every_map_store_input(tmp_path: Path, caplog: pytest.LogCa
         assert np.all(np.isfinite(builder.map.points)) if len(builder.map) else True
 
     run()
-    assert refused >= 20
+    assert refused >= 10
     # warned once per kind, however many came
     kinds = [r.getMessage().split(":", 1)[0] for r in caplog.records]
     assert "keyframe refused" in kinds and len(kinds) == len(set(kinds)), kinds

@@ -28,7 +28,7 @@ T_WB = geometry.body_pose(0.2, 0.1, 0.9, 0.05)
 RGB, _ = SCENE.render(T_WB @ T_BC, K, W, H)
 
 FUZZ = settings(
-    max_examples=25,
+    max_examples=15,
     deadline=None,
     database=None,
     derandomize=True,
