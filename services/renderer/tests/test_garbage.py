@@ -63,6 +63,10 @@ def test_any_render_request_is_answered_or_refused_by_name(make_node: Callable[.
             assert len(ans.views) == len(req.T_world_camera) and math.isfinite(ans.render_ms)
 
     run()
+    # huge but valid intrinsics: refused by the pixel budget, nothing rendered
+    huge = geometry.intrinsics(8192, 8192, 5000.0, 5000.0, 4095.5, 4095.5)
+    with pytest.raises(ValueError, match="67108864 pixels"):
+        svc._on_request(render_pb2.RenderRequest(intrinsics=huge, T_world_camera=[geometry.T_to_pose(np.eye(4))]), "k")
     req = render_pb2.RenderRequest(intrinsics=INTR, T_world_camera=[geometry.T_to_pose(np.eye(4))], want_depth=True)
     (view,) = svc._on_request(req, "k").views
     depth = np.frombuffer(view.depth.data, np.float32 if view.depth.encoding == "32FC1" else np.uint16)

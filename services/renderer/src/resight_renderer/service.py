@@ -56,6 +56,12 @@ class RendererService:
 
     def _on_request(self, req: render_pb2.RenderRequest, _key: str) -> render_pb2.RenderResponse:
         poses, want = parse_request(req, self.settings.max_views)  # ValueError → error reply
+        pixels = len(poses) * req.intrinsics.width * req.intrinsics.height
+        if pixels > self.settings.max_pixels:  # refused before anything is allocated
+            raise ValueError(
+                f"{len(poses)} views of {req.intrinsics.width}x{req.intrinsics.height} are {pixels} pixels "
+                f"(at most {self.settings.max_pixels}, RESIGHT_RENDERER_MAX_PIXELS)"
+            )
         pmap = self.map
         far = req.max_depth_m if req.max_depth_m > 0 else self.settings.max_depth_m
         t0 = time.perf_counter()
