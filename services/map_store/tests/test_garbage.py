@@ -134,6 +134,14 @@ def test_garbage_into_every_map_store_input(tmp_path: Path, caplog: pytest.LogCa
     kinds = [r.getMessage().split(":", 1)[0] for r in caplog.records]
     assert "keyframe refused" in kinds and len(kinds) == len(set(kinds)), kinds
     assert P.refused["keyframe refused"] == refused
+    # a visible-points query at 8192 x 8192 (the intrinsics' check lets it through): refused, not rendered
+    huge = map_pb2.MapQuery(
+        kind=map_pb2.MapQuery.KIND_VISIBLE_POINTS,
+        intrinsics=intrinsics(8192, 8192, 5000.0, 5000.0, 4095.5, 4095.5),
+        T_world_camera=T_to_pose(np.eye(4)),
+    )
+    with pytest.raises(ValueError, match="at most 16000000 pixels"):
+        builder.answer(huge)
     # a valid keyframe after the garbage: stored, and its wall 2 m in front of the camera at x = 5
     ack, decoded = P.keyframe(keyframe("after", x=5.0))
     assert ack.stored and decoded is not None

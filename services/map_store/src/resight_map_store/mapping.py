@@ -23,6 +23,8 @@ from resight.v1 import common_pb2, map_pb2
 F64 = npt.NDArray[np.float64]
 
 
+MAX_QUERY_PIXELS = 16_000_000  # a visible-points query's view: 52 views of 640 x 480 (the renderer's budget)
+
 @dataclass
 class Decoded:
     keyframe_id: str
@@ -148,6 +150,9 @@ class MapBuilder:
             return map_pb2.MapAnswer(stats=self.stats())
         if q.kind == map_pb2.MapQuery.KIND_VISIBLE_POINTS:
             check_intrinsics(q.intrinsics)
+            if q.intrinsics.width * q.intrinsics.height > MAX_QUERY_PIXELS:  # 8192 x 8192 passes the check above
+                w, h = q.intrinsics.width, q.intrinsics.height
+                raise ValueError(f"visible points asked at {w}x{h}: at most {MAX_QUERY_PIXELS} pixels")
             T = pose_to_T(q.T_world_camera)
             _check_pose(T)
             v = render(m, T, q.intrinsics, want={"depth", "ids"}, hole_fill=0)
