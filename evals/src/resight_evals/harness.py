@@ -564,7 +564,7 @@ def run_mission(cfg: RunConfig) -> RunResult:
 
 
 # Where the second drone waits (someone put it on the floor beside the rover, facing the same way).
-WAIT_SPOT = (0.25, 0.75, 0.0)
+WAIT_SPOT = vehicles.WAIT_PLACES_M[1][1]  # drone "1"'s waiting place (the simulator puts it there)
 PARK_SPOT = (-0.7, 0.8)
 
 

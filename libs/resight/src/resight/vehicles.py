@@ -51,6 +51,22 @@ DECK_CENTER_IN_BASE_M = (DECK_FRONT_X_M - DECK_SIZE_M / 2, 0.0, DECK_TOP_M)
 ROVER_TRACK_M = 0.26  # distance between the left and right wheels
 ROVER_RADIUS_M = 0.26  # bounding sphere radius around (0, 0, 0.15)
 
+# --- where a drone waits off the deck (several drones on one rover) ----------------------------------
+# World frame with the rover at its start (x, y in m, yaw in rad; the drone on the floor): drone "1" waits
+# beside the rover, level with its front, facing the way it does (its camera sees the room the rover
+# mapped, so the pre-flight from the floor finds it there); drone "0", which starts on the deck, parks
+# behind the rover on the same side. Each mission's waiting place is a setting; these are its defaults.
+WAIT_PLACES_M: tuple[tuple[str, tuple[float, float, float]], ...] = (
+    ("0", (-0.7, 0.8, 0.0)),
+    ("1", (0.25, 0.75, 0.0)),
+    ("2", (0.25, -0.75, 0.0)),
+)
+
+
+def wait_place(drone_id: str) -> tuple[float, float, float] | None:
+    """Drone ``drone_id``'s default waiting place (x, y, yaw; world), None when it has none."""
+    return dict(WAIT_PLACES_M).get(drone_id)
+
 
 def T_base_seat() -> F64:
     """Nominal pose of the seated drone's body in the rover base frame."""

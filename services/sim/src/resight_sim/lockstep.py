@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
+from resight import vehicles
 from resight.geometry import intrinsics, intrinsics_from_hfov, make_T, rot_z
 from resight.v1 import common_pb2
 
@@ -97,10 +98,13 @@ class Simulation:
             if i == 0:
                 d.seat_on(self.rover.name, bodies.T_base_seat())
             else:
-                # spare drones wait on the floor behind the rover, 40 cm apart
+                # a spare drone waits on the floor at its waiting place (resight.vehicles.wait_place: where
+                # the pre-flight from the floor sees the mapped room), given in the rover's start frame; one
+                # without a waiting place behind the rover, 40 cm apart
                 c, s = math.cos(yaw), math.sin(yaw)
-                bx, by = -0.6, 0.4 * (i - (config.drones) / 2)
-                d.place(x + c * bx - s * by, y + s * bx + c * by, 0.0, yaw)
+                wait = vehicles.wait_place(did)
+                bx, by, byaw = wait if wait is not None else (-0.6, 0.4 * (i - (config.drones) / 2), 0.0)
+                d.place(x + c * bx - s * by, y + s * bx + c * by, 0.0, yaw + byaw)
             self._drones[did] = d
             self._cameras[did] = DroneCamera(cam, np.random.default_rng([config.seed, 30 + i]))
         self.drone_camera_model = cam.lens
