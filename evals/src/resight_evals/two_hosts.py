@@ -352,10 +352,19 @@ def link_rates(a: Counters, b: Counters) -> dict[str, float]:
 
 # --- python -m resight_evals.two_hosts: one mission, for the two-host test -------------------
 class CutLater:
-    """Cut the link ``after_s`` from :meth:`arm` for ``for_s`` seconds (on a timer thread)."""
+    """Cut the link ``after_s`` from :meth:`arm` for ``for_s`` seconds (on a timer thread); with
+    ``when_logged``, once that text appears in ``log_path`` (e.g. the mission's "the rover drives on")."""
 
-    def __init__(self, link: LinkProxy, after_s: float, for_s: float) -> None:
+    def __init__(
+        self,
+        link: LinkProxy,
+        after_s: float,
+        for_s: float,
+        when_logged: str | None = None,
+        log_path: Path | None = None,
+    ) -> None:
         self.link, self.after_s, self.for_s = link, after_s, for_s
+        self.when_logged, self.log_path = when_logged, log_path
         self.cut_at: float | None = None
         self.restored_at: float | None = None
         self._t0 = 0.0
@@ -366,7 +375,18 @@ class CutLater:
         self._t0 = time.monotonic()
         self._thread.start()
 
+    def _logged(self) -> bool:
+        assert self.when_logged is not None and self.log_path is not None
+        try:
+            return self.when_logged in self.log_path.read_text(errors="replace")
+        except OSError:
+            return False
+
     def _run(self) -> None:
+        if self.when_logged is not None:
+            while not self._logged():
+                if self._stop.wait(0.1):
+                    return
         if self._stop.wait(self.after_s):
             return
         self.link.cut(True)
@@ -385,15 +405,20 @@ class CutLater:
 
 
 def run_mission(
-    workdir: Path, latency_s: float, timeout_s: float, cut_after_s: float | None = None, cut_for_s: float = 5.0
+    workdir: Path,
+    latency_s: float,
+    timeout_s: float,
+    cut_after_s: float | None = None,
+    cut_for_s: float = 5.0,
+    cut_when_logged: str | None = None,
 ) -> dict[str, Any]:
     hosts = TwoHosts(workdir, latency_s=latency_s)
     cut: CutLater | None = None
     with hosts:
         startup_s = hosts.wait_alive()
         c0 = hosts.link.counters()
-        if cut_after_s is not None:  # counted from the mission command (its pre-flight included)
-            cut = CutLater(hosts.link, cut_after_s, cut_for_s)
+        if cut_after_s is not None:  # from the mission command (its pre-flight included), or from the log line
+            cut = CutLater(hosts.link, cut_after_s, cut_for_s, cut_when_logged, hosts.rover.log_path)
             cut.arm()
         try:
             p = subprocess.run(
@@ -434,12 +459,20 @@ def main(argv: list[str] | None = None) -> int:
         "--cut-after", type=float, default=None, help="cut the link this many s after the mission command"
     )
     parser.add_argument("--cut-for", type=float, default=5.0, help="seconds the cut lasts (default 5)")
+    parser.add_argument(
+        "--cut-when-logged",
+        default=None,
+        metavar="TEXT",
+        help='count --cut-after from when TEXT appears in the rover host\'s log (e.g. "the rover drives on")',
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the only output)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(name)s: %(message)s")
     try:
         with _workdir(args.workdir) as work:
-            out = run_mission(work, args.latency_ms / 1000.0, args.timeout, args.cut_after, args.cut_for)
+            out = run_mission(
+                work, args.latency_ms / 1000.0, args.timeout, args.cut_after, args.cut_for, args.cut_when_logged
+            )
     except LiveError as exc:
         print(f"two hosts: {exc}", file=sys.stderr)
         return 1
