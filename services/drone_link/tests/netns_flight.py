@@ -338,7 +338,7 @@ def test_mission_silence_lands_the_drone(stack: Stack) -> None:
     stack.rec.mission_alive.set()
 
 
-def test_video_frames_with_diagonal_fov_intrinsics(stack: Stack) -> None:
+def test_video_frames_with_the_camera_files_intrinsics(stack: Stack) -> None:
     from resight import video
 
     # the emulator's key frame every 30 units at 15 fps: two groups within ~5 s
@@ -357,8 +357,9 @@ def test_video_frames_with_diagonal_fov_intrinsics(stack: Stack) -> None:
     assert img.shape == (720, 960, 3)
     assert float(img.std()) > 10.0  # a rendered room
     assert (fr.image.width, fr.image.height) == (960, 720)
-    # 82.6° is the Tello's DIAGONAL FOV: f = 600 / tan(41.3°) ≈ 683 px (546 px if taken as horizontal)
-    assert fr.intrinsics.fx == pytest.approx(682.97, abs=0.05) and fr.intrinsics.fy == fr.intrinsics.fx
+    # RESIGHT_DRONE_LINK_CAMERA_FILE=tello (default): the published Tello calibration and its lens distortion
+    assert (fr.intrinsics.fx, fr.intrinsics.fy, fr.intrinsics.cx) == (921.170702, 919.018377, 459.904354)
+    assert fr.intrinsics.distortion_model == "plumb_bob" and len(fr.intrinsics.distortion) == 5
     assert stack.rec.video[-1].seq > stack.rec.video[0].seq
 
 
