@@ -38,6 +38,7 @@ def test_go_target_is_the_world_offset_in_the_body_frame() -> None:
     # facing -x (yaw 180°): a world offset of -0.5 m in x is ahead, +0.3 m in y is to the right (-y body)
     t = park.go_target(np.array([0.0, 0.0, 0.8]), math.pi, (-0.5, 0.3), 0.8)
     np.testing.assert_allclose(t, [0.5, -0.3, 0.0], atol=1e-12)
+    assert park.can_go(np.array([0.0, -0.2, 0.0])) and not park.can_go(np.array([0.19, -0.19, 0.05]))
     with pytest.raises(ValueError, match="at most 4 m"):
         park.go_target(np.array([0.0, 0.0, 0.8]), 0.0, (5.0, 0.0), 0.8)
 

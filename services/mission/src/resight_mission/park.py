@@ -14,6 +14,7 @@ F64 = npt.NDArray[np.float64]
 
 MAX_GO_M = 4.0  # farther than this is no waiting place beside the rover: refused by name
 ARRIVED_M = 0.08  # nearer than this to the waiting place: no correcting go
+MIN_GO_M = 0.20  # the SDK's go needs one axis at least this long
 
 
 def go_target(position_m: F64, yaw_rad: float, wait_xy_m: tuple[float, float], height_m: float) -> F64:
@@ -26,6 +27,11 @@ def go_target(position_m: F64, yaw_rad: float, wait_xy_m: tuple[float, float], h
     if not math.isfinite(n) or n > MAX_GO_M:
         raise ValueError(f"waiting place {wait_xy_m} is {n:.2f} m from the drone (at most {MAX_GO_M:g} m)")
     return body
+
+
+def can_go(target_m: F64) -> bool:
+    """The Tello SDK's ``go`` refuses a target with every axis within ±:data:`MIN_GO_M` (its smallest move)."""
+    return bool(np.any(np.abs(target_m) >= MIN_GO_M))
 
 
 def resting_pose(position_m: F64, yaw_rad: float) -> F64:

@@ -338,6 +338,10 @@ class DroneMission:
             except ValueError as exc:
                 why = str(exc)
                 break
+            if attempt > 0:
+                target[2] = 0.0  # the correction stays at the height the first go reached
+            if not park.can_go(target):
+                break  # nearer than the Tello's smallest go: there
             go = Kind(kind=Kind.KIND_GO, speed_mps=0.5)
             go.target_m.x, go.target_m.y, go.target_m.z = (float(v) for v in target)
             why = self._fly(go)
