@@ -127,9 +127,7 @@ def test_controls_refuse_without_or_with_a_wrong_token(make_client: MakeClient) 
     assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
     r = client.post("/api/drones/0/emergency", headers={"Authorization": "Bearer not-the-token"})
     assert r.status_code == 401 and r.json()["detail"] == "wrong bearer token"
-    r = client.post(
-        "/api/rovers/0/drive", json={"linear_mps": "junk"}, headers={"Authorization": "Basic abc"}
-    )
+    r = client.post("/api/rovers/0/drive", json={"linear_mps": "junk"}, headers={"Authorization": "Basic abc"})
     assert r.status_code == 401  # auth is checked before the body
     audit = client.get("/api/audit").json()
     assert [a["outcome"] for a in audit][:2] == ["refused: no bearer token", "refused: wrong token"]
@@ -225,14 +223,21 @@ def test_drive_and_mission_reach_their_queryables(make_client: MakeClient) -> No
     assert (drives[-1].linear_mps, drives[-1].angular_radps, drives[-1].duration_s) == (0.25, -0.5, 2.0)
     r = client.post("/api/mission/start", headers=AUTH, json={"drone_ids": ["0"], "rover_id": "0"})
     assert r.status_code == 200 and r.json()["detail"] == "accepted (mission m1)"
-    assert missions[-1].kind == mission_pb2.MissionCommand.KIND_START and list(missions[-1].drone_ids) == [
-        "0"
-    ]
+    assert missions[-1].kind == mission_pb2.MissionCommand.KIND_START and list(missions[-1].drone_ids) == ["0"]
     r = client.post("/api/mission/abort", headers=AUTH, json={"mode": "hover"})
     assert r.status_code == 200
     assert missions[-1].kind == mission_pb2.MissionCommand.KIND_ABORT_HOVER
     r = client.post("/api/mission/abort", headers=AUTH)
     assert missions[-1].kind == mission_pb2.MissionCommand.KIND_ABORT_LAND
+    # the controls name the drone (several drones on one rover, issue 14)
+    r = client.post("/api/mission/abort", headers=AUTH, json={"mode": "land", "drone_ids": ["0"]})
+    assert r.status_code == 200 and list(missions[-1].drone_ids) == ["0"]
+    r = client.post("/api/mission/park", headers=AUTH, json={"drone_id": "0"})
+    assert r.status_code == 200, r.text
+    assert missions[-1].kind == mission_pb2.MissionCommand.KIND_PARK and list(missions[-1].drone_ids) == ["0"]
+    assert r.json()["action"] == "mission.park" and r.json()["target"] == "drone/0"
+    assert client.post("/api/mission/park", headers=AUTH, json={"drone_id": "7"}).status_code == 404
+    assert client.post("/api/mission/park", headers=AUTH, json={}).status_code == 422
 
 
 def test_bad_input_gets_404_and_422_naming_the_problem(make_client: MakeClient) -> None:
@@ -246,16 +251,12 @@ def test_bad_input_gets_404_and_422_naming_the_problem(make_client: MakeClient) 
         assert r.status_code == 422, r.text
         return [str(e["loc"][-1]) for e in r.json()["detail"]]
 
-    assert loc(client.post("/api/rovers/0/drive", headers=AUTH, json={"linear_mps": "fast"})) == [
-        "linear_mps"
-    ]
-    assert loc(client.post("/api/rovers/0/drive", headers=AUTH, json={"angular_radps": 0.1})) == [
-        "linear_mps"
-    ]
+    assert loc(client.post("/api/rovers/0/drive", headers=AUTH, json={"linear_mps": "fast"})) == ["linear_mps"]
+    assert loc(client.post("/api/rovers/0/drive", headers=AUTH, json={"angular_radps": 0.1})) == ["linear_mps"]
     assert loc(client.post("/api/rovers/0/drive", headers=AUTH, json={"linear_mps": 0.9})) == ["linear_mps"]
-    assert loc(
-        client.post("/api/rovers/0/drive", headers=AUTH, json={"linear_mps": 0.1, "angular_radps": 9})
-    ) == ["angular_radps"]
+    assert loc(client.post("/api/rovers/0/drive", headers=AUTH, json={"linear_mps": 0.1, "angular_radps": 9})) == [
+        "angular_radps"
+    ]
     assert loc(client.post("/api/mission/abort", headers=AUTH, json={"mode": "sideways"})) == ["mode"]
     assert loc(client.post("/api/mission/start", headers=AUTH, json={"drone_ids": ["a/b"]})) == ["0"]
     assert (
@@ -303,9 +304,7 @@ def test_a_vehicle_seen_on_the_bus_becomes_known(make_client: MakeClient) -> Non
     client, pub_node = make_client()
     st = pub_node.publisher(keys.drone_state("7"), drone_pb2.DroneState)
     assert client.post("/api/drones/7/land", headers=AUTH).status_code == 404
-    assert wait_until(
-        lambda: (st.put(drone_state("7")), "7" in client.get("/api/vehicles").json()["drones"])[1], 5.0
-    )
+    assert wait_until(lambda: (st.put(drone_state("7")), "7" in client.get("/api/vehicles").json()["drones"])[1], 5.0)
     assert client.post("/api/drones/7/land", headers=AUTH).status_code == 503  # known now, nobody answers
 
 

@@ -81,6 +81,14 @@ class MissionStart(BaseModel):
 class MissionAbort(BaseModel):
     model_config = ConfigDict(extra="forbid")
     mode: Literal["land", "hover"] = Field(default="land", description="land at once, or stop and hover")
+    drone_ids: list[Annotated[str, Field(pattern=ID_PATTERN)]] = Field(
+        default_factory=list, max_length=16, description="drones to abort; empty = every drone the mission flies"
+    )
+
+
+class MissionPark(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    drone_id: Annotated[str, Field(pattern=ID_PATTERN)] = Field(description="the drone on the deck")
 
 
 class Drive(BaseModel):
@@ -604,8 +612,12 @@ def create_app(
             if body.mode == "land"
             else mission_pb2.MissionCommand.KIND_ABORT_HOVER
         )
+        for d in body.drone_ids:
+            _need_vehicle(dash, "drone", d)
         rid = uuid.uuid4().hex
-        msg = mission_pb2.MissionCommand(header=_header(), request_id=rid, kind=kind, operator=operator)
+        msg = mission_pb2.MissionCommand(
+            header=_header(), request_id=rid, kind=kind, drone_ids=body.drone_ids, operator=operator
+        )
         return await _control(
             dash,
             request,
@@ -626,6 +638,36 @@ def create_app(
         rid = uuid.uuid4().hex
         return rid, drone_pb2.DroneCommand(
             header=_header(), drone_id=drone_id, request_id=rid, kind=kind, operator=operator
+        )
+
+    @app.post(
+        "/api/mission/park",
+        response_model=ControlResult,
+        responses=CONTROL_RESPONSES,
+        summary="Clear the deck: the drone on it flies to its waiting place and lands there",
+    )
+    async def mission_park(dash: D, request: Request, operator: Operator, body: MissionPark) -> JSONResponse:
+        _need_vehicle(dash, "drone", body.drone_id)
+        rid = uuid.uuid4().hex
+        msg = mission_pb2.MissionCommand(
+            header=_header(),
+            request_id=rid,
+            kind=mission_pb2.MissionCommand.KIND_PARK,
+            drone_ids=[body.drone_id],
+            operator=operator,
+        )
+        return await _control(
+            dash,
+            request,
+            operator,
+            "mission.park",
+            f"drone/{body.drone_id}",
+            keys.MISSION_CMD,
+            msg,
+            mission_pb2.MissionCommandAck,
+            dash.settings.command_timeout_s,
+            _mission_verdict,
+            rid,
         )
 
     @app.post(

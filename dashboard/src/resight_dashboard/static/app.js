@@ -78,6 +78,7 @@ function layout() {
     dc.appendChild(camFigure(`drone/${d}/render`, `Drone ${d} — renderer's view from the fused pose`));
   }
   fillSelect($("#drone-select"), S.meta.drones);
+  nameButtons();
   fillSelect($("#rover-select"), S.meta.rovers);
   const dp = $("#drone-panels");
   for (const d of S.meta.drones) {
@@ -180,8 +181,15 @@ function onTelemetry(topic, data) {
   if (/^(rover\/[^/]+\/(pose|odom|detection)|truth\/)/.test(topic)) S.mapDirty = true;
 }
 
-function renderMission(st) {
+function renderMission(latest) {
   refreshPlaceholders();
+  // one status per drone (the mission service flies each drone's mission): the selected drone's in full
+  S.missions = S.missions || {};
+  S.missions[latest.drone_id || "0"] = latest;
+  const ids = Object.keys(S.missions).sort();
+  $("#mission-drones").textContent = ids.length > 1
+    ? ids.map((d) => `drone ${d}: ${S.missions[d].state || "—"}`).join(" · ") : "";
+  const st = S.missions[$("#drone-select").value] || latest;
   $("#mission-state").textContent = st.state || "—";
   $("#mission-reason").textContent = st.reason || "";
   const extra = [];
@@ -437,9 +445,19 @@ async function control(label, path, body) {
 }
 const selDrone = () => encodeURIComponent($("#drone-select").value || "0");
 const selRover = () => encodeURIComponent($("#rover-select").value || "0");
-$("#btn-start").onclick = () => control("start mission", "/api/mission/start", {});
-$("#btn-abort").onclick = () => control("abort mission (land)", "/api/mission/abort", { mode: "land" });
-$("#btn-abort-hover").onclick = () => control("abort mission (hover)", "/api/mission/abort", { mode: "hover" });
+const oneDrone = () => ({ drone_ids: [$("#drone-select").value || "0"] });
+$("#btn-start").onclick = () => control(`start mission, drone ${selDrone()}`, "/api/mission/start", oneDrone());
+$("#btn-abort").onclick = () => control(`abort mission (land), drone ${selDrone()}`, "/api/mission/abort", { mode: "land", ...oneDrone() });
+$("#btn-abort-hover").onclick = () => control(`abort mission (hover), drone ${selDrone()}`, "/api/mission/abort", { mode: "hover", ...oneDrone() });
+$("#btn-park").onclick = () => control(`park drone ${selDrone()}`, "/api/mission/park", { drone_id: $("#drone-select").value || "0" });
+function nameButtons() {  // the controls name the drone they act on
+  for (const b of document.querySelectorAll("[data-names-drone]")) b.textContent = `${b.dataset.namesDrone} ${$("#drone-select").value}`;
+}
+$("#drone-select").onchange = () => {
+  nameButtons();
+  const st = (S.missions || {})[$("#drone-select").value];
+  if (st) renderMission(st);
+};
 $("#btn-land").onclick = () => control(`land drone ${selDrone()}`, `/api/drones/${selDrone()}/land`);
 $("#btn-emergency").onclick = () => control(`EMERGENCY drone ${selDrone()}`, `/api/drones/${selDrone()}/emergency`);
 for (const b of document.querySelectorAll("[data-drive]")) {
