@@ -54,7 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=1,
         choices=(1, 2),
-        help="2: two drones take turns on the rover (work in progress, see harness.run_two_drones)",
+        help="2: two drones take turns on the rover (lock-step: harness.run_two_drones; "
+        "--live: resight_evals.two_drones_live, a stack per sequence)",
     )
     parser.add_argument(
         "--live",
@@ -193,7 +194,21 @@ def run(args: argparse.Namespace) -> int:
     if args.back_to_back and args.drones == 2:
         raise SystemExit("resight eval landing --back-to-back: one drone only")
     if args.live and args.drones == 2:
-        raise SystemExit("resight eval landing --live: one drone only (--drones 2 is lock-step)")
+        from resight_evals.landing_live import LiveError
+        from resight_evals.two_drones_live import run_two_live
+
+        try:
+            live2 = run_two_live(args.runs, args.seed, args.profile, args.timeout, args.live_dir)
+        except (LiveError, ValueError) as exc:
+            print(f"resight eval landing --live --drones 2: {exc}", file=sys.stderr)
+            return 1
+        print(
+            json.dumps(live2, default=str)
+            if args.json
+            else f"{live2['runs']} sequences: both drones within 15 cm in {live2['both_within_15cm'] * 100:.0f} %, "
+            f"errors {live2['errors_m']}, CPU % {live2['cpu_pct']}"
+        )
+        return 0
     if args.drones == 2:
         two = run_two(args.runs, args.seed, args.profile)
         print(
