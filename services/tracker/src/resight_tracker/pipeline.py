@@ -117,6 +117,60 @@ def gray_frame(image: common_pb2.Image) -> U8:
     return np.asarray(g, dtype=np.uint8)
 
 
+@dataclass(frozen=True)
+class TrackCheckpoint:
+    """A track as :meth:`DroneTrackPipeline.checkpoint` wrote it, checked (:meth:`parse`)."""
+
+    handover_id: str
+    stamp_ns: int  # of the estimate
+    position_m: F64
+    yaw_rad: float
+    covariance: F64  # 3 x 3, position
+    yaw_var_rad2: float
+    motion: Motion | None  # the commanded motion under way, t0_s in seconds of the stamps' clock
+    motion_request: str
+
+    @staticmethod
+    def parse(snap: dict[str, object], drone_id: str) -> TrackCheckpoint:
+        """ValueError names a checkpoint that does not fit this drone's track."""
+
+        def num(d: dict[str, object], key: str) -> float:
+            v = d[key]
+            if not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"{key} is {v!r}, not a finite number")
+            return float(v)
+
+        try:
+            if snap.get("version") != 1 or snap.get("drone_id") != drone_id:
+                raise ValueError(f"it is for drone {snap.get('drone_id')!r}, version {snap.get('version')!r}")
+            pos = np.asarray(snap["position_m"], np.float64).reshape(3)
+            cov = np.asarray(snap["covariance"], np.float64).reshape(3, 3)
+            if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(cov))):
+                raise ValueError("non-finite estimate")
+            m = snap.get("motion")
+            motion = None
+            if isinstance(m, dict):
+                motion = Motion(
+                    np.asarray(m["displacement_body_m"], np.float64).reshape(3),
+                    num(m, "yaw_rad"),
+                    num(m, "duration_s"),
+                    num(m, "t0_ns") * 1e-9,
+                    num(m, "yaw0_rad"),
+                )
+            return TrackCheckpoint(
+                handover_id=str(snap.get("handover_id", "")),
+                stamp_ns=int(num(snap, "stamp_ns")),
+                position_m=pos,
+                yaw_rad=num(snap, "yaw_rad"),
+                covariance=cov,
+                yaw_var_rad2=num(snap, "yaw_var_rad2"),
+                motion=motion,
+                motion_request=str(m.get("request_id", "")) if isinstance(m, dict) else "",
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"tracker checkpoint for drone {drone_id} does not fit: {exc}") from None
+
+
 class DroneTrackPipeline:
     """One drone's track: the hand-over, its :class:`DroneTracker`, the renders it waits for."""
 
@@ -138,7 +192,7 @@ class DroneTrackPipeline:
         self.frames_tracked = 0  # of those, frames a track was updated with (after a hand-over)
         self.h264: video.H264Decoder | None = None  # this drone's decoder, for h264 frames
         self.flying = False  # the latest fresh DroneState says so
-        self._resume: dict[str, object] | None = None  # a checkpoint to go on from (see resume())
+        self._resume: TrackCheckpoint | None = None  # a checkpoint to go on from (see resume())
         self._latest_stamp_ns = 0  # of the frame in latest_image
         self.resumed = 0  # tracks taken over from a checkpoint
         self._resume_motion: tuple[F64, float, float, str] | None = None
@@ -297,48 +351,28 @@ class DroneTrackPipeline:
         first frame taken while the drone flies, a hand-over from the checkpoint's estimate carried
         forward by the motion under way, its covariance grown by the time since. ValueError names a
         checkpoint that does not fit."""
-        try:
-            if snap.get("version") != 1 or snap.get("drone_id") != self.id:
-                raise ValueError(f"it is for drone {snap.get('drone_id')!r}, version {snap.get('version')!r}")
-            pos = np.asarray(snap["position_m"], np.float64).reshape(3)
-            cov = np.asarray(snap["covariance"], np.float64).reshape(3, 3)
-            float(snap["yaw_rad"]), int(snap["stamp_ns"]), float(snap["yaw_var_rad2"])  # type: ignore[arg-type,call-overload]
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"tracker checkpoint for drone {self.id} does not fit: {exc}") from None
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(cov))):
-            raise ValueError(f"tracker checkpoint for drone {self.id} does not fit: non-finite estimate")
-        self._resume = snap
+        self._resume = TrackCheckpoint.parse(snap, self.id)
 
     def _resume_handover(self) -> Outputs:
-        snap = self._resume
-        assert snap is not None
+        c = self._resume
+        assert c is not None
         if not self.flying:
             return Outputs()  # on the ground: the next pre-flight's hand-over starts the track
         self._resume = None
         now_ns = self._latest_stamp_ns
-        age_s = max(0.0, (now_ns - int(snap["stamp_ns"])) * 1e-9)  # type: ignore[call-overload]
-        pos = np.asarray(snap["position_m"], np.float64)
-        yaw = float(snap["yaw_rad"])  # type: ignore[arg-type]
-        cov = np.asarray(snap["covariance"], np.float64).reshape(3, 3)
-        yaw_var = float(snap["yaw_var_rad2"])  # type: ignore[arg-type]
-        motion = snap.get("motion")
+        age_s = max(0.0, (now_ns - c.stamp_ns) * 1e-9)
+        pos, yaw, cov, yaw_var = c.position_m.copy(), c.yaw_rad, c.covariance.copy(), c.yaw_var_rad2
         left: tuple[F64, float, float, str] | None = None  # the motion's rest: world displacement, yaw, s, id
-        if isinstance(motion, dict):
-            m = Motion(
-                np.asarray(motion["displacement_body_m"], np.float64),
-                float(motion["yaw_rad"]),
-                float(motion["duration_s"]),
-                int(motion["t0_ns"]) * 1e-9,
-                float(motion["yaw0_rad"]),
-            )
-            t_then, t_now = int(snap["stamp_ns"]) * 1e-9, now_ns * 1e-9  # type: ignore[call-overload]
+        m = c.motion
+        if m is not None:  # its t0_s in seconds of the stamps' clock
+            t_then, t_now = c.stamp_ns * 1e-9, now_ns * 1e-9
             f_then, f_now = m.progress(t_then), m.progress(t_now)
             pos = pos + m.world_displacement(f_now) - m.world_displacement(f_then)
             yaw = yaw + m.yaw_rad * (f_now - f_then)
             if f_now < 1.0:
                 rest_s = max(0.0, m.t0_s + m.duration_s - t_now)
-                left = (m.world_displacement(1.0) - m.world_displacement(f_now), m.yaw_rad * (1.0 - f_now), rest_s,
-                        str(motion.get("request_id", "")))  # fmt: skip
+                rest = m.world_displacement(1.0) - m.world_displacement(f_now)
+                left = (rest, m.yaw_rad * (1.0 - f_now), rest_s, c.motion_request)
             # the locomotion model's error over what it carried the estimate: 15 % of the way
             way = float(np.linalg.norm(m.world_displacement(f_now) - m.world_displacement(f_then)))
             cov = cov + np.eye(3) * (0.15 * way) ** 2
@@ -349,14 +383,14 @@ class DroneTrackPipeline:
         log.warning(
             "drone %s: taking over track %s from the checkpoint %.1f s old (σ %.0f cm)",
             self.id,
-            snap.get("handover_id"),
+            c.handover_id,
             age_s,
             100 * geometry.position_sigma_m(cov),
         )
         h = tracker_pb2.Handover(
             header=common_pb2.Header(stamp_ns=now_ns, frame_id="world"),
             drone_id=self.id,
-            handover_id=str(snap.get("handover_id", "")),
+            handover_id=c.handover_id,
             T_world_body=geometry.T_to_pose(geometry.body_pose(float(pos[0]), float(pos[1]), float(pos[2]), yaw)),
             covariance=[float(v) for v in cov.ravel()],
             yaw_var_rad2=yaw_var,
@@ -428,7 +462,8 @@ class DroneTrackPipeline:
         left, self._resume_motion = self._resume_motion, None
         if left is not None:  # a resumed track: the command under way goes on in the locomotion model
             d_world, dyaw, rest_s, request_id = left
-            c, s_ = math.cos(tr.filter.yaw), math.sin(tr.filter.yaw)  # type: ignore[union-attr]
+            yaw_now = tr.filter.yaw if tr.filter is not None else 0.0
+            c, s_ = math.cos(yaw_now), math.sin(yaw_now)
             d_body = np.array([c * d_world[0] + s_ * d_world[1], -s_ * d_world[0] + c * d_world[1], d_world[2]])
             tr.command(self.t_s(stamp), d_body, dyaw, duration_s=rest_s)
             self._motion_request = request_id
