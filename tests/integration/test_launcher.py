@@ -496,6 +496,11 @@ def test_a_standby_takes_over_a_killed_child_at_once_and_is_replaced(tmp_path: P
         assert launcher.health_counters()["launcher.spares_ready"] == 1.0
         spare = launcher.children["echo_a"].spare
         assert spare is not None and launcher.children["echo_b"].spare is None
+        from resight.launcher.standby import may_leave_idle
+
+        # standing by, it takes only CPU nobody else wants (where it may leave SCHED_IDLE again)
+        idle = may_leave_idle()
+        assert (os.sched_getscheduler(spare.pid) == os.SCHED_IDLE) == idle
         old = launcher.pids()["echo_a"]
         assert old is not None
         os.kill(old, signal.SIGKILL)
@@ -503,6 +508,9 @@ def test_a_standby_takes_over_a_killed_child_at_once_and_is_replaced(tmp_path: P
         assert wait_until(lambda: launcher.pids()["echo_a"] == spare.pid, 10.0)
         assert wait_until(lambda: "echo_a" in _liveliness(node) and _alive_pids(node).get("echo_a") == spare.pid, 15.0)
         assert launcher.health_counters()["launcher.takeovers"] == 1.0
+        # taken over, every thread of it at normal priority
+        tids = [int(t) for t in os.listdir(f"/proc/{spare.pid}/task")]
+        assert tids and all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in tids)
         assert "standby taking over" in out.getvalue()
         # a new standby, another process
         assert wait_until(lambda: (c := launcher.children["echo_a"].spare) is not None and c.pid != spare.pid, 10.0)

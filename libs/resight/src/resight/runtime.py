@@ -138,6 +138,9 @@ def stand_by(name: str, prepare: Callable[[], None] | None) -> bool:
         return False
     if line.strip() != "go":
         return False
+    from resight.launcher.standby import leave_idle
+
+    leave_idle()  # warmed up under SCHED_IDLE (where it may): the service runs at normal priority
     log.info("%s: standby taking over (pid %d)", name, os.getpid())
     return True
 

@@ -227,8 +227,14 @@ class Launcher:
         env = self.child_env(spec)
         if standby:
             env["RESIGHT_STANDBY"] = "1"
+        # a standby warms up under SCHED_IDLE where it may (resight.launcher.standby)
+        argv = (
+            [sys.executable, "-m", "resight.launcher.standby", spec.module]
+            if standby
+            else [sys.executable, "-m", spec.module]
+        )
         return subprocess.Popen(
-            [sys.executable, "-m", spec.module],
+            argv,
             env=env,
             stdin=subprocess.PIPE if standby else subprocess.DEVNULL,
             stdout=subprocess.PIPE,
