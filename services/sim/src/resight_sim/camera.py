@@ -96,8 +96,10 @@ class CameraEffects:
     white_balance: Strength = "nominal"
     vignetting: Strength = "nominal"
     noise: Strength = "nominal"
-    motion_blur: Strength = "nominal"
-    rolling_shutter: Strength = "nominal"
+    # off by default: while the camera turns fast they cost ~1.5 ms a frame, more than the simulator's
+    # CPU budget has left (resight bench sim); the robustness conditions turn them on
+    motion_blur: Strength = "off"
+    rolling_shutter: Strength = "off"
 
     @classmethod
     def off(cls) -> CameraEffects:
@@ -122,15 +124,23 @@ _NOISE = {"nominal": 1.5, "harder": 4.0}  # luma sigma (levels)
 _EXPOSURE_S = {"nominal": 0.008, "harder": 0.020}
 _READOUT_S = {"nominal": 0.020, "harder": 0.033}
 AE_TARGET_Y = 110.0
+# a distorting lens's picture is drawn at this linear size and resampled by the lens's remap (which it
+# needs anyway): ~28 % fewer pixels to rasterise, what keeps the camera within the simulator's CPU budget.
+# The picture is that much softer: assumed no sharper than a Tello's (a small plastic lens, 2.5 Mbit/s
+# H.264); the lock-step VO works at half size, where nothing is lost.
+RENDER_SCALE = 0.85
 NOISE_BANK = 6
 
 
-def render_intrinsics(model: CameraModel, margin_px: float = 1.0) -> common_pb2.CameraIntrinsics:
-    """The pinhole the world is drawn with before the lens bends it: the lens's size, fx/fy scaled down
-    just enough (never up) that every distorted pixel's ray falls inside it, the principal point placed
-    to centre those rays."""
+def render_intrinsics(
+    model: CameraModel, margin_px: float = 1.0, scale: float | None = None
+) -> common_pb2.CameraIntrinsics:
+    """The pinhole the world is drawn with before the lens bends it: fx/fy scaled down just enough (never
+    up) that every distorted pixel's ray falls inside it, the principal point placed to centre those
+    rays, at ``scale`` (default ``RENDER_SCALE``) of the picture's linear size (even: YUV 4:2:0)."""
     if not model.distorted:
         return model.pinhole_intrinsics()
+    scale = RENDER_SCALE if scale is None else scale
     w, h = model.width, model.height
     n = 64
     edge = np.concatenate(
@@ -147,7 +157,9 @@ def render_intrinsics(model: CameraModel, margin_px: float = 1.0) -> common_pb2.
     fx, fy = model.fx * s, model.fy * s
     cx = (w - 1) / 2 - fx * (x0 + x1) / 2
     cy = (h - 1) / 2 - fy * (y0 + y1) / 2
-    return intrinsics(w, h, fx, fy, cx, cy)
+    wr, hr = 2 * round(w * scale / 2), 2 * round(h * scale / 2)
+    sx, sy = wr / w, hr / h
+    return intrinsics(wr, hr, fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5)
 
 
 def _fixed_maps(mx: F32, my: F32) -> tuple[npt.NDArray[np.int16], npt.NDArray[np.uint16]]:
@@ -257,10 +269,14 @@ class DroneCamera:
         m = self.maps(scale)
         w, h = m.model.width, m.model.height
         q = (h // 2) * (w // 2)
-        src_y = planes[:h]
-        src_u = planes[h:].reshape(-1)[:q].reshape(h // 2, w // 2)
-        src_v = planes[h:].reshape(-1)[q:].reshape(h // 2, w // 2)
-        out = np.empty_like(planes)
+        wr, hr = int(m.render.width), int(m.render.height)
+        if planes.shape != (hr * 3 // 2, wr):
+            raise ValueError(f"planes are {planes.shape}, the render is {wr}x{hr} (I420: {hr * 3 // 2}x{wr})")
+        qr = (hr // 2) * (wr // 2)
+        src_y = planes[:hr]
+        src_u = planes[hr:].reshape(-1)[:qr].reshape(hr // 2, wr // 2)
+        src_v = planes[hr:].reshape(-1)[qr:].reshape(hr // 2, wr // 2)
+        out = np.empty((h * 3 // 2, w), np.uint8)
         Y = out[:h]
         U = out[h:].reshape(-1)[:q].reshape(h // 2, w // 2)
         V = out[h:].reshape(-1)[q:].reshape(h // 2, w // 2)

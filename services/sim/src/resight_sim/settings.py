@@ -47,8 +47,8 @@ class SimSettings(BaseSettings):
     camera_white_balance: Literal["off", "nominal", "harder"] = "nominal"
     camera_vignetting: Literal["off", "nominal", "harder"] = "nominal"
     camera_noise: Literal["off", "nominal", "harder"] = "nominal"
-    camera_motion_blur: Literal["off", "nominal", "harder"] = "nominal"
-    camera_rolling_shutter: Literal["off", "nominal", "harder"] = "nominal"
+    camera_motion_blur: Literal["off", "nominal", "harder"] = "off"  # off: the CPU budget (README)
+    camera_rolling_shutter: Literal["off", "nominal", "harder"] = "off"
     # a calibration board prop (resight_sim.props): "chessboard:COLSxROWS:SQUARE_M" (inner corners),
     # placed 1 m in front of the rover's start at the drone camera's height; "" = none
     calibration_board: str = ""
