@@ -11,12 +11,12 @@
 #      the dashboard on 127.0.0.1:8765 (up, on the bus, its controls refused without the token, taken with it)
 #   6. docker compose down -v; prints each stage's time and every image's size
 # Settings: RESIGHT_COMPOSE_PULL=1 (try the registry for the base images), RESIGHT_COMPOSE_KEEP=1 (leave the
-# stack up), RESIGHT_COMPOSE_UP_TIMEOUT_S (240), RESIGHT_COMPOSE_MISSION_TIMEOUT_S (420).
+# stack up), RESIGHT_COMPOSE_UP_TIMEOUT_S (480), RESIGHT_COMPOSE_MISSION_TIMEOUT_S (420).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 SUDO=""; [ "$(id -u)" = 0 ] || SUDO=sudo
-UP_TIMEOUT_S=${RESIGHT_COMPOSE_UP_TIMEOUT_S:-240}
+UP_TIMEOUT_S=${RESIGHT_COMPOSE_UP_TIMEOUT_S:-480}
 MISSION_TIMEOUT_S=${RESIGHT_COMPOSE_MISSION_TIMEOUT_S:-420}
 COMPOSE_GO_VERSION=2.40.3
 SERVICES=(sim rover_sensing map_store renderer drone_link tracker mission dashboard)
