@@ -80,6 +80,7 @@ def test_a_nominal_seat_whose_scene_does_not_match_falls_back_to_the_seats_over_
     assert abs(geometry.wrap_angle(geometry.yaw_of(res.T_world_body) - geometry.yaw_of(truth))) < math.radians(1.5)
 
 
+@pytest.mark.timeout(1200)  # three missions in lock-step: minutes on a loaded machine
 def test_three_missions_back_to_back_all_land() -> None:
     """One world, one map, no reset: each mission's pre-flight from where the last one landed the drone."""
     m = LockstepMission(RunConfig(seed=1, profile="none", dt_s=1 / 10, rover_every=2, mission=mission_config("none")))

@@ -60,6 +60,8 @@ def test_the_touchdown_is_the_next_nominal_seat_and_moves_with_the_rover() -> No
     np.testing.assert_allclose(p.nominal_seat(), T_moved @ on_deck, atol=1e-9)
     # a landing's last states still say "flying" (they may come after its last pose): kept
     p.on_state(drone_pb2.DroneState(flying=True), 2.5)
+    p.machine.state = State.PREFLIGHT
+    p.on_state(drone_pb2.DroneState(flying=True), 2.6)
     np.testing.assert_allclose(p.nominal_seat(), T_moved @ on_deck, atol=1e-9)
     p.machine.state = State.TAKEOFF
     p.on_state(drone_pb2.DroneState(flying=True), 3.0)

@@ -27,7 +27,7 @@ from resight import geometry, vehicles
 from resight.render import PointMap
 from resight.v1 import common_pb2, drone_pb2, map_pb2, mission_pb2, rover_pb2, tracker_pb2
 
-from resight_mission.machine import Action, MissionConfig, MissionMachine, Observation, State
+from resight_mission.machine import FLYING_STATES, Action, MissionConfig, MissionMachine, Observation, State
 from resight_mission.preflight import PreflightResult, preflight
 
 F64 = npt.NDArray[np.float64]
@@ -125,8 +125,10 @@ class MissionPipeline:
         if not m.stale:  # a stale one (no datagram for drone_link's 0.35 s) changes nothing here
             self.latest.fresh_state_t = now
             self._silent_s = 0.0
-            if m.flying and self.machine.state not in (State.LANDING, State.LANDED):
-                self.touchdown_in_base = None  # off again (a landing's states say "flying" until it is down)
+            if m.flying and (self.machine.state == State.TAKEOFF or self.machine.state in FLYING_STATES):
+                # off again after our take-off (a landing's states, and drone_link's motor-time belief
+                # just after it, may still say "flying" in LANDING, LANDED and the next PREFLIGHT)
+                self.touchdown_in_base = None
 
     def on_pose(self, m: tracker_pb2.TrackedPose, now: float) -> None:
         self.latest.pose, self.latest.pose_t = m, now
