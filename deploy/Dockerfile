@@ -71,8 +71,12 @@ FROM builder AS venv-drone_link
 RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-editable --package resight-drone-link \
     --no-install-package numba --no-install-package llvmlite
 
+# the tracker: filterpy's Kalman filter needs scipy, not the matplotlib it declares for its plots
 FROM builder AS venv-tracker
-RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-editable --package resight-tracker
+RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-editable --package resight-tracker \
+    --no-install-package matplotlib --no-install-package pillow --no-install-package fonttools \
+    --no-install-package kiwisolver --no-install-package contourpy --no-install-package cycler \
+    --no-install-package pyparsing --no-install-package python-dateutil
 
 # mission: its own service and `resight mission run` (the command the stack's test runs inside it)
 FROM builder AS venv-mission

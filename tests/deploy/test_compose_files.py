@@ -80,7 +80,12 @@ MAY_LEAVE_OUT = {
     "fastjsonschema": "fastjsonschema", "jsonschema": "jsonschema",
     "jsonschema-specifications": "jsonschema_specifications", "referencing": "referencing",
     "rpds-py": "rpds", "pygments": "pygments", "configargparse": "configargparse",
+    # filterpy's plotting: matplotlib and what it pulls in
+    "matplotlib": "matplotlib", "pillow": "PIL", "fonttools": "fontTools", "kiwisolver": "kiwisolver",
+    "contourpy": "contourpy", "cycler": "cycler", "pyparsing": "pyparsing", "python-dateutil": "dateutil",
 }  # fmt: skip
+# what a service imports after its start (lazily), checked with its start-up import
+LATER_IMPORTS = {"tracker": ["filterpy.kalman", "filterpy.common"]}
 
 
 def test_venvs_hold_each_service_and_leave_out_only_what_it_never_imports() -> None:
@@ -102,9 +107,12 @@ def test_venvs_hold_each_service_and_leave_out_only_what_it_never_imports() -> N
         if left_out:
             # and nothing the service loads at start imports them
             blocked = ";".join(f"sys.modules[{MAY_LEAVE_OUT[p]!r}] = None" for p in sorted(left_out))
-            module = SERVICES[name].module + (".app" if name == "dashboard" else ".service")
+            modules = [SERVICES[name].module + (".app" if name == "dashboard" else ".service")]
+            modules += LATER_IMPORTS.get(name, [])
             run = subprocess.run(
-                [sys.executable, "-c", f"import sys; {blocked}; import {module}"], capture_output=True, text=True
+                [sys.executable, "-c", f"import sys; {blocked}; import {', '.join(modules)}"],
+                capture_output=True,
+                text=True,
             )
             assert run.returncode == 0, (name, run.stderr[-2000:])
     # the simulator alone imports Open3D and draws with GL: only its image installs their system libraries
