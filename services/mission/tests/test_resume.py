@@ -83,3 +83,18 @@ def test_a_broken_checkpoint_is_kept_aside_and_the_service_starts_clean(
     assert (paths.run_dir() / "mission-0.bad.json").exists()
     # and it writes its own from then on
     assert wait_until(lambda: path.exists() and json.loads(path.read_text())["machine"]["state"] == "IDLE", 5.0)
+
+
+def test_the_last_touchdown_survives_a_restart(svc_factory: Callable[..., MissionService]) -> None:
+    """Where the drone landed last (the next pre-flight's nominal seat) is in the checkpoint too."""
+    import numpy as np
+    from resight import geometry
+
+    snap = checkpoint_of("LANDED", "done789", time.time_ns())
+    T = geometry.make_T(geometry.rot_z(0.05), (-0.02, 0.01, 0.2))
+    snap["touchdown_in_base"] = T.ravel().tolist()
+    (paths.run_dir() / "mission-0.json").write_text(json.dumps(snap))
+    svc = svc_factory()
+    assert svc.pipeline.touchdown_in_base is not None
+    np.testing.assert_allclose(svc.pipeline.touchdown_in_base, T)
+    assert svc.pipeline.snapshot()["touchdown_in_base"] == T.ravel().tolist()

@@ -284,6 +284,8 @@ class MissionPipeline:
             "mission_id": self.mission_id,
             "rover_until": self.rover_until if math.isfinite(self.rover_until) else None,
             "machine": self.machine.snapshot(),
+            # where the drone touched down last (rover base frame): the next pre-flight's nominal seat
+            "touchdown_in_base": None if self.touchdown_in_base is None else self.touchdown_in_base.ravel().tolist(),
         }
 
     @property
@@ -304,10 +306,21 @@ class MissionPipeline:
         machine = snap.get("machine")
         if not isinstance(machine, dict):
             raise ValueError("mission checkpoint has no machine state")
+        td = snap.get("touchdown_in_base")
+        touchdown = None
+        if td is not None:
+            try:
+                touchdown = np.asarray(td, np.float64).reshape(4, 4)
+            except (TypeError, ValueError):
+                touchdown = None
+            if touchdown is None or not np.all(np.isfinite(touchdown)):
+                raise ValueError(f"mission checkpoint's touchdown_in_base is not a finite 4 x 4 pose: {td!r}")
         self.machine.restore(machine, now)
         self.mission_id = str(snap.get("mission_id", ""))
         until = snap.get("rover_until")
         self.rover_until = -math.inf if until is None else float(until)  # type: ignore[arg-type]
+        if touchdown is not None:
+            self.touchdown_in_base = touchdown
         self._seen = len(self.machine.history)
         if too_old and self.machine.state not in (State.IDLE, State.LANDED, State.FAILED, State.ABORTED):
             self.machine.end(now, too_old)
