@@ -209,18 +209,19 @@ def test_garbage_on_the_live_services_keys_is_counted_and_warned_once_per_key(
         assert wait_until(valid_seen)  # the subscriber is matched
         rover, state = counter(rover_key), counter(state_key)
         assert rover.channel is not None and state.channel is not None
-        r0, s0, rd0, sd0 = rover.rejected, state.rejected, rover.channel.dropped, state.channel.dropped
-        for _ in range(5):
+        r0, s0 = rover.rejected, state.rejected
+        # a sensor stream keeps only the newest (RingChannel(1)): each bad one is sent once the one
+        # before it was taken, so none is dropped unseen and every one is counted
+        for i in range(1, 6):
             put(rover_key, bad_pose)
+            assert wait_until(lambda i=i: rover.rejected - r0 == i), (rover.rejected - r0, i)
             put(state_key, wrong)
+            assert wait_until(lambda i=i: state.rejected - s0 == i), (state.rejected - s0, i)
         moved = geometry.make_T(np.eye(3), (1.5, -0.5, 0.0))
         put(rover_key, rover_pb2.RoverPose(rover_id="0", T_world_base=geometry.T_to_pose(moved)))
-        # a sensor stream keeps the newest (RingChannel(1)): each bad one is refused, or dropped unseen
-        assert wait_until(lambda: state.rejected - s0 + state.channel.dropped - sd0 == 5)  # type: ignore[union-attr]
-        assert state.rejected > s0 and 0 < rover.rejected - r0 <= 5
         want = (moved @ svc.pipeline.setup.T_base_deck)[:3, 3]
         assert wait_until(lambda: np.allclose(svc.pipeline.deck()[0], want))  # the valid one after is read
-        assert rover.rejected - r0 + rover.channel.dropped - rd0 >= 5
+        assert (rover.rejected - r0, state.rejected - s0) == (5, 5)
         with svc._lock:
             deck, _ = svc.pipeline.deck()
         assert deck == pytest.approx((moved @ svc.pipeline.setup.T_base_deck)[:3, 3])
