@@ -466,6 +466,9 @@ def test_without_keepalive_the_drone_lands_by_itself_and_moves_fail(stack: Stack
     link, rec = stack.svc.links["0"], stack.rec
     s0 = fresh_state(stack, time.time())  # flight time before the take-off (its last command)
     link.settings.keepalive_period_s = 1e9  # keep-alive off for this drone
+    # and drone_link not told by the motors' stopped run time that it landed (it would refuse the move
+    # "not flying" before sending it: the drone's own refusal is what this test is about)
+    link.settings.motor_stop_s = 1e9
     ack = cmd(stack, kind=K.KIND_TAKEOFF)
     assert ack.outcome == OUT.OUTCOME_OK, ack.error
     n_sent = len(stack.port.sent)

@@ -166,13 +166,14 @@ class StatePort(FakePort):
     def __init__(self) -> None:
         super().__init__()
         self.motor_s = 5
+        self.h_cm = 80
         self.sent: list[str] = []
 
     def latest_state(self) -> tuple[StateSample, float] | None:
         from resight_drone_link.tello_text import parse_state
 
         text = (
-            "pitch:0;roll:0;yaw:0;vgx:0;vgy:0;vgz:0;templ:60;temph:62;tof:80;h:80;bat:90;baro:1.00;"
+            f"pitch:0;roll:0;yaw:0;vgx:0;vgy:0;vgz:0;templ:60;temph:62;tof:80;h:{self.h_cm};bat:90;baro:1.00;"
             f"time:{self.motor_s};agx:0;agy:0;agz:-1000;\r\n"
         )
         return parse_state(text.encode()), time.monotonic()
@@ -187,7 +188,8 @@ def test_a_drone_link_started_while_the_drone_flies_learns_it_from_the_motors_ru
 ) -> None:
     """drone_link (re)started in flight thinks the drone is on the deck until the state's motor time moves:
     then it is flying (its commands are no longer refused "not flying"); a drone that came down by itself
-    (motor time still for motor_stop_s) is on the ground again. A time that never moved says nothing."""
+    (motor time still for motor_stop_s, and low) is on the ground again; one whose clock stalls high up is not.
+    A time that never moved says nothing."""
     port = StatePort()
     settings = DroneLinkSettings(mission_watchdog=False, camera_file="fov", motor_stop_s=3.0)
     dl = DroneLink(make_node(), DroneSpec(), settings, port)
@@ -206,6 +208,9 @@ def test_a_drone_link_started_while_the_drone_flies_learns_it_from_the_motors_ru
     dl._motor_changed_t -= 2.0  # two seconds without a new whole second: still flying
     dl._follow_motors()
     assert dl.flying
-    dl._motor_changed_t -= 1.5  # 3.5 s: the motors stopped
+    dl._motor_changed_t -= 1.5  # 3.5 s without a new second, but 0.8 m up: a stalled clock, not a landing
+    dl._follow_motors()
+    assert dl.flying
+    port.h_cm = 2  # down on the deck: the motors stopped
     dl._follow_motors()
     assert not dl.flying

@@ -287,7 +287,8 @@ class DroneLink:
         """Flying or not from the motors' run time when our own record cannot know it: a drone_link
         (re)started while the drone flies sees the time advance (flying, so the keep-alive and the
         commands go on), and a drone that came down by itself (its 15 s auto-land, a low battery) stops
-        it for longer than ``motor_stop_s`` while we think it flies (on the ground)."""
+        it for longer than ``motor_stop_s`` while we think it flies, and reads a height (``h:``, from its
+        take-off point) below ``landed_below_m``, is on the ground."""
         st = self.port.latest_state()
         if st is None or not math.isfinite(st[0].flight_time_s):
             return
@@ -302,7 +303,10 @@ class DroneLink:
                 log.warning("drone %s: its motors run (time %.0f s): flying", self.id, s.flight_time_s)
                 self.flying = True
             return
-        if self.flying and not self._in_motion and now - self._motor_changed_t > self.settings.motor_stop_s:
+        # and low: a drone hovering at 0.8 m whose state's clock stalls (a simulator behind real time) is
+        # not taken for landed
+        low = math.isfinite(s.height_m) and s.height_m < self.settings.landed_below_m
+        if self.flying and low and not self._in_motion and now - self._motor_changed_t > self.settings.motor_stop_s:
             log.warning(
                 "drone %s: its motors have not run for %.1f s (time %.0f s): on the ground",
                 self.id,

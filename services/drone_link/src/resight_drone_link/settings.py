@@ -58,6 +58,7 @@ class DroneLinkSettings(BaseSettings):
     # flying while the motors' run time (the state's whole-second ``time:``) has not moved this long: on
     # the ground (the drone came down by itself)
     motor_stop_s: float = Field(3.0, gt=1.0)
+    landed_below_m: float = Field(0.35, gt=0.0)  # ... and reads a height under this (a deck is ~0.25 m)
     link_status_rate_hz: float = 2.0
     connect_state_timeout_s: float = 5.0
     reconnect_period_s: float = 1.0  # while not connected, `command` is sent again this often
