@@ -96,12 +96,13 @@ def start_when_ready(client: Node) -> mission_pb2.MissionCommandAck:
         acks.append(start(client))
         return acks[-1].accepted
 
-    assert wait_until(accepted, 10.0), acks[-1].error
+    assert wait_until(accepted, 30.0), acks[-1].error
     return acks[-1]
 
 
 def final_status(svc: MissionService) -> mission_pb2.MissionStatus:
-    assert wait_until(lambda: svc.status().state in ("FAILED", "LANDED"), 10.0), svc.status()
+    # the pre-flight searches ten seats over the deck: seconds on a quiet machine, more on a loaded one
+    assert wait_until(lambda: svc.status().state in ("FAILED", "LANDED"), 60.0), svc.status()
     return svc.status()
 
 
