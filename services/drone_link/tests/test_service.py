@@ -198,6 +198,9 @@ def test_a_drone_link_started_while_the_drone_flies_learns_it_from_the_motors_ru
     assert not dl.flying  # on the deck: the time stands still, nothing learnt
     port.motor_s = 6
     dl._follow_motors()
+    assert not dl.flying  # one second more can be the end of a landing
+    port.motor_s = 7
+    dl._follow_motors()
     assert dl.flying
     cmd = drone_pb2.DroneCommand(drone_id="0", request_id="r1", kind=drone_pb2.DroneCommand.KIND_ROTATE)
     cmd.angle_rad = math.radians(30.0)

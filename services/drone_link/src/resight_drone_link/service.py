@@ -86,6 +86,7 @@ class DroneLink:
         # a drone_link started while the drone flies learns it from there (see _follow_motors)
         self._motor_time_s: float | None = None
         self._motor_changed_t = 0.0
+        self._motor_base_s: float | None = None  # the run time when we started looking (after our command)
         self._state_pub = node.publisher(keys.drone_state(self.id), drone_pb2.DroneState)
         self._link_pub = node.publisher(keys.drone_link(self.id), drone_pb2.DroneLinkStatus)
         self._video_pub = node.publisher(keys.drone_video(self.id), drone_pb2.DroneVideoFrame)
@@ -296,17 +297,24 @@ class DroneLink:
         if time.monotonic() - t > self.settings.stale_after_s:
             return  # no news: nothing to tell from a time that does not move
         now = time.monotonic()
+        if self._in_motion:  # our own command decides (a landing's motors run to its end): look afresh after
+            self._motor_base_s = None
+            return
+        if self._motor_base_s is None:
+            self._motor_base_s = s.flight_time_s
         before, self._motor_time_s = self._motor_time_s, s.flight_time_s
         if before is None or s.flight_time_s != before:
             self._motor_changed_t = now
-            if before is not None and s.flight_time_s > before and not self.flying and not self._in_motion:
+            # two whole seconds more than when we started looking: running (one more can be the last
+            # second of a landing that just ended)
+            if not self.flying and s.flight_time_s >= self._motor_base_s + 2.0:
                 log.warning("drone %s: its motors run (time %.0f s): flying", self.id, s.flight_time_s)
                 self.flying = True
             return
         # and low: a drone hovering at 0.8 m whose state's clock stalls (a simulator behind real time) is
         # not taken for landed
         low = math.isfinite(s.height_m) and s.height_m < self.settings.landed_below_m
-        if self.flying and low and not self._in_motion and now - self._motor_changed_t > self.settings.motor_stop_s:
+        if self.flying and low and now - self._motor_changed_t > self.settings.motor_stop_s:
             log.warning(
                 "drone %s: its motors have not run for %.1f s (time %.0f s): on the ground",
                 self.id,
