@@ -27,7 +27,10 @@ def test_every_kill_still_lands_on_the_deck(tmp_path: Path) -> None:
         pytest.skip(why)
     resight = Path(sys.executable).parent / "resight"
     live = tmp_path / "live"
-    argv = [str(resight), "eval", "chaos", "--services", ",".join(SERVICES), "--live-dir", str(live), "--json"]
+    # missions without the exploration (out, back in front of the rover, onto the deck): the kill still
+    # comes in flight, 8 s after the start
+    argv = [str(resight), "eval", "chaos", "--services", ",".join(SERVICES), "--profile", "none"]
+    argv += ["--kill-after", "8", "--live-dir", str(live), "--json"]
     p = subprocess.run(argv, capture_output=True, text=True, timeout=880)
     lines = [ln for ln in p.stdout.splitlines() if ln.strip()]
     assert len(lines) == 1, f"rc {p.returncode}\n{p.stdout[-2000:]}\n{p.stderr[-4000:]}"
@@ -48,6 +51,6 @@ def test_every_kill_still_lands_on_the_deck(tmp_path: Path) -> None:
     # the mission kill: the mission went on under its own id, its story one sequence
     mission = rows[SERVICES.index("mission")]
     states = [s["to"] for s in mission["states"]]
-    assert states[0] == "PREFLIGHT" and states[-1] == "LANDED" and "APPROACH" in states
+    assert states[0] == "PREFLIGHT" and states[-1] == "LANDED" and "APPROACH" in states and "DESCEND" in states
     assert out["all_landed"] and out["crashes"] == 0 and out["keyframes_lost"] == 0 and out["blind_flights"] == 0
     assert p.returncode == 0

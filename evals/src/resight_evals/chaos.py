@@ -353,6 +353,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"comma-separated services to kill, one mission each (default {','.join(DEFAULT_SERVICES)})",
     )
     parser.add_argument("--seed", type=int, default=0, help="world seed of the first mission")
+    parser.add_argument(
+        "--profile", default="short", choices=["short", "poster", "none"], help="the missions' exploration profile"
+    )
     parser.add_argument("--kill-after", type=float, default=12.0, help="seconds after the start (once flying)")
     parser.add_argument("--timeout", type=float, default=240.0, help="seconds one mission may take")
     parser.add_argument("--live-dir", type=Path, default=None, help="keep the stack's folders and log here")
@@ -366,6 +369,7 @@ def _rerun_private(args: argparse.Namespace) -> int:
         return 1
     argv = [sys.executable, "-m", "resight.cli", "eval", "chaos", "--services", args.services]
     argv += ["--seed", str(args.seed), "--kill-after", str(args.kill_after), "--timeout", str(args.timeout)]
+    argv += ["--profile", args.profile]
     if args.live_dir is not None:
         argv += ["--live-dir", str(args.live_dir.resolve())]
     if args.json:
@@ -381,7 +385,9 @@ def run(args: argparse.Namespace) -> int:
         return _rerun_private(args)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(name)s: %(message)s")
     services = tuple(s.strip() for s in args.services.split(",") if s.strip())
-    live = replace(LiveConfig(runs=1), seed=args.seed, mission_timeout_s=args.timeout, workdir=args.live_dir)
+    live = replace(
+        LiveConfig(runs=1), seed=args.seed, mission_timeout_s=args.timeout, workdir=args.live_dir, profile=args.profile
+    )
     try:
         out = run_chaos(ChaosConfig(services=services, kill_after_s=args.kill_after, live=live))
     except (LiveError, ValueError) as exc:
