@@ -5,14 +5,16 @@ only the launcher, and stopping a child also stops whatever it spawned), with it
 merged and every line prefixed ``[name] ``. A child that exits while the stack is up is restarted
 after a back-off: 0.1 s first, doubling up to 10 s, reset once it has stayed up for 30 s.
 
+:meth:`Launcher.stop` sends SIGTERM to every child's process group, SIGKILL after 4 s, and then
+kills any descendant that escaped its group, so nothing is left behind.
+
 Standby processes: for the services named in ``spares`` (``RESIGHT_LAUNCHER_SPARES``), once the stack has
 been up ``spare_delay_s`` a second process of the service is started with ``RESIGHT_STANDBY=1``: it
 imports and warms up everything (:func:`resight.runtime.run_service`'s ``prepare``), then waits on its
 stdin. When the running one exits, the standby is told ``go`` and takes over within a fraction of a second
 (no interpreter start, no imports, no JIT caches to load), and a new standby is started ``spare_delay_s``
-later. A standby has no session and costs memory only.
-:meth:`Launcher.stop` sends SIGTERM to every child's process group, SIGKILL after 4 s, and then
-kills any descendant that escaped its group, so nothing is left behind.
+later. A standby has no session; it warms up under SCHED_IDLE where it may (:mod:`resight.launcher.standby`)
+and then costs memory only.
 """
 
 from __future__ import annotations
