@@ -51,6 +51,7 @@ from resight.launcher.cli_up import SetupError, spares_setting
 from resight.launcher.profiles import profile_services
 from resight.launcher.status import collect, wait_spares
 from resight.v1 import drone_pb2, rover_pb2, tracker_pb2
+from resight_mission.machine import FLYING_STATES, MissionConfig
 from tqdm import tqdm
 
 from resight_evals.landing_live import (
@@ -70,10 +71,9 @@ log = logging.getLogger(__name__)
 
 # the simulator is the world, not a service of the deployment: it is not killed
 DEFAULT_SERVICES = ("tracker", "mission", "drone_link", "rover_sensing", "map_store", "renderer", "dashboard")
-FLYING = frozenset(
-    {"LEAVE_ROVER", "EXPLORE", "CAPTURE", "RETURN", "APPROACH", "OVER_DECK", "DESCEND", "HOVER_REACQUIRE"}
-)
-REACQUIRE_S = 8.0  # the mission's re-acquire time: a longer pose gap in flight is a blind flight
+FLYING = frozenset(s.value for s in FLYING_STATES)
+# the mission's re-acquire time: a longer pose gap in flight is a blind flight
+REACQUIRE_S = MissionConfig().reacquire_timeout_s
 
 
 @dataclass(frozen=True)

@@ -26,3 +26,11 @@ def data_dir() -> Path:
 def rover_serial_link(rover_id: str) -> Path:
     """Symlink the simulator points at its rover base's pseudo-terminal; the rover driver opens it."""
     return run_dir() / f"rover-{rover_id}.tty"
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """``text`` into ``path`` as one step (a new file renamed over the old): a reader, or the process
+    after a ``kill -9`` mid-write, finds the old content or the new, never half. OSError as the OS says."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)

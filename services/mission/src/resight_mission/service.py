@@ -200,10 +200,10 @@ class DroneMission:
         now = time.monotonic()
         if text == self._written and now - self._written_t < 1.0:
             return
-        tmp: Path = self.checkpoint_path.with_suffix(".tmp")
         try:
-            tmp.write_text(json.dumps({**snap, "saved_ns": time.time_ns()}, separators=(",", ":")))
-            os.replace(tmp, self.checkpoint_path)
+            paths.write_atomic(
+                self.checkpoint_path, json.dumps({**snap, "saved_ns": time.time_ns()}, separators=(",", ":"))
+            )
         except OSError as exc:
             self.node.warn_once("mission checkpoint", f"mission checkpoint {self.checkpoint_path} not written: {exc}")
             return

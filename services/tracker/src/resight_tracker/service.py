@@ -27,7 +27,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import threading
 import time
 from collections import deque
@@ -157,10 +156,8 @@ class TrackerService:
                     continue
                 text = json.dumps({**snap, "saved_ns": time.time_ns()}, separators=(",", ":"))
                 path = self.checkpoint_path(d)
-                tmp = path.with_suffix(".tmp")
                 try:
-                    tmp.write_text(text)
-                    os.replace(tmp, path)
+                    paths.write_atomic(path, text)
                 except OSError as exc:
                     self.node.warn_once("tracker checkpoint", f"tracker checkpoint {path} not written: {exc}")
 
