@@ -80,15 +80,19 @@ class World:
             self.yaw += cmd.angle_rad
         self.outcome = "ok"
 
+    def step(self) -> None:
+        """One machine step, its actions carried out."""
+        for a in self.m.step(self.obs()):
+            if a.kind == "drone" and a.command is not None:
+                self.apply(a.command)
+            elif a.kind == "preflight":
+                self.preflight = True
+            elif a.kind == "capture":
+                self.scene = True
+
     def run(self, steps: int = 400, dt: float = 0.5, hook: object = None) -> None:
         for _ in range(steps):
-            for a in self.m.step(self.obs()):
-                if a.kind == "drone" and a.command is not None:
-                    self.apply(a.command)
-                elif a.kind == "preflight":
-                    self.preflight = True
-                elif a.kind == "capture":
-                    self.scene = True
+            self.step()
             self.t += dt
             if callable(hook):
                 hook(self)
@@ -470,13 +474,7 @@ def fly_until(w: World, state: State, dt: float = 0.5) -> None:
     for _ in range(400):
         if w.m.state == state:
             return
-        for a in w.m.step(w.obs()):
-            if a.kind == "drone" and a.command is not None:
-                w.apply(a.command)
-            elif a.kind == "preflight":
-                w.preflight = True
-            elif a.kind == "capture":
-                w.scene = True
+        w.step()
         w.t += dt
     raise AssertionError(f"never reached {state}; at {w.m.state}")
 
