@@ -191,7 +191,7 @@ function renderMission(latest) {
     ? ids.map((d) => `drone ${d}: ${S.missions[d].state || "—"}`).join(" · ") : "";
   const st = S.missions[$("#drone-select").value] || latest;
   $("#mission-state").textContent = st.state || "—";
-  $("#mission-reason").textContent = st.reason || "";
+  $("#mission-reason").textContent = (st.reason || "") + (st.holding ? ` — waiting: ${st.holding}` : "");
   const extra = [];
   if (st.mission_id) extra.push(`mission ${st.mission_id}`);
   extra.push(st.active ? "active" : "idle");

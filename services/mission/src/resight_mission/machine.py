@@ -200,6 +200,9 @@ class MissionMachine:
     _retries: int = 0  # landings given up for an uncertain position (back to the approach)
     _blind_since_s: float | None = None  # flying home on the locomotion model since
     last_land_error: str = ""
+    # what the state waits for at the last step, "<what>: <detail>" ("" when it is not waiting): in
+    # the status for the operator, logged by the service when <what> changes
+    holding: str = ""
 
     _resumed: bool = False  # restored from a checkpoint: the first step re-issues what was lost
     _unconfirmed_takeoff_s: float | None = None  # restored in TAKEOFF at: the take-off may never have gone out
@@ -379,6 +382,7 @@ class MissionMachine:
         """Advance on one observation; returns what to do now."""
         acts: list[Action] = []
         c = self.config
+        self.holding = ""
         if self._waiting and not obs.command_busy:
             self._waiting = False
             self._ready_at_s = obs.t_s + (c.settle_s if obs.last_outcome == "ok" else 0.3)
@@ -595,13 +599,23 @@ class MissionMachine:
         assert obs.position_m is not None
         if obs.rover_moving:  # the deck is not where it will be: wait for the rover to stop
             self._entered_s = obs.t_s
+            self.holding = "the rover: its drive is not over"
             return [self._cmd(Kind.KIND_HOVER, duration_s=0.5)]
         target = self._deck_frame(obs, c.approach_forward_m, c.approach_height_m)
         wp = Waypoint(float(target[0]), float(target[1]), float(target[2]), yaw_rad=obs.deck_yaw_rad)
         act, arrived = self._fly_to(wp, obs)
         if not arrived:
+            d = float(np.linalg.norm(target - obs.position_m))
+            self.holding = f"the approach point: {d:.2f} m away"
             return [act] if act is not None else []
-        if obs.t_s - self._entered_s < c.approach_settle_s or obs.sigma_m > c.max_sigma_m:
+        if obs.t_s - self._entered_s < c.approach_settle_s:
+            self.holding = f"settling: {obs.t_s - self._entered_s:.1f} of {c.approach_settle_s:.1f} s"
+            return [self._cmd(Kind.KIND_HOVER, duration_s=0.5)]
+        if obs.sigma_m > c.max_sigma_m:
+            self.holding = (
+                f"a position fix: σ {obs.sigma_m * 100:.1f} cm > {c.max_sigma_m * 100:.0f} cm "
+                f"(rover sees drone: {obs.rover_sees_drone})"
+            )
             return [self._cmd(Kind.KIND_HOVER, duration_s=0.5)]
         self._corrections = 0
         self._go_to(

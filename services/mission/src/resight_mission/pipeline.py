@@ -526,4 +526,5 @@ class MissionPipeline:
             drone_id=m.drone_id,
             landed=m.state == State.LANDED,
             landing_error_m=math.nan,
+            holding=m.holding,
         )

@@ -93,6 +93,7 @@ class DroneMission:
         self.checkpoint_path = paths.run_dir() / f"mission-{drone_id}.json"
         self._written, self._written_t = "", -1.0
         self.step_errors = 0  # steps that raised (a defect: logged with its traceback once)
+        self._holding_what = ""  # what the machine waited for at the last step (logged on change)
         self.resumed: str = ""  # the mission id taken over from a checkpoint, "" when none was
         place = settings.wait_place(drone_id)
         self.wait_T: F64 | None = None if place is None else park.waiting_pose(place)
@@ -494,12 +495,18 @@ class DroneMission:
                 if changed and self.follows_place and self.pipeline.machine.state == State.LANDED:
                     self._after_landing()
                 status = self._status_now()
+                holding = self.pipeline.machine.holding
                 rests = "deck" if self.rests_at is None else [float(v) for v in self.rests_at.ravel()]
                 snap = {**self.pipeline.snapshot(), "rests_at": rests}
             self._save_checkpoint(snap)
             with self._lock:
                 m = self.pipeline.machine
                 last = m.history[-1] if changed and m.history else None
+            what = holding.split(":", 1)[0]
+            if what != self._holding_what:
+                if what:
+                    log.info("drone %s mission %s: waiting for %s", self.drone_id, self.pipeline.mission_id, holding)
+                self._holding_what = what
             for a in actions:
                 self._do(a)
             now = time.monotonic()

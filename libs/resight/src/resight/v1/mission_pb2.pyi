@@ -164,6 +164,7 @@ class MissionStatus(_message.Message):
     DRONE_ID_FIELD_NUMBER: _builtins.int
     LANDED_FIELD_NUMBER: _builtins.int
     LANDING_ERROR_M_FIELD_NUMBER: _builtins.int
+    HOLDING_FIELD_NUMBER: _builtins.int
     mission_id: _builtins.str
     state: _builtins.str
     reason: _builtins.str
@@ -172,6 +173,8 @@ class MissionStatus(_message.Message):
     landed: _builtins.bool
     landing_error_m: _builtins.float
     """from the simulator's truth; NaN when unknown"""
+    holding: _builtins.str
+    """what the state waits for now ("" when it is not waiting)"""
     @_builtins.property
     def header(self) -> _common_pb2.Header: ...
     @_builtins.property
@@ -188,10 +191,11 @@ class MissionStatus(_message.Message):
         drone_id: _builtins.str = ...,
         landed: _builtins.bool = ...,
         landing_error_m: _builtins.float = ...,
+        holding: _builtins.str = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["header", b"header"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["active", b"active", "drone_id", b"drone_id", "header", b"header", "history", b"history", "landed", b"landed", "landing_error_m", b"landing_error_m", "mission_id", b"mission_id", "reason", b"reason", "state", b"state"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["active", b"active", "drone_id", b"drone_id", "header", b"header", "history", b"history", "holding", b"holding", "landed", b"landed", "landing_error_m", b"landing_error_m", "mission_id", b"mission_id", "reason", b"reason", "state", b"state"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
