@@ -20,7 +20,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 .PHONY: help install system-deps venv run test lint proto proto-check bench clean compose-test hadolint
 
 help:
-	@echo "make run      start the whole stack on the simulator (prints the dashboard URL)"
+	@echo "make run      start the whole stack on the simulator (prints the dashboard URL, :8080, and Foxglove's, ws://127.0.0.1:8765)"
 	@echo "make test     run every test"
 	@echo "make install  system packages + .venv with the locked dependencies"
 	@echo "make lint     ruff + mypy --strict on libs and services"

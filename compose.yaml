@@ -1,6 +1,6 @@
 # resight as containers on one machine: a Zenoh router and one container per service, each its own image
 # (deploy/Dockerfile: a multi-stage build, one target per service holding only what that service imports).
-#   docker compose build && docker compose up -d      dashboard on http://127.0.0.1:8765/
+#   docker compose build && docker compose up -d      dashboard on http://127.0.0.1:8080/, Foxglove ws://127.0.0.1:8765
 #   make compose-test                                 all of it, proven: build, up, one mission, down
 # Every container shares the host's network (network_mode: host) and everything listens on 127.0.0.1, as
 # `resight up` does: nothing is reachable from another machine, the Tello emulator's UDP and the router
@@ -8,7 +8,7 @@
 # serial line crosses containers as TCP (the sim listens on 127.0.0.1:7450, rover_sensing opens
 # socket://127.0.0.1:7450); a pty would not cross them.
 # Settings: RESIGHT_ENV (dev | prod; prod needs RESIGHT_DASHBOARD_TOKEN, which reaches the dashboard),
-# RESIGHT_LOG_LEVEL, RESIGHT_DASHBOARD_PORT; `docker compose --env-file deploy/env.example` for a deployment.
+# RESIGHT_LOG_LEVEL, RESIGHT_DASHBOARD_PORT, RESIGHT_FOXGLOVE_PORT; `docker compose --env-file deploy/env.example` for a deployment.
 name: resight
 
 x-build: &build
@@ -138,10 +138,23 @@ services:
     environment:
       <<: *resight-env
       RESIGHT_DASHBOARD_HOST: 127.0.0.1
-      RESIGHT_DASHBOARD_PORT: ${RESIGHT_DASHBOARD_PORT:-8765}
+      RESIGHT_DASHBOARD_PORT: ${RESIGHT_DASHBOARD_PORT:-8080}
       # required with RESIGHT_ENV=prod; an `environment:` entry, so a value from the shell or from
       # `--env-file` reaches the container (an env file alone only fills ${...} in this file)
       RESIGHT_DASHBOARD_TOKEN:
+
+  # the bus, live, for Foxglove (its default connection, ws://127.0.0.1:8765; no authentication: loopback)
+  foxglove_bridge:
+    <<: *resight-service
+    image: resight-foxglove_bridge:latest
+    command: ["python", "-m", "resight_foxglove_bridge"]
+    build:
+      <<: *build
+      target: foxglove_bridge
+    environment:
+      <<: *resight-env
+      RESIGHT_FOXGLOVE_HOST: 127.0.0.1
+      RESIGHT_FOXGLOVE_PORT: ${RESIGHT_FOXGLOVE_PORT:-8765}
 
 volumes:
   resight-run:

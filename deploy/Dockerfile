@@ -87,6 +87,11 @@ FROM builder AS venv-dashboard
 RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-editable --package resight-dashboard \
     --no-install-package numba --no-install-package llvmlite
 
+# the Foxglove bridge passes video on as the drone sent it: no decoder, no renderer
+FROM builder AS venv-foxglove_bridge
+RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-editable --package resight-foxglove-bridge \
+    --no-install-package numba --no-install-package llvmlite --no-install-package av
+
 # ---------------------------------------------------------------------------------------------------------
 FROM ${PYTHON_IMAGE} AS runtime
 # a numeric user (hadolint DL3066: a name cannot be checked for being non-root)
@@ -166,3 +171,8 @@ FROM runtime AS dashboard
 COPY --from=venv-dashboard /app/.venv /app/.venv
 USER 10001
 CMD ["python", "-m", "resight_dashboard"]
+
+FROM runtime AS foxglove_bridge
+COPY --from=venv-foxglove_bridge /app/.venv /app/.venv
+USER 10001
+CMD ["python", "-m", "resight_foxglove_bridge"]

@@ -8,7 +8,7 @@
 #   4. docker compose build (every image once), up -d with RESIGHT_ENV=prod and a generated dashboard token
 #   5. waits for the router's healthcheck and every service's liveliness (resight status --json, run inside
 #      the dashboard's container), runs one mission to the landing inside the mission's container, checks
-#      the dashboard on 127.0.0.1:8765 (up, on the bus, its controls refused without the token, taken with it)
+#      the dashboard on 127.0.0.1:8080 (up, on the bus, its controls refused without the token, taken with it)
 #   6. docker compose down -v; prints each stage's time and every image's size
 # Settings: RESIGHT_COMPOSE_PULL=1 (try the registry for the base images), RESIGHT_COMPOSE_KEEP=1 (leave the
 # stack up), RESIGHT_COMPOSE_UP_TIMEOUT_S (480), RESIGHT_COMPOSE_MISSION_TIMEOUT_S (420).
@@ -87,7 +87,7 @@ stage daemon
 
 # every port the stack listens on (host network): refuse to start on top of another stack
 busy=()
-for p in 7447 7450 8000 "${RESIGHT_DASHBOARD_PORT:-8765}"; do
+for p in 7447 7450 8000 "${RESIGHT_DASHBOARD_PORT:-8080}" "${RESIGHT_FOXGLOVE_PORT:-8765}"; do
   ss -Hltn "sport = :$p" 2>/dev/null | grep -q . && busy+=("tcp/$p")
 done
 for p in 9889 8889 8890 11111; do
@@ -176,7 +176,7 @@ print(f"compose-test: mission {r['mission_id']} landed {where}, {r['duration_s']
 EOF
 stage mission
 
-python3 - "${RESIGHT_DASHBOARD_PORT:-8765}" "$TOKEN" <<'EOF' || die "the dashboard on 127.0.0.1"
+python3 - "${RESIGHT_DASHBOARD_PORT:-8080}" "$TOKEN" <<'EOF' || die "the dashboard on 127.0.0.1"
 import json, sys, urllib.error, urllib.request
 port, token = sys.argv[1], sys.argv[2]
 base = f"http://127.0.0.1:{port}"

@@ -23,7 +23,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 
-SERVICES = ["rover_sensing", "map_store", "renderer", "drone_link", "tracker", "mission"]
+SERVICES = ["rover_sensing", "map_store", "renderer", "drone_link", "tracker", "mission", "foxglove_bridge"]
 
 PROBE = r"""
 import importlib, json, sys, time

@@ -122,7 +122,7 @@ def test_venvs_hold_each_service_and_leave_out_only_what_it_never_imports() -> N
     # numba's services run on OpenMP: libgomp in the runtime they start from, and only there
     assert "libgomp1=" in _stage("runtime-numba") and DOCKERFILE.count("libgomp1=") == 1
     for name in SERVICES:
-        base = "runtime" if name in ("drone_link", "dashboard") else "runtime-numba"
+        base = "runtime" if name in ("drone_link", "dashboard", "foxglove_bridge") else "runtime-numba"
         assert f"FROM {base} AS {name}\n" in DOCKERFILE, name
 
 

@@ -328,10 +328,16 @@ def test_dashboard_line_printed_when_in_profile(tmp_path: Path, monkeypatch: pyt
     monkeypatch.setenv("RESIGHT_RUN_DIR", str(tmp_path))
     assert cli_up.dashboard_port() == dash_port
     specs = cli_up.select_services("ground", "", [])
-    assert [s.name for s in specs] == ["map_store", "renderer", "dashboard"]
+    assert [s.name for s in specs] == ["map_store", "renderer", "dashboard", "foxglove_bridge"]
     assert cli_up.dashboard_line(specs, dash_port) == f"dashboard: http://127.0.0.1:{dash_port}/"
     rover = cli_up.select_services("rover", "", [])
     assert cli_up.dashboard_line(rover, dash_port) is None
+    # Foxglove's default connection is ws://127.0.0.1:8765: the bridge has it, the dashboard does not
+    monkeypatch.delenv("RESIGHT_DASHBOARD_PORT")
+    monkeypatch.delenv("RESIGHT_FOXGLOVE_PORT", raising=False)
+    assert (cli_up.dashboard_port(), cli_up.foxglove_port()) == (8080, 8765)
+    assert cli_up.foxglove_line(specs, 8765) == "foxglove: ws://127.0.0.1:8765"
+    assert cli_up.foxglove_line(rover, 8765) is None
 
 
 def test_listen_endpoint_in_use_fails_naming_the_setting(router: object, tmp_path: Path) -> None:

@@ -47,7 +47,7 @@ def test_mission_lands_with_map_renderer_and_dashboard_on_the_ground_host(tmp_pa
     assert "sim/0 started" in text["sim"]
     # the rover's router listens on its loopback only: the ground reached it through the proxy alone
     assert "router listening on tcp/127.0.0.1:7447" in text["rover"]
-    assert "dashboard: http://127.0.0.1:8765/" in text["ground"]
+    assert "dashboard: http://127.0.0.1:8080/" in text["ground"]
 
     # what crossed the link, both ways: the rover's keyframes to the map store, renders and the map back
     link = out["link"]

@@ -21,7 +21,7 @@ class DashboardSettings(BaseSettings):
 
     host: str = "127.0.0.1"
     # 0 = any free port (the real one is logged).
-    port: int = Field(default=8765, ge=0, le=65535)
+    port: int = Field(default=8080, ge=0, le=65535)
     # Bearer token every control needs. Required outside development (RESIGHT_ENV=prod).
     token: SecretStr | None = None
     # Vehicle ids known from the start (comma separated); ids seen on the bus are added.

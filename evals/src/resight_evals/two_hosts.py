@@ -11,7 +11,7 @@ What runs where (as a user sets it up, ``deploy/zenoh/*.json5`` and ``resight up
   (the router listens on nothing the ground could reach directly).
 - **ground** (198.18.0.2, a namespace of its own): ``resight up --profile ground`` with
   ``RESIGHT_ROUTER_CONFIG_FILE=deploy/zenoh/ground.json5`` and ``RESIGHT_ROUTER_CONNECT=tcp/198.18.0.1:7447``
-  (map store, renderer, dashboard on its loopback port 8765).
+  (map store, renderer, dashboard on its loopback port 8080, the Foxglove bridge on 8765).
 
 The namespaces are private: :func:`private_argv` runs a command under ``unshare`` in a new user, mount,
 PID and network namespace (no root needed where unprivileged user namespaces are allowed). This
@@ -55,7 +55,7 @@ ROOT = Path(__file__).resolve().parents[3]
 DEPLOY_ZENOH = ROOT / "deploy" / "zenoh"
 ROVER_IP, GROUND_IP = "198.18.0.1", "198.18.0.2"
 ROUTER_PORT = 7447
-DASHBOARD_PORT = 8765
+DASHBOARD_PORT = 8080  # the Foxglove bridge has 8765
 PRIVATE_ENV = "RESIGHT_TWO_HOSTS_PRIVATE"  # set inside the namespaces private_argv makes
 CLONE_NEWNET = 0x40000000
 

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from resight import foxglove
 from resight.bus import codec, keys
 from resight.v1 import common_pb2, drone_pb2, rover_pb2
-from resight_recorder import foxglove
 from resight_recorder.mcap_io import McapRecording, describe, protobuf_class, read_recording
 
 

@@ -23,9 +23,8 @@ from google.protobuf.message import Message
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
+from resight import foxglove
 from resight.bus import codec
-
-from resight_recorder import foxglove
 
 log = logging.getLogger(__name__)
 

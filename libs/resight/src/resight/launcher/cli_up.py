@@ -16,7 +16,8 @@ Settings (environment): ``RESIGHT_ROUTER_LISTEN`` or ``RESIGHT_BUS_LISTEN`` (rou
 ``RESIGHT_LAUNCHER_ID`` (the launcher's own, in ``resight/alive/launcher/<id>``; default
 ``<hostname>-<first 6 of its router's Zenoh id>``, so every host's launcher is told apart),
 ``RESIGHT_DASHBOARD_PORT``
-(default 8765), ``RESIGHT_ROUTER_CONNECT`` (other routers to connect to, default none),
+(default 8080), ``RESIGHT_FOXGLOVE_PORT`` (the Foxglove WebSocket server's, default 8765: Foxglove's own
+default connection), ``RESIGHT_ROUTER_CONNECT`` (other routers to connect to, default none),
 ``RESIGHT_PROFILE`` (default ``sim``), ``RESIGHT_LAUNCHER_SPARES`` (services that get a standby process,
 warmed up and waiting, that takes over at once when the running one dies: ``all`` — the default, every
 service but the simulator —, ``none``, or a comma-separated list; each costs the memory of one more process
@@ -49,7 +50,9 @@ log = logging.getLogger(__name__)
 
 PID_FILE = "launcher.pid"
 LOG_FILE = "launcher.log"
-DEFAULT_DASHBOARD_PORT = 8765
+DEFAULT_DASHBOARD_PORT = 8080
+# Foxglove's "Open connection" dialog offers ws://localhost:8765: the live bridge takes it
+DEFAULT_FOXGLOVE_PORT = 8765
 
 
 class SetupError(Exception):
@@ -95,15 +98,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pid-file", default=None, help=argparse.SUPPRESS)
 
 
-def dashboard_port() -> int:
-    text = os.environ.get("RESIGHT_DASHBOARD_PORT", str(DEFAULT_DASHBOARD_PORT))
+def _port(name: str, default: int) -> int:
+    text = os.environ.get(name, str(default))
     try:
         port = int(text)
     except ValueError:
-        raise SetupError(f"RESIGHT_DASHBOARD_PORT: not a port number: {text!r}") from None
+        raise SetupError(f"{name}: not a port number: {text!r}") from None
     if not 0 < port < 65536:
-        raise SetupError(f"RESIGHT_DASHBOARD_PORT: out of range: {port}")
+        raise SetupError(f"{name}: out of range: {port}")
     return port
+
+
+def dashboard_port() -> int:
+    return _port("RESIGHT_DASHBOARD_PORT", DEFAULT_DASHBOARD_PORT)
+
+
+def foxglove_port() -> int:
+    return _port("RESIGHT_FOXGLOVE_PORT", DEFAULT_FOXGLOVE_PORT)
 
 
 def launcher_id_setting() -> str | None:
@@ -120,6 +131,13 @@ def dashboard_line(specs: list[ServiceSpec], port: int) -> str | None:
     """The line telling the operator where the dashboard is, when the dashboard is started."""
     if any(s.name == "dashboard" for s in specs):
         return f"dashboard: http://127.0.0.1:{port}/"
+    return None
+
+
+def foxglove_line(specs: list[ServiceSpec], port: int) -> str | None:
+    """The line telling the operator where Foxglove connects, when the Foxglove bridge is started."""
+    if any(s.name == "foxglove_bridge" for s in specs):
+        return f"foxglove: ws://127.0.0.1:{port}"
     return None
 
 
@@ -249,6 +267,7 @@ def run(args: argparse.Namespace) -> int:
             specs = []
         bus = router_settings(args.listen, args.connect)
         port = dashboard_port()
+        fox_port = foxglove_port()
         launcher_id = launcher_id_setting()
     except SetupError as exc:
         err(f"resight up: {exc}")
@@ -292,9 +311,9 @@ def run(args: argparse.Namespace) -> int:
     if pid_file is not None:
         _write_pid_file(pid_file, args.profile, bus)
     launcher.emit(f"router: {launcher.router_endpoint}")
-    line = dashboard_line(available, port)
-    if line is not None:
-        launcher.emit(line)
+    for line in (dashboard_line(available, port), foxglove_line(available, fox_port)):
+        if line is not None:
+            launcher.emit(line)
     try:
         launcher.wait(stop)
     finally:

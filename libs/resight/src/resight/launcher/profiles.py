@@ -34,16 +34,27 @@ SERVICES: dict[str, ServiceSpec] = {
         ServiceSpec("tracker", "resight_tracker"),
         ServiceSpec("mission", "resight_mission"),
         ServiceSpec("dashboard", "resight_dashboard"),
+        ServiceSpec("foxglove_bridge", "resight_foxglove_bridge"),
     )
 }
 
 PROFILES: dict[str, tuple[str, ...]] = {
     # everything on one machine, on the simulator
-    "sim": ("sim", "rover_sensing", "map_store", "renderer", "drone_link", "tracker", "mission", "dashboard"),
+    "sim": (
+        "sim",
+        "rover_sensing",
+        "map_store",
+        "renderer",
+        "drone_link",
+        "tracker",
+        "mission",
+        "dashboard",
+        "foxglove_bridge",
+    ),
     # the rover computer next to real hardware: sensing, the drone link and the tracker
     "rover": ("rover_sensing", "drone_link", "tracker", "mission"),
     # a ground station taking the heavy parts off the rover
-    "ground": ("map_store", "renderer", "dashboard"),
+    "ground": ("map_store", "renderer", "dashboard", "foxglove_bridge"),
 }
 
 
