@@ -1,4 +1,6 @@
-"""``resight status [--json] [--connect EP] [--wait S]``: the live services and their message rates.
+"""``resight status [--json] [--connect EP] [--wait S] [--drone ID]``: the live services and their message
+rates, and whether the stack is ready for a mission: the last line says ``ready for a mission`` or what it
+still waits for (``--json``: ``"ready"`` and ``"waiting_for"``, see :mod:`resight.readiness`).
 
 Exit code 1 when nothing answers (no router, or no live service).
 """
@@ -23,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--wait", type=float, default=1.5, help="seconds to listen for heartbeats (default 1.5)"
     )
+    parser.add_argument("--drone", default="0", help="whose mission the readiness line is about (default 0)")
+    parser.add_argument("--rover", default="0", help="the rover whose deck it lands on (default 0)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -37,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
             err(f"resight status: {exc}")
         return exc.code
     try:
-        status = collect(node, args.wait)
+        status = collect(node, args.wait, args.drone, args.rover)
     finally:
         node.close()
     emit(status.to_json(), args.json, format_table(status))

@@ -1,7 +1,10 @@
-"""Who is alive on the bus: liveliness tokens plus the services' 1 Hz ServiceHealth heartbeats."""
+"""Who is alive on the bus: liveliness tokens plus the services' 1 Hz ServiceHealth heartbeats; and
+whether the stack is ready for a mission (:mod:`resight.readiness`: map stats, drone state and rover
+poses heard in the same window)."""
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from dataclasses import dataclass, field
@@ -9,9 +12,10 @@ from typing import Any
 
 import zenoh
 
+from resight import readiness
 from resight.bus import codec, keys
 from resight.bus.node import Node
-from resight.v1 import health_pb2
+from resight.v1 import drone_pb2, health_pb2, map_pb2, rover_pb2
 
 
 @dataclass
@@ -53,20 +57,70 @@ class StackStatus:
     router: str
     routers_reachable: int
     services: list[ServiceStatus] = field(default_factory=list)
+    heard: readiness.Heard = field(default_factory=readiness.Heard)
+    drone_id: str = "0"
+    rover_id: str = "0"
+
+    @property
+    def waiting_for(self) -> list[str]:
+        """What a mission of ``drone_id`` still waits for ([] = ready; see :mod:`resight.readiness`)."""
+        h = dataclasses.replace(self.heard, alive={s.service for s in self.services if s.alive})
+        h.video_frames = dict(h.video_frames)
+        drone_video = keys.drone_video(self.drone_id)
+        for s in self.services:
+            if s.service == "drone_link" and s.health is not None:
+                rates = [(r.key, r.outgoing, r.count) for r in s.health.rates]
+                h.video_frames[self.drone_id] = max(
+                    h.video_frames.get(self.drone_id, 0), readiness.video_frames(rates, drone_video)
+                )
+        return readiness.waiting_for(h, self.drone_id, self.rover_id)
 
     def to_json(self) -> dict[str, Any]:
+        waiting = self.waiting_for
         return {
             "router": self.router,
             "routers_reachable": self.routers_reachable,
             "services": [s.to_json() for s in self.services],
+            "ready": not waiting,
+            "waiting_for": waiting,
         }
 
 
-def collect(node: Node, wait_s: float = 1.5) -> StackStatus:
-    """Liveliness get on ``resight/alive/**`` and the heartbeats heard within ``wait_s`` seconds."""
+def collect(node: Node, wait_s: float = 1.5, drone_id: str = "0", rover_id: str = "0") -> StackStatus:
+    """Liveliness get on ``resight/alive/**`` and the heartbeats heard within ``wait_s`` seconds (and
+    what a mission waits for: map stats, drone state, rover poses heard in the same time)."""
     found: dict[tuple[str, str], ServiceStatus] = {}
     lock = threading.Lock()
     prefix = node.settings.key_prefix
+    heard = readiness.Heard()
+
+    def on_map(sample: zenoh.Sample) -> None:
+        try:
+            m = codec.decode(sample.payload.to_bytes(), sample.encoding, map_pb2.MapStats)
+        except codec.DecodeError:
+            return
+        with lock:
+            heard.map_points = int(m.points)
+
+    def on_state(sample: zenoh.Sample) -> None:
+        try:
+            m = codec.decode(sample.payload.to_bytes(), sample.encoding, drone_pb2.DroneState)
+            _kind, vid, _topic = keys.parse_vehicle(str(sample.key_expr), prefix)
+        except (codec.DecodeError, keys.KeyError_):
+            return
+        with lock:
+            if not m.stale:
+                heard.fresh_state.add(vid)
+            (heard.flying.add if m.flying else heard.flying.discard)(vid)
+
+    def on_rover(sample: zenoh.Sample) -> None:
+        try:
+            codec.decode(sample.payload.to_bytes(), sample.encoding, rover_pb2.RoverPose)
+            _kind, vid, _topic = keys.parse_vehicle(str(sample.key_expr), prefix)
+        except (codec.DecodeError, keys.KeyError_):
+            return
+        with lock:
+            heard.rover_pose.add(vid)
 
     def entry(service: str, instance: str) -> ServiceStatus:
         with lock:
@@ -82,6 +136,14 @@ def collect(node: Node, wait_s: float = 1.5) -> StackStatus:
             e.health = h
 
     sub = node.session.declare_subscriber(node.key(keys.HEALTH_ALL), on_health)
+    others = [
+        node.session.declare_subscriber(node.key(expr), handler)
+        for expr, handler in (
+            (keys.MAP_STATS, on_map),
+            (keys.vehicle_any("drone", "state"), on_state),
+            (keys.vehicle_any("rover", "pose"), on_rover),
+        )
+    ]
     t0 = time.monotonic()
     try:
         for reply in node.session.liveliness().get(node.key(keys.ALIVE_ALL), timeout=min(wait_s, 5.0)):
@@ -97,12 +159,20 @@ def collect(node: Node, wait_s: float = 1.5) -> StackStatus:
         if remaining > 0:
             time.sleep(remaining)
     finally:
-        sub.undeclare()  # type: ignore[no-untyped-call]
+        for s in [sub, *others]:
+            s.undeclare()  # type: ignore[no-untyped-call]
     routers = list(node.session.info.routers_zid())
     endpoint = ", ".join(node.settings.connect)
     with lock:
         services = sorted(found.values(), key=lambda s: (s.service, s.instance))
-    return StackStatus(router=endpoint, routers_reachable=len(routers), services=services)
+        return StackStatus(
+            router=endpoint,
+            routers_reachable=len(routers),
+            services=services,
+            heard=heard,
+            drone_id=drone_id,
+            rover_id=rover_id,
+        )
 
 
 def format_table(status: StackStatus) -> str:
@@ -121,6 +191,7 @@ def format_table(status: StackStatus) -> str:
             f"{s.service:<16} {s.instance:<{w}} {'yes' if s.alive else 'no':<6} {_n(j['pid']):>7} "
             f"{_n(j['uptime_s'], '.1f'):>8} {_n(j['cpu_pct'], '.1f'):>6} {_n(j['rss_mb'], '.0f'):>7}  {rates}"
         )
+    lines.append(f"drone {status.drone_id}: {readiness.summary(status.waiting_for)}")
     return "\n".join(lines)
 
 
