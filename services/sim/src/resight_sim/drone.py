@@ -13,6 +13,11 @@ factor ``1 + N(0, unit_bias_sd)`` drawn once per drone from the seed. ``s`` is +
 (over-shoots only), −1 for backward (under-shoots only), and a per-unit sign for left, right, up,
 down, cw and ccw. Translations also drift sideways (``N(0, 2 %)`` of the distance) and hover
 drift (an Ornstein-Uhlenbeck velocity) acts all the time while flying.
+
+The harder world's flight conditions (:class:`resight_sim.conditions.FlightConditions`, each off by
+default): hover drift that grows with height and over low-texture floor, gusts, ground effect with the
+final drop onto the surface, battery sag on climbs. They draw from their own random stream, so turning
+one on leaves every other stream as it was.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from resight import vehicles
 from resight.geometry import body_pose, inv_T, make_T, rpy_to_R, wrap_angle
 
 from resight_sim import bodies
+from resight_sim.conditions import FlightConditions, GroundEffect, thrust_ratio
 from resight_sim.tello.protocol import Command, CommandError, parse
 
 F64 = npt.NDArray[np.float64]
@@ -161,6 +167,8 @@ class DroneModel:
         rng: np.random.Generator,
         rover_pose: Callable[[str], F64],
         params: DroneParams | None = None,
+        flight: FlightConditions | None = None,
+        conditions_rng: np.random.Generator | None = None,
     ) -> None:
         self.drone_id = drone_id
         self.name = f"drone/{drone_id}"
@@ -198,6 +206,15 @@ class DroneModel:
         self.last_move: dict[str, float] | None = None  # for evaluation: commanded vs flown
         self._acc_body = np.zeros(3)
         self._rc_v = np.zeros(3)
+        # the harder world's flight conditions, on their own random stream
+        self.flight = flight or FlightConditions()
+        self._crng = conditions_rng if conditions_rng is not None else np.random.default_rng([0, 50])
+        self._gust: tuple[float, float, float, float, float] | None = None  # (t0, cos, sin, peak, duration)
+        self._next_gust_s: float | None = None
+        self._ge_v = np.zeros(3)  # sideways speed from ground effect
+        self._sag_pct = 0.0  # the reported battery's sag while climbing
+        self.drift_sd_now_mps = 0.0  # the hover drift's steady-state speed where the drone is (tests, evaluation)
+        self.ground_push_mps2 = 0.0  # the ground effect's sideways acceleration now
 
     # --- placement ----------------------------------------------------------------------
     def seat_on(self, rover_name: str, T_base_body: F64) -> None:
@@ -238,6 +255,11 @@ class DroneModel:
     def awaiting_reply(self) -> bool:
         """A manoeuvre is running and its ``ok`` has not been produced yet."""
         return self._pending_ok
+
+    @property
+    def battery_reported_pct(self) -> float:
+        """What the firmware reports: the charge less the sag of a climb (BATTERY_SAG)."""
+        return max(0.0, self.battery_pct - self._sag_pct)
 
     # --- sensors ---------------------------------------------------------------------------
     def tof_hit(self) -> tuple[float, str]:
@@ -295,7 +317,7 @@ class DroneModel:
             f"mid:-2;x:-200;y:-200;z:-200;mpry:0,0,0;pitch:{pitch};roll:{roll};yaw:{yaw};"
             f"vgx:{int(round(vx * 10))};vgy:{int(round(vy * 10))};vgz:{int(round(vz * 10))};"
             f"templ:{templ};temph:{templ + 2};tof:{self._tof_cm()};h:{self._height_cm()};"
-            f"bat:{int(self.battery_pct)};baro:{baro:.2f};time:{int(self.flight_time_s)};"
+            f"bat:{int(self.battery_reported_pct)};baro:{baro:.2f};time:{int(self.flight_time_s)};"
             f"agx:{agx:.2f};agy:{agy:.2f};agz:{agz:.2f};\r\n"
         )
 
@@ -322,7 +344,7 @@ class DroneModel:
         g = 9.80665
         return {
             "speed?": f"{self.speed_cmps:.1f}",
-            "battery?": f"{int(self.battery_pct)}",
+            "battery?": f"{int(self.battery_reported_pct)}",
             "time?": f"{int(self.flight_time_s)}s",
             "wifi?": "90",
             "sdk?": "20",
@@ -437,6 +459,9 @@ class DroneModel:
         axis = {"forward": fwd, "back": -fwd, "left": left, "right": -left, "up": up, "down": -up}[kind]
         e = self.unit.relative_error(kind, dist_m, self.rng, self.p.err_cv)
         flown = dist_m * (1.0 + e)
+        sag = self.flight.sag
+        if sag is not None and kind == "up":
+            flown *= 1.0 - sag.climb_short  # the battery sags on the climb: it falls short
         side = np.cross(up, axis) if kind not in ("up", "down") else fwd
         lateral = float(self.rng.normal(0.0, self.p.cross_track_sd)) * dist_m
         vec = axis * flown + side * lateral
@@ -481,6 +506,8 @@ class DroneModel:
         _, hit = self.tof_hit()
         self._takeoff_z = self.pos[2] - bodies.DRONE_HALF_H_M
         h = self.p.takeoff_height_m + float(self.rng.normal(0.0, 0.03))
+        if self.flight.sag is not None:
+            h *= 1.0 - self.flight.sag.climb_short
         self.segments = [
             Segment("hold", duration_s=self.p.takeoff_spinup_s),
             Segment("move", Profile(h, self.p.takeoff_speed_mps, 0.8), unit=np.array([0.0, 0.0, 1.0])),
@@ -506,6 +533,8 @@ class DroneModel:
             self.pos[2] -= d
         self.vel[:] = 0
         self._drift_v[:] = 0
+        self._ge_v[:] = 0
+        self._gust = None
         self.flying = False
         self.motors_on = False
         if hit.startswith("rover/"):
@@ -541,11 +570,22 @@ class DroneModel:
                 self._apply_rc(dt)
             if self.flying:
                 self._drift(dt)
+                self._gusts(dt)
+                self._ground_push(dt)
                 self._floor_clamp()
         if self.flying:
             self.flight_time_s += dt
-            self.battery_pct = max(0.0, self.battery_pct - p.battery_drain_flying_pct_s * dt)
+            drain = p.battery_drain_flying_pct_s * dt
+            sag = self.flight.sag
+            if sag is not None and dt > 0:
+                climb = max(0.0, (self.pos[2] - prev_pos[2]) / dt)
+                drain *= 1.0 + sag.drain_per_mps * climb
+                k = 1.0 - math.exp(-dt / sag.sag_tau_s)
+                self._sag_pct += (sag.sag_pct_per_mps * climb - self._sag_pct) * k
+            self.battery_pct = max(0.0, self.battery_pct - drain)
             self._temp = min(90.0, self._temp + 0.01 * dt)
+        elif self._sag_pct > 0:
+            self._sag_pct = 0.0
         self._update_motion(prev_pos, prev_vel, dt)
         if self.flying and not self.segments and (t_s - self.last_cmd_s > p.auto_land_s or self.battery_pct < 3):
             self.segments = [Segment("descend")]  # safety auto-land: nobody is owed an answer
@@ -559,7 +599,16 @@ class DroneModel:
             seg = self.segments[0]
             if seg.kind == "descend":
                 d, _ = self.tof_hit()
-                step = self.p.land_speed_mps * remaining
+                speed = self.p.land_speed_mps
+                ge = self.flight.ground
+                if ge is not None and math.isfinite(d):
+                    if d <= ge.cut_m:  # the firmware cuts the motors: the final drop
+                        self.segments.pop(0)
+                        self._final_drop(ge, d)
+                        return
+                    ratio = float(np.mean(self._rotor_ratios(ge)[0]))
+                    speed /= 1.0 + ge.cushion * (ratio - 1.0)  # the ground cushions the descent
+                step = speed * remaining
                 if not math.isfinite(d) or d > step:
                     self.pos[2] -= step
                     return
@@ -597,15 +646,112 @@ class DroneModel:
         self.pos = self.pos + self._rc_v * dt
         self.yaw = wrap_angle(self.yaw - yw * self.p.rc_yaw_radps * dt)
 
+    def _drift_sd(self) -> tuple[float, float]:
+        """The hover drift's steady-state speed and time constant here: HOVER_DRIFT grows it with the height
+        over the surface below and over low-texture floor (the downward vision loses hold)."""
+        drift = self.flight.drift
+        if drift is None:
+            return self.p.drift_sd_mps, self.p.drift_tau_s
+        d, name = self.tof_hit()
+        h = d if math.isfinite(d) else 3.0
+        low = 0.0
+        contrast_at = getattr(self.world, "floor_contrast", None)
+        below_z = self.pos[2] - bodies.DRONE_HALF_H_M - h
+        if contrast_at is not None and name == "" and abs(below_z) < 0.02:
+            low = min(1.0, max(0.0, 1.0 - float(contrast_at(self.pos[0], self.pos[1])) / drift.contrast_ref))
+        sd = drift.sd_mps * (1.0 + drift.per_m * h) * (1.0 + drift.low_texture_gain * low)
+        return sd, drift.tau_s
+
     def _drift(self, dt: float) -> None:
         p = self.p
-        a = math.exp(-dt / p.drift_tau_s)
-        self._drift_v = self._drift_v * a + self.rng.normal(0.0, p.drift_sd_mps * math.sqrt(1 - a * a), 3)
+        sd, tau = self._drift_sd()
+        self.drift_sd_now_mps = sd
+        a = math.exp(-dt / tau)
+        self._drift_v = self._drift_v * a + self.rng.normal(0.0, sd * math.sqrt(1 - a * a), 3)
         self._drift_v[2] *= 0.3
         self.pos = self.pos + self._drift_v * dt
         self._yaw_drift = self._yaw_drift * a + float(self.rng.normal(0, p.yaw_drift_sd_radps * math.sqrt(1 - a * a)))
         self.yaw = wrap_angle(self.yaw + self._yaw_drift * dt)
         self._gyro_bias += float(self.rng.normal(0.0, p.gyro_walk_radps * math.sqrt(dt)))
+
+    def _gusts(self, dt: float) -> None:
+        """GUSTS: half-sine velocity pulses, horizontal, in random directions at Poisson times."""
+        g = self.flight.gust
+        if g is None:
+            return
+        t = self.t_s
+        if self._next_gust_s is None:
+            self._next_gust_s = t + float(self._crng.exponential(1.0 / g.rate_per_s))
+        if self._gust is None and t >= self._next_gust_s:
+            ang = float(self._crng.uniform(-math.pi, math.pi))
+            peak = g.peak_mps * float(self._crng.uniform(0.5, 1.0))
+            self._gust = (t, math.cos(ang), math.sin(ang), peak, g.duration_s)
+            self._next_gust_s = t + g.duration_s + float(self._crng.exponential(1.0 / g.rate_per_s))
+        if self._gust is not None:
+            t0, c, s, peak, dur = self._gust
+            if t - t0 >= dur:
+                self._gust = None
+                return
+            v = peak * math.sin(math.pi * (t - t0) / dur)
+            self.pos = self.pos + np.array([c, s, 0.0]) * v * dt
+
+    def gust_speed_mps(self) -> F64:
+        """The gust's velocity now (zero between gusts)."""
+        if self._gust is None:
+            return np.zeros(3)
+        t0, c, s, peak, dur = self._gust
+        return np.array([c, s, 0.0]) * peak * math.sin(math.pi * min(1.0, (self.t_s - t0) / dur))
+
+    def _rotor_ratios(self, ge: GroundEffect) -> tuple[F64, F64]:
+        """Each rotor's thrust in ground effect over out of it (Cheeseman & Bennett), from its own height
+        over what is under it, and the rotors' horizontal directions from the body centre (world frame)."""
+        T = self.T_world_body
+        o = ge.rotor_offset_m
+        local = np.array([[o, o], [o, -o], [-o, o], [-o, -o]])
+        inset = 0.005
+        z_belly = bodies.DRONE_HALF_H_M
+        pts = np.column_stack([local, np.full(4, -z_belly + inset)])
+        origins = pts @ T[:3, :3].T + T[:3, 3]
+        down = np.broadcast_to(-T[:3, 2], (4, 3))
+        dist, _ = self.world.cast_rays_bodies(origins, down, exclude=(self.name,))
+        rotor_above_belly_m = 0.02  # the rotors turn about 2 cm above the belly
+        z = np.where(np.isfinite(dist), dist - inset + rotor_above_belly_m, 10.0)
+        dirs = local @ T[:2, :2].T
+        dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+        return thrust_ratio(z, ge.rotor_radius_m), dirs
+
+    def _ground_push(self, dt: float) -> None:
+        """GROUND_EFFECT sideways: the rotors over a surface lift more, the drone tilts away from them and
+        drifts towards the side with less surface under it (over the deck's edge); its position hold damps it."""
+        ge = self.flight.ground
+        if ge is None:
+            return
+        self._ge_v *= math.exp(-dt / 0.5)
+        acc = self.ground_push()
+        self.ground_push_mps2 = float(np.linalg.norm(acc))
+        self._ge_v[:2] += acc * dt
+        self.pos = self.pos + self._ge_v * dt
+
+    def ground_push(self) -> F64:
+        """The ground effect's sideways acceleration here (world x, y; m/s²): −push · g · Σ_i (ratio_i − 1)/4
+        · (rotor i's direction), zero out of ground effect (more than 25 cm over the surface) or with
+        GROUND_EFFECT off."""
+        ge = self.flight.ground
+        d, _ = self.tof_hit()
+        if ge is None or not (math.isfinite(d) and d < 0.25):
+            return np.zeros(2)
+        ratios, dirs = self._rotor_ratios(ge)
+        out: F64 = -ge.push * 9.80665 * ((ratios - 1.0)[:, None] * dirs).sum(axis=0) / 4.0
+        return out
+
+    def _final_drop(self, ge: GroundEffect, h_m: float) -> None:
+        """The motors cut ``h_m`` over the surface: the drone falls, keeping its sideways speed, and slides
+        a little on contact; then it rests on whatever is under it (maybe the floor past the deck's edge)."""
+        t_fall = math.sqrt(2.0 * max(h_m, 0.0) / 9.80665)
+        v = self._drift_v + self._ge_v + self.gust_speed_mps()
+        slide = self._crng.normal(0.0, ge.slide_sd_m, 2)
+        self.pos[:2] = self.pos[:2] + v[:2] * t_fall + slide
+        self._touch_down()
 
     def _floor_clamp(self) -> None:
         d, _ = self.tof_hit()

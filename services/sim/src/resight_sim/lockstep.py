@@ -21,6 +21,7 @@ from resight.v1 import common_pb2
 
 from resight_sim import bodies, props
 from resight_sim.camera import DroneCamera, DroneCameraConfig, i420_to_rgb
+from resight_sim.conditions import Conditions
 from resight_sim.drone import DroneModel, DroneParams
 from resight_sim.rover import DepthParams, RgbdSensor, RoverModel, RoverParams
 from resight_sim.settings import SimSettings
@@ -61,6 +62,9 @@ class SimConfig:
     camera: DroneCameraConfig | None = None  # the drone cameras; None = the RESIGHT_SIM_CAMERA_* settings
     board: props.BoardSpec | None = None  # a calibration board prop (placed with Simulation.place_board)
     board_T_world: F64 | None = None  # where; None = 1 m ahead of the rover's start, at hover height
+    # the harder world (resight_sim.conditions): world changes and flight conditions with their strengths;
+    # None = the RESIGHT_SIM_* settings (LIGHTING, FURNITURE, HOVER_DRIFT, GUSTS, GROUND_EFFECT, BATTERY_SAG)
+    conditions: Conditions | None = None
 
 
 class Simulation:
@@ -70,11 +74,16 @@ class Simulation:
         self.config = config = config or SimConfig()
         if config.drones < 0:
             raise ValueError(f"drones must be >= 0, got {config.drones}")
-        settings = SimSettings() if world is None or config.camera is None else None
+        need = world is None or config.camera is None or config.conditions is None
+        settings = SimSettings() if need else None
+        conds = config.conditions if config.conditions is not None else (settings or SimSettings()).conditions()
+        self.conditions = conds
         if world is None:
             assert settings is not None
             renderer = config.renderer or settings.renderer
-            world = World.load(config.scene, config.seed, renderer)
+            world = World.load(config.scene, config.seed, renderer, conds.world)
+        else:
+            world.revert_changes()  # a shared world: as the rover maps it
         self.world = world
         self.t_s = 0.0
         cam = config.camera if config.camera is not None else (settings or SimSettings()).drone_camera()
@@ -94,6 +103,8 @@ class Simulation:
                 np.random.default_rng([config.seed, 10 + i]),
                 self._vehicle_pose,
                 config.drone,
+                conds.flight,
+                np.random.default_rng([config.seed, 50 + i]),
             )
             if i == 0:
                 d.seat_on(self.rover.name, bodies.T_base_seat())
@@ -109,7 +120,7 @@ class Simulation:
             self._cameras[did] = DroneCamera(cam, np.random.default_rng([config.seed, 30 + i]))
         self.drone_camera_model = cam.lens
         self.drone_intrinsics = cam.lens.intrinsics()
-        mine = {self.rover.name} | {d.name for d in self._drones.values()}
+        mine = {self.rover.name} | {d.name for d in self._drones.values()} | set(self.world.prop_names())
         if config.board is not None:
             if props.BOARD_BODY not in self.world.body_names():
                 self.world.add_body(props.BOARD_BODY, props.board_quads(config.board))
@@ -137,6 +148,8 @@ class Simulation:
         for d in self._drones.values():
             d.step(dt_s, t)
         self.t_s = t
+        if not self.world.changed and self.world.changes.any and t >= self.world.changes.change_at_s:
+            self.world.apply_changes()  # the rover has mapped: the lamp goes off, furniture moves
         self._sync_world()
 
     def _vehicle_pose(self, name: str) -> F64:

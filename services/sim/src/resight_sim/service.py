@@ -51,6 +51,7 @@ def build_world(settings: SimSettings, seed: int, seat_by_hand: bool) -> Simulat
         renderer=settings.renderer,
         camera=settings.drone_camera(),
         board=props.parse_board(settings.calibration_board) if settings.calibration_board else None,
+        conditions=settings.conditions(),
     )
     sim = Simulation(cfg)
     if seat_by_hand and sim.drone_ids:

@@ -9,6 +9,7 @@ from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from resight_sim.camera import CameraEffects, DroneCameraConfig, lens
+from resight_sim.conditions import Conditions
 
 
 class SimSettings(BaseSettings):
@@ -52,6 +53,26 @@ class SimSettings(BaseSettings):
     # a calibration board prop (resight_sim.props): "chessboard:COLSxROWS:SQUARE_M" (inner corners),
     # placed 1 m in front of the rover's start at the drone camera's height; "" = none
     calibration_board: str = ""
+    # the harder world (resight_sim.conditions), each off / nominal / harder; off = the former world
+    lighting: Literal["off", "nominal", "harder"] = "off"  # the lamp that lit the mapping goes off, the room dims
+    furniture: Literal["off", "nominal", "harder"] = "off"  # objects in the rover's view move or disappear
+    hover_drift: Literal["off", "nominal", "harder"] = "off"  # drift grows with height and over low texture
+    gusts: Literal["off", "nominal", "harder"] = "off"
+    ground_effect: Literal["off", "nominal", "harder"] = "off"  # and the final drop onto the deck
+    battery_sag: Literal["off", "nominal", "harder"] = "off"
+    world_change_s: float = Field(0.25, ge=0.0)  # simulated s: the world changes (after the rover has mapped)
+
+    def conditions(self) -> Conditions:
+        """The harder world's conditions these settings describe."""
+        return Conditions(
+            self.lighting,
+            self.furniture,
+            self.hover_drift,
+            self.gusts,
+            self.ground_effect,
+            self.battery_sag,
+            self.world_change_s,
+        )
 
     def drone_camera(self) -> DroneCameraConfig:
         """The drone camera these settings describe."""

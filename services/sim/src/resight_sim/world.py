@@ -35,7 +35,7 @@ import open3d as o3d
 from resight.geometry import K_of, check_intrinsics, inv_T, rot_z
 from resight.v1 import common_pb2
 
-from resight_sim import bodies, gl, kernels, textures
+from resight_sim import bodies, conditions, gl, kernels, textures
 from resight_sim.meshing import Quad, TextureFn, TriangleTable, box_quads, build_table
 from resight_sim.scene import ObjectSpec, SceneSpec, load_scene
 
@@ -104,9 +104,16 @@ class World:
     """Static room + dynamic bodies; ``render`` and ``cast_rays`` are the truth sensors.
 
     ``renderer``: the cameras' backend, "gl" or "raycast"; ``self.renderer`` is the one in use
-    ("raycast" when "gl" was asked for but no GL context could be made)."""
+    ("raycast" when "gl" was asked for but no GL context could be made).
 
-    def __init__(self, spec: SceneSpec, seed: int = 0, renderer: str = "gl") -> None:
+    ``changes`` (:class:`resight_sim.conditions.WorldChanges`): a lamp that lights the room until
+    ``apply_changes`` switches it off (and dims and tints the rest), objects that are movable props
+    (``prop/<name>``, where the scene put them until ``apply_changes`` moves or removes them), a plain
+    mat on the floor. None or all off: the former world exactly."""
+
+    def __init__(
+        self, spec: SceneSpec, seed: int = 0, renderer: str = "gl", changes: conditions.WorldChanges | None = None
+    ) -> None:
         if renderer not in RENDERERS:
             raise ValueError(f"unknown renderer {renderer!r}: expected one of {', '.join(RENDERERS)}")
         self.spec = spec
@@ -118,7 +125,17 @@ class World:
         light = np.asarray(spec.light_dir, np.float64)
         self._light = light / np.linalg.norm(light)
         self._rng = np.random.default_rng(seed)
+        self.changes = changes or conditions.WorldChanges()
+        self.changed = False  # apply_changes has run
         quads, self.poster = self._room_quads(spec)
+        if self.changes.low_texture_mat:
+            self._paint_mat(quads)
+        self._floor_quad = next((q for q in quads if q.label == "floor"), None)
+        self._floor_contrast: tuple[F32, float, float, float] | None = None
+        fur = conditions.FURNITURE[self.changes.furniture]
+        self.prop_changes = conditions.movers(self._movable(), fur, seed) if fur is not None else {}
+        prop_quads = [q for q in quads if q.label in self.prop_changes]
+        quads = [q for q in quads if q.label not in self.prop_changes]
         self._static_quads = quads
         table = build_table(quads)
         self._static_tris = len(table.triangles)
@@ -132,6 +149,13 @@ class World:
         self._static_cache: dict[bytes, tuple[F32, npt.NDArray[np.int64], F32]] = {}
         self._version = 0  # counts changes of the triangle tables (a GL scene older than it is rebuilt)
         self._concat()
+        self._props: dict[str, F64] = {}  # movable prop → its pose as the scene placed it
+        for label in self.prop_changes:
+            self._add_prop(label, [q for q in prop_quads if q.label == label])
+        self._light_tables: list[tuple[TriangleTable, U8, F32]] = []  # (table, unlit texels, lamp factor)
+        lamp = conditions.LIGHTING[self.changes.lighting]
+        if lamp is not None:
+            self._light_up(lamp, quads, prop_quads)
         self._gl = gl.shared_renderer() if renderer == "gl" else None
         self.renderer = "gl" if self._gl is not None else "raycast"
         self._gl_lock = threading.Lock()
@@ -140,9 +164,15 @@ class World:
 
     # --- construction -------------------------------------------------------------------
     @classmethod
-    def load(cls, scene: Path | None = None, seed: int = 0, renderer: str = "gl") -> World:
+    def load(
+        cls,
+        scene: Path | None = None,
+        seed: int = 0,
+        renderer: str = "gl",
+        changes: conditions.WorldChanges | None = None,
+    ) -> World:
         """Build the world of a scene file (None = the default room) with a seed for textures/clutter."""
-        return cls(load_scene(scene), seed, renderer)
+        return cls(load_scene(scene), seed, renderer, changes)
 
     def _shade_of(self, normals: F64) -> F32:
         out: F32 = (AMBIENT + DIFFUSE * np.abs(normals @ self._light)).astype(np.float32)
@@ -180,6 +210,7 @@ class World:
 
         placed: list[ObjectSpec] = list(spec.objects)
         placed += self._clutter(spec)
+        self._placed = placed
         for o in placed:
             q += self._object_quads(o, t)
         poster = None
@@ -264,6 +295,141 @@ class World:
         th = max(32, math.ceil(h / 0.003))
         quad = Quad(tl.copy(), right * w, down * h, textures.poster(p.text, th, tw), "poster")
         return Poster(p.text, corners, c, np.asarray(normal, np.float64), (w, h)), quad
+
+    # --- the world changes (conditions.WorldChanges) -------------------------------------
+    def _movable(self) -> list[tuple[str, float, float, float]]:
+        """Objects whose centre the rover sees from its start (world origin, heading x), in scene order."""
+        out = []
+        for o in self._placed:
+            x, y = o.center_m
+            if 0.3 < math.hypot(x, y) < conditions.MOVABLE_RANGE_M and abs(math.atan2(y, x)) < (
+                conditions.MOVABLE_HALF_ANGLE_RAD
+            ):
+                out.append((o.name, x, y, max(o.size_m[0], o.size_m[1])))
+        return out
+
+    def _add_prop(self, label: str, quads: list[Quad]) -> None:
+        o = next(o for o in self._placed if o.name == label)
+        c = np.array([o.center_m[0], o.center_m[1], 0.0])
+        local = [Quad(q.p0 - c, q.eu, q.ev, q.texture, q.label) for q in quads]
+        name = f"prop/{label}"
+        self.add_body(name, local)
+        T = np.eye(4)
+        T[:3, 3] = c
+        self._props[name] = T
+        self.set_body_pose(name, T)
+
+    def prop_names(self) -> list[str]:
+        """The movable props (``prop/<object>``)."""
+        return list(self._props)
+
+    def _paint_mat(self, quads: list[Quad]) -> None:
+        """A plain, nearly featureless mat painted into the floor's texture."""
+        floor = next((q for q in quads if q.label == "floor"), None)
+        if floor is None:
+            return
+        h, w = floor.texture.shape[:2]
+        x0, y0, x1, y1 = conditions.LOW_TEXTURE_MAT_M
+        su, sv = float(np.linalg.norm(floor.eu)) / w, float(np.linalg.norm(floor.ev)) / h
+        c0, r0 = int((x0 - floor.p0[0]) / su), int((y0 - floor.p0[1]) / sv)
+        c1, r1 = int((x1 - floor.p0[0]) / su), int((y1 - floor.p0[1]) / sv)
+        c0, c1, r0, r1 = max(c0, 0), min(c1, w), max(r0, 0), min(r1, h)
+        rng = np.random.default_rng([self.seed, 62])
+        noise = rng.normal(0.0, conditions.MAT_NOISE_SD, (r1 - r0, c1 - c0, 1))
+        tex = floor.texture.copy()
+        tex[r0:r1, c0:c1] = np.clip(np.asarray(conditions.MAT_RGB, np.float64) + noise, 0, 255).astype(np.uint8)
+        floor.texture = tex
+
+    def floor_contrast(self, x_m: float, y_m: float) -> float:
+        """The floor's texture contrast around (x, y): the luma's standard deviation (levels) over a
+        0.25 m square (the downward camera's footprint at about half a metre), what the Tello's vision
+        positioning needs to hold."""
+        if self._floor_quad is None:
+            return math.inf
+        if self._floor_contrast is None:
+            import cv2
+
+            q = self._floor_quad
+            luma = (q.texture.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)).astype(np.float32)
+            h, w = luma.shape
+            su = float(np.linalg.norm(q.eu)) / w
+            k = max(3, int(round(0.25 / su)))
+            m = cv2.blur(luma, (k, k))
+            m2 = cv2.blur(luma * luma, (k, k))
+            sd = np.sqrt(np.maximum(m2 - m * m, 0.0)).astype(np.float32)
+            step = max(1, int(round(0.05 / su)))
+            self._floor_contrast = (np.ascontiguousarray(sd[::step, ::step]), float(q.p0[0]), float(q.p0[1]), su * step)
+        grid, gx0, gy0, cell = self._floor_contrast
+        i = int(np.clip((y_m - gy0) / cell, 0, grid.shape[0] - 1))
+        j = int(np.clip((x_m - gx0) / cell, 0, grid.shape[1] - 1))
+        return float(grid[i, j])
+
+    def _light_up(self, light: conditions.Lighting, static: list[Quad], props: list[Quad]) -> None:
+        """Bake the lamp's light into the textures of the room and the props (as they were placed)."""
+
+        def factor(quads: list[Quad]) -> F32:
+            out = []
+            for q in quads:
+                h, w = q.texture.shape[:2]
+                a, b = np.meshgrid((np.arange(w) + 0.5) / w, (np.arange(h) + 0.5) / h)
+                pts = q.p0 + a.reshape(-1, 1) * q.eu + b.reshape(-1, 1) * q.ev
+                n = np.cross(q.eu, q.ev)
+                n = n / max(float(np.linalg.norm(n)), 1e-12)
+                out.append(conditions.lamp_factor(pts, np.broadcast_to(n, pts.shape), light))
+            return np.concatenate(out) if out else np.zeros(0, np.float32)
+
+        groups = [(self._tables[0], static)]
+        for name in self._props:
+            label = name.split("/", 1)[1]
+            groups.append((self._tables[self._table_index(name)], [q for q in props if q.label == label]))
+        for table, quads in groups:
+            f = factor(quads)
+            unlit = table.texels.copy()
+            self._light_tables.append((table, unlit, f))
+        self._set_lamp(True)
+
+    def _table_index(self, body: str) -> int:
+        return 1 + list(self._bodies).index(body)
+
+    def _set_lamp(self, on: bool) -> None:
+        light = conditions.LIGHTING[self.changes.lighting]
+        assert light is not None
+        for table, unlit, f in self._light_tables:
+            if on:
+                lit = unlit.astype(np.float32) * (1.0 + f)[:, None]
+            else:
+                lit = unlit.astype(np.float32) * (light.brightness * np.asarray(light.tint_rgb, np.float32))[None, :]
+            table.texels[:] = np.clip(lit + 0.5, 0, 255).astype(np.uint8)
+        self._concat()
+
+    def apply_changes(self) -> None:
+        """The world as the drone finds it: the lamp off (the room dimmer and tinted), the props moved
+        or gone (``prop_changes``). Idempotent; ``revert_changes`` puts the mapped world back."""
+        if self.changed:
+            return
+        self.changed = True
+        if self._light_tables:
+            self._set_lamp(False)
+        for name, T0 in self._props.items():
+            ch = self.prop_changes[name.split("/", 1)[1]]
+            if ch is None:
+                self.set_body_pose(name, None)
+                continue
+            dx, dy, dyaw = ch
+            T = np.eye(4)
+            T[:3, :3] = rot_z(dyaw)
+            T[:3, 3] = T0[:3, 3] + (dx, dy, 0.0)
+            self.set_body_pose(name, T)
+
+    def revert_changes(self) -> None:
+        """The world as the rover mapped it (the lamp on, the props where the scene put them)."""
+        if not self.changed:
+            return
+        self.changed = False
+        if self._light_tables:
+            self._set_lamp(True)
+        for name, T0 in self._props.items():
+            self.set_body_pose(name, T0)
 
     # --- dynamic bodies ---------------------------------------------------------------
     def add_body(self, name: str, quads: list[Quad]) -> None:
