@@ -43,6 +43,7 @@ GROUPS: dict[str, dict[str, str]] = {
         "scene-matching": "resight_evals.scene_matching",
         "landing": "resight_evals.landing",
         "chaos": "resight_evals.chaos",
+        "robustness": "resight_evals.robustness",
         "all": "resight_evals.all",
     },
     "calibrate": {
