@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from resight_evals import robustness
+
 # five ICL-NUIM frames with ground truth, shipped in the repository (data/)
 ICL = Path(__file__).resolve().parents[4] / "data" / "icl_livingroom5"
 
@@ -40,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--sequence", type=Path, default=None, help="TUM folder for relocalization")
     parser.add_argument("--two-drone-runs", type=int, default=2, help="two-drone sequences (0: skip)")
+    parser.add_argument(
+        "--robustness-runs", type=int, default=20, help="landing runs per condition of the harder world (0: skip)"
+    )
     parser.add_argument(
         "--reuse",
         action="append",
@@ -220,6 +225,15 @@ def run(args: argparse.Namespace) -> int:
         plan.append(("landing_live", live_cmd, 600 * args.live_runs))
     if args.two_drone_runs > 0:
         plan.append(("two_drones", ["eval", "landing", "--drones", "2", "--runs", str(args.two_drone_runs)], 7200))
+    rob_runs = getattr(args, "robustness_runs", 0)
+    if rob_runs > 0:
+        plan.append(
+            (
+                "robustness",
+                ["eval", "robustness", "--runs", str(rob_runs), "--jobs", str(args.jobs)],
+                240 * rob_runs * 8,
+            )
+        )
     names = {name for name, _c, _t in plan}
     reuse: dict[str, Path] = {}
     for spec in args.reuse:
@@ -247,10 +261,15 @@ def run(args: argparse.Namespace) -> int:
     except Exception as exc:  # a figure failing must not lose the tables
         figures = []
         results["figures_error"] = str(exc)
+    rob = results.get("robustness")
+    rob_figure = None
+    if isinstance(rob, dict) and rob.get("conditions"):
+        robustness.figure(rob, out / "robustness.png")
+        rob_figure = "robustness.png"
     bar.update(1)
     bar.close()
     (out / "results.json").write_text(json.dumps(results, indent=1, default=str))
-    (out / "report.md").write_text("\n".join(_report(results, figures)) + "\n")
+    (out / "report.md").write_text("\n".join(_report(results, figures, rob_figure)) + "\n")
     summary = {
         "report": str(out / "report.md"),
         "figures": [str(out / f) for f in figures],
@@ -260,7 +279,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _report(res: dict[str, Any], figures: list[str]) -> list[str]:
+def _report(res: dict[str, Any], figures: list[str], robustness_figure: str | None = None) -> list[str]:
     L = [
         "# resight — the paper's experiments, reproduced",
         "",
@@ -362,6 +381,7 @@ def _report(res: dict[str, Any], figures: list[str]) -> list[str]:
                     cells.append("—" if not d else (_cm(d.get("landing_error_m")) if d.get("landed") else "missed"))
                 both = "yes" if row.get("both_within_15cm") else "no"
                 L.append(f"| {row.get('seed')} | {' | '.join(cells)} | {both} |")
+    L += robustness.report_lines(res.get("robustness"), robustness_figure)
     if figures:
         L += ["", "## Figures", ""]
         L += [f"![{f}]({f})" for f in figures]
