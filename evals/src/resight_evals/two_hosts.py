@@ -34,6 +34,7 @@ import json
 import logging
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -42,6 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from resight.bus import keys
 from resight.bus.node import Node
 from resight.launcher.profiles import profile_services
 from resight.launcher.status import collect
@@ -167,6 +169,15 @@ class HostProcess(Stack):
     def check(self) -> None:
         if self.proc is not None and self.proc.poll() is not None:
             raise LiveError(f"{self.name} exited with code {self.proc.returncode}:\n{self.tail()}")
+
+
+# recorded by ``--record``: enough to follow the estimate against the truth and the mission's decisions
+RECORDED = (
+    keys.SIM_TRUTH_ALL,
+    *(keys.vehicle_any("drone", t) for t in ("pose", "state", "cmd", "ack")),
+    *(keys.vehicle_any("rover", t) for t in ("pose", "odom", "detection")),
+    keys.MISSION_STATUS,
+)
 
 
 def resight_argv(*args: str) -> list[str]:
@@ -411,12 +422,19 @@ def run_mission(
     cut_after_s: float | None = None,
     cut_for_s: float = 5.0,
     cut_when_logged: str | None = None,
+    record: Path | None = None,
 ) -> dict[str, Any]:
     hosts = TwoHosts(workdir, latency_s=latency_s)
     cut: CutLater | None = None
+    recorder: subprocess.Popen[bytes] | None = None
     with hosts:
         startup_s = hosts.wait_alive()
         c0 = hosts.link.counters()
+        if record is not None:  # what a diagnosis needs beside the truth: the estimate, the drone, the mission
+            recorder = subprocess.Popen(
+                resight_argv("record", "-o", str(record), "--no-foxglove", *RECORDED),
+                env=hosts.rover.env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            )  # fmt: skip
         if cut_after_s is not None:  # from the mission command (its pre-flight included), or from the log line
             cut = CutLater(hosts.link, cut_after_s, cut_for_s, cut_when_logged, hosts.rover.log_path)
             cut.arm()
@@ -428,6 +446,12 @@ def run_mission(
         finally:
             if cut is not None:
                 cut.close()
+            if recorder is not None:
+                recorder.send_signal(signal.SIGINT)  # the recorder closes its file on SIGINT
+                try:
+                    recorder.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    recorder.kill()
         c1 = hosts.link.counters()
         hosts.check()
         connections = c1.connections
@@ -443,6 +467,7 @@ def run_mission(
         "startup_s": startup_s,
         "link": {**link_rates(c0, c1), "up_bytes": c1.up_bytes, "down_bytes": c1.down_bytes,
                  "connections": connections},
+        "record": None if record is None else str(record),
         "cut": None if cut is None else {"at_s": cut.cut_at, "restored_at_s": cut.restored_at},
         "exit_codes": codes,
         "logs": {p.name: str(p.log_path) for p in hosts.processes()},
@@ -465,14 +490,19 @@ def main(argv: list[str] | None = None) -> int:
         metavar="TEXT",
         help='count --cut-after from when TEXT appears in the rover host\'s log (e.g. "the rover drives on")',
     )
+    parser.add_argument(
+        "--record", type=Path, default=None, metavar="MCAP",
+        help="record the truth, the tracked pose, drone state and mission status on the rover host",
+    )  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (the only output)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(name)s: %(message)s")
     try:
         with _workdir(args.workdir) as work:
             out = run_mission(
-                work, args.latency_ms / 1000.0, args.timeout, args.cut_after, args.cut_for, args.cut_when_logged
-            )
+                work, args.latency_ms / 1000.0, args.timeout, args.cut_after, args.cut_for, args.cut_when_logged,
+                None if args.record is None else args.record.resolve(),
+            )  # fmt: skip
     except LiveError as exc:
         print(f"two hosts: {exc}", file=sys.stderr)
         return 1

@@ -116,3 +116,28 @@ def test_emergency_always_goes_through() -> None:
     for ctx in (LANDED, FLYING, safety.Context(flying=False, battery_pct=None, state_stale=True)):
         p = safety.plan(K(kind=K.KIND_EMERGENCY), ctx, LIM)
         assert p.text == "emergency" and not p.expect_reply
+
+
+def test_the_ceiling_comes_from_the_drones_height_sensor_not_the_estimate() -> None:
+    # the estimate says 0.0 m (a tracker fooled onto the floor) while the drone is 2.1 m above take-off
+    fooled = safety.Context(
+        flying=True, battery_pct=80.0, state_stale=False, position_m=(1.7, 0.3, 0.0), yaw_rad=0.0,
+        pose_age_s=0.1, height_m=2.1,
+    )  # fmt: skip
+    lim = safety.Limits(geofence=True, max_height_m=2.5)
+    with pytest.raises(safety.Rejected, match=r"ceiling: climbing 0\.50 m from 2\.10 m .* max_height_m=2\.5 m"):
+        safety.plan(move(K.DIRECTION_UP, 0.5), fooled, lim)
+    go_up = K(kind=K.KIND_GO, target_m=common_pb2.Vec3(x=-0.38, y=-0.29, z=1.51), speed_mps=0.5)
+    with pytest.raises(safety.Rejected, match="ceiling"):
+        safety.plan(go_up, fooled, lim)
+    # the same climb with the geofence off still meets the ceiling; below it, it goes
+    with pytest.raises(safety.Rejected, match="ceiling"):
+        safety.plan(move(K.DIRECTION_UP, 0.5), fooled, safety.Limits(geofence=False, max_height_m=2.5))
+    assert safety.plan(move(K.DIRECTION_UP, 0.3), fooled, lim).text == "up 30"
+    # down is never refused by the ceiling; no height (stale state) or no ceiling: nothing to check
+    no_fence = safety.Limits(geofence=False, max_height_m=2.5)
+    assert safety.plan(move(K.DIRECTION_DOWN, 0.5), fooled, no_fence).text == "down 50"
+    unknown = safety.Context(flying=True, battery_pct=80.0, state_stale=False, position_m=(0, 0, 1.0), yaw_rad=0.0,
+                             pose_age_s=0.1)  # fmt: skip
+    assert safety.plan(move(K.DIRECTION_UP, 0.5), unknown, lim).text == "up 50"
+    assert safety.plan(move(K.DIRECTION_UP, 0.5), fooled, safety.Limits(max_height_m=None)).text == "up 50"

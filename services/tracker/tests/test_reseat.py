@@ -56,3 +56,35 @@ def test_scattered_or_isolated_far_detections_do_not_reseat() -> None:
     for i, off in enumerate(([0.2, 0, 0], [0.2, 0, 0], [0.0, 0, 0], [0.2, 0, 0], [0.2, 0, 0])):
         tr2.on_rover_detection(0.2 * (i + 1), q0 + np.asarray(off), depth_m=1.3)
     assert tr2.reseats == 0
+
+
+def test_agreeing_detections_below_the_range_finder_are_refused_and_a_floor_estimate_is_lifted() -> None:
+    # the recorded failure: a driving rover saw a sliver of floor three times in a row at z ≈ 0 while
+    # the drone flew at 1.45 m (the ToF said so); the tracker re-seated on the floor and the mission
+    # climbed after a drone that was already high
+    tr = seated_tracker()
+    assert tr.filter is not None
+    floor = np.array([1.69, 0.29, -0.01])
+    for i in range(4):
+        tr.set_range(0.2 * (i + 1), 1.45)
+        tr.on_rover_detection(0.2 * (i + 1), floor, depth_m=1.0)
+    assert tr.reseats == 0 and tr.detections_below_range == 4
+    # without the range finder the same detections re-seat it
+    tr2 = seated_tracker()
+    for i in range(3):
+        tr2.on_rover_detection(0.2 * (i + 1), floor, depth_m=1.0)
+    assert tr2.reseats == 1 and tr2.filter is not None and abs(tr2.filter.position[2] - floor[2]) < 0.02
+    # the range finder lifts the floor estimate to the bound and says it is unsure about the rest
+    tr2.set_range(0.8, 1.45)
+    est = tr2.on_rover_detection(0.8, np.array([1.0, 0.0, 1.45]), depth_m=2.0)  # far from both: gated
+    assert tr2.range_fixes == 1
+    assert abs(est.position_m[2] - 1.45) < 0.05
+    assert math.sqrt(float(est.covariance[0, 0])) > 1.0  # x is suspect now: σ of the gap
+    # a level bound: tilted 20°, a 1.45 m reading means 1.36 m of height at least
+    tr3 = seated_tracker()
+    tr3.set_attitude(math.radians(20.0), 0.0)
+    tr3.set_range(0.2, 1.45)
+    assert abs(tr3.range_m - 1.45 * math.cos(math.radians(20.0))) < 1e-9
+    # the Tello's "no echo" value and NaN bound nothing
+    tr3.set_range(0.4, 0.1)
+    assert math.isnan(tr3.range_m)

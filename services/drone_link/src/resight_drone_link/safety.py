@@ -7,7 +7,8 @@ Nothing is sent for a rejected command. ``emergency`` is never rejected.
 Limits checked, in this order: the SDK's own ranges (moves 20–500 cm, rotations 1–360°, ``go`` ±500 cm
 at 10–100 cm/s and not all within ±20 cm), our configured limits (longest move, fastest speed, longest
 hover), timing (take-off only when landed, everything else only when flying), battery for take-off,
-and the room's geofence from the tracker's pose estimate.
+the room's geofence from the tracker's pose estimate, and the ceiling from the drone's own height
+sensor.
 """
 
 from __future__ import annotations
@@ -43,6 +44,10 @@ class Limits:
     fence_min_m: tuple[float, float, float] = (-1.0, -3.0, 0.2)
     fence_max_m: tuple[float, float, float] = (6.0, 3.0, 2.4)
     geofence: bool = True
+    # The ceiling from the drone's own height sensor (the state's ``h``, above the take-off point):
+    # a climb past it is refused whatever the pose estimate says (an estimate that is wrong by a
+    # metre must not fly the drone into the ceiling). None: no ceiling.
+    max_height_m: float | None = 2.5
     # A pose estimate older than this does not count (the move is refused while the fence is on).
     pose_max_age_s: float = 1.0
     # Nominal speeds used to size the reply timeout of a motion.
@@ -63,6 +68,7 @@ class Context:
     position_m: tuple[float, float, float] | None = None  # tracker's estimate, world frame
     yaw_rad: float | None = None
     pose_age_s: float = math.inf
+    height_m: float = math.nan  # the drone's height above its take-off point (fresh state), NaN when unknown
 
 
 @dataclass(frozen=True)
@@ -90,7 +96,18 @@ def _check_fence(target: np.ndarray, limits: Limits) -> None:
             raise Rejected(f"geofence: target {n}={target[i]:.2f} m beyond {n}_max={hi:.2f} m")
 
 
+def _ceiling(dz_m: float, ctx: Context, limits: Limits) -> None:
+    if limits.max_height_m is None or dz_m <= 0 or not math.isfinite(ctx.height_m):
+        return
+    if ctx.height_m + dz_m > limits.max_height_m:
+        raise Rejected(
+            f"ceiling: climbing {dz_m:.2f} m from {ctx.height_m:.2f} m above take-off (the drone's height "
+            f"sensor) goes beyond max_height_m={limits.max_height_m:g} m"
+        )
+
+
 def _fence(displacement_body: np.ndarray, ctx: Context, limits: Limits) -> None:
+    _ceiling(float(displacement_body[2]), ctx, limits)
     if not limits.geofence:
         return
     if ctx.position_m is None or ctx.yaw_rad is None or ctx.pose_age_s > limits.pose_max_age_s:

@@ -154,6 +154,7 @@ class DroneLink:
             position_m=pose[0] if pose else None,
             yaw_rad=pose[1] if pose else None,
             pose_age_s=now - pose[2] if pose else math.inf,
+            height_m=math.nan if st is None or stale else st[0].height_m,
         )
 
     # -- commands ---------------------------------------------------------------------------

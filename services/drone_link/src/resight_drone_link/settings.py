@@ -92,6 +92,8 @@ class DroneLinkSettings(BaseSettings):
     fence_min_m: tuple[float, float, float] = (-1.0, -3.0, 0.2)
     fence_max_m: tuple[float, float, float] = (6.0, 3.0, 2.4)
     pose_max_age_s: float = 1.0
+    # above the take-off point, from the drone's own height sensor; 0 = no ceiling
+    max_height_m: float = Field(2.5, ge=0.0)
     nominal_speed_mps: float = 0.3
 
     @model_validator(mode="after")
@@ -139,6 +141,7 @@ class DroneLinkSettings(BaseSettings):
             fence_min_m=self.fence_min_m,
             fence_max_m=self.fence_max_m,
             geofence=self.geofence,
+            max_height_m=self.max_height_m or None,
             pose_max_age_s=self.pose_max_age_s,
             nominal_speed_mps=self.nominal_speed_mps,
         )

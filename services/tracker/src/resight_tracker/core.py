@@ -92,6 +92,13 @@ class DroneTracker:
         self.attitude_known = False  # set_attitude() was called: roll/pitch are the ARS's, not 0
         self._disagree: list[F64] = []  # consecutive rover detections far from the estimate
         self.reseats = 0
+        # the last range finder reading while flying, levelled (m), and when: a lower bound on the height
+        self.range_m = math.nan
+        self.range_t_s = -math.inf
+        self.range_max_age_s = 0.5
+        self.range_margin_m = 0.3  # a detection this far below the bound is not the drone
+        self.range_fixes = 0  # estimates pulled up to the range finder's bound
+        self.detections_below_range = 0  # rover detections refused: below the range finder's bound
         self.depth_provider: DepthProvider | None = None
         # the rover's map rendered at a camera pose: (colour, depth m); enables the map-anchored VO
         self.render_provider: RenderProvider | None = None
@@ -170,6 +177,26 @@ class DroneTracker:
         self.roll_rad, self.pitch_rad = roll_rad, -pitch_rad
         self.attitude_known = True
 
+    def set_range(self, t_s: float, tof_m: float) -> None:
+        """The downward range finder while flying (DroneState.tof_m), levelled by the attitude: the
+        drone is at least this high. Readings of 0.2 m and less (the Tello's "too close / no echo"
+        value is 0.1 m) and NaN bound nothing."""
+        if math.isfinite(tof_m) and tof_m > 0.2:
+            self.range_m = tof_m * math.cos(self.roll_rad) * math.cos(self.pitch_rad)
+            self.range_t_s = t_s
+        else:
+            self.range_m = math.nan
+
+    def _range_bound(self) -> float | None:
+        if math.isfinite(self.range_m) and self.t_s - self.range_t_s <= self.range_max_age_s:
+            return self.range_m
+        return None
+
+    def _apply_range(self) -> None:
+        z_min = self._range_bound()
+        if z_min is not None and self._f().update_height_above(z_min):
+            self.range_fixes += 1
+
     def _f(self) -> DroneFilter:
         if self.filter is None:
             raise RuntimeError("DroneTracker used before handover()")
@@ -232,12 +259,19 @@ class DroneTracker:
                 vo_used = f.update_vo(T_wb[:3, 3], geometry.yaw_of(T_wb), res.sigma_m)
         else:
             f.update_vo(None)
+        self._apply_range()
         return self._estimate(res, vo_used, False)
 
     def on_rover_detection(self, t_s: float, position_world_m: npt.ArrayLike, depth_m: float) -> Estimate:
         f = self._f()
         self._predict(t_s)
         z = np.asarray(position_world_m, dtype=np.float64).reshape(3)
+        z_min = self._range_bound()
+        if z_min is not None and float(z[2]) < z_min - self.range_margin_m:
+            # something on the floor, not the drone the range finder says is higher up
+            self.detections_below_range += 1
+            self._apply_range()
+            return self._estimate(None, False, False)
         fp = f.params
         s = f.rover_sigma(depth_m)
         far = float(np.linalg.norm(z - f.position)) > max(fp.vo_fault_sigmas * s, fp.vo_fault_min_m)
@@ -255,6 +289,7 @@ class DroneTracker:
             self.reseats += 1
             return self._estimate(None, False, True)
         used = f.update_rover(z, depth_m)
+        self._apply_range()
         return self._estimate(None, False, used)
 
     def estimate(self) -> Estimate:

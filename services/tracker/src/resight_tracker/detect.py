@@ -55,6 +55,12 @@ class DetectParams:
     # was learned, it is replaced by the current frame (and nothing is detected in that frame)
     rebase_m: float = 0.02
     rebase_rad: float = math.radians(1.0)
+    # a driving rover's frames carry a pose that lags the camera (odometry steps, capture latency),
+    # so the background never matches them: the floor and every edge light up. Nothing is detected
+    # until the camera's pose has stayed within ``still_m`` / ``still_rad`` for this many frames
+    still_frames: int = 8
+    still_m: float = 0.003
+    still_rad: float = math.radians(0.2)
 
 
 @dataclass(frozen=True)
@@ -104,6 +110,9 @@ class DroneDetector:
         self.prev: F32 | None = None
         self.bg_T: F64 | None = None  # the rover camera's pose the background was seen from
         self.rebases = 0
+        self.prev_T: F64 | None = None  # the previous frame's camera pose
+        self.still = self.params.still_frames  # frames in a row the camera has not moved (still at start)
+        self.moving_frames = 0  # frames skipped because the camera moved lately
 
     def learn_background(self, rgb: U8, depth_m: F32) -> None:
         """Seed / refresh the background with a frame known not to contain the flying drone."""
@@ -116,10 +125,12 @@ class DroneDetector:
             self.bg_depth = np.where(d > 0, d, self.bg_depth).astype(np.float32)
         self.prev = g
 
-    def _moved(self, T_a: F64, T_b: F64) -> bool:
+    def _moved(self, T_a: F64, T_b: F64, dist_m: float | None = None, angle_rad: float | None = None) -> bool:
         p = self.params
         ang = geometry.rotation_angle(np.asarray(T_a[:3, :3]).T @ np.asarray(T_b[:3, :3]))
-        return bool(float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])) > p.rebase_m or ang > p.rebase_rad)
+        d_max = p.rebase_m if dist_m is None else dist_m
+        a_max = p.rebase_rad if angle_rad is None else angle_rad
+        return bool(float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])) > d_max or ang > a_max)
 
     def detect(
         self, rgb: U8, depth_m: F32, T_world_camera: F64, drone_yaw_rad: float | None = None
@@ -131,6 +142,16 @@ class DroneDetector:
         g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
         depth = np.ascontiguousarray(depth_m, dtype=np.float32)
         valid = _valid(depth, p)
+        T_now = np.asarray(T_world_camera, dtype=np.float64)
+        moved = self.prev_T is not None and self._moved(T_now, self.prev_T, p.still_m, p.still_rad)
+        self.still = 0 if moved else self.still + 1
+        self.prev_T = T_now.copy()
+        if self.still < p.still_frames:
+            # the rover drives (or has just stopped): the background is re-learned from the first
+            # still frames, nothing is detected meanwhile
+            self.moving_frames += 1
+            self.bg, self.bg_depth, self.prev, self.bg_T = None, None, None, None
+            return None
         if self.bg is None or self.bg_depth is None or self.prev is None:
             self.learn_background(rgb, depth)
             self.bg_T = np.asarray(T_world_camera, dtype=np.float64).copy()
@@ -178,6 +199,10 @@ class DroneDetector:
             size_px = max(w, h)
             ratio = size_px / expected_px
             if not 1.0 / p.size_tolerance <= ratio <= p.size_tolerance:
+                continue
+            # and the smaller side no thinner than the body's thinnest dimension seen from there
+            # (a sliver of floor or an edge is long and a few pixels thin; the drone is not)
+            if min(w, h) * p.size_tolerance < f * min(p.body_box_m) / dmin:
                 continue
             hsv = cv2.cvtColor(np.ascontiguousarray(rgb[y : y + h, x : x + w]), cv2.COLOR_RGB2HSV)
             sat = hsv[..., 1][blob].astype(np.float32) / 255.0

@@ -66,6 +66,8 @@ class FusionParams:
     # repetitive texture is a bias it keeps). When this many rover detections in a row each lie
     # further than ``vo_fault_sigmas`` of the rover's own σ (and at least ``vo_fault_min_m``) from
     # the estimate, and agree with each other, the estimate is re-seated on the rover's detection.
+    # the range finder (ToF, down): the drone is at least this high, whatever is below it
+    range_sigma_m: float = 0.03
     vo_fault_detections: int = 3
     vo_fault_sigmas: float = 2.5
     vo_fault_min_m: float = 0.05
@@ -203,6 +205,26 @@ class DroneFilter:
             return self._gated_update(None, np.eye(3))
         s = self.rover_sigma(depth_m)
         return self._gated_update(np.asarray(position_world_m, dtype=np.float64), np.eye(3) * s * s)
+
+    def update_height_above(self, z_min_m: float) -> bool:
+        """The range finder's bound: the drone is at least ``z_min_m`` above the floor (the ToF reads
+        the distance to whatever is below, the floor or something on it, so never more than the
+        height). One-sided: an estimate above the bound is left alone. An estimate below it by more
+        than three σ of the difference is proven wrong: its variance grows by the gap, on every axis
+        (the whole position is suspect, so VO and the rover's detections may correct it again), and
+        the update puts z on the bound. True when the bound was applied."""
+        z = float(self.kf.x[2, 0])
+        r = self.params.range_sigma_m
+        gap = z_min_m - z
+        if gap <= r:
+            return False
+        P = self.kf.P
+        if gap * gap > 9.0 * (float(P[2, 2]) + r * r):
+            P[:3, :3] += np.eye(3) * gap * gap
+        H = np.zeros((1, 6))
+        H[0, 2] = 1.0
+        self.kf.update(np.array([[z_min_m]]), R=np.array([[r * r]]), H=H)  # x = x̄ + K (z − H x̄)
+        return True
 
     def reseat(self, position_world_m: npt.ArrayLike, sigma_m: float) -> None:
         """Put the position on an absolute fix the estimate had drifted away from (eq. 5 alone:

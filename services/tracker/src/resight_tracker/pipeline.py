@@ -314,6 +314,8 @@ class DroneTrackPipeline:
             self.flying = bool(msg.flying)
         if self.tracker is not None and not msg.stale:
             self.tracker.set_attitude(msg.roll_rad, msg.pitch_rad)
+            if self.flying and self.tracker.filter is not None:
+                self.tracker.set_range(self.t_s(msg.header.stamp_ns), msg.tof_m)
 
     # -- the checkpoint: a track survives its process ----------------------------------------------
     def checkpoint(self) -> dict[str, object] | None:

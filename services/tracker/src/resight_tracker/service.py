@@ -178,6 +178,7 @@ class TrackerService:
         with self._stats_lock:
             ms = np.asarray(self._render_ms, np.float64)
         p50, p99 = (float(np.percentile(ms, 50)), float(np.percentile(ms, 99))) if len(ms) else (0.0, 0.0)
+        trackers = [d.tracker for d in self.pipeline.drones.values() if d.tracker is not None]
         return {
             "tracker.frames_seen": float(sum(d.frames_seen for d in self.pipeline.drones.values())),
             "tracker.frames_tracked": float(sum(d.frames_tracked for d in self.pipeline.drones.values())),
@@ -195,6 +196,12 @@ class TrackerService:
             "tracker.map_points": float(len(self.map.map)),
             "tracker.video_catch_ups": float(self.video_catch_ups),
             "tracker.resumed": float(sum(d.resumed for d in self.pipeline.drones.values())),
+            "tracker.reseats": float(sum(t.reseats for t in trackers)),
+            "tracker.range_fixes": float(sum(t.range_fixes for t in trackers)),
+            "tracker.detections_below_range": float(sum(t.detections_below_range for t in trackers)),
+            "tracker.detector_moving_frames": float(
+                self.pipeline.detector.moving_frames if self.pipeline.detector is not None else 0
+            ),
         }
 
     # -- inputs -------------------------------------------------------------------------------
