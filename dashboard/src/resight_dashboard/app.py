@@ -25,7 +25,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
 from google.protobuf.message import Message
 from pydantic import BaseModel, ConfigDict, Field
-from resight import paths
+from resight import paths, readiness
 from resight.bus import keys
 from resight.bus.node import NobodyAnswers, Node, RequestError
 from resight.settings import BusSettings, EnvSettings
@@ -76,6 +76,23 @@ class MissionStart(BaseModel):
         description="drones to fly; empty = every drone the mission knows",
     )
     rover_id: Annotated[str, Field(pattern=ID_PATTERN)] | None = Field(default=None, description="the rover")
+    wait_ready_s: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=300.0,
+        description="while the mission refuses because the stack is not ready yet (no map yet, no drone video "
+        "frame yet, no fresh drone state), ask again for up to this long, s; 0 = answer at once",
+    )
+
+
+class DroneReadiness(BaseModel):
+    ready: bool
+    waiting_for: list[str] = Field(description="what the drone's mission still waits for; empty when ready")
+    summary: str
+
+
+class Readiness(BaseModel):
+    drones: dict[str, DroneReadiness]
 
 
 class MissionAbort(BaseModel):
@@ -269,7 +286,10 @@ async def _control(
     timeout_s: float,
     verdict: Callable[[Any], tuple[bool, str]],
     request_id: str,
+    wait_ready_s: float = 0.0,
 ) -> JSONResponse:
+    """Send a command query and answer with its verdict. ``wait_ready_s``: a refusal naming an input the
+    stack is still waiting for (:data:`resight.readiness.NOT_READY`) is asked again once a second that long."""
     peer = _peer(request)
     if dash.node is None:
         dash.record(operator, peer, action, target, "503: not connected to the bus")
@@ -277,7 +297,15 @@ async def _control(
     bus_key = dash.node.key(key)
     t0 = time.monotonic()
     try:
-        ack = await asyncio.to_thread(dash.node.request, key, msg, reply_type, timeout_s=timeout_s)
+        while True:
+            ack = await asyncio.to_thread(dash.node.request, key, msg, reply_type, timeout_s=timeout_s)
+            ok, detail = verdict(ack)
+            if ok or not readiness.not_ready(detail) or time.monotonic() - t0 + 1.0 > wait_ready_s:
+                break
+            await asyncio.sleep(1.0)
+            header = getattr(msg, "header", None)
+            if header is not None:
+                header.stamp_ns = time.time_ns()
     except RequestError as exc:
         elapsed = time.monotonic() - t0
         text = str(exc)
@@ -290,7 +318,8 @@ async def _control(
             code, detail = 503, f"the service on {bus_key} answered with an error: {text}"
         dash.record(operator, peer, action, target, f"{code}: {detail}")
         raise HTTPException(code, detail) from None
-    ok, detail = verdict(ack)
+    if not ok and wait_ready_s > 0 and readiness.not_ready(detail):
+        detail = f"{detail} (still, after waiting {time.monotonic() - t0:.0f} s)"
     result = ControlResult(
         ok=ok,
         action=action,
@@ -446,6 +475,14 @@ def create_app(
         return dash.bridge.services() if dash.bridge else []
 
     @app.get(
+        "/api/ready",
+        summary="Whether each drone's mission could start now, and what it still waits for",
+        response_model=Readiness,
+    )
+    async def ready(dash: D) -> dict[str, Any]:
+        return dash.bridge.readiness() if dash.bridge else {"drones": {}}
+
+    @app.get(
         "/api/mission",
         summary="The latest mission status",
         response_model=dict[str, Any],
@@ -595,6 +632,7 @@ def create_app(
             dash.settings.command_timeout_s,
             _mission_verdict,
             rid,
+            wait_ready_s=body.wait_ready_s,
         )
 
     @app.post(

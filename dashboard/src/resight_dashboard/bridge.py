@@ -29,7 +29,7 @@ import numpy as np
 import zenoh
 from google.protobuf import json_format
 from google.protobuf.message import Message
-from resight import geometry, vehicles, video
+from resight import geometry, readiness, vehicles, video
 from resight.bus import keys
 from resight.bus.channels import FifoChannel, RingChannel, _Channel
 from resight.bus.node import Node, RequestError
@@ -85,6 +85,10 @@ def to_dict(msg: Message) -> dict[str, Any]:
         unquote_int64_if_possible=True,
     )
     return d
+
+
+# a drone state older than this is no fresh state (drone_link sends them at 10 Hz or more), s
+STATE_FRESH_S = 2.0
 
 
 def json_item(topic: str, data: dict[str, Any]) -> Item:
@@ -195,6 +199,11 @@ class Bridge:
         self._video_gate = RateGate(settings.image_max_hz)
         self._tracked: dict[str, tracker_pb2.TrackedPose] = {}
         self._map_version: int | None = None
+        # what a mission waits for (resight.readiness): map points, each drone's last state (when, stale,
+        # flying), the rovers with a pose
+        self._map_points: int | None = None
+        self._drone_states: dict[str, tuple[float, bool, bool]] = {}
+        self._rover_posed: set[str] = set()
         self._map_fetched_version: int | None = None
         self._map_bounds: tuple[list[float], list[float]] | None = None
         self._stop = threading.Event()
@@ -571,6 +580,10 @@ class Bridge:
         self._post_json(f"{kind}/{vid}/{topic}", lambda: to_dict(msg), key)
 
     def _on_drone_state(self, msg: drone_pb2.DroneState, key: str) -> None:
+        v = self._vehicle(key)
+        if v is not None:
+            with self._lock:
+                self._drone_states[v[1]] = (time.monotonic(), msg.stale, msg.flying)
         self._on_vehicle_json(msg, key)
 
     def _on_tracked(self, msg: tracker_pb2.TrackedPose, key: str) -> None:
@@ -597,6 +610,10 @@ class Bridge:
         self._post_json(f"drone/{did}/pose", build, key)
 
     def _on_rover_pose(self, msg: rover_pb2.RoverPose, key: str) -> None:
+        v = self._vehicle(key)
+        if v is not None:
+            with self._lock:
+                self._rover_posed.add(v[1])
         self._rover_base_pose(msg, msg.T_world_base, key, "pose", "estimate")
 
     def _on_odom(self, msg: rover_pb2.WheelOdometry, key: str) -> None:
@@ -649,6 +666,7 @@ class Bridge:
     def _on_map_stats(self, msg: map_pb2.MapStats, key: str) -> None:
         with self._lock:
             self._map_version = int(msg.map_version)
+            self._map_points = int(msg.points)
             if msg.HasField("min_corner_m") and msg.HasField("max_corner_m"):
                 lo, hi = msg.min_corner_m, msg.max_corner_m
                 self._map_bounds = ([lo.x, lo.y, lo.z], [hi.x, hi.y, hi.z])
@@ -686,6 +704,34 @@ class Bridge:
                 row = self._services[(service, instance)] = ServiceRow(service, instance)
             if row.alive != alive:
                 row.alive, row.alive_changed_t = alive, time.monotonic()
+
+    def readiness(self, rover_id: str = "0") -> dict[str, Any]:
+        """Per drone: whether its mission could start now and what it still waits for
+        (:mod:`resight.readiness`, from what the dashboard heard: the same as ``resight status``)."""
+        now = time.monotonic()
+        drones = self.vehicles()["drones"]
+        with self._lock:
+            heard = readiness.Heard(
+                alive={r.service for r in self._services.values() if r.alive},
+                map_points=self._map_points,
+                rover_pose=set(self._rover_posed),
+            )
+            for d, (t, stale, flying) in self._drone_states.items():
+                if not stale and now - t < STATE_FRESH_S:
+                    heard.fresh_state.add(d)
+                if flying:
+                    heard.flying.add(d)
+            for r in self._services.values():
+                if r.service == "drone_link" and r.health is not None:
+                    rates = [(x.key, x.outgoing, x.count) for x in r.health.rates]
+                    for d in drones:
+                        n = readiness.video_frames(rates, keys.drone_video(d))
+                        heard.video_frames[d] = max(heard.video_frames.get(d, 0), n)
+        out = {}
+        for d in drones:
+            waiting = readiness.waiting_for(heard, d, rover_id)
+            out[d] = {"ready": not waiting, "waiting_for": waiting, "summary": readiness.summary(waiting)}
+        return {"drones": out}
 
     def services(self) -> list[dict[str, Any]]:
         now = time.monotonic()
@@ -762,6 +808,7 @@ class Bridge:
     def _tick(self, last_meta: int) -> int:
         self._post_unposted()
         self.hub.post(json_item("services", {"services": self.services()}))
+        self.hub.post(json_item("ready", self.readiness()))
         self.hub.post(json_item("streams", {"streams": self.streams()}))
         with self._lock:
             dirty, self._traj_dirty = self._traj_dirty, False

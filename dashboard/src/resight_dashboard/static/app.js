@@ -165,6 +165,7 @@ function onTelemetry(topic, data) {
   }
   if (topic === "mission/status") return renderMission(data);
   if (topic === "services") return renderServices(data.services);
+  if (topic === "ready") return renderReady(data);
   if (topic === "map/status") {
     if (!data.ok) $("#map-info").textContent = data.error;
     return;
@@ -205,6 +206,16 @@ function renderMission(latest) {
   ol.innerHTML = (st.history || []).slice().reverse().map((t) =>
     `<li><span class="t">${nsToTime(t.stamp_ns)}</span> ${esc(t.from_state || "∅")} → <b>${esc(t.to_state)}</b>` +
     `${t.drone_id ? ` <small>(drone ${esc(t.drone_id)})</small>` : ""}<br><small>${esc(t.reason || "")}</small></li>`).join("");
+}
+
+// whether the selected drone's mission could start now (resight.readiness, as `resight status` says it)
+function renderReady(data) {
+  const r = (data.drones || {})[$("#drone-select").value || "0"];
+  const pill = $("#ready-pill");
+  if (!r) { pill.textContent = "ready: —"; pill.className = "pill"; pill.title = ""; return; }
+  pill.textContent = r.ready ? "ready for a mission" : `waiting for: ${r.waiting_for.join(", ")}`;
+  pill.className = "pill " + (r.ready ? "ok" : "warn");
+  pill.title = r.summary;
 }
 
 function renderDrone(d) {
@@ -446,7 +457,10 @@ async function control(label, path, body) {
 const selDrone = () => encodeURIComponent($("#drone-select").value || "0");
 const selRover = () => encodeURIComponent($("#rover-select").value || "0");
 const oneDrone = () => ({ drone_ids: [$("#drone-select").value || "0"] });
-$("#btn-start").onclick = () => control(`start mission, drone ${selDrone()}`, "/api/mission/start", oneDrone());
+// a start while the stack is still coming up waits for its inputs (the map, the drone's video, ...) up to this long
+const START_WAIT_READY_S = 60;
+$("#btn-start").onclick = () => control(`start mission, drone ${selDrone()} (waiting up to ${START_WAIT_READY_S} s for the stack)`,
+  "/api/mission/start", { ...oneDrone(), wait_ready_s: START_WAIT_READY_S });
 $("#btn-abort").onclick = () => control(`abort mission (land), drone ${selDrone()}`, "/api/mission/abort", { mode: "land", ...oneDrone() });
 $("#btn-abort-hover").onclick = () => control(`abort mission (hover), drone ${selDrone()}`, "/api/mission/abort", { mode: "hover", ...oneDrone() });
 $("#btn-park").onclick = () => control(`park drone ${selDrone()}`, "/api/mission/park", { drone_id: $("#drone-select").value || "0" });
@@ -457,6 +471,7 @@ $("#drone-select").onchange = () => {
   nameButtons();
   const st = (S.missions || {})[$("#drone-select").value];
   if (st) renderMission(st);
+  if (S.telemetry["ready"]) renderReady(S.telemetry["ready"]);
 };
 $("#btn-land").onclick = () => control(`land drone ${selDrone()}`, `/api/drones/${selDrone()}/land`);
 $("#btn-emergency").onclick = () => control(`EMERGENCY drone ${selDrone()}`, `/api/drones/${selDrone()}/emergency`);

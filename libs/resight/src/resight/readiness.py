@@ -46,6 +46,16 @@ def waiting_for(h: Heard, drone_id: str = "0", rover_id: str = "0") -> list[str]
     return out
 
 
+# The mission's refusals that a stack still coming up gives (resight_mission: machine.refusal, the
+# pipeline's video check); a client may ask again while it gets one of these.
+NOT_READY = ("no map yet", "no drone video frame", "drone link silent")
+
+
+def not_ready(refusal: str) -> bool:
+    """Whether a refusal says an input has not arrived yet (asking again later may succeed)."""
+    return refusal.startswith(NOT_READY)
+
+
 def video_frames(rates: list[tuple[str, bool, int]], drone_key: str) -> int:
     """Frames sent on ``drone_key`` according to a heartbeat's rates ``(key, outgoing, count)``."""
     return sum(count for key, outgoing, count in rates if outgoing and key.endswith(drone_key))
