@@ -99,26 +99,34 @@ class Follower:
     ) -> tuple[mission_pb2.MissionCommandAck | None, str]:
         """Send ``cmd`` until accepted or ``wait_ready_s`` passed: (the last ack, why there is none)."""
         t0 = time.monotonic()
-        waited = False
+        said = ""
+
+        def say(why: str) -> None:  # each new reason once, with the time left
+            nonlocal said
+            if why != said:
+                left = max(0.0, wait_ready_s - (time.monotonic() - t0))
+                print(f"resight mission run: waiting up to {left:.0f} s more for the stack: {why}", file=sys.stderr)
+                said = why
+
         while True:
             cmd.header.stamp_ns = time.time_ns()
             try:
                 ack = self.node.request(keys.MISSION_CMD, cmd, mission_pb2.MissionCommandAck, timeout_s=10.0)
             except NobodyAnswers as exc:  # the mission service not up (yet): asked again while waiting
                 if time.monotonic() - t0 > wait_ready_s:
-                    return None, f"no mission service answered: {exc}"
-                if not waited:
-                    print(f"resight mission run: waiting for the stack: {exc}", file=sys.stderr)
-                    waited = True
+                    return None, f"no mission service answered within {wait_ready_s:g} s: {exc}"
+                say(str(exc))
                 time.sleep(1.0)
                 continue
             except RequestError as exc:
                 return None, f"no mission service answered: {exc}"
-            if ack.accepted or time.monotonic() - t0 > wait_ready_s:
+            if ack.accepted:
                 return ack, ""
-            if not waited:  # a stack that is still coming up: its first frames, its first map
-                print(f"resight mission run: waiting for the stack: {ack.error}", file=sys.stderr)
-                waited = True
+            if time.monotonic() - t0 > wait_ready_s:
+                if said:
+                    ack.error = f"{ack.error} (still, after waiting {wait_ready_s:g} s)"
+                return ack, ""
+            say(ack.error)  # a stack that is still coming up: its first frames, its first map
             time.sleep(1.0)
 
     def mission(self, drone: str, rover: str, timeout_s: float, wait_ready_s: float) -> dict[str, Any]:
