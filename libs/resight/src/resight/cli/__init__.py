@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "up": ("resight.launcher.cli_up", "start the stack of a profile (router + services)"),
     "down": ("resight.launcher.cli_down", "stop a stack started in the background"),
     "status": ("resight.launcher.cli_status", "list live services with their message rates"),
+    "doctor": ("resight.doctor", "check what a deployment on hardware needs, each with its fix"),
     "record": ("resight_recorder.cli_record", "record bus traffic into an MCAP file"),
     "replay": ("resight_recorder.cli_replay", "publish an MCAP recording back on the bus"),
     "sim": ("resight_sim.cli", "run the simulator or a standalone emulated Tello"),
