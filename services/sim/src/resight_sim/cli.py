@@ -16,9 +16,19 @@ log = logging.getLogger(__name__)
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="what", required=True)
     sub.add_parser("run", help="run the simulator service in the foreground (settings: RESIGHT_SIM_*)")
-    t = sub.add_parser("tello", help="one emulated Tello on loopback UDP")
-    t.add_argument("--host", default="127.0.0.1", help="loopback address to listen on")
-    t.add_argument("--port", type=int, default=9889, help="UDP command port (djitellopy binds 8889 itself)")
+    t = sub.add_parser("tello", help="one emulated Tello on UDP (loopback, or its own address in a namespace)")
+    t.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on: loopback (default 127.0.0.1) or one of 198.18.0.0/15 inside a network namespace",
+    )
+    t.add_argument(
+        "--port",
+        type=int,
+        default=9889,
+        help="UDP command port (default 9889: djitellopy binds 8889 itself on the same address; on an address "
+        "of its own, 8889 as a real Tello)",
+    )
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--time-scale", type=float, default=1.0)
     t.add_argument("--video-fps", type=int, default=30)
@@ -72,11 +82,11 @@ def _board_views(args: argparse.Namespace) -> int:
 def _tello(args: argparse.Namespace) -> int:
     from resight_sim.lockstep import SimConfig, Simulation
     from resight_sim.realtime import RealtimeRunner
-    from resight_sim.tello.emulator import TelloEmulator, check_loopback
+    from resight_sim.tello.emulator import TelloEmulator, check_host
 
     logs.configure("sim-tello")
     try:
-        check_loopback(args.host)
+        check_host(args.host)
     except ValueError as exc:
         log.error("%s", exc)
         return 2

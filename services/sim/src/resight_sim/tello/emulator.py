@@ -1,15 +1,21 @@
-"""Tello SDK 2.0 emulator on loopback UDP, backed by a drone of a (real-time) Simulation.
+"""Tello SDK 2.0 emulator on UDP, backed by a drone of a (real-time) Simulation.
 
-- Commands: UDP text to ``host:port`` (default 127.0.0.1:9889 — djitellopy binds 8889 itself);
-  replies go back to the sender. Motion replies (``ok``) are sent when the manoeuvre ends.
-- State: after ``command``, the state string at ``state_hz`` to the client's port 8890 (or the
-  port set with ``port <state> <video>``), sent from the emulator's own address so a client
-  with several drones can tell them apart.
-- Video: after ``streamon``, H.264 (Annex B) access units cut into 1460-byte datagrams to the
-  client's port 11111. Frames are rendered at ``render_hz`` (the service's default: every video
+- Address: loopback by default (127.0.0.1:9889 — djitellopy binds 8889 itself, so a client on the
+  same network namespace needs the emulator on another port), or, as a real Tello sits on its own
+  Wi-Fi, an address of its own in 198.18.0.0/15 (RFC 2544's benchmarking range: addresses that exist
+  only inside network namespaces a test creates, joined by a veth pair) on the Tello's own port 8889,
+  so an unmodified Tello SDK client flies it with nothing but the drone's address. No other address
+  is accepted (nothing may talk to a real network).
+- Commands: UDP text to ``host:port``; replies go back to the sender. Motion replies (``ok``) are
+  sent when the manoeuvre ends.
+- State: after ``command``, the state string at ``state_hz`` to port 8890 of whoever sent
+  ``command`` (or the port set with ``port <state> <video>``), sent from the emulator's own address
+  so a client with several drones can tell them apart.
+- Video: after ``streamon``, H.264 (Annex B) access units cut into 1460-byte datagrams to port
+  11111 of whoever sent ``command``. Frames are rendered at ``render_hz`` (the service's default: every video
   frame) and encoded at ``video_fps``; when ``render_hz`` < ``video_fps`` the last rendered frame
   is encoded again.
-- One emulator per drone and loopback address (127.0.0.1, 127.0.0.2, ...).
+- One emulator per drone and address (127.0.0.1, 127.0.0.2, ...; 198.18.0.1, 198.18.0.2, ...).
 """
 
 from __future__ import annotations
@@ -29,14 +35,27 @@ STATE_PORT = 8890
 VIDEO_PORT = 11111
 
 
-def check_loopback(host: str) -> str:
+NAMESPACE_NET = ipaddress.ip_network("198.18.0.0/15")  # addresses of test network namespaces only
+
+
+def check_host(host: str) -> str:
+    """``host`` when the emulator may listen there: a loopback address, or one in 198.18.0.0/15."""
     try:
         ip = ipaddress.ip_address(host)
     except ValueError:
-        raise ValueError(f"emulator host must be a numeric loopback address, got {host!r}") from None
-    if not ip.is_loopback:
-        raise ValueError(f"emulator host {host} is not a loopback address (127.0.0.0/8)")
+        raise ValueError(f"emulator host must be a numeric IPv4 address, got {host!r}") from None
+    if not (ip.is_loopback or ip in NAMESPACE_NET):
+        raise ValueError(
+            f"emulator host {host} is neither a loopback address (127.0.0.0/8) nor in {NAMESPACE_NET} "
+            "(addresses that exist only inside network namespaces)"
+        )
     return host
+
+
+def _allowed_peer(host: str, peer: str) -> bool:
+    """A loopback emulator answers loopback clients; one on a namespace address, clients in that range."""
+    ip = ipaddress.ip_address(peer)
+    return ip.is_loopback if ipaddress.ip_address(host).is_loopback else ip in NAMESPACE_NET
 
 
 class TelloEmulator:
@@ -52,7 +71,7 @@ class TelloEmulator:
     ) -> None:
         self.runner = runner
         self.drone_id = drone_id
-        self.host = check_loopback(host)
+        self.host = check_host(host)
         self.state_hz = state_hz
         self.video_fps = video_fps
         self.render_hz = min(render_hz, float(video_fps))
@@ -61,7 +80,7 @@ class TelloEmulator:
         self.port = self.sock.getsockname()[1]
         self.sock.settimeout(0.01)
         self._client: tuple[str, int] | None = None  # where replies go (last sender)
-        self._client_ip: str | None = None
+        self._client_ip: str | None = None  # where state and video go (whoever sent `command`)
         self._state_port = STATE_PORT
         self._video_port = VIDEO_PORT
         self._streaming = False
@@ -105,7 +124,7 @@ class TelloEmulator:
                 if self._stop.is_set():
                     return
                 continue
-            if not ipaddress.ip_address(addr[0]).is_loopback:
+            if not _allowed_peer(self.host, addr[0]):
                 continue
             try:
                 text = data.decode("utf-8")
@@ -113,8 +132,10 @@ class TelloEmulator:
                 self.bad_datagrams += 1
                 self._send(b"error", addr)
                 continue
-            self._client, self._client_ip = addr, addr[0]
+            self._client = addr
             words = text.strip().split()
+            if words and words[0] == "command":
+                self._client_ip = addr[0]
             with self.runner.lock:
                 reply = self.runner.sim.drone_send(self.drone_id, text)
             if words and words[0] == "streamon" and reply == "ok":
