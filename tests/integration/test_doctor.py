@@ -106,9 +106,11 @@ class Services:
                 pytest.fail("no heartbeat of rover_sensing with the odometry's rate within 10 s")
 
     def _run(self) -> None:
-        n = 0
+        n, t0_ns = 0, time.time_ns()
         while not self._stop.wait(1 / 30):
-            self._camera.put(rover_pb2.RgbdFrame(header=common_pb2.Header(stamp_ns=time.time_ns(), frame_id="x")))
+            # a source with its own 30 Hz clock (the simulator's), whatever the pace of this thread
+            stamp = t0_ns + n * 1_000_000_000 // 30
+            self._camera.put(rover_pb2.RgbdFrame(header=common_pb2.Header(stamp_ns=stamp, frame_id="x")))
             n += 1
             if n % 2 == 0:
                 self._odom.put(rover_pb2.WheelOdometry(header=common_pb2.Header(stamp_ns=time.time_ns())))
@@ -179,6 +181,7 @@ def test_every_check_passes_on_the_simulator(
     assert checks["rover_base/0"]["detail"].startswith(f"rover_sensing holds {devices.serial_url}: feedback at ")
     assert socket.gethostname() in checks["clock"]["detail"]
     assert str(tmp_path / "map_store.sqlite") in checks["map_disk"]["detail"]
+    assert " 30.0 Hz of 30 in its clock, " in checks["rgbd/0"]["detail"], checks["rgbd/0"]
 
 
 def test_a_missing_device_fails_the_check_that_names_it(

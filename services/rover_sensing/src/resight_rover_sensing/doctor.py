@@ -15,6 +15,7 @@ import time
 import serial
 from pydantic import ValidationError
 from resight.bus import keys
+from resight.bus.channels import FifoChannel
 from resight.doctor import Check, Context, rate_of
 from resight.paths import rover_serial_link
 from resight.settings import describe_error
@@ -64,32 +65,44 @@ def check_base(s: RoverSensingSettings, ctx: Context) -> Check:
         base.close()
 
 
-def _sim_rate(ctx: Context, rover_id: str) -> tuple[int, float]:
-    """(frames, Hz) of the simulator's camera heard within ``ctx.timeout_s``."""
+def _rates(stamps: list[tuple[float, float]]) -> tuple[float, float]:
+    """(rate in the source's own clock, rate in ours) of (source stamp, arrival) pairs, seconds."""
+    if len(stamps) < 2:
+        return 0.0, 0.0
+    src = stamps[-1][0] - stamps[0][0]
+    wall = stamps[-1][1] - stamps[0][1]
+    n = len(stamps) - 1
+    return (n / src if src > 0 else 0.0), (n / wall if wall > 0 else 0.0)
+
+
+def _sim_frames(ctx: Context, rover_id: str) -> list[tuple[float, float]]:
+    """(stamp, arrival) of the simulator's camera frames heard within ``ctx.timeout_s``."""
     assert ctx.node is not None
-    stamps: list[float] = []
+    stamps: list[tuple[float, float]] = []
     lock = threading.Lock()
 
-    def on_frame(_msg: rover_pb2.RgbdFrame, _key: str) -> None:
+    def on_frame(msg: rover_pb2.RgbdFrame, _key: str) -> None:
         with lock:
-            stamps.append(time.monotonic())
+            stamps.append((msg.header.stamp_ns * 1e-9, time.monotonic()))
 
-    ch = ctx.node.subscribe(keys.sim_camera(rover_id), rover_pb2.RgbdFrame, on_frame)
+    ch = ctx.node.subscribe(keys.sim_camera(rover_id), rover_pb2.RgbdFrame, on_frame, channel=FifoChannel(256))
     time.sleep(ctx.timeout_s)  # a rate is counted over a stated window
     ctx.node.unsubscribe(ch)
     with lock:
-        n = len(stamps)
-        return n, ((n - 1) / (stamps[-1] - stamps[0]) if n > 1 and stamps[-1] > stamps[0] else 0.0)
+        return list(stamps)
 
 
 def check_rgbd(s: RoverSensingSettings, ctx: Context) -> Check:
+    """The source's frames per second in its own clock (the simulator's: simulated time, stamped on
+    each frame) against its rate; the rate in this host's clock beside it (a simulator behind real
+    time delivers its 30 Hz of simulated time more slowly)."""
     name = f"rgbd/{s.rover_id}"
     if s.source == "tum":
         return Check(name, True, f"TUM folder {s.tum_dir}, played at {s.tum_rate_hz:g} Hz")
     want = SIM_CAMERA_HZ if s.source == "sim" else REALSENSE_HZ
     health = ctx.health("rover_sensing") if ctx.alive("rover_sensing") else None
     if s.source == "realsense" and health is not None:
-        hz = rate_of(health, keys.rover_rgbd(s.rover_id), outgoing=True) or 0.0
+        hz = wall_hz = rate_of(health, keys.rover_rgbd(s.rover_id), outgoing=True) or 0.0
         where = "RealSense (held by rover_sensing)"
     elif s.source == "realsense":
         from resight_rover_sensing.sources import RealSenseSource
@@ -100,14 +113,16 @@ def check_rgbd(s: RoverSensingSettings, ctx: Context) -> Check:
             return Check(
                 name, False, f"RealSense: {exc}", "connect the camera to a USB 3 port; pip install pyrealsense2"
             )
+        frames: list[tuple[float, float]] = []
         try:
-            t0, n = time.monotonic(), 0
+            t0 = time.monotonic()
             while time.monotonic() - t0 < ctx.timeout_s:
-                n += cam.read(0.5) is not None
-            hz = n / ctx.timeout_s
+                if (sample := cam.read(0.5)) is not None:
+                    frames.append((sample.stamp_s, time.monotonic()))
         finally:
             cam.close()
-        where = "RealSense"
+        hz, wall_hz = _rates(frames)
+        where = f"RealSense ({len(frames)} frames in {ctx.timeout_s:g} s)"
     else:
         if ctx.node is None:
             return Check(
@@ -116,9 +131,10 @@ def check_rgbd(s: RoverSensingSettings, ctx: Context) -> Check:
                 "the simulator's camera comes over the bus, and no router answers",
                 "fix the router check first",
             )
-        n, hz = _sim_rate(ctx, s.rover_id)
-        where = f"simulator camera ({keys.sim_camera(s.rover_id)}, {n} frames in {ctx.timeout_s:g} s)"
-    detail = f"{where}: {hz:.1f} Hz of {want:g}"
+        frames = _sim_frames(ctx, s.rover_id)
+        hz, wall_hz = _rates(frames)
+        where = f"simulator camera ({keys.sim_camera(s.rover_id)}, {len(frames)} frames in {ctx.timeout_s:g} s)"
+    detail = f"{where}: {hz:.1f} Hz of {want:g} in its clock, {wall_hz:.1f} Hz in ours"
     if hz < ENOUGH * want:
         fix = (
             "start the simulator (resight up) and check its load (resight status: the sim's cpu%)"
