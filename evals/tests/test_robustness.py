@@ -57,3 +57,17 @@ def test_table_and_figure_in_the_report(tmp_path: Path) -> None:
     assert "| none | off | 1 | 100 % | 1.2 cm | 1.2 cm |" in text
     assert "| all | nominal | 2 | 50 % | 5.1 cm | 5.1 cm |" in text
     assert "![robustness.png](robustness.png)" in text
+
+
+def test_a_run_that_raises_is_a_failed_landing(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    def fake(seed: int, name: str, strengths: dict[str, str], profile: str = "short") -> dict[str, object]:
+        if name == "gusts" and seed == 1:
+            raise RuntimeError("the mission crashed")
+        return _row(seed, name, 0.01 * (seed + 1))
+
+    monkeypatch.setattr(robustness, "one_run", fake)
+    res = robustness.evaluate(2, 0, "nominal", only=["none", "gusts"], checkpoint=tmp_path / "c.json")
+    gusts = res["conditions"][1]
+    assert (gusts["runs"], gusts["success_rate"], gusts["mean_m"]) == (2, 0.5, 0.01)
+    assert "the mission crashed" in next(r["error"] for r in res["per_run"] if "error" in r)
+    assert (tmp_path / "c.json").read_text().startswith('{"conditions"')

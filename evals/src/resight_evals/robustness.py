@@ -12,7 +12,8 @@ of any, so that a cut-short evaluation still has as many runs in each row.
 
 ``--json``: ``{"conditions": [{"name", "strength", "runs", "success_rate", "mean_m", "max_m", "std_m",
 "errors_m", "seeds"}, ...], "runs", "seed", "strength", "per_run": [...]}``; success is a landing on the deck
-(a footprint on a guard counts 0.15 m, the paper's rule, and is a success; off the deck is not).
+(a footprint on a guard counts 0.15 m, the paper's rule, and is a success; off the deck is not, nor is a run
+that raised: its row carries the ``error``).
 ``--checkpoint FILE`` writes the same object after every run.
 """
 
@@ -111,14 +112,24 @@ def evaluate(
         if checkpoint is not None:
             checkpoint.write_text(json.dumps(summarise(per_run, strength, names, runs, seed)))
 
+    def failed(s: int, n: str, exc: Exception) -> dict[str, Any]:
+        # a run that raises is a failed landing (and says why), not the end of the matrix
+        return {"seed": s, "condition": n, "landed": False, "missed": True, "landing_error_m": None, "error": repr(exc)}
+
     if jobs > 1:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(one_run, s, n, c, profile) for s, n, c in todo]
-            for f in futures:
-                done(f.result())
+            futures = [(s, n, pool.submit(one_run, s, n, c, profile)) for s, n, c in todo]
+            for s, n, f in futures:
+                try:
+                    done(f.result())
+                except Exception as exc:  # noqa: BLE001 (recorded in the row)
+                    done(failed(s, n, exc))
     else:
         for s, n, c in todo:
-            done(one_run(s, n, c, profile))
+            try:
+                done(one_run(s, n, c, profile))
+            except Exception as exc:  # noqa: BLE001 (recorded in the row)
+                done(failed(s, n, exc))
     bar.close()
     return summarise(per_run, strength, names, runs, seed)
 
