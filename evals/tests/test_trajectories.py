@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from resight_evals.trajectories import ate_rpe, export_run, read_tum, write_tum
+from resight_evals.trajectories import ate_rpe, export_run, read_tum, report_lines, write_tum
 
 
 def circle(n: int = 40) -> tuple[np.ndarray, np.ndarray]:
@@ -66,3 +66,12 @@ def test_bad_trajectories_are_refused(tmp_path: Path) -> None:
     b = write_tum(tmp_path / "b.tum", [10.0, 11.0, 12.0], np.zeros((3, 3)))
     with pytest.raises(ValueError, match="fewer than 2 poses associated"):
         ate_rpe(a, b)
+
+
+def test_the_report_cites_evo_with_the_figures(tmp_path: Path) -> None:
+    t = np.arange(30) / 15.0
+    _, ref = circle(30)
+    lines = "\n".join(report_lines(export_run(tmp_path, "mission", t, ref + [0.0, 0.02, 0.0], ref)))
+    assert "| 30 | 0.00 cm |" in lines  # a constant offset is aligned away
+    assert "evo (M. Grupp" in lines and "`evo_ape tum mission_truth.tum mission_est.tum -a`" in lines
+    assert report_lines(None) == [] and "_not computed: boom_" in report_lines({"error": "boom"})[-1]

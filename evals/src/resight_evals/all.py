@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from resight_evals import robustness
+from resight_evals import robustness, trajectories
 
 # five ICL-NUIM frames with ground truth, shipped in the repository (data/)
 ICL = Path(__file__).resolve().parents[4] / "data" / "icl_livingroom5"
@@ -120,7 +120,7 @@ def _table1(sim: dict[str, Any], fused: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _figures(out: Path, landing: dict[str, Any]) -> list[str]:
+def _figures(out: Path, landing: dict[str, Any], trajectory: dict[str, Any] | None = None) -> list[str]:
     import cv2
     import matplotlib
 
@@ -135,6 +135,9 @@ def _figures(out: Path, landing: dict[str, Any]) -> list[str]:
     figs: list[str] = []
     m = LockstepMission(RunConfig(seed=1000, profile="poster"))
     r = m.run()
+    if trajectory is not None and len(r.samples) >= 3:  # the same run in TUM format, its ATE / RPE by evo
+        est_m, tru_m = np.array([s.est_m for s in r.samples]), np.array([s.truth_m for s in r.samples])
+        trajectory.update(trajectories.export_run(out, "mission", [s.t_s for s in r.samples], est_m, tru_m))
     # Fig. 15: estimated vs true trajectory, coloured by phase
     colors = {
         "TAKEOFF": "green",
@@ -257,7 +260,7 @@ def run(args: argparse.Namespace) -> int:
         bar.update(1)
     bar.set_postfix_str("figures")
     try:
-        figures = _figures(out, results.get("landing", {}))
+        figures = _figures(out, results.get("landing", {}), results.setdefault("trajectory", {}))
     except Exception as exc:  # a figure failing must not lose the tables
         figures = []
         results["figures_error"] = str(exc)
@@ -382,6 +385,7 @@ def _report(res: dict[str, Any], figures: list[str], robustness_figure: str | No
                 both = "yes" if row.get("both_within_15cm") else "no"
                 L.append(f"| {row.get('seed')} | {' | '.join(cells)} | {both} |")
     L += robustness.report_lines(res.get("robustness"), robustness_figure)
+    L += trajectories.report_lines(res.get("trajectory"))
     if figures:
         L += ["", "## Figures", ""]
         L += [f"![{f}]({f})" for f in figures]

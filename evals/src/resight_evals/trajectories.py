@@ -113,3 +113,28 @@ def export_run(out: Path, name: str, stamps_s: Sequence[float], est_m: F64, trut
     res["files"] = [ref_p.name, est_p.name]
     res["rpe_delta_s"] = round(res["rpe_delta_poses"] * dt, 4)
     return res
+
+
+def report_lines(res: dict[str, Any] | None) -> list[str]:
+    """The report's section on a run's trajectory error (``resight eval all``), citing evo."""
+    if not res:
+        return []
+    L = ["", "## Trajectory error (ATE / RPE by evo)", ""]
+    if "ate_m" not in res:
+        return L + [f"_not computed: {res.get('error', 'no trajectory')}_"]
+    a, r = res["ate_m"], res["rpe_m"]
+    ref, est = res["files"]
+    L += [
+        "| run | poses | ATE rmse | ATE mean | ATE max | RPE rmse | RPE max |",
+        "|---|---|---|---|---|---|---|",
+        f"| Fig. 15 mission (fused estimate vs truth) | {res['poses']} | {a['rmse'] * 100:.2f} cm | "
+        f"{a['mean'] * 100:.2f} cm | {a['max'] * 100:.2f} cm | {r['rmse'] * 100:.2f} cm | {r['max'] * 100:.2f} cm |",
+        "",
+        f"Computed with evo (M. Grupp, https://github.com/MichaelGrupp/evo) from the TUM files beside this report "
+        f"(`{ref}`, `{est}`), as published SLAM results report them (TUM RGB-D benchmark, Sturm et al., IROS "
+        f"2012): ATE after {'an SE(3) (Umeyama) alignment' if res['aligned'] else 'no alignment'}, RPE over "
+        f"{res['rpe_delta_poses']} poses ({res.get('rpe_delta_s', 0):g} s); translation only (the harness "
+        f"records the drone's position). By hand: `evo_ape tum {ref} {est} -a`, "
+        f"`evo_rpe tum {ref} {est} --delta {res['rpe_delta_poses']} --delta_unit f`.",
+    ]
+    return L
