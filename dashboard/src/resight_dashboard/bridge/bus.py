@@ -14,20 +14,14 @@ someone watches too. Unwatched, only the small telemetry streams arrive.
 
 from __future__ import annotations
 
-import json
 import logging
-import math
-import struct
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import zenoh
-from google.protobuf import json_format
 from google.protobuf.message import Message
 from resight import geometry, readiness, vehicles, video
 from resight.bus import keys
@@ -46,6 +40,8 @@ from resight.v1 import (
 )
 
 from resight_dashboard import imaging
+from resight_dashboard.bridge.state import GatedRing, RateGate, ServiceRow, StreamSeen, Trajectory
+from resight_dashboard.bridge.wire import finite, frame_bytes, json_item, to_dict
 from resight_dashboard.hub import Hub, Item
 from resight_dashboard.settings import DashboardSettings
 
@@ -53,126 +49,8 @@ log = logging.getLogger(__name__)
 
 MAX_SERVICES = 128
 
-
-def frame_bytes(header: dict[str, Any], payload: bytes) -> bytes:
-    """Binary page frame: 4-byte big-endian header length, UTF-8 JSON header, payload."""
-    head = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
-    return struct.pack(">I", len(head)) + head + payload
-
-
-def parse_frame(data: bytes) -> tuple[dict[str, Any], bytes]:
-    """Inverse of :func:`frame_bytes` (used by tests and tools)."""
-    if len(data) < 4:
-        raise ValueError(f"frame of {len(data)} bytes has no header length")
-    (n,) = struct.unpack(">I", data[:4])
-    if 4 + n > len(data):
-        raise ValueError(f"frame header length {n} exceeds the frame ({len(data)} bytes)")
-    header = json.loads(data[4 : 4 + n])
-    if not isinstance(header, dict):
-        raise ValueError("frame header is not a JSON object")
-    return header, data[4 + n :]
-
-
-def finite(v: float, digits: int = 4) -> float | None:
-    return round(v, digits) if math.isfinite(v) else None
-
-
-def to_dict(msg: Message) -> dict[str, Any]:
-    d = json_format.MessageToDict(
-        msg,
-        preserving_proto_field_name=True,
-        always_print_fields_with_no_presence=True,
-        unquote_int64_if_possible=True,
-    )
-    return d
-
-
 # a drone state older than this is no fresh state (drone_link sends them at 10 Hz or more), s
 STATE_FRESH_S = 2.0
-
-
-def json_item(topic: str, data: dict[str, Any]) -> Item:
-    return Item(topic, text=json.dumps({"topic": topic, "data": data}, separators=(",", ":"), allow_nan=False))
-
-
-@dataclass
-class Trajectory:
-    """Bounded x-y history of one vehicle; a point is kept when it moved ``spacing_m``."""
-
-    maxlen: int
-    spacing_m: float
-    points: deque[tuple[float, float]] = field(init=False)
-
-    def __post_init__(self) -> None:
-        self.points = deque(maxlen=self.maxlen)
-
-    def add(self, x: float, y: float) -> bool:
-        if not (math.isfinite(x) and math.isfinite(y)):
-            return False
-        if self.points:
-            px, py = self.points[-1]
-            if math.hypot(x - px, y - py) < self.spacing_m:
-                return False
-        self.points.append((round(x, 3), round(y, 3)))
-        return True
-
-
-@dataclass
-class StreamSeen:
-    key: str
-    count: int = 0
-    last_t: float = 0.0
-
-
-@dataclass
-class ServiceRow:
-    service: str
-    instance: str
-    alive: bool = False
-    health: health_pb2.ServiceHealth | None = None
-    health_t: float = 0.0
-    alive_changed_t: float = field(default_factory=time.monotonic)
-
-
-class RateGate:
-    """At most ``hz`` passes per second per name, on average; the first one passes at once.
-
-    Passes are due on a grid of ``1 / hz``; one up to a quarter period early still passes (so a 30 Hz
-    stream with jitter gives 10 Hz through a 10 Hz gate, not 7.5), and after a gap the grid restarts.
-    Not thread-safe: the caller serializes.
-    """
-
-    def __init__(self, hz: float, max_names: int = 256) -> None:
-        self.period = 1.0 / hz
-        self.max_names = max_names
-        self._due: dict[str, float] = {}
-
-    def ready(self, name: str, now: float) -> bool:
-        due = self._due.get(name)
-        if due is not None and now < due - 0.25 * self.period:
-            return False
-        if due is None and len(self._due) >= self.max_names:
-            self._due.clear()  # bounded: a publisher inventing keys only resets the grid
-        self._due[name] = due + self.period if due is not None and now - due < self.period else now + self.period
-        return True
-
-
-class GatedRing(RingChannel[zenoh.Sample]):
-    """A ring channel that admits at most ``hz`` samples per second per key (on Zenoh's thread: a
-    dict look-up), so the frames that would not be shown are never copied or decoded."""
-
-    def __init__(self, capacity: int, hz: float) -> None:
-        super().__init__(capacity)
-        self._gate = RateGate(hz)
-        self.skipped = 0
-
-    def put(self, item: zenoh.Sample) -> bool:
-        key, now = str(item.key_expr), time.monotonic()
-        with self._cond:
-            if not self._gate.ready(key, now):
-                self.skipped += 1
-                return False
-        return super().put(item)
 
 
 class Bridge:
