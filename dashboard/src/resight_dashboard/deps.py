@@ -113,7 +113,6 @@ def need_vehicle(dash: Dash, kind: str, vehicle_id: str) -> None:
         )
 
 
-
 def recorder_error(exc: RecorderError) -> HTTPException:
     return HTTPException(exc.status, str(exc))
 

@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 ID_PATTERN = r"^[A-Za-z0-9_.-]{1,64}$"
 OPERATOR_PATTERN = r"^[A-Za-z0-9_.@ -]{1,64}$"
 
+
 class ErrorBody(BaseModel):
     detail: str = Field(description="what went wrong")
 

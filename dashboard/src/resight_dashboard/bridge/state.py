@@ -92,5 +92,3 @@ class GatedRing(RingChannel[zenoh.Sample]):
                 self.skipped += 1
                 return False
         return super().put(item)
-
-

@@ -47,7 +47,5 @@ def to_dict(msg: Message) -> dict[str, Any]:
     return d
 
 
-
 def json_item(topic: str, data: dict[str, Any]) -> Item:
     return Item(topic, text=json.dumps({"topic": topic, "data": data}, separators=(",", ":"), allow_nan=False))
-

@@ -101,6 +101,7 @@ def _drone_verdict(ack: drone_pb2.DroneCommandAck) -> tuple[bool, str]:
 def _rover_verdict(ack: rover_pb2.RoverCommandAck) -> tuple[bool, str]:
     return ack.accepted, ack.error or "accepted"
 
+
 @router.post(
     "/api/mission/start",
     response_model=ControlResult,
@@ -139,6 +140,7 @@ async def mission_start(
         wait_ready_s=body.wait_ready_s,
     )
 
+
 @router.post(
     "/api/mission/abort",
     response_model=ControlResult,
@@ -174,6 +176,7 @@ async def mission_abort(
         rid,
     )
 
+
 def _drone_cmd(
     kind: drone_pb2.DroneCommand.Kind.ValueType, drone_id: str, operator: str
 ) -> tuple[str, drone_pb2.DroneCommand]:
@@ -181,6 +184,7 @@ def _drone_cmd(
     return rid, drone_pb2.DroneCommand(
         header=_header(), drone_id=drone_id, request_id=rid, kind=kind, operator=operator
     )
+
 
 @router.post(
     "/api/mission/park",
@@ -212,6 +216,7 @@ async def mission_park(dash: D, request: Request, operator: Operator, body: Miss
         rid,
     )
 
+
 @router.post(
     "/api/drones/{drone_id}/land",
     response_model=ControlResult,
@@ -234,6 +239,7 @@ async def drone_land(dash: D, request: Request, operator: Operator, drone_id: Dr
         _drone_verdict,
         rid,
     )
+
 
 @router.post(
     "/api/drones/{drone_id}/emergency",
@@ -258,15 +264,14 @@ async def drone_emergency(dash: D, request: Request, operator: Operator, drone_i
         rid,
     )
 
+
 @router.post(
     "/api/rovers/{rover_id}/drive",
     response_model=ControlResult,
     responses=CONTROL_RESPONSES,
     summary="Drive the rover base (linear + angular speed for a duration)",
 )
-async def rover_drive(
-    dash: D, request: Request, operator: Operator, rover_id: RoverId, body: Drive
-) -> JSONResponse:
+async def rover_drive(dash: D, request: Request, operator: Operator, rover_id: RoverId, body: Drive) -> JSONResponse:
     need_vehicle(dash, "rover", rover_id)
     s = dash.settings
     errors = []

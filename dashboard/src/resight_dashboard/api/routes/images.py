@@ -34,10 +34,12 @@ async def _image(dash: Dash, kind: str, vid: str, stream: str, key: str) -> Resp
         },
     )
 
+
 img_responses: dict[int | str, dict[str, Any]] = {
     200: {"content": {"image/jpeg": {}}, "description": "the newest frame, JPEG"},
     404: {**ERR, "description": "unknown id, or no frame yet"},
 }
+
 
 @router.get(
     "/api/rovers/{rover_id}/color.jpg",
@@ -48,6 +50,7 @@ img_responses: dict[int | str, dict[str, Any]] = {
 async def rover_color(dash: D, rover_id: RoverId) -> Response:
     return await _image(dash, "rover", rover_id, "color", keys.rover_preview(rover_id))
 
+
 @router.get(
     "/api/rovers/{rover_id}/depth.jpg",
     summary="Newest rover depth image, colourised",
@@ -57,6 +60,7 @@ async def rover_color(dash: D, rover_id: RoverId) -> Response:
 async def rover_depth(dash: D, rover_id: RoverId) -> Response:
     return await _image(dash, "rover", rover_id, "depth", keys.rover_preview(rover_id))
 
+
 @router.get(
     "/api/drones/{drone_id}/video.jpg",
     summary="Newest drone video frame",
@@ -65,6 +69,7 @@ async def rover_depth(dash: D, rover_id: RoverId) -> Response:
 )
 async def drone_video(dash: D, drone_id: DroneId) -> Response:
     return await _image(dash, "drone", drone_id, "video", keys.drone_video(drone_id))
+
 
 @router.get(
     "/api/drones/{drone_id}/render.jpg",

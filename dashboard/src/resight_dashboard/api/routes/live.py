@@ -36,6 +36,7 @@ async def ws(websocket: WebSocket) -> None:
             await sender
         dash.hub.disconnect(client)
 
+
 async def _send_loop(websocket: WebSocket, client: ClientSlots) -> None:
     while True:
         for item in await client.get_batch():

@@ -34,6 +34,7 @@ async def recordings(dash: D) -> RecordingList:
         recordings=[RecordingFile(**f) for f in files],
     )
 
+
 @router.get(
     "/api/recordings/{name}",
     summary="Download a recording (MCAP)",
@@ -53,6 +54,7 @@ rec_responses: dict[int | str, dict[str, Any]] = {
     409: {**ERR, "description": "already recording / not recording"},
 }
 
+
 @router.post(
     "/api/recordings/start",
     response_model=RecordingResult,
@@ -70,6 +72,7 @@ async def recording_start(
         raise recorder_error(exc) from None
     dash.record(operator, peer(request), "recording.start", str(res["name"]), "started")
     return RecordingResult(ok=True, operator=operator, result=res)
+
 
 @router.post(
     "/api/recordings/stop",

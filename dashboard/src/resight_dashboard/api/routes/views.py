@@ -22,6 +22,7 @@ STATIC = Path(__file__).resolve().parents[2] / "static"
 async def index() -> FileResponse:
     return FileResponse(STATIC / "index.html", media_type="text/html")
 
+
 @router.get("/healthz", response_model=ServerHealth, summary="Is the dashboard up and on the bus")
 async def healthz(dash: D) -> ServerHealth:
     on_bus = dash.node is not None and not dash.node.closed.is_set()
@@ -32,9 +33,11 @@ async def healthz(dash: D) -> ServerHealth:
         uptime_s=round(time.monotonic() - dash.started_t, 1),
     )
 
+
 @router.get("/api/vehicles", response_model=Vehicles, summary="Drone and rover ids (settings + seen on the bus)")
 async def vehicles(dash: D) -> Vehicles:
     return Vehicles(**dash.vehicles())
+
 
 @router.get(
     "/api/state",
@@ -52,6 +55,7 @@ async def state(dash: D) -> dict[str, Any]:
         "recording": dash.recordings.status(),
     }
 
+
 @router.get(
     "/api/services",
     summary="Services from liveliness, with their message rates",
@@ -60,6 +64,7 @@ async def state(dash: D) -> dict[str, Any]:
 async def services(dash: D) -> list[dict[str, Any]]:
     return dash.bridge.services() if dash.bridge else []
 
+
 @router.get(
     "/api/ready",
     summary="Whether each drone's mission could start now, and what it still waits for",
@@ -67,6 +72,7 @@ async def services(dash: D) -> list[dict[str, Any]]:
 )
 async def ready(dash: D) -> dict[str, Any]:
     return dash.bridge.readiness() if dash.bridge else {"drones": {}}
+
 
 @router.get(
     "/api/mission",
@@ -79,6 +85,7 @@ async def mission(dash: D) -> dict[str, Any]:
     if t is None:
         raise HTTPException(404, f"no data on {keys.MISSION_STATUS} yet")
     return t
+
 
 @router.get("/api/clients", response_model=list[ClientStats], summary="Per-browser stream queues")
 async def clients(dash: D) -> list[ClientStats]:
@@ -94,6 +101,7 @@ async def clients(dash: D) -> list[ClientStats]:
         )
         for c in dash.hub.clients.values()
     ]
+
 
 @router.get("/api/audit", response_model=list[AuditEntry], summary="The latest controls: who, what, outcome")
 async def audit(dash: D) -> list[AuditEntry]:
