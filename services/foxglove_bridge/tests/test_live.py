@@ -223,3 +223,33 @@ def test_the_map_arrives_as_a_point_cloud_and_mission_status_as_itself(
         assert status.mission_id == "m-42"
     finally:
         client.close()
+
+
+def test_a_camera_stream_is_on_the_bus_only_while_a_client_watches_it(
+    bridge: FoxgloveBridgeService, make_node: Callable[..., Node]
+) -> None:
+    from resight.testing.bus import wait_until
+    from resight.testing.garbage import valid_rgbd_frame
+
+    key = keys.rover_rgbd("0")
+    color = key + "/foxglove/color"
+    pub = make_node().publisher(key, rover_pb2.RgbdFrame)
+    frame = valid_rgbd_frame(width=8, height=6, depth_mm=1234, stamp_ns=77)
+    frame.color.data = np.random.default_rng(3).integers(0, 256, 8 * 6 * 3, dtype=np.uint8).tobytes()
+    client = FoxgloveClient(bridge.port)
+    try:
+        # advertised before any frame (the rover of the settings), and nobody on the bus takes them
+        until(lambda: {key, color, key + "/foxglove/depth"} <= client.channels.keys(), client, lambda: None)
+        assert client.channels[color]["schemaName"] == "foxglove.RawImage"
+        assert not bridge.demand_subscribed(key) and not pub.matched()
+        sub = client.subscribe(color)
+        assert wait_until(pub.matched, 10.0)  # a client watches: the bridge subscribes
+        until(lambda: any(s == sub for s, _t, _d in client.messages), client, lambda: pub.put(frame))
+        img: Any = client.decoder(color).FromString(next(d for s, _t, d in client.messages if s == sub))
+        assert (img.width, img.height, img.encoding) == (8, 6, frame.color.encoding)
+        assert img.data == frame.color.data and (img.timestamp.seconds, img.timestamp.nanos) == (0, 77)
+        client.ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [sub]}))
+        assert wait_until(lambda: not pub.matched(), 10.0)  # nobody watches: off the bus again
+        assert not bridge.demand_subscribed(key)
+    finally:
+        client.close()

@@ -10,6 +10,9 @@ with its resight schema, and the Foxglove companions of :mod:`resight.foxglove` 
 - the map store's ``MapAnswer`` (asked when ``MapStats.map_version`` changes):
   ``resight/map/foxglove/points`` (``foxglove.PointCloud``: x, y, z float32, red, green, blue uint8).
 
+The camera streams and keyframes (:func:`on_demand`) are advertised from the start, with their
+companions, and bridged only while a client subscribes to one of their channels.
+
 Frames: ``world`` (the poses' header frame) and one child per pose key: ``rover/<id>/base``,
 ``drone/<id>/body``, ``truth/<kind>/<id>`` for the simulator's truth.
 """
@@ -20,6 +23,8 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from google.protobuf.message import DecodeError, Message
 from resight import foxglove
 from resight.bus import codec, keys
@@ -41,6 +46,32 @@ class Outgoing:
     topic: str
     cls: type[Message]  # the schema
     payload: bytes
+
+
+@dataclass(frozen=True)
+class Demand:
+    """A stream bridged only while watched: its key, its schema, its companions' topics and schemas."""
+
+    key: str
+    cls: type[Message]
+    companions: tuple[tuple[str, type[Message]], ...] = ()
+
+
+def on_demand(rover_id: str | None) -> list[Demand]:
+    """The streams of rover ``rover_id`` bridged on demand (``None``: those of no rover, the keyframes)."""
+    if rover_id is None:
+        return [Demand(keys.MAP_KEYFRAME, map_pb2.MapKeyframe)]
+
+    def images(key: str, cls: type[Message]) -> Demand:
+        return Demand(
+            key, rover_pb2.RgbdFrame, tuple((foxglove.derived_topic(key, s), cls) for s in ("color", "depth"))
+        )
+
+    return [
+        images(keys.rover_rgbd(rover_id), RawImage),  # rgb8 and 16UC1 as they are
+        images(keys.rover_preview(rover_id), CompressedImage),  # the preview's JPEG and PNG
+        images(keys.sim_camera(rover_id), RawImage),
+    ]
 
 
 def child_frame(key: str) -> str:

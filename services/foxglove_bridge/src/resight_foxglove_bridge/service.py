@@ -3,8 +3,11 @@
 Zenoh's callbacks only hand raw samples to a ring (the oldest is dropped when the bridge falls
 behind: a live view wants the newest); the bridge's thread strips the test key prefix, advertises a
 channel the first time a topic appears (its schema a protobuf FileDescriptorSet) and logs the
-message. Image companions are built only while a client subscribes to one of them. A second thread
-asks the map store for the map when its version changed and someone watches the point cloud.
+message. Image companions are built only while a client subscribes to one of them. The camera
+streams and keyframes (:func:`pipeline.on_demand`, megabytes a second, which would also cross a
+rover-to-ground link for nobody) are advertised from the start and subscribed on the bus only while a
+client subscribes to one of their channels. A second thread asks the map store for the map when its
+version changed and someone watches the point cloud.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from typing import Any
 
 import foxglove
 import zenoh
+from foxglove.websocket import ChannelView, Client, ServerListener
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from resight import foxglove as resight_foxglove
 from resight import geometry
@@ -25,10 +29,31 @@ from resight.bus.channels import Closed, RingChannel
 from resight.bus.node import Node, RequestError
 from resight.v1 import common_pb2, map_pb2
 
-from resight_foxglove_bridge.pipeline import IMAGE_SCHEMAS, MAP_POINTS, POSE_SCHEMAS, BridgePipeline, Outgoing
+from resight_foxglove_bridge.pipeline import (
+    IMAGE_SCHEMAS,
+    MAP_POINTS,
+    POSE_SCHEMAS,
+    BridgePipeline,
+    Demand,
+    Outgoing,
+    on_demand,
+)
 from resight_foxglove_bridge.settings import FoxgloveSettings
 
 log = logging.getLogger(__name__)
+
+
+class _Listener(ServerListener):
+    """foxglove-sdk's server listener: a client's (un)subscription of a channel, to the service."""
+
+    def __init__(self, service: FoxgloveBridgeService) -> None:
+        self.service = service
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        self.service.watched(int(channel.id), +1)
+
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
+        self.service.watched(int(channel.id), -1)
 
 
 class FoxgloveBridgeService:
@@ -43,7 +68,11 @@ class FoxgloveBridgeService:
         self.context = foxglove.Context()
         self.server: Any = None
         self._samples: RingChannel[tuple[zenoh.Sample, int]] = RingChannel(settings.queue)
-        self._channels: dict[str, foxglove.Channel] = {}
+        self._channels: dict[tuple[str, str], foxglove.Channel] = {}  # (topic, schema) → channel
+        self._demand_of: dict[int, str] = {}  # channel id → the on-demand key it comes from
+        self._watchers: dict[str, int] = {}  # on-demand key → subscriptions of its channels
+        self._demand_subs: dict[str, Any] = {}  # on-demand key → its bus subscriber while watched
+        self._rovers: set[str] = set()
         self._derived: dict[str, list[foxglove.Channel]] = {}  # a key's companion channels
         self._schemas: dict[type, foxglove.Schema] = {}
         self._lock = threading.Lock()  # _channels: the bridge's and the map's threads
@@ -67,17 +96,65 @@ class FoxgloveBridgeService:
             port=s.port,
             context=self.context,
             message_backlog_size=s.client_backlog,
+            server_listener=_Listener(self),
         )
         if s.host not in ("127.0.0.1", "localhost", "::1"):
             log.warning("Foxglove server on %s:%d: the protocol has no authentication", s.host, self.port)
         log.info("Foxglove WebSocket server on ws://%s:%d (bridging %s)", s.host, self.port, ", ".join(s.key_exprs))
         self._channel(MAP_POINTS, PointCloud)  # advertised before the first map
+        self._advertise(on_demand(None))
+        for rover in s.rovers:
+            self._see_rover(rover)
         for name, target in (("foxglove-bridge", self._run), ("foxglove-map", self._map_loop)):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
-        for expr in s.key_exprs:
+        for expr in s.key_exprs + ([keys.HEALTH_ALL] if s.with_health else []):
             self.node.subscribe_raw(expr, self._on_sample)
+
+    def _see_rover(self, rover_id: str) -> None:
+        if rover_id not in self._rovers:
+            self._rovers.add(rover_id)
+            self._advertise(on_demand(rover_id))
+
+    def _advertise(self, demands: list[Demand]) -> None:
+        for d in demands:
+            chans = [self._channel(d.key, d.cls)] + [self._channel(t, c) for t, c in d.companions]
+            with self._lock:
+                for ch in chans:
+                    self._demand_of[ch.id()] = d.key
+            if d.companions:
+                self._derived[d.key] = chans[1:]
+
+    def watched(self, channel_id: int, delta: int) -> None:
+        """A client (un)subscribed a channel: an on-demand key is on the bus while any of its channels is
+        watched (called on foxglove-sdk's thread)."""
+        with self._lock:
+            key = self._demand_of.get(channel_id)
+            if key is None:
+                return
+            n = self._watchers[key] = max(0, self._watchers.get(key, 0) + delta)
+            sub = self._demand_subs.pop(key, None) if n == 0 else None
+            start = n > 0 and key not in self._demand_subs
+            if start:
+                self._demand_subs[key] = None  # reserved: declared below, outside the lock
+        if sub is not None:
+            sub.undeclare()
+            log.info("Foxglove: nobody watches %s: unsubscribed", key)
+        if start:
+            new = self.node.subscribe_raw(key, self._on_sample)
+            with self._lock:
+                if self._watchers.get(key, 0) > 0 and self._demand_subs.get(key) is None:
+                    self._demand_subs[key] = new
+                    new = None
+            if new is not None:  # unwatched again meanwhile
+                new.undeclare()
+            else:
+                log.info("Foxglove: a client watches %s: subscribed", key)
+
+    def demand_subscribed(self, key: str) -> bool:
+        with self._lock:
+            return self._demand_subs.get(key) is not None
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         self._samples.put((sample, time.time_ns()))
@@ -92,9 +169,10 @@ class FoxgloveBridgeService:
 
     def _channel(self, topic: str, cls: type) -> foxglove.Channel:
         with self._lock:
-            ch = self._channels.get(topic)
+            name = codec.schema_name(cls)
+            ch = self._channels.get((topic, name))
             if ch is None:
-                ch = self._channels[topic] = foxglove.Channel(
+                ch = self._channels[(topic, name)] = foxglove.Channel(
                     topic, schema=self._schema(cls), message_encoding="protobuf", context=self.context
                 )
             return ch
@@ -123,6 +201,11 @@ class FoxgloveBridgeService:
         cls = self.pipeline.raw(key, encoding)
         if cls is None:
             return
+        if key.startswith(f"{keys.ROOT}/rover/"):
+            try:
+                self._see_rover(keys.parse_vehicle(key)[1])  # its cameras: advertised, on demand
+            except keys.KeyError_:
+                pass
         raw = self._channel(key, cls)  # advertised from the first sample on
         known = self._derived.get(key)
         images = known is None or any(ch.has_sinks() for ch in known)
@@ -140,6 +223,11 @@ class FoxgloveBridgeService:
             log.warning("%s: a malformed %s payload; nothing derived from it", key, codec.schema_of(encoding))
         if outs and known is None:
             self._derived[key] = [self._channel(o.topic, o.cls) for o in outs]
+        elif known is not None:  # a companion of a schema no channel has yet (a new encoding): watched too
+            for o in outs:
+                ch = self._channel(o.topic, o.cls)
+                if ch not in known:
+                    known.append(ch)
         for o in outs:
             self._log(o, t_ns)
 
@@ -195,6 +283,11 @@ class FoxgloveBridgeService:
 
     def close(self) -> None:
         self._stop.set()
+        with self._lock:
+            subs = [s for s in self._demand_subs.values() if s is not None]
+            self._demand_subs.clear()
+        for sub in subs:
+            sub.undeclare()
         self._samples.close()
         for t in self._threads:
             t.join(timeout=3.0)
