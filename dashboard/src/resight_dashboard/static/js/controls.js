@@ -56,7 +56,7 @@ const selDrone = () => encodeURIComponent($("#drone-select").value || "0");
 const selRover = () => encodeURIComponent($("#rover-select").value || "0");
 const oneDrone = () => ({ drone_ids: [$("#drone-select").value || "0"] });
 // a start while the stack is still coming up waits for its inputs (the map, the drone's video, ...) up to this long
-const START_WAIT_READY_S = 60;
+const START_WAIT_READY_S = 20;  // about what a stack coming up needs (each press; press again to wait longer)
 $("#btn-start").onclick = () => control(`start mission, drone ${selDrone()} (waiting up to ${START_WAIT_READY_S} s for the stack)`,
   "/api/mission/start", { ...oneDrone(), wait_ready_s: START_WAIT_READY_S });
 $("#btn-abort").onclick = () => control(`abort mission (land), drone ${selDrone()}`, "/api/mission/abort", { mode: "land", ...oneDrone() });
