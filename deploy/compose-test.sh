@@ -7,7 +7,8 @@
 #      (deploy/stand-in/images.sh: a Debian bookworm python:3.11-slim-bookworm, a Zenoh router eclipse/zenoh)
 #   4. docker compose build (every image once), up -d with RESIGHT_ENV=prod and a generated dashboard token
 #   5. waits for the router's healthcheck and every service's liveliness (resight status --json, run inside
-#      the dashboard's container), runs one mission to the landing inside the mission's container, checks
+#      the dashboard's container), resight doctor --profile ground in the map store's (every check passes),
+#      runs one mission to the landing inside the mission's container, checks
 #      the dashboard on 127.0.0.1:8080 (up, on the bus, its controls refused without the token, taken with it)
 #   6. docker compose down -v; prints each stage's time and every image's size
 # Settings: RESIGHT_COMPOSE_PULL=1 (try the registry for the base images), RESIGHT_COMPOSE_KEEP=1 (leave the
@@ -74,7 +75,8 @@ trap cleanup EXIT
 if ! docker info >/dev/null 2>&1; then
   log=$(mktemp -t dockerd.XXXXXX.log)
   say "no Docker daemon answers: starting dockerd (log $log)"
-  $SUDO dockerd --bridge=none --iptables=false >"$log" 2>&1 &
+  # at the lowest CPU priority: its builds and containers yield to whatever else the machine runs
+  $SUDO nice -n 19 dockerd --bridge=none --iptables=false >"$log" 2>&1 &
   DOCKERD_PID=$!
   for _ in $(seq 1 60); do
     docker info >/dev/null 2>&1 && break
@@ -157,6 +159,19 @@ EOF
   sleep 3
 done
 stage "every service alive"
+
+# resight doctor on the ground side of the stack (the map store's image): the router, the rover side's
+# services, the clocks, the map store's disk; every check must pass
+doc=$(compose exec -T map_store resight doctor --json --profile ground || true)
+python3 - "$doc" <<'EOF' || die "resight doctor --profile ground: $doc"
+import json, sys
+d = json.loads(sys.argv[1].strip().splitlines()[-1])
+bad = [c for c in d["checks"] if not c["ok"]]
+assert not bad, bad
+print("compose-test: resight doctor --profile ground: " + "; ".join(f"{c['name']} ok" for c in d["checks"]),
+      file=sys.stderr)
+EOF
+stage doctor
 
 # The stack is proven when the mission runs to its landing (final state LANDED, within the timeout).
 # Where it came down is reported: on the deck on a quiet machine; a CPU starved by other work can make

@@ -22,7 +22,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 import yaml
@@ -93,6 +92,8 @@ class CameraModel:
 
     def project(self, points_camera: npt.ArrayLike) -> F64:
         """Pixel coordinates (N, 2) of camera-frame points (N, 3), distortion included."""
+        import cv2  # here, not at import: a service that only reads camera files (drone_link) loads no OpenCV
+
         P = np.asarray(points_camera, np.float64).reshape(-1, 3)
         uv, _ = cv2.projectPoints(P, np.zeros(3), np.zeros(3), self.K, self.D)
         out: F64 = np.asarray(uv, np.float64).reshape(-1, 2)
@@ -232,11 +233,15 @@ class Undistorter:
         p = np.asarray(uv, np.float64).reshape(-1, 1, 2)
         if not self.model.distorted or len(p) == 0:
             return p.reshape(-1, 2).copy()
+        import cv2
+
         K = self.model.K
         out: F64 = np.asarray(cv2.undistortPoints(p, K, self.model.D, P=K), np.float64).reshape(-1, 2)
         return out
 
     def image(self, img: U8) -> U8:
+        import cv2
+
         if not self.model.distorted:
             return img
         h, w = img.shape[:2]

@@ -7,11 +7,12 @@ these.
 
 from __future__ import annotations
 
+import io
 import math
 
-import cv2
 import numpy as np
 import numpy.typing as npt
+from PIL import Image
 from resight import geometry
 from resight.v1 import common_pb2, drone_pb2
 
@@ -66,10 +67,10 @@ def video_message(
     msg.intrinsics.CopyFrom(intrinsics)
     h, w = rgb.shape[:2]
     if encoding == "jpeg":
-        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
-        if not ok:
-            raise ValueError("JPEG encoding failed")
-        msg.image.CopyFrom(common_pb2.Image(width=w, height=h, encoding="jpeg", data=buf.tobytes()))
+        # Pillow's libjpeg(-turbo) and its quality scale (OpenCV's too): the drone link loads no OpenCV
+        buf = io.BytesIO()
+        Image.fromarray(np.ascontiguousarray(rgb, np.uint8), "RGB").save(buf, "JPEG", quality=int(jpeg_quality))
+        msg.image.CopyFrom(common_pb2.Image(width=w, height=h, encoding="jpeg", data=buf.getvalue()))
     else:
         msg.image.CopyFrom(geometry.image_msg(rgb, "rgb8"))
     return msg
