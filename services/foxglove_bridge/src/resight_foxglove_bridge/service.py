@@ -142,15 +142,16 @@ class FoxgloveBridgeService:
             sub.undeclare()
             log.info("Foxglove: nobody watches %s: unsubscribed", key)
         if start:
-            new = self.node.subscribe_raw(key, self._on_sample)
+            # declared here, not through the node (which keeps what it declares until it closes)
+            new: Any = self.node.session.declare_subscriber(self.node.key(key), self._on_sample)
             with self._lock:
-                if self._watchers.get(key, 0) > 0 and self._demand_subs.get(key) is None:
+                kept = self._watchers.get(key, 0) > 0 and self._demand_subs.get(key) is None
+                if kept:
                     self._demand_subs[key] = new
-                    new = None
-            if new is not None:  # unwatched again meanwhile
-                new.undeclare()
-            else:
+            if kept:
                 log.info("Foxglove: a client watches %s: subscribed", key)
+            else:  # unwatched again meanwhile
+                new.undeclare()
 
     def demand_subscribed(self, key: str) -> bool:
         with self._lock:
