@@ -6,6 +6,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 
+import pytest
 from resight import readiness
 from resight.bus import keys
 from resight.bus.node import Node
@@ -101,6 +102,42 @@ def test_status_says_what_the_stack_waits_for_until_it_is_ready(make_node: Calla
             t.join()
         assert ready is not None and ready["ready"] is True and ready["waiting_for"] == []
         assert format_table(st).splitlines()[-1] == "drone 0: ready for a mission"
+    finally:
+        for b in beats:
+            b.close()
+
+
+def test_status_until_ready_gives_up_with_exit_code_3_naming_what_is_missing(
+    make_node: Callable[..., Node],
+    router: object,
+    key_prefix: str,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    import argparse
+    import json
+
+    from resight.launcher import cli_status
+
+    monkeypatch.setenv("RESIGHT_BUS_KEY_PREFIX", key_prefix)
+    beats = [Heartbeat(make_node(), s, "0", period_s=0.2) for s in readiness.MISSION_SERVICES]
+    for b in beats:
+        b.start()
+    try:
+        args = argparse.Namespace(
+            json=True,
+            connect=router.endpoint,
+            wait=0.5,
+            drone="0",
+            rover="0",
+            until_ready=1.0,  # type: ignore[attr-defined]
+        )
+        assert cli_status.run(args) == 3
+        out = json.loads(capsys.readouterr().out)
+        assert out["ready"] is False and "rover 0 pose" in out["waiting_for"]
+        assert {s["service"] for s in out["services"] if s["alive"]} >= set(readiness.MISSION_SERVICES)
+        args.until_ready = -1.0
+        assert cli_status.run(args) == 2 and "--until-ready must be >= 0" in capsys.readouterr().err
     finally:
         for b in beats:
             b.close()
