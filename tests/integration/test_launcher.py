@@ -129,6 +129,30 @@ def test_garbage_on_a_key_one_warning_service_alive(stack: tuple[Launcher, Node,
     assert launcher.pids()["echo_a"] is not None
 
 
+def test_kill_9_of_the_router_is_answered_and_the_same_services_find_the_new_one(
+    stack: tuple[Launcher, Node, io.StringIO],
+) -> None:
+    launcher, node, out = stack
+    before = launcher.pids()
+    got: list[drone_pb2.DroneState] = []
+    node.subscribe(
+        keys.echo("echo_a", "out"), drone_pb2.DroneState, lambda m, k: got.append(m), channel=FifoChannel(100)
+    )
+    pub = node.publisher(keys.echo("echo_a", "in"), drone_pb2.DroneState, sensor=False)
+
+    def echoed(i: int) -> bool:
+        pub.put(drone_pb2.DroneState(header=common_pb2.Header(stamp_ns=i), drone_id="0", height_m=0.1 * i))
+        return any(m.header.stamp_ns == i for m in got)
+
+    assert wait_until(lambda: echoed(1), 10.0)
+    os.kill(before["router"], signal.SIGKILL)  # type: ignore[arg-type]
+    assert wait_until(lambda: launcher.pids()["router"] not in (None, before["router"]), 10.0), out.getvalue()
+    # the services were not restarted: the processes that were there found the new router (and so did we)
+    assert wait_until(lambda: echoed(2), 15.0), out.getvalue()
+    assert launcher.pids()["echo_a"] == before["echo_a"] and launcher.pids()["echo_b"] == before["echo_b"]
+    assert wait_until(lambda: {"echo_a", "echo_b", "router", "launcher"} <= _liveliness(node), 10.0)
+
+
 def test_restart_policy_backoff() -> None:
     p = RestartPolicy()
     delays = []
@@ -255,9 +279,9 @@ def test_detach_status_down(tmp_path: Path) -> None:
             )
             doc = json.loads(st.stdout)  # exactly one JSON object
             services = sorted(s["service"] for s in doc["services"] if s["alive"])
-            if services == ["echo_a", "echo_b", "launcher"] and all(s["pid"] for s in doc["services"]):
+            if services == ["echo_a", "echo_b", "launcher", "router"] and all(s["pid"] for s in doc["services"]):
                 break
-        assert services == ["echo_a", "echo_b", "launcher"], st.stdout
+        assert services == ["echo_a", "echo_b", "launcher", "router"], st.stdout
         echo = next(s for s in doc["services"] if s["service"] == "echo_a")
         assert echo["pid"] in _tree(int(info["pid"]))
         assert {r["key"] for r in echo["rates"]} == {
@@ -373,7 +397,7 @@ def test_child_ignoring_sigterm_is_killed_and_stop_takes_under_5_s(tmp_path: Pat
     finally:
         node.close()
     pids = [p for p in launcher.pids().values() if p is not None]
-    assert len(pids) == 2
+    assert len(pids) == 3 and launcher.pids()["router"] is not None  # the two and the router
     t0 = time.monotonic()
     launcher.stop()
     took = time.monotonic() - t0

@@ -22,8 +22,8 @@ started with). The JSON: ``{"runs": [...], "landed", "all_landed", "max_back_s",
 "keyframes_lost", "max_pose_gap_s", "blind_flights", ...}``; a blind flight is one with a pose gap longer
 than the mission's re-acquire time (8 s), after which it would have landed in place.
 
-The routers are not killed here: on one host the router runs inside the launcher, whose death takes the
-stack with it (its services die with their parent, by design); see the two-host test for a router lost.
+The router is killed like a service (``router``): it is a process of the launcher's, replaced by its
+standby, and every service finds the new one by itself (a client retries every 0.1 s).
 """
 
 from __future__ import annotations
@@ -50,6 +50,7 @@ from resight.bus.node import Node
 from resight.launcher.cli_up import SetupError, spares_setting
 from resight.launcher.profiles import profile_services
 from resight.launcher.status import collect, wait_spares
+from resight.launcher.supervisor import ROUTER
 from resight.v1 import drone_pb2, rover_pb2, tracker_pb2
 from resight_mission.machine import FLYING_STATES, MissionConfig
 from tqdm import tqdm
@@ -70,7 +71,9 @@ from resight_evals.two_hosts import PRIVATE_ENV, private_argv, private_namespace
 log = logging.getLogger(__name__)
 
 # the simulator is the world, not a service of the deployment: it is not killed
-DEFAULT_SERVICES = ("tracker", "mission", "drone_link", "rover_sensing", "map_store", "renderer", "dashboard")
+DEFAULT_SERVICES = (
+    "tracker", "mission", "drone_link", "rover_sensing", "map_store", "renderer", "dashboard", ROUTER,
+)  # fmt: skip
 FLYING = frozenset(s.value for s in FLYING_STATES)
 # the mission's re-acquire time: a longer pose gap in flight is a blind flight
 REACQUIRE_S = MissionConfig().reacquire_timeout_s
@@ -302,7 +305,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def run_chaos(cfg: ChaosConfig) -> dict[str, Any]:
-    known = {s.name for s in profile_services("sim") if s.available()}
+    known = {s.name for s in profile_services("sim") if s.available()} | {ROUTER}
     unknown = [s for s in cfg.services if s not in known]
     if unknown:
         raise ValueError(f"unknown service(s) {', '.join(unknown)}: the sim profile runs {', '.join(sorted(known))}")

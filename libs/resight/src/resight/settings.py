@@ -57,6 +57,13 @@ class BusSettings(BaseSettings):
     key_prefix: str = ""
     # How long a client keeps trying to reach its router at start, seconds.
     connect_timeout_s: float = 10.0
+    # A client whose router went away tries again this often (s): a restarted router is found within it.
+    reconnect_s: float = 0.1
+    # Routers: a link that cannot take a reliable ("block") message for this long is closed, s. Zenoh's
+    # default is 5 s, and while it waits the router forwards nothing else from that sender: a cut
+    # Wi-Fi link to the ground stalled the rover's own drone state for 4.4 s (the mission's 2 s
+    # link-silent failsafe fired). A closed link to another router is opened again by its side.
+    block_close_s: float = Field(1.0, gt=0.0, le=60.0)
 
     @field_validator("connect", "listen", mode="before")
     @classmethod
@@ -94,6 +101,17 @@ class BusSettings(BaseSettings):
         if self.mode == "client":
             conf.insert_json5("connect/timeout_ms", json.dumps(int(self.connect_timeout_s * 1000)))
             conf.insert_json5("connect/exit_on_failure", "true")
+            ms = max(10, int(self.reconnect_s * 1000))
+            retry = {"period_init_ms": ms, "period_max_ms": max(ms, 1000), "period_increase_factor": 2.0}
+            conf.insert_json5("connect/retry", json.dumps(retry))
+        if self.mode == "router":
+            # another router (the other host's) that dropped out is tried again within a second
+            retry = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2.0}
+            conf.insert_json5("connect/retry", json.dumps(retry))
+            conf.insert_json5(
+                "transport/link/tx/queue/congestion_control/block/wait_before_close",
+                json.dumps(int(self.block_close_s * 1_000_000)),  # µs
+            )
         return conf
 
     def key(self, key: str) -> str:

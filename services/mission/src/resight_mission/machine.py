@@ -102,6 +102,9 @@ class MissionConfig:
     over_deck_height_m: float = 0.55  # above the deck when flying back over it
     land_height_m: float = 0.40  # above the deck: land from here
     land_tolerance_m: float = 0.02  # horizontal error accepted for the final land
+    # after max_corrections, the error still accepted (the 10 cm body stays on the 30 cm deck); beyond
+    # it, up to max_corrections more, then land wherever it is
+    land_anyway_m: float = 0.08
     max_descend_step_m: float = 0.35
     waypoint_tolerance_m: float = 0.20
     yaw_tolerance_rad: float = math.radians(4.0)
@@ -671,7 +674,10 @@ class MissionMachine:
                 f"(retry {self._retries} of {c.landing_retries})",
             )
             return []
-        if h <= c.land_height_m + 0.05 and (e <= c.land_tolerance_m or self._corrections >= c.max_corrections):
+        enough = self._corrections >= c.max_corrections and (
+            e <= c.land_anyway_m or self._corrections >= 2 * c.max_corrections
+        )
+        if h <= c.land_height_m + 0.05 and (e <= c.land_tolerance_m or enough):
             return self._land(obs, f"{h:.2f} m above the deck, {e * 100:.1f} cm off its centre: land")
         if h > c.land_height_m + 0.05:
             dz = -min(c.max_descend_step_m, max(0.21, h - c.land_height_m))

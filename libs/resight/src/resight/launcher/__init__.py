@@ -1,4 +1,5 @@
-"""The launcher: a router-mode Zenoh session plus every service of a profile as its own process.
+"""The launcher: the host's Zenoh router and every service of a profile, each as its own supervised
+process (the router first; the launcher itself joins it as a client).
 
 Commands: ``resight up`` (:mod:`resight.launcher.cli_up`), ``resight down``
 (:mod:`resight.launcher.cli_down`), ``resight status`` (:mod:`resight.launcher.cli_status`).

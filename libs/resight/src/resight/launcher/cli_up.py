@@ -4,8 +4,10 @@
 the rover host on the simulator; the simulator and rover_sensing meet in the run folder, where the
 simulated base's serial link ``rover-<id>.tty`` lives, which the launcher gives every child).
 
-Foreground: runs the router and the profile's services until Ctrl-C or SIGTERM, then stops them all
-within 5 s. ``--detach``: starts the same thing in the background, writes ``launcher.pid`` and
+Foreground: runs the router (a process of its own, :mod:`resight.launcher.router`, supervised like the
+services: ``kill -9`` it and another takes over, the services reconnect by themselves) and the profile's
+services until Ctrl-C or SIGTERM, then stops them all within 5 s, the router last. ``--detach``: starts
+the same thing in the background, writes ``launcher.pid`` and
 ``launcher.log`` in the run directory and returns; ``resight down`` stops it.
 
 Settings (environment): ``RESIGHT_ROUTER_LISTEN`` or ``RESIGHT_BUS_LISTEN`` (router endpoints, default
@@ -20,7 +22,8 @@ Settings (environment): ``RESIGHT_ROUTER_LISTEN`` or ``RESIGHT_BUS_LISTEN`` (rou
 default connection), ``RESIGHT_ROUTER_CONNECT`` (other routers to connect to, default none),
 ``RESIGHT_PROFILE`` (default ``sim``), ``RESIGHT_LAUNCHER_SPARES`` (services that get a standby process,
 warmed up and waiting, that takes over at once when the running one dies: ``all`` — the default, every
-service but the simulator —, ``none``, or a comma-separated list; each costs the memory of one more process
+service but the simulator, and the router —, ``none``, or a comma-separated list (``router`` is one
+name); each costs the memory of one more process
 of that service), ``RESIGHT_LAUNCHER_SPARE_DELAY_S`` (the stack's age before the first standby starts, and
 the wait before a used one is replaced; default 10).
 """
@@ -42,7 +45,7 @@ from pydantic import ValidationError
 from resight import logs, paths
 from resight.launcher.cli_support import err, out
 from resight.launcher.profiles import PROFILES, SERVICES, ServiceSpec, profile_services
-from resight.launcher.supervisor import Launcher
+from resight.launcher.supervisor import ROUTER, Launcher
 from resight.runtime import install_stop_signals
 from resight.settings import DEFAULT_ROUTER, BusSettings, check_endpoint, describe_error
 
@@ -210,6 +213,7 @@ def router_settings(listen: list[str] | None, connect: list[str] | None) -> BusS
         "config_file": config_file,
         "shared_memory": base.shared_memory,
         "key_prefix": base.key_prefix,
+        "block_close_s": base.block_close_s,
     }
     try:
         if listen:
@@ -282,7 +286,7 @@ def run(args: argparse.Namespace) -> int:
     if not available and not args.router_only:
         log.warning("profile %s has no installed service yet; running the router alone", args.profile)
     try:
-        spares, spare_delay_s = spares_setting([s.name for s in available])
+        spares, spare_delay_s = spares_setting([ROUTER, *(s.name for s in available)])
     except SetupError as exc:
         err(f"resight up: {exc}")
         return 2

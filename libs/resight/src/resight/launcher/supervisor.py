@@ -1,4 +1,8 @@
-"""Run a router-mode Zenoh session and supervise one OS process per service.
+"""Run the host's Zenoh router and supervise one OS process per service.
+
+The router is a child too (:mod:`resight.launcher.router`), started first and supervised like the services,
+its standby included; the launcher's own session (its heartbeat) is a client of it. A router killed with
+``kill -9`` is replaced at once and the clients, retrying every ``RESIGHT_BUS_RECONNECT_S``, find the new one.
 
 Each child is ``sys.executable -m <module>`` in its own process group (so a terminal's Ctrl-C reaches
 only the launcher, and stopping a child also stops whatever it spawned), with its stdout and stderr
@@ -38,11 +42,14 @@ import psutil
 import zenoh
 
 from resight.bus.node import Node
+from resight.launcher import router
 from resight.launcher.profiles import ServiceSpec
 from resight.runtime import Heartbeat
 from resight.settings import BusSettings
 
 log = logging.getLogger(__name__)
+
+ROUTER = "router"  # the name of the launcher's router child
 
 
 @dataclass(frozen=True)
@@ -125,6 +132,8 @@ class Launcher:
         names = [s.name for s in specs]
         if len(set(names)) != len(names):
             raise ValueError(f"duplicate service names in {names}")
+        if ROUTER in names:
+            raise ValueError(f"{ROUTER!r} is the launcher's own child: no service may be called so")
         self.bus = bus
         try:
             listen = json.loads(bus.zenoh_config().get_json("listen/endpoints") or "[]")
@@ -145,7 +154,11 @@ class Launcher:
         self.restart = restart or RestartPolicy()
         self.term_timeout_s = term_timeout_s
         self.poll_s = poll_s
-        self.children: dict[str, Child] = {s.name: Child(s) for s in specs}
+        # the router first: the services connect to it
+        router_spec = ServiceSpec(ROUTER, "resight.launcher.router", {router.ENV: router.settings_env(bus)})
+        self.children: dict[str, Child] = {ROUTER: Child(router_spec)}
+        self.children.update((s.name, Child(s)) for s in specs)
+        names.append(ROUTER)
         unknown = sorted(set(spares) - set(names))
         if unknown:
             raise ValueError(f"RESIGHT_LAUNCHER_SPARES: no such service in this stack: {', '.join(unknown)}")
@@ -178,22 +191,72 @@ class Launcher:
     def start(self) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.data_dir.mkdir(parents=True, exist_ok=True)
-        try:
-            self.session = zenoh.open(self.bus.zenoh_config())
-        except zenoh.ZError as exc:
-            raise RuntimeError(f"cannot open the router on {self.listen} (RESIGHT_BUS_LISTEN): {exc}") from exc
-        self.node = Node(self.bus, session=self.session)
+        self._check_listen_free()
+        first = self.children[ROUTER]
+        self._spawn(first)
+        self.session = self._join_router(first)
+        self.node = Node(self._client_bus(), session=self.session)
         self.launcher_id = self._launcher_id or default_launcher_id(str(self.session.info.zid()))
         self._heartbeat = Heartbeat(self.node, "launcher", self.launcher_id, counters=self)
         self._heartbeat.start()
         log.info("router listening on %s", self.listen)
         now = time.monotonic()
         for i, child in enumerate(self.children.values()):
-            self._spawn(child)
+            if child is not first:
+                self._spawn(child)
             if child.spec.name in self.spares:  # after the stack is up, one at a time
                 child.spare_at = now + self.spare_delay_s + 2.0 * i
         self._supervisor = threading.Thread(target=self._supervise, name="supervisor", daemon=True)
         self._supervisor.start()
+
+    def _check_listen_free(self) -> None:
+        """RuntimeError naming the endpoint when another process listens there already (the router
+        child would fail, and the launcher's client session would join that other router)."""
+        try:
+            listen = json.loads(self.bus.zenoh_config().get_json("listen/endpoints") or "[]")
+        except zenoh.ZError:
+            return
+        if isinstance(listen, dict):
+            listen = listen.get("router", [])
+        for ep in listen:
+            proto, _, rest = str(ep).partition("/")
+            host, _, port = rest.split("#", 1)[0].rpartition(":")
+            if proto != "tcp" or not port.isdigit():
+                continue
+            host = host.strip("[]") or "0.0.0.0"
+            family = socket.AF_INET6 if ":" in host else socket.AF_INET
+            with socket.socket(family, socket.SOCK_STREAM) as sock:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                try:
+                    sock.bind((host, int(port)))
+                except OSError as exc:
+                    raise RuntimeError(
+                        f"cannot open the router on {ep} (RESIGHT_BUS_LISTEN): {exc.strerror or exc}"
+                    ) from None
+
+    def _client_bus(self) -> BusSettings:
+        return BusSettings(
+            mode="client", connect=[self.router_endpoint], listen=[], key_prefix=self.bus.key_prefix,
+            connect_timeout_s=0.5, reconnect_s=self.bus.reconnect_s,
+        )  # fmt: skip
+
+    def _join_router(self, child: Child, timeout_s: float = 15.0) -> zenoh.Session:
+        """The launcher's client session, once the router child listens; RuntimeError naming why not
+        (the router exited: its own output says why, e.g. the endpoint in use)."""
+        deadline = time.monotonic() + timeout_s
+        conf = self._client_bus().zenoh_config()
+        while True:
+            try:
+                return zenoh.open(conf)
+            except zenoh.ZError as exc:
+                proc = child.proc
+                if proc is not None and proc.poll() is not None:
+                    raise RuntimeError(
+                        f"cannot open the router on {self.listen} (RESIGHT_BUS_LISTEN): it exited with "
+                        f"{_describe_exit(proc.returncode)} (its output is above)"
+                    ) from exc
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"the router on {self.listen} did not answer within {timeout_s:.0f} s") from exc
 
     def child_env(self, spec: ServiceSpec) -> dict[str, str]:
         env = dict(os.environ)
@@ -215,6 +278,11 @@ class Launcher:
         # A config file is the router's business; children only need the endpoint.
         env.pop("RESIGHT_BUS_CONFIG_FILE", None)
         return env
+
+    @property
+    def services(self) -> dict[str, Child]:
+        """The children but the router."""
+        return {n: c for n, c in self.children.items() if n != ROUTER}
 
     def health_counters(self) -> dict[str, float]:
         with self._lock:
@@ -349,15 +417,34 @@ class Launcher:
         self.stop()
 
     def stop(self) -> None:
-        """SIGTERM every child's group, SIGKILL after ``term_timeout_s``, close the router."""
+        """SIGTERM every service's group, SIGKILL after ``term_timeout_s``; then the router's the same
+        way (the services close over a live bus: drone_link lands a flying drone, the map store
+        flushes), then the launcher's session."""
         with self._lock:
             if self._stopping.is_set():
                 return
             self._stopping.set()
         if self._supervisor is not None:
             self._supervisor.join(timeout=2.0)
-        procs = [c.proc for c in self.children.values() if c.proc is not None]
-        procs += [c.spare for c in self.children.values() if c.spare is not None]
+        last = self.children.get(ROUTER)
+        for group in ([c for c in self.children.values() if c is not last], [last] if last else []):
+            procs = [c.proc for c in group if c.proc is not None]
+            procs += [c.spare for c in group if c.spare is not None]
+            self._terminate(procs)
+            for c in group:
+                for reader in (c.reader, c.spare_reader):
+                    if reader is not None:
+                        reader.join(timeout=1.0)
+        if self._heartbeat is not None:
+            self._heartbeat.close()
+        if self.node is not None:
+            self.node.close()
+        if self.session is not None:
+            self.session.close()  # type: ignore[no-untyped-call]
+            self.session = None
+        log.info("stack stopped")
+
+    def _terminate(self, procs: list[subprocess.Popen[bytes]]) -> None:
         descendants = _descendants([p.pid for p in procs])
         for p in procs:
             if p.poll() is None:
@@ -382,20 +469,9 @@ class Launcher:
                     d.kill()
             except psutil.Error:
                 pass
-        for c in self.children.values():
-            for reader in (c.reader, c.spare_reader):
-                if reader is not None:
-                    reader.join(timeout=1.0)
-        if self._heartbeat is not None:
-            self._heartbeat.close()
-        if self.node is not None:
-            self.node.close()
-        if self.session is not None:
-            self.session.close()  # type: ignore[no-untyped-call]
-            self.session = None
-        log.info("stack stopped")
 
     def pids(self) -> dict[str, int | None]:
+        """Every child's pid, the router's under ``"router"``."""
         return {name: c.pid for name, c in self.children.items()}
 
     def __enter__(self) -> Launcher:
