@@ -253,3 +253,12 @@ def test_a_camera_stream_is_on_the_bus_only_while_a_client_watches_it(
         assert not bridge.demand_subscribed(key)
     finally:
         client.close()
+
+
+def test_a_taken_port_is_refused_naming_the_setting(
+    bridge: FoxgloveBridgeService, make_node: Callable[..., Node]
+) -> None:
+    second = FoxgloveBridgeService(make_node(), FoxgloveSettings(port=bridge.port))
+    with pytest.raises(RuntimeError, match=f"RESIGHT_FOXGLOVE_PORT 127.0.0.1:{bridge.port}: no Foxglove server there"):
+        second.start()
+    second.close()

@@ -90,14 +90,19 @@ class FoxgloveBridgeService:
 
     def start(self) -> None:
         s = self.settings
-        self.server = foxglove.start_server(
-            name="resight",
-            host=s.host,
-            port=s.port,
-            context=self.context,
-            message_backlog_size=s.client_backlog,
-            server_listener=_Listener(self),
-        )
+        try:
+            self.server = foxglove.start_server(
+                name="resight",
+                host=s.host,
+                port=s.port,
+                context=self.context,
+                message_backlog_size=s.client_backlog,
+                server_listener=_Listener(self),
+            )
+        except RuntimeError as exc:  # the port taken, the host not ours
+            raise RuntimeError(
+                f"RESIGHT_FOXGLOVE_HOST / RESIGHT_FOXGLOVE_PORT {s.host}:{s.port}: no Foxglove server there: {exc}"
+            ) from None
         if s.host not in ("127.0.0.1", "localhost", "::1"):
             log.warning("Foxglove server on %s:%d: the protocol has no authentication", s.host, self.port)
         log.info("Foxglove WebSocket server on ws://%s:%d (bridging %s)", s.host, self.port, ", ".join(s.key_exprs))
