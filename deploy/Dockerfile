@@ -40,10 +40,10 @@ COPY evals/pyproject.toml evals/pyproject.toml
 COPY deploy/slim-venv.sh /usr/local/bin/slim-venv
 
 # ---------------------------------------------------------------------------------------------------------
-# One venv per service. `--no-install-package` leaves out what the shared library declares but the service
-# never loads (checked against the code: numba is resight.render's splatting kernel, av is
-# resight.video's decoder, OpenCV is what resight.camera_model and the image code load when called; the
-# drone link and the dashboard decode video but render nothing, the drone link encodes its JPEG with Pillow).
+# One venv per service: `uv sync --package` installs that service, the shared library with the extras the
+# service asks for (resight[render]: numba, [video]: PyAV, [image]: OpenCV — libs/resight/pyproject.toml) and
+# their locked dependencies, nothing else; `--no-install-package` leaves out what a dependency declares but
+# the service never loads (checked against the code).
 # the simulator: Open3D without its Jupyter widgets (ipywidgets, IPython and what they pull in; Open3D's
 # import and its ray caster never load them; its plotly/dash drawing is imported at start, so it stays)
 FROM builder AS venv-sim
@@ -62,22 +62,18 @@ RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-edi
 
 FROM builder AS venv-rover_sensing
 RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-editable --package resight-rover-sensing \
-    --no-install-package av \
  && slim-venv /app/.venv
 
 FROM builder AS venv-map_store
 RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-editable --package resight-map-store \
-    --no-install-package av \
  && slim-venv /app/.venv
 
 FROM builder AS venv-renderer
 RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-editable --package resight-renderer \
-    --no-install-package av \
  && slim-venv /app/.venv
 
 FROM builder AS venv-drone_link
 RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-editable --package resight-drone-link \
-    --no-install-package numba --no-install-package llvmlite --no-install-package opencv-python-headless \
  && slim-venv /app/.venv
 
 # the tracker: filterpy's Kalman filter needs scipy, not the matplotlib it declares for its plots
@@ -91,18 +87,15 @@ RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-edi
 # mission: its own service and `resight mission run` (the command the stack's test runs inside it)
 FROM builder AS venv-mission
 RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-editable --package resight-mission \
-    --no-install-package av \
  && slim-venv /app/.venv
 
 FROM builder AS venv-dashboard
 RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-editable --package resight-dashboard \
-    --no-install-package numba --no-install-package llvmlite \
  && slim-venv /app/.venv
 
 # the Foxglove bridge passes video on as the drone sent it: no decoder, no renderer
 FROM builder AS venv-foxglove_bridge
 RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-editable --package resight-foxglove-bridge \
-    --no-install-package numba --no-install-package llvmlite --no-install-package av \
  && slim-venv /app/.venv
 
 # ---------------------------------------------------------------------------------------------------------
