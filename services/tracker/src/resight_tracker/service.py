@@ -255,6 +255,8 @@ class TrackerService:
         units = [f for f in group.frames if f.seq < msg.seq]
         if not units or not units[0].keyframe:
             return
+        if track.h264 is not None:  # going back to the group's key frame is a catch-up, not a new stream
+            track.h264.reset()
         for unit in units:
             try:
                 track.decode(unit)
