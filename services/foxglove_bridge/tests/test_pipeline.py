@@ -79,3 +79,24 @@ def test_on_demand_streams_are_the_cameras_and_the_keyframes() -> None:
         keys.rover_preview("3") + "/foxglove/depth",
     ]
     assert [d.key for d in on_demand(None)] == [keys.MAP_KEYFRAME]
+
+
+def test_mission_transitions_become_log_lines_once_each() -> None:
+    from foxglove_schemas_protobuf.Log_pb2 import Log
+    from resight.v1 import mission_pb2
+
+    pipe = BridgePipeline()
+    enc = codec.encoding_text(mission_pb2.MissionStatus)
+    t1 = mission_pb2.MissionTransition(stamp_ns=10, from_state="IDLE", to_state="PREFLIGHT", reason="operator")
+    t2 = mission_pb2.MissionTransition(stamp_ns=20, from_state="PREFLIGHT", to_state="FAILED", reason="no seat")
+    first = mission_pb2.MissionStatus(drone_id="1", history=[t1]).SerializeToString()
+    second = mission_pb2.MissionStatus(drone_id="1", history=[t1, t2]).SerializeToString()
+    logs = [Log.FromString(o.payload) for o in pipe.derived(keys.MISSION_STATUS, enc, first, t_ns=1)]
+    assert [(g.message, g.name, g.level) for g in logs] == [
+        ("IDLE -> PREFLIGHT: operator", "mission/1", Log.Level.INFO)
+    ]
+    assert pipe.derived(keys.MISSION_STATUS, enc, first, t_ns=2) == []  # the 1 Hz repeat: nothing new
+    again = pipe.derived(keys.MISSION_STATUS, enc, second, t_ns=3)
+    assert [o.topic for o in again] == [keys.MISSION_STATUS + "/foxglove/log"]
+    g = Log.FromString(again[0].payload)
+    assert (g.message, g.level, g.timestamp.nanos) == ("PREFLIGHT -> FAILED: no seat", Log.Level.WARNING, 20)

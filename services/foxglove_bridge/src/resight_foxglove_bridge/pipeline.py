@@ -7,6 +7,8 @@ with its resight schema, and the Foxglove companions of :mod:`resight.foxglove` 
 - ``RoverPose``, ``TrackedPose``, ``TruthPose`` on ``<key>``: ``<key>/foxglove/tf``
   (``foxglove.FrameTransform`` world → the vehicle's frame) and ``<key>/foxglove/trajectory``
   (``foxglove.PosesInFrame``, the last poses, oldest first);
+- ``MissionStatus``: ``resight/mission/status/foxglove/log`` (``foxglove.Log``, one per transition with its
+  reason, named ``mission/<drone>``; WARNING for FAILED and ABORTED), for Foxglove's Log panel;
 - the map store's ``MapAnswer`` (asked when ``MapStats.map_version`` changes):
   ``resight/map/foxglove/points`` (``foxglove.PointCloud``: x, y, z float32, red, green, blue uint8).
 
@@ -24,11 +26,13 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from google.protobuf.message import DecodeError, Message
+from google.protobuf.timestamp_pb2 import Timestamp
 from resight import foxglove
 from resight.bus import codec, keys
-from resight.v1 import common_pb2, map_pb2, rover_pb2, sim_pb2, tracker_pb2
+from resight.v1 import common_pb2, map_pb2, mission_pb2, rover_pb2, sim_pb2, tracker_pb2
 
 MAP_POINTS = foxglove.derived_topic(keys.MAP_STATS.rsplit("/", 1)[0], "points")  # resight/map/foxglove/points
 HEALTH_ROOT = keys.HEALTH_ALL.removesuffix("**")
@@ -127,6 +131,7 @@ class BridgePipeline:
         self._traj: dict[str, Trajectory] = {}
         self._traj_sent_ns: dict[str, int] = {}
         self.malformed: set[str] = set()  # keys whose payload did not parse as its schema (once each)
+        self._logged_ns: dict[str, int] = {}  # drone → stamp of the last mission transition logged
 
     def raw(self, key: str, encoding: str) -> type[Message] | None:
         """The schema of a sample as it crossed the bus (None: not protobuf, not bridged)."""
@@ -152,6 +157,8 @@ class BridgePipeline:
                     out.append(Outgoing(foxglove.derived_topic(key, suffix), type(msg), msg.SerializeToString()))
             if schema in POSE_SCHEMAS:
                 out += self._pose(key, schema, data, t_ns)
+            if schema == "resight.v1.MissionStatus":
+                out += self._transitions(key, mission_pb2.MissionStatus.FromString(data))
         except DecodeError:
             self.malformed.add(key)
             return []
@@ -175,6 +182,26 @@ class BridgePipeline:
                 [foxglove.fox_pose(p) for p in traj.poses], header.stamp_ns or t_ns, header.frame_id or "world"
             )
             out.append(Outgoing(foxglove.derived_topic(key, "trajectory"), type(line), line.SerializeToString()))
+        return out
+
+    def _transitions(self, key: str, status: mission_pb2.MissionStatus) -> list[Outgoing]:
+        """The transitions not logged yet, each a foxglove.Log (the status repeats its history)."""
+        drone = status.drone_id or "0"
+        last = self._logged_ns.get(drone, -1)
+        out = []
+        for t in status.history:
+            if t.stamp_ns <= last:
+                continue
+            last = t.stamp_ns
+            bad = t.to_state in ("FAILED", "ABORTED")
+            msg = Log(
+                timestamp=Timestamp(seconds=t.stamp_ns // 1_000_000_000, nanos=t.stamp_ns % 1_000_000_000),
+                level=Log.Level.WARNING if bad else Log.Level.INFO,
+                message=f"{t.from_state or '-'} -> {t.to_state}: {t.reason}",
+                name=f"mission/{t.drone_id or drone}",
+            )
+            out.append(Outgoing(foxglove.derived_topic(key, "log"), Log, msg.SerializeToString()))
+        self._logged_ns[drone] = last
         return out
 
     @staticmethod

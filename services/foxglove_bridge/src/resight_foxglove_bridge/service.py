@@ -216,7 +216,11 @@ class FoxgloveBridgeService:
         known = self._derived.get(key)
         images = known is None or any(ch.has_sinks() for ch in known)
         schema = codec.schema_of(encoding)
-        derive = key == keys.MAP_STATS or schema in POSE_SCHEMAS or (schema in IMAGE_SCHEMAS and images)
+        derive = (
+            key in (keys.MAP_STATS, keys.MISSION_STATUS)  # the map's version; the mission's transitions, logged
+            or schema in POSE_SCHEMAS
+            or (schema in IMAGE_SCHEMAS and images)
+        )
         if not derive and not raw.has_sinks():
             return
         data = payload()
