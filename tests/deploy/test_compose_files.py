@@ -12,6 +12,7 @@ import json
 import re
 import subprocess
 import sys
+import tomllib
 import urllib.request
 from pathlib import Path
 
@@ -69,7 +70,7 @@ def test_every_service_has_its_own_image_from_its_own_target(compose: dict[str, 
 # numba (with llvmlite) is resight.render's kernel and the simulator's, av is resight.video's decoder,
 # the rest are Open3D's Jupyter widgets (its import and its ray caster never load them)
 MAY_LEAVE_OUT = {
-    "numba": "numba", "llvmlite": "llvmlite", "av": "av",
+    "numba": "numba", "llvmlite": "llvmlite", "av": "av", "opencv-python-headless": "cv2",
     "ipywidgets": "ipywidgets", "widgetsnbextension": "widgetsnbextension",
     "jupyterlab-widgets": "jupyterlab_widgets", "ipython": "IPython",
     "ipython-pygments-lexers": "ipython_pygments_lexers", "jedi": "jedi", "parso": "parso",
@@ -88,13 +89,37 @@ MAY_LEAVE_OUT = {
 LATER_IMPORTS = {"tracker": ["filterpy.kalman", "filterpy.common"]}
 
 
+# the shared library's heavy dependencies are its extras (libs/resight/pyproject.toml): a service's venv
+# holds one only when the service asks for the extra (resight[render]) or declares the package itself
+EXTRAS = {"render": ("numba", "llvmlite"), "video": ("av",), "image": ("opencv-python-headless",)}
+
+
+def _not_installed(name: str) -> set[str]:
+    """The heavy packages a service's venv does not get from its dependencies (its pyproject)."""
+    project = ROOT / ("dashboard" if name == "dashboard" else f"services/{name}") / "pyproject.toml"
+    deps = tomllib.loads(project.read_text())["project"]["dependencies"]
+    asked = {x.strip() for d in deps if d.startswith("resight[") for x in d[8 : d.index("]")].split(",")}
+    declared = {re.split(r"[ <>=!~;\[]", d, maxsplit=1)[0] for d in deps}
+    heavy = {p for extra, pkgs in EXTRAS.items() if extra not in asked for p in pkgs}
+    return {p for p in heavy if p not in declared and not (p == "llvmlite" and "numba" in declared)}
+
+
 def test_venvs_hold_each_service_and_leave_out_only_what_it_never_imports() -> None:
+    lib = tomllib.loads((ROOT / "libs/resight/pyproject.toml").read_text())["project"]
+    base = {re.split(r"[ <>=!~;\[]", d, maxsplit=1)[0] for d in lib["dependencies"]}
+    assert base.isdisjoint({"numba", "av", "opencv-python-headless"}), base  # extras, not every service's
+    assert {k: tuple(lib["optional-dependencies"][k]) for k in EXTRAS} == {
+        "render": ("numba>=0.60",),
+        "video": ("av>=12",),
+        "image": ("opencv-python-headless>=4.10",),
+    }
     for name in SERVICES:
         stage = _stage(f"venv-{name}")
         package = "resight-" + name.replace("_", "-")
         assert f"uv sync --frozen --no-dev --no-editable --package {package}" in stage, name
-        left_out = set(re.findall(r"--no-install-package (\S+)", stage))
-        assert left_out <= set(MAY_LEAVE_OUT), (name, left_out - set(MAY_LEAVE_OUT))
+        flags = set(re.findall(r"--no-install-package (\S+)", stage))
+        assert flags <= set(MAY_LEAVE_OUT), (name, flags - set(MAY_LEAVE_OUT))
+        left_out = flags | _not_installed(name)
         src = ROOT / ("dashboard" if name == "dashboard" else f"services/{name}") / "src"
         code = "\n".join(p.read_text() for p in src.rglob("*.py"))
         if "numba" in left_out:
@@ -104,6 +129,8 @@ def test_venvs_hold_each_service_and_leave_out_only_what_it_never_imports() -> N
         if "av" in left_out:
             decodes = r"^\s*(import av|from resight import .*\bvideo\b|from resight\.video)"
             assert not re.search(decodes, code, re.M), name
+        if "opencv-python-headless" in left_out:
+            assert not re.search(r"^\s*(import cv2|from cv2)", code, re.M), name
         if left_out:
             # and nothing the service loads at start imports them
             blocked = ";".join(f"sys.modules[{MAY_LEAVE_OUT[p]!r}] = None" for p in sorted(left_out))
