@@ -72,7 +72,8 @@ log = logging.getLogger(__name__)
 
 # the simulator is the world, not a service of the deployment: it is not killed
 DEFAULT_SERVICES = (
-    "tracker", "mission", "drone_link", "rover_sensing", "map_store", "renderer", "dashboard", ROUTER,
+    "tracker", "mission", "drone_link", "rover_sensing", "map_store", "renderer", "dashboard", "foxglove_bridge",
+    ROUTER,
 )  # fmt: skip
 FLYING = frozenset(s.value for s in FLYING_STATES)
 # the mission's re-acquire time: a longer pose gap in flight is a blind flight
