@@ -71,7 +71,26 @@ def test_bad_trajectories_are_refused(tmp_path: Path) -> None:
 def test_the_report_cites_evo_with_the_figures(tmp_path: Path) -> None:
     t = np.arange(30) / 15.0
     _, ref = circle(30)
-    lines = "\n".join(report_lines(export_run(tmp_path, "mission", t, ref + [0.0, 0.02, 0.0], ref)))
-    assert "| 30 | 0.00 cm |" in lines  # a constant offset is aligned away
+    mission = export_run(tmp_path, "mission", t, ref + [0.0, 0.02, 0.0], ref)
+    lines = "\n".join(report_lines(mission, {"raw": mission, "corrected": {"error": "boom"}}))
+    assert "| drone, Fig. 15 mission: fused estimate | 30 | 0.00 cm |" in lines  # a constant offset aligned away
+    assert "| rover, simulated drive: wheel odometry | 30 | 0.00 cm |" in lines
+    assert lines.endswith("_rover, simulated drive: relocalized: not computed: boom_")
     assert "evo (M. Grupp" in lines and "`evo_ape tum mission_truth.tum mission_est.tum -a`" in lines
-    assert report_lines(None) == [] and "_not computed: boom_" in report_lines({"error": "boom"})[-1]
+    assert report_lines(None) == [] and report_lines(None, {}) == []
+
+
+def test_whole_poses_keep_their_orientation(tmp_path: Path) -> None:
+    t = np.arange(20) / 5.0
+    yaw = np.linspace(0.0, np.pi, 20)
+    T = np.tile(np.eye(4), (20, 1, 1))
+    T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = np.cos(yaw), -np.sin(yaw), np.sin(yaw), np.cos(yaw)
+    T[:, 0, 3], T[:, 1, 3] = np.cos(yaw), np.sin(yaw)
+    res = export_run(tmp_path, "rover", t, T, T, what="odometry")
+    assert res["ate_m"]["rmse"] == pytest.approx(0.0, abs=1e-9) and res["rpe_delta_poses"] == 5
+    traj = read_tum(tmp_path / "rover_est.tum")
+    # a yaw of θ about z: (x, y, z, w) = (0, 0, sin θ/2, cos θ/2), read back as w x y z
+    np.testing.assert_allclose(traj.orientations_quat_wxyz[-1], [0.0, 0.0, 0.0, 1.0], atol=1e-9)
+    np.testing.assert_allclose(
+        traj.orientations_quat_wxyz[10], [np.cos(yaw[10] / 2), 0, 0, np.sin(yaw[10] / 2)], atol=1e-9
+    )

@@ -385,7 +385,7 @@ def _report(res: dict[str, Any], figures: list[str], robustness_figure: str | No
                 both = "yes" if row.get("both_within_15cm") else "no"
                 L.append(f"| {row.get('seed')} | {' | '.join(cells)} | {both} |")
     L += robustness.report_lines(res.get("robustness"), robustness_figure)
-    L += trajectories.report_lines(res.get("trajectory"))
+    L += trajectories.report_lines(res.get("trajectory"), res.get("relocalization_sim", {}).get("trajectory"))
     if figures:
         L += ["", "## Figures", ""]
         L += [f"![{f}]({f})" for f in figures]

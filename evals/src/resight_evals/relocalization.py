@@ -15,6 +15,7 @@ import logging
 import math
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -35,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--offset-m", type=float, default=0.10, help="TUM mode: perturbation of each query")
     parser.add_argument("--offset-deg", type=float, default=5.0)
     parser.add_argument("--distance-m", type=float, default=10.0, help="sim mode: drive at least this far (m)")
+    parser.add_argument(
+        "--tum-dir", type=Path, default=None, help="sim mode: keep the drive's TUM trajectories (evo's ATE / RPE) here"
+    )
 
 
 def _yaw_err_deg(T_true: F64, T_est: F64, world_up_z: bool) -> float:
@@ -130,10 +134,10 @@ def eval_tum(path: str, seed: int, voxel_m: float, offset_m: float, offset_deg: 
     }
 
 
-def eval_sim(seed: int, voxel_m: float, distance_m: float) -> dict[str, Any]:
+def eval_sim(seed: int, voxel_m: float, distance_m: float, tum_dir: Path | None = None) -> dict[str, Any]:
     from resight_evals import rover_drive as sim_drive
 
-    return sim_drive.run(seed=seed, voxel_m=voxel_m, distance_m=distance_m)
+    return sim_drive.run(seed=seed, voxel_m=voxel_m, distance_m=distance_m, tum_dir=tum_dir)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -141,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
     if args.sequence:
         out = eval_tum(args.sequence, args.seed, args.voxel_m, args.offset_m, args.offset_deg)
     else:
-        out = eval_sim(args.seed, args.voxel_m, args.distance_m)
+        out = eval_sim(args.seed, args.voxel_m, args.distance_m, args.tum_dir)
     if args.json:
         sys.stdout.write(json.dumps(out) + "\n")  # the one JSON object on stdout
     else:

@@ -6,19 +6,27 @@ odometers and the camera (5 Hz) go through rover_sensing's pipeline, as the serv
 keyframes selected by travelled distance / turned angle on the estimate, each relocalized against
 the map store's map built so far and stored when sound, corrections applied by the map store.
 Errors of raw odometry and of the corrected estimate against the simulator's truth are taken
-at every keyframe (base position in the floor plane, yaw).
+at every keyframe (base position in the floor plane, yaw); both trajectories (the base's pose at each
+keyframe) also as TUM files with their ATE / RPE by evo (``trajectory``; ``tum_dir`` keeps the files).
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from resight.geometry import yaw_of
 from resight_rover_sensing.localize import yaw_error_rad
+
+from resight_evals import trajectories
+
+F64 = npt.NDArray[np.float64]
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +54,7 @@ def run(
     dt_s: float = 0.05,
     kf_distance_m: float = 0.3,
     kf_angle_rad: float = math.radians(12.0),
+    tum_dir: Path | None = None,
 ) -> dict[str, Any]:
     from resight_rover_sensing.pipeline import RoverSetup
     from resight_sim.lockstep import SimConfig, Simulation
@@ -64,6 +73,8 @@ def run(
     frame_every = max(1, round(0.2 / dt_s))  # the camera at 5 Hz of simulated time
     per: list[dict[str, Any]] = []
     raw_e, raw_y, cor_e, cor_y = [], [], [], []
+    stamps: list[float] = []
+    poses: dict[str, list[F64]] = {"truth": [], "raw": [], "corrected": []}  # T_world_base at each keyframe
     t_wall = time.perf_counter()
     step = 0
     for lin, ang, dur in loop_plan(distance_m):
@@ -87,6 +98,9 @@ def run(
             e_cor = float(np.linalg.norm(dec.T_world_base[:2, 3] - truth[:2, 3]))
             y_raw = math.degrees(yaw_error_rad(odom, truth))
             y_cor = math.degrees(yaw_error_rad(dec.T_world_base, truth))
+            stamps.append(sim.t_s)
+            for k, T in (("truth", truth), ("raw", odom), ("corrected", dec.T_world_base)):
+                poses[k].append(np.array(T, np.float64))
             raw_e.append(e_raw)
             raw_y.append(y_raw)
             cor_e.append(e_cor)
@@ -121,6 +135,17 @@ def run(
     pmap = side.pmap
     from resight_evals.relocalization import summarize
 
+    trajectory: dict[str, Any] = {}
+    if len(stamps) >= 3:  # the base's trajectories in TUM format, their ATE / RPE by evo
+        with tempfile.TemporaryDirectory() as tmp:
+            where = tum_dir or Path(tmp)
+            where.mkdir(parents=True, exist_ok=True)
+            truth_T = np.stack(poses["truth"])
+            for k, what in (("raw", "wheel odometry"), ("corrected", "rover_sensing's relocalized pose")):
+                trajectory[k] = trajectories.export_run(
+                    where, f"rover_{k}", stamps, np.stack(poses[k]), truth_T, what=what
+                )
+
     return {
         "mode": "sim",
         "seed": seed,
@@ -130,6 +155,7 @@ def run(
         "map_surfels": len(pmap),
         "raw": summarize(raw_e, raw_y),
         "corrected": summarize(cor_e, cor_y),
+        "trajectory": trajectory,
         "wall_s": time.perf_counter() - t_wall,
         "per_query": per,
     }

@@ -99,14 +99,32 @@ def ate_rpe(
     }
 
 
-def export_run(out: Path, name: str, stamps_s: Sequence[float], est_m: F64, truth_m: F64) -> dict[str, Any]:
+def quats_xyzw(poses: F64) -> F64:
+    """Unit quaternions (x, y, z, w) of the rotations of rigid transforms (N, 4, 4), by evo's conversion."""
+    T = np.asarray(poses, np.float64)
+    traj = PoseTrajectory3D(poses_se3=list(T), timestamps=np.arange(len(T), dtype=np.float64))
+    wxyz = np.asarray(traj.orientations_quat_wxyz, np.float64)
+    out: F64 = wxyz[:, [1, 2, 3, 0]]
+    return out
+
+
+def export_run(
+    out: Path, name: str, stamps_s: Sequence[float], est: F64, truth: F64, *, what: str = "resight's fused estimate"
+) -> dict[str, Any]:
     """``<name>_est.tum`` and ``<name>_truth.tum`` in ``out`` and their ATE / RPE by evo (RPE over
-    about one second of poses, the TUM benchmark's interval)."""
+    about one second of poses, the TUM benchmark's interval). ``est`` and ``truth``: positions (N, 3)
+    or whole poses (N, 4, 4; their orientations go into the files too)."""
     t = np.asarray(stamps_s, np.float64)
     if len(t) < 3:
         raise ValueError(f"{name}: {len(t)} poses, too few for a trajectory error")
-    est_p = write_tum(out / f"{name}_est.tum", t, est_m, comment=f"{name}: resight's fused estimate")
-    ref_p = write_tum(out / f"{name}_truth.tum", t, truth_m, comment=f"{name}: the simulator's truth")
+    files = []
+    for arr, suffix, comment in ((truth, "truth", "the simulator's truth"), (est, "est", what)):
+        a = np.asarray(arr, np.float64)
+        if a.ndim == 3:
+            files.append(write_tum(out / f"{name}_{suffix}.tum", t, a[:, :3, 3], quats_xyzw(a), f"{name}: {comment}"))
+        else:
+            files.append(write_tum(out / f"{name}_{suffix}.tum", t, a, comment=f"{name}: {comment}"))
+    ref_p, est_p = files
     dt = float(np.median(np.diff(t)))
     delta = max(1, int(round(1.0 / dt))) if dt > 0 and math.isfinite(dt) else 1
     res = ate_rpe(ref_p, est_p, align=True, rpe_delta=min(delta, len(t) - 1))
@@ -115,26 +133,47 @@ def export_run(out: Path, name: str, stamps_s: Sequence[float], est_m: F64, trut
     return res
 
 
-def report_lines(res: dict[str, Any] | None) -> list[str]:
-    """The report's section on a run's trajectory error (``resight eval all``), citing evo."""
-    if not res:
+def _row(label: str, res: dict[str, Any]) -> str:
+    a, r = res["ate_m"], res["rpe_m"]
+    return (
+        f"| {label} | {res['poses']} | {a['rmse'] * 100:.2f} cm | {a['mean'] * 100:.2f} cm | {a['max'] * 100:.2f} cm | "
+        f"{r['rmse'] * 100:.2f} cm | {r['max'] * 100:.2f} cm | {res.get('rpe_delta_s', 0):g} s |"
+    )
+
+
+def report_lines(mission: dict[str, Any] | None, rover: dict[str, Any] | None = None) -> list[str]:
+    """The report's section on trajectory errors (``resight eval all``), citing evo: the Fig. 15
+    mission's drone (``mission``: one :func:`export_run` result) and the rover's simulated drive
+    (``rover``: ``{"raw": …, "corrected": …}`` of ``resight eval relocalization``)."""
+    rows: list[tuple[str, dict[str, Any]]] = []
+    errors: list[str] = []
+    for label, res in (
+        ("drone, Fig. 15 mission: fused estimate", mission),
+        ("rover, simulated drive: wheel odometry", (rover or {}).get("raw")),
+        ("rover, simulated drive: relocalized", (rover or {}).get("corrected")),
+    ):
+        if res and "ate_m" in res:
+            rows.append((label, res))
+        elif res:
+            errors.append(f"_{label}: not computed: {res.get('error', 'no trajectory')}_")
+    if not rows and not errors:
         return []
     L = ["", "## Trajectory error (ATE / RPE by evo)", ""]
-    if "ate_m" not in res:
-        return L + [f"_not computed: {res.get('error', 'no trajectory')}_"]
-    a, r = res["ate_m"], res["rpe_m"]
-    ref, est = res["files"]
-    L += [
-        "| run | poses | ATE rmse | ATE mean | ATE max | RPE rmse | RPE max |",
-        "|---|---|---|---|---|---|---|",
-        f"| Fig. 15 mission (fused estimate vs truth) | {res['poses']} | {a['rmse'] * 100:.2f} cm | "
-        f"{a['mean'] * 100:.2f} cm | {a['max'] * 100:.2f} cm | {r['rmse'] * 100:.2f} cm | {r['max'] * 100:.2f} cm |",
-        "",
-        f"Computed with evo (M. Grupp, https://github.com/MichaelGrupp/evo) from the TUM files beside this report "
-        f"(`{ref}`, `{est}`), as published SLAM results report them (TUM RGB-D benchmark, Sturm et al., IROS "
-        f"2012): ATE after {'an SE(3) (Umeyama) alignment' if res['aligned'] else 'no alignment'}, RPE over "
-        f"{res['rpe_delta_poses']} poses ({res.get('rpe_delta_s', 0):g} s); translation only (the harness "
-        f"records the drone's position). By hand: `evo_ape tum {ref} {est} -a`, "
-        f"`evo_rpe tum {ref} {est} --delta {res['rpe_delta_poses']} --delta_unit f`.",
-    ]
-    return L
+    if rows:
+        L += [
+            "| trajectory vs the simulator's truth | poses | ATE rmse | ATE mean | ATE max | RPE rmse | RPE max "
+            "| RPE over |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        L += [_row(label, res) for label, res in rows]
+        ref, est = rows[0][1]["files"]
+        L += [
+            "",
+            "Computed with evo (M. Grupp, https://github.com/MichaelGrupp/evo) from TUM files (`timestamp tx ty tz "
+            "qx qy qz qw`), as published SLAM results report them (TUM RGB-D benchmark, Sturm et al., IROS 2012): "
+            "ATE after an SE(3) (Umeyama) alignment, RPE over about one second of poses, translation only (the "
+            "drone's samples carry its position alone). The drone's files are beside this report; by hand: "
+            f"`evo_ape tum {ref} {est} -a`, `evo_rpe tum {ref} {est} --delta {rows[0][1]['rpe_delta_poses']} "
+            "--delta_unit f`.",
+        ]
+    return L + errors
