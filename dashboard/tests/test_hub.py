@@ -51,9 +51,7 @@ def test_post_from_threads_coalesces_and_delivers_the_last_value() -> None:
             await asyncio.sleep(0.001)
         for _ in range(100):
             await asyncio.sleep(0)
-        assert {k: hub.latest[f"p{k}"].text for k in range(n_threads)} == {
-            k: str(n_each - 1) for k in range(n_threads)
-        }
+        assert {k: hub.latest[f"p{k}"].text for k in range(n_threads)} == {k: str(n_each - 1) for k in range(n_threads)}
         # Far fewer loop callbacks than posts, and at most one pending item per topic per client.
         assert hub.coalesced > 0
         assert c.pending <= n_threads

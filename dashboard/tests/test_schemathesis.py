@@ -43,9 +43,7 @@ def _check(response: Any, case: Any, failures: list[str]) -> None:
 
 def _run(op: Any, strategy: Any, statuses: dict[str, set[int]], failures: list[str]) -> None:
     @given(case=strategy)
-    @settings(
-        max_examples=MAX_EXAMPLES, deadline=None, database=None, suppress_health_check=list(HealthCheck)
-    )
+    @settings(max_examples=MAX_EXAMPLES, deadline=None, database=None, suppress_health_check=list(HealthCheck))
     def run(case: Any) -> None:
         for headers in (None, {**(case.headers or {}), **AUTH}):
             r = case.call(headers=headers)

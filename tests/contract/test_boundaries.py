@@ -77,8 +77,9 @@ def _declared(pyproject: Path) -> tuple[set[str], set[str]]:
     return _names(project.get("dependencies", [])), _names(extras)
 
 
-PACKAGES = sorted(p.parent for p in [*ROOT.glob("services/*/pyproject.toml"), *ROOT.glob("*/pyproject.toml")]
-                  if p.parent != ROOT) + [ROOT / "libs" / "resight"]
+PACKAGES = sorted(
+    p.parent for p in [*ROOT.glob("services/*/pyproject.toml"), *ROOT.glob("*/pyproject.toml")] if p.parent != ROOT
+) + [ROOT / "libs" / "resight"]
 
 
 def _workspace_modules() -> dict[str, list[str]]:

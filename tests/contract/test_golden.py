@@ -31,9 +31,7 @@ def test_every_message_has_a_golden_file_and_no_file_is_orphaned() -> None:
     missing = sorted(golden_name(n) for n in CLASSES if not (GOLDEN / golden_name(n)).is_file())
     assert missing == [], f"no golden file for {missing}; {REGEN}"
     orphans = sorted(p.name for p in GOLDEN.glob("*.bin") if p.name not in {golden_name(n) for n in CLASSES})
-    assert orphans == [], (
-        f"golden files of messages that are gone (removing a message breaks the wire): {orphans}"
-    )
+    assert orphans == [], f"golden files of messages that are gone (removing a message breaks the wire): {orphans}"
 
 
 @pytest.mark.parametrize("name", sorted(CLASSES))

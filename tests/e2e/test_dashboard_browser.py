@@ -259,22 +259,16 @@ def test_dashboard_in_chromium(stack: tuple[str, FakeStack]) -> None:
                 )
                 first = _seq(page, stream)
                 page.wait_for_function(
-                    f"document.querySelector(\"figure[data-panel='{stream}'] img\")"
-                    f".dataset.seq !== '{first}'",
+                    f"document.querySelector(\"figure[data-panel='{stream}'] img\").dataset.seq !== '{first}'",
                     timeout=15000,
                 )
                 assert _seq(page, stream) != first
             page.wait_for_function(
-                "Number(document.querySelector(\"figure[data-panel='drone/0/render'] img\")"
-                ".dataset.frames || 0) >= 1",
+                "Number(document.querySelector(\"figure[data-panel='drone/0/render'] img\").dataset.frames || 0) >= 1",
                 timeout=15000,
             )
-            page.wait_for_function(
-                "document.querySelector('#map-info').textContent.includes('cells')", timeout=15000
-            )
-            page.wait_for_function(
-                "document.querySelector('#mission-state').textContent === 'EXPLORE'", timeout=15000
-            )
+            page.wait_for_function("document.querySelector('#map-info').textContent.includes('cells')", timeout=15000)
+            page.wait_for_function("document.querySelector('#mission-state').textContent === 'EXPLORE'", timeout=15000)
             assert page.inner_text("#drone-0-battery") == "87 %"
             assert "scene matched" in page.inner_text("#timeline")
             page.wait_for_function(
@@ -287,9 +281,7 @@ def test_dashboard_in_chromium(stack: tuple[str, FakeStack]) -> None:
             # A control without the token is refused, and the page says so; nothing reached the drone.
             page.fill("#token", "")
             page.click("#btn-land")
-            page.wait_for_function(
-                "document.querySelector('#control-result').dataset.status === '401'", timeout=10000
-            )
+            page.wait_for_function("document.querySelector('#control-result').dataset.status === '401'", timeout=10000)
             assert "401" in page.inner_text("#control-result")
             assert fake.commands == []
 
@@ -297,9 +289,7 @@ def test_dashboard_in_chromium(stack: tuple[str, FakeStack]) -> None:
             page.fill("#token", TOKEN)
             page.fill("#operator", "e2e-operator")
             page.click("#btn-land")
-            page.wait_for_function(
-                "document.querySelector('#control-result').dataset.status === '200'", timeout=10000
-            )
+            page.wait_for_function("document.querySelector('#control-result').dataset.status === '200'", timeout=10000)
             assert "200" in page.inner_text("#control-result")
             assert [c.kind for c in fake.commands] == [drone_pb2.DroneCommand.KIND_LAND]
             assert fake.commands[0].operator == "e2e-operator"

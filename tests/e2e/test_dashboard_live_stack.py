@@ -20,11 +20,12 @@ OUT = Path(__file__).resolve().parents[2] / "out"
 
 pytestmark = [
     pytest.mark.slow,
-    pytest.mark.skipif(shutil.which(CHROMIUM) is None or shutil.which("unshare") is None,
-                       reason="needs Debian's chromium and unshare"),
+    pytest.mark.skipif(
+        shutil.which(CHROMIUM) is None or shutil.which("unshare") is None, reason="needs Debian's chromium and unshare"
+    ),
 ]
 
-INNER = r'''
+INNER = r"""
 import json, os, re, signal, subprocess, sys, tempfile, time
 from pathlib import Path
 from playwright.sync_api import sync_playwright
@@ -119,7 +120,7 @@ finally:
     except subprocess.TimeoutExpired:
         up.kill()
     (work / "result.json").write_text(json.dumps(result))
-'''
+"""
 
 
 def test_dashboard_against_the_live_stack(tmp_path: Path) -> None:
@@ -128,8 +129,9 @@ def test_dashboard_against_the_live_stack(tmp_path: Path) -> None:
     script = tmp_path / "inner.py"
     script.write_text(INNER)
     cmd = f"ip link set lo up; exec {sys.executable} {script} {tmp_path} {shot}"
-    p = subprocess.run(["unshare", "-rn", "sh", "-c", cmd], env=dict(os.environ), capture_output=True, text=True,
-                       timeout=900)
+    p = subprocess.run(
+        ["unshare", "-rn", "sh", "-c", cmd], env=dict(os.environ), capture_output=True, text=True, timeout=900
+    )
     log = (tmp_path / "up.log").read_text() if (tmp_path / "up.log").exists() else ""
     res_file = tmp_path / "result.json"
     assert res_file.exists(), f"rc {p.returncode}\n{p.stderr[-3000:]}\n{log[-3000:]}"

@@ -46,8 +46,11 @@ def test_live_mission_across_processes(tmp_path: Path) -> None:
     out = json.loads(text)
     states = [s["to"] for s in out["states"]]
     # the paper's procedure, in order, ending with the drone on the ground
-    for earlier, later in zip(["PREFLIGHT", "TAKEOFF", "LEAVE_ROVER", "APPROACH", "OVER_DECK", "DESCEND"],
-                              ["TAKEOFF", "LEAVE_ROVER", "APPROACH", "OVER_DECK", "DESCEND", "LANDING"], strict=True):
+    for earlier, later in zip(
+        ["PREFLIGHT", "TAKEOFF", "LEAVE_ROVER", "APPROACH", "OVER_DECK", "DESCEND"],
+        ["TAKEOFF", "LEAVE_ROVER", "APPROACH", "OVER_DECK", "DESCEND", "LANDING"],
+        strict=True,
+    ):
         assert earlier in states and later in states and states.index(earlier) < states.index(later), states
     assert out["final_state"] == "LANDED", out
     assert out["landing_error_m"] is not None  # scored from the simulator's truth

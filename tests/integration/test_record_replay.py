@@ -31,9 +31,7 @@ RESIGHT = str(Path(sys.executable).parent / "resight")
 
 
 def _pose(x: float, y: float, z: float) -> common_pb2.Pose:
-    return common_pb2.Pose(
-        position_m=common_pb2.Vec3(x=x, y=y, z=z), orientation=common_pb2.Quaternion(z=0.6, w=0.8)
-    )
+    return common_pb2.Pose(position_m=common_pb2.Vec3(x=x, y=y, z=z), orientation=common_pb2.Quaternion(z=0.6, w=0.8))
 
 
 def _traffic(seed: int = 7) -> list[tuple[str, bytes, str]]:
@@ -60,9 +58,7 @@ def _traffic(seed: int = 7) -> list[tuple[str, bytes, str]]:
             ),
         )
         add(keys.drone_state("0"), drone_pb2.DroneState(header=h, drone_id="0", height_m=0.1 * i))
-        add(
-            keys.rover_pose("0"), rover_pb2.RoverPose(header=h, rover_id="0", T_world_base=_pose(i, 2.0, 0.0))
-        )
+        add(keys.rover_pose("0"), rover_pb2.RoverPose(header=h, rover_id="0", T_world_base=_pose(i, 2.0, 0.0)))
         add(
             keys.drone_pose("0"),
             tracker_pb2.TrackedPose(header=h, drone_id="0", T_world_body=_pose(0.5, i, 1)),
@@ -125,9 +121,7 @@ def test_record_then_replay_same_bytes_same_order(make_node: Callable[..., Node]
     prefix = sub_node.settings.key_prefix
     sub_node.subscribe_raw(
         keys.ALL,
-        lambda s: got.append(
-            (keys.without_prefix(prefix, str(s.key_expr)), s.payload.to_bytes(), str(s.encoding))
-        ),
+        lambda s: got.append((keys.without_prefix(prefix, str(s.key_expr)), s.payload.to_bytes(), str(s.encoding))),
     )
     time.sleep(0.2)
     replay_node = make_node()
@@ -165,9 +159,7 @@ def test_mcap_schemas_and_foxglove_companions(make_node: Callable[..., Node], tm
         color_topic = f"{keys.rover_rgbd('0')}/foxglove/color"
         assert chans[color_topic].metadata[META_DERIVED] == "true"
         assert META_DERIVED not in chans[keys.rover_rgbd("0")].metadata
-        assert (
-            chans[keys.rover_rgbd("0")].metadata[META_ENCODING] == "application/protobuf;resight.v1.RgbdFrame"
-        )
+        assert chans[keys.rover_rgbd("0")].metadata[META_ENCODING] == "application/protobuf;resight.v1.RgbdFrame"
         decoded = list(reader.iter_decoded_messages())
     frames = [d for _, c, _, d in decoded if c.topic == keys.rover_rgbd("0")]
     colors = [d for _, c, _, d in decoded if c.topic == color_topic]
@@ -223,9 +215,7 @@ def test_ctrl_c_during_recording_leaves_a_readable_file(
         _wait_matched(node, keys.drone_state("0"))
         for i in range(25):
             m = drone_pb2.DroneState(header=common_pb2.Header(stamp_ns=i), drone_id="0", height_m=i / 10)
-            node.session.put(
-                node.key(keys.drone_state("0")), m.SerializeToString(), encoding=codec.encoding_for(m)
-            )
+            node.session.put(node.key(keys.drone_state("0")), m.SerializeToString(), encoding=codec.encoding_for(m))
         time.sleep(0.5)
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=10)

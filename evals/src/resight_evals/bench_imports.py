@@ -16,7 +16,16 @@ import sys
 import time
 from typing import Any
 
-SERVICES = ("rover_sensing", "map_store", "renderer", "drone_link", "tracker", "mission", "dashboard", "foxglove_bridge")
+SERVICES = (
+    "rover_sensing",
+    "map_store",
+    "renderer",
+    "drone_link",
+    "tracker",
+    "mission",
+    "dashboard",
+    "foxglove_bridge",
+)
 
 PROBE = r"""
 import importlib, json, sys, time

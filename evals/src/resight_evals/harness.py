@@ -589,9 +589,7 @@ def run_two_drones(seed: int, profile: str = "short", dt_s: float = 1.0 / 15.0) 
     parked = bool(r0.landed) and m0.park(*PARK_SPOT)
     to_deck = RunConfig(seed=seed, profile="none", dt_s=dt_s, mission=mission_config("none", start_on_deck=False))
     r1a = (
-        LockstepMission(to_deck, sim, "1", rover=m0.rover, start_T_world_body=T_wait_nominal).run()
-        if parked
-        else None
+        LockstepMission(to_deck, sim, "1", rover=m0.rover, start_T_world_body=T_wait_nominal).run() if parked else None
     )
     r1b = LockstepMission(cfg, sim, "1", rover=m0.rover).run() if r1a is not None and r1a.landed else None
 

@@ -37,11 +37,7 @@ def plane_keyframe(
     drone: bool = False,
 ) -> map_pb2.MapKeyframe:
     rng = np.random.default_rng(seed)
-    rgb = (
-        rng.integers(0, 255, (60, 80, 3), dtype=np.uint8)
-        if color is None
-        else np.full((60, 80, 3), color, np.uint8)
-    )
+    rgb = rng.integers(0, 255, (60, 80, 3), dtype=np.uint8) if color is None else np.full((60, 80, 3), color, np.uint8)
     kf = map_pb2.MapKeyframe(
         header=common_pb2.Header(stamp_ns=1, frame_id="world"),
         keyframe_id=kid,
@@ -82,9 +78,7 @@ def _wait(pred: Callable[[], bool], timeout_s: float = 10.0) -> None:
 
 @pytest.fixture
 def store(make_node: Callable[..., Node], tmp_path: Path) -> Iterator[MapStoreService]:
-    svc = MapStoreService(
-        make_node(), MapStoreSettings(db=tmp_path / "map.sqlite", voxel_m=0.02, stats_period_s=0.2)
-    )
+    svc = MapStoreService(make_node(), MapStoreSettings(db=tmp_path / "map.sqlite", voxel_m=0.02, stats_period_s=0.2))
     svc.start()
     yield svc
     svc.close()
@@ -111,14 +105,10 @@ def test_ack_idempotent_and_bad_input(store: MapStoreService, make_node: Callabl
     s = _stats(client)
     assert s.keyframes == 1 and s.rover_keyframes == 1 and s.voxel_m == pytest.approx(0.02)
     # the plane at z = 2 m spans ±(40/70)·2 m in x
-    assert s.min_corner_m.z == pytest.approx(2.0, abs=0.02) and s.max_corner_m.x == pytest.approx(
-        1.1, abs=0.05
-    )
+    assert s.min_corner_m.z == pytest.approx(2.0, abs=0.02) and s.max_corner_m.x == pytest.approx(1.1, abs=0.05)
 
 
-def test_correction_reintegrates_and_region_query(
-    store: MapStoreService, make_node: Callable[..., Node]
-) -> None:
+def test_correction_reintegrates_and_region_query(store: MapStoreService, make_node: Callable[..., Node]) -> None:
     client = make_node()
     assert client.request(keys.MAP_KEYFRAME, plane_keyframe("a", np.eye(4)), map_pb2.KeyframeAck).stored
     assert client.request(
@@ -167,9 +157,9 @@ def test_drone_scene_recolours_what_it_sees(store: MapStoreService, make_node: C
     everything = map_pb2.MapQuery(kind=map_pb2.MapQuery.KIND_REGION)
     everything.min_corner_m.x = everything.min_corner_m.y = everything.min_corner_m.z = -10
     everything.max_corner_m.x = everything.max_corner_m.y = everything.max_corner_m.z = 10
-    allc = np.frombuffer(
-        client.request(keys.MAP_QUERY, everything, map_pb2.MapAnswer).colors_rgb8, np.uint8
-    ).reshape(-1, 3)
+    allc = np.frombuffer(client.request(keys.MAP_QUERY, everything, map_pb2.MapAnswer).colors_rgb8, np.uint8).reshape(
+        -1, 3
+    )
     assert (allc[:, 2] > 200).any()  # parts the drone did not see keep the rover's blue
 
 
@@ -263,9 +253,7 @@ def _reset(node: Node, reason: str = "test") -> map_pb2.MapResetAck:
     return node.request(keys.MAP_RESET, map_pb2.MapReset(request_id="r1", reason=reason), map_pb2.MapResetAck)
 
 
-def test_reset_forgets_everything_also_after_a_restart(
-    make_node: Callable[..., Node], tmp_path: Path
-) -> None:
+def test_reset_forgets_everything_also_after_a_restart(make_node: Callable[..., Node], tmp_path: Path) -> None:
     settings = MapStoreSettings(db=tmp_path / "map.sqlite", voxel_m=0.02, stats_period_s=0.2)
     store = MapStoreService(make_node(), settings)
     store.start()

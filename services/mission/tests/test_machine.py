@@ -538,5 +538,3 @@ def test_a_checkpoint_of_another_machine_is_refused_by_name() -> None:
     m = machine()
     with pytest.raises(ValueError, match="does not fit"):
         m.restore({"state": "SOARING", "history": [], "plan": [], "resume": None}, 0.0)
-
-

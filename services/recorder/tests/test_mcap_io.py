@@ -24,9 +24,7 @@ def test_non_protobuf_and_unknown_schema_are_kept_without_a_schema(tmp_path: Pat
         summary = make_reader(f).get_summary()
     assert summary is not None
     by_topic = {c.topic: c for c in summary.channels.values()}
-    assert (
-        by_topic["resight/a"].schema_id == 0 and by_topic["resight/a"].message_encoding == "application/json"
-    )
+    assert by_topic["resight/a"].schema_id == 0 and by_topic["resight/a"].message_encoding == "application/json"
     assert by_topic["resight/b"].schema_id == 0
     assert summary.schemas[by_topic[keys.drone_state("0")].schema_id].name == "resight.v1.DroneState"
     back = list(read_recording(path))
@@ -44,9 +42,7 @@ def test_non_protobuf_and_unknown_schema_are_kept_without_a_schema(tmp_path: Pat
     }
 
 
-def test_malformed_frame_is_stored_but_gets_no_companion(
-    tmp_path: Path, caplog: pytest.LogCaptureFixture
-) -> None:
+def test_malformed_frame_is_stored_but_gets_no_companion(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     path = tmp_path / "bad.mcap"
     enc = codec.encoding_text(rover_pb2.RgbdFrame)
     with caplog.at_level(logging.WARNING), McapRecording(path) as rec:

@@ -91,9 +91,7 @@ def h264_message(
     msg.header.stamp_ns = stamp_ns
     msg.header.frame_id = f"drone/{drone_id}/camera"
     msg.intrinsics.CopyFrom(intrinsics)
-    msg.image.CopyFrom(
-        common_pb2.Image(width=intrinsics.width, height=intrinsics.height, encoding="h264", data=unit)
-    )
+    msg.image.CopyFrom(common_pb2.Image(width=intrinsics.width, height=intrinsics.height, encoding="h264", data=unit))
     return msg
 
 

@@ -25,6 +25,7 @@ F64 = npt.NDArray[np.float64]
 
 MAX_QUERY_PIXELS = 16_000_000  # a visible-points query's view: 52 views of 640 x 480 (the renderer's budget)
 
+
 @dataclass
 class Decoded:
     keyframe_id: str
@@ -112,9 +113,7 @@ class MapBuilder:
         if d.depth_m is not None:
             self.rover_keyframes += d.source != map_pb2.MapKeyframe.SOURCE_DRONE
             self.drone_keyframes += d.source == map_pb2.MapKeyframe.SOURCE_DRONE
-            return self.map.integrate(
-                d.rgb, d.depth_m, d.intr, d.T_world_camera, max_depth_m=self.max_depth_m
-            )
+            return self.map.integrate(d.rgb, d.depth_m, d.intr, d.T_world_camera, max_depth_m=self.max_depth_m)
         self.drone_keyframes += 1
         if len(self.map) == 0:
             return 0

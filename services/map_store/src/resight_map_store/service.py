@@ -74,9 +74,7 @@ class MapStoreService:
         self.node.queryable(keys.MAP_KEYFRAME, map_pb2.MapKeyframe, self._on_keyframe, capacity=256)
         self.node.queryable(keys.MAP_QUERY, map_pb2.MapQuery, self._on_query)
         self.node.queryable(keys.MAP_RESET, map_pb2.MapReset, self._on_reset, capacity=8)
-        self.node.subscribe(
-            keys.MAP_CORRECTION, map_pb2.PoseCorrection, self._on_correction, channel=FifoChannel(256)
-        )
+        self.node.subscribe(keys.MAP_CORRECTION, map_pb2.PoseCorrection, self._on_correction, channel=FifoChannel(256))
         for name, fn in (("integrator", self._integrate_loop), ("stats", self._stats_loop)):
             t = threading.Thread(target=fn, name=f"map_store:{name}", daemon=True)
             t.start()

@@ -20,15 +20,11 @@ from resight_recorder.recorder import Recorder
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", required=True, help="MCAP file to write")
-    parser.add_argument(
-        "key_exprs", nargs="*", default=[keys.ALL], help=f"key expressions (default {keys.ALL})"
-    )
+    parser.add_argument("key_exprs", nargs="*", default=[keys.ALL], help=f"key expressions (default {keys.ALL})")
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     parser.add_argument("--connect", default=None, help="router endpoint (env RESIGHT_BUS_CONNECT)")
     parser.add_argument("--compression", choices=sorted(COMPRESSION), default="lz4")
-    parser.add_argument(
-        "--queue", type=int, default=4096, help="samples buffered for the writer (default 4096)"
-    )
+    parser.add_argument("--queue", type=int, default=4096, help="samples buffered for the writer (default 4096)")
     parser.add_argument("--with-health", action="store_true", help="also record resight/health/** heartbeats")
     parser.add_argument("--no-foxglove", action="store_true", help="skip the Foxglove companion channels")
     parser.add_argument("--json", action="store_true", help="print one JSON summary object")

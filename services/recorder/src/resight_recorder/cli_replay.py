@@ -18,9 +18,7 @@ from resight_recorder.replay import Replayer
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", help="MCAP recording")
-    parser.add_argument(
-        "--rate", type=float, default=1.0, help="speed factor (default 1; 0 = as fast as possible)"
-    )
+    parser.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1; 0 = as fast as possible)")
     parser.add_argument("--loop", action="store_true", help="start again at the end until Ctrl-C")
     parser.add_argument("--connect", default=None, help="router endpoint (env RESIGHT_BUS_CONNECT)")
     parser.add_argument(

@@ -104,9 +104,7 @@ class McapRecording:
                 sid = 0  # unknown schema: the payload is stored, but without a schema record
             else:
                 fds = build_file_descriptor_set(cls)
-                sid = self._writer.register_schema(
-                    name=schema, encoding="protobuf", data=fds.SerializeToString()
-                )
+                sid = self._writer.register_schema(name=schema, encoding="protobuf", data=fds.SerializeToString())
             self._schemas[schema] = sid
         return sid
 
@@ -129,9 +127,7 @@ class McapRecording:
         self._seq[channel] += 1
         self._writer.add_message(channel, log_time_ns, data, publish_time_ns, self._seq[channel])
 
-    def write(
-        self, topic: str, data: bytes, encoding: str, log_time_ns: int, publish_time_ns: int = 0
-    ) -> None:
+    def write(self, topic: str, data: bytes, encoding: str, log_time_ns: int, publish_time_ns: int = 0) -> None:
         """Store one sample as it crossed the bus, then its Foxglove companions (if any)."""
         if self._finished:
             raise RuntimeError("recording already finished")
@@ -165,11 +161,7 @@ class McapRecording:
             self.derived += 1
 
     def summary(self) -> dict[str, Any]:
-        span = (
-            (self.last_ns - self.first_ns) / 1e9
-            if self.first_ns is not None and self.last_ns is not None
-            else 0.0
-        )
+        span = (self.last_ns - self.first_ns) / 1e9 if self.first_ns is not None and self.last_ns is not None else 0.0
         return {
             "messages": self.messages,
             "derived_messages": self.derived,

@@ -42,9 +42,7 @@ class Recorder:
         self.output = Path(output)
         self.key_exprs = list(key_exprs) or [keys.ALL]
         self.with_health = with_health
-        self.recording = McapRecording(
-            self.output, compression=compression, foxglove_companions=foxglove_companions
-        )
+        self.recording = McapRecording(self.output, compression=compression, foxglove_companions=foxglove_companions)
         self._ch: FifoChannel[tuple[zenoh.Sample, int]] = FifoChannel(queue)
         self._subs: list[Any] = []
         self._prefix = node.settings.key_prefix

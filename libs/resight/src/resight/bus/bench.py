@@ -129,9 +129,7 @@ class _Publishers:
     def __init__(self, endpoint: str, prefix: str, shared_memory: bool) -> None:
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(
-            target=_publisher_main, args=(child, endpoint, prefix, shared_memory), daemon=True
-        )
+        self._proc = ctx.Process(target=_publisher_main, args=(child, endpoint, prefix, shared_memory), daemon=True)
         self._proc.start()
         ready = self._call(("ready",), timeout_s=30.0)
         if ready != "ok":
@@ -200,9 +198,7 @@ def _publisher_main(conn: Connection, endpoint: str, prefix: str, shared_memory:
         node.close()
 
 
-def run_bench(
-    seconds: float = 2.0, hz: float = 30.0, shared_memory: bool = False, rounds: int = 3
-) -> dict[str, Any]:
+def run_bench(seconds: float = 2.0, hz: float = 30.0, shared_memory: bool = False, rounds: int = 3) -> dict[str, Any]:
     """Both paths set up side by side, then measured in alternating rounds (so a change in machine
     load hits both alike); latency over all rounds, max_fps = median of the rounds."""
     frame_bytes = len(_frame(bytes(WIDTH * HEIGHT * 3)).SerializeToString())

@@ -24,9 +24,7 @@ def run(args: argparse.Namespace) -> int:
     pid_file = paths.run_dir() / PID_FILE
     info = read_pid_file(pid_file)
     if info is None:
-        return _report(
-            args, {"stopped": False, "error": f"no running stack (no live pid file at {pid_file})"}, 1
-        )
+        return _report(args, {"stopped": False, "error": f"no running stack (no live pid file at {pid_file})"}, 1)
     pid = int(str(info["pid"]))
     t0 = time.monotonic()
     try:

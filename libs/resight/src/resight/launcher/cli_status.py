@@ -26,9 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="router endpoint (env RESIGHT_BUS_CONNECT; default tcp/127.0.0.1:7447)",
     )
-    parser.add_argument(
-        "--wait", type=float, default=1.5, help="seconds to listen for heartbeats (default 1.5)"
-    )
+    parser.add_argument("--wait", type=float, default=1.5, help="seconds to listen for heartbeats (default 1.5)")
     parser.add_argument("--drone", default="0", help="whose mission the readiness line is about (default 0)")
     parser.add_argument("--rover", default="0", help="the rover whose deck it lands on (default 0)")
     parser.add_argument(

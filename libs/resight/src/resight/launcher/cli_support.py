@@ -30,9 +30,7 @@ def client_settings(connect: str | None = None, **overrides: Any) -> BusSettings
     try:
         return BusSettings(**kwargs)
     except ValidationError as exc:
-        raise CliError(
-            describe_error(exc).replace("RESIGHT_BUS_CONNECT", "--connect / RESIGHT_BUS_CONNECT")
-        ) from None
+        raise CliError(describe_error(exc).replace("RESIGHT_BUS_CONNECT", "--connect / RESIGHT_BUS_CONNECT")) from None
 
 
 def client_node(settings: BusSettings) -> Node:
@@ -41,9 +39,7 @@ def client_node(settings: BusSettings) -> Node:
         return Node(settings)
     except zenoh.ZError as exc:
         endpoints = ", ".join(settings.connect)
-        raise CliError(
-            f"no router answering at {endpoints} (--connect / RESIGHT_BUS_CONNECT): {exc}", 1
-        ) from None
+        raise CliError(f"no router answering at {endpoints} (--connect / RESIGHT_BUS_CONNECT): {exc}", 1) from None
 
 
 def out(text: str) -> None:

@@ -95,9 +95,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also run a known service beside the profile (e.g. --add sim: the simulator beside the rover "
         "profile) or `python -m MODULE` as service NAME (repeatable; --only may name it)",
     )
-    parser.add_argument(
-        "--detach", action="store_true", help="run in the background (stop with resight down)"
-    )
+    parser.add_argument("--detach", action="store_true", help="run in the background (stop with resight down)")
     parser.add_argument("--pid-file", default=None, help=argparse.SUPPRESS)
 
 
@@ -176,9 +174,7 @@ def select_services(profile: str, only: str, added: list[ServiceSpec] | None = N
         extra = {s.name for s in added or []}
         unknown = [w for w in wanted if w not in SERVICES and w not in extra]
         if unknown:
-            raise SetupError(
-                f"--only: unknown service(s) {', '.join(unknown)} (known: {', '.join(SERVICES)})"
-            )
+            raise SetupError(f"--only: unknown service(s) {', '.join(unknown)} (known: {', '.join(SERVICES)})")
         outside = [w for w in wanted if w not in PROFILES[profile] and w not in extra]
         if outside:
             raise SetupError(f"--only: {', '.join(outside)} not in profile {profile!r}")
@@ -219,9 +215,7 @@ def router_settings(listen: list[str] | None, connect: list[str] | None) -> BusS
         if listen:
             kwargs["listen"] = [check_endpoint(e, "--listen") for e in listen]
         elif _env_list("RESIGHT_ROUTER_LISTEN"):
-            kwargs["listen"] = [
-                check_endpoint(e, "RESIGHT_ROUTER_LISTEN") for e in _env_list("RESIGHT_ROUTER_LISTEN")
-            ]
+            kwargs["listen"] = [check_endpoint(e, "RESIGHT_ROUTER_LISTEN") for e in _env_list("RESIGHT_ROUTER_LISTEN")]
         elif "listen" in base.model_fields_set and base.listen:
             kwargs["listen"] = base.listen
         elif config_file is None:
@@ -251,8 +245,7 @@ def spares_setting(names: list[str]) -> tuple[list[str], float]:
         unknown = sorted(set(spares) - set(names))
         if unknown:
             raise SetupError(
-                f"RESIGHT_LAUNCHER_SPARES: {', '.join(unknown)} not in this stack ({', '.join(names)}); "
-                "or all / none"
+                f"RESIGHT_LAUNCHER_SPARES: {', '.join(unknown)} not in this stack ({', '.join(names)}); or all / none"
             )
     text = os.environ.get("RESIGHT_LAUNCHER_SPARE_DELAY_S", "10")
     try:
@@ -368,10 +361,7 @@ def _detach(args: argparse.Namespace) -> int:
     deadline = time.monotonic() + 15.0
     while time.monotonic() < deadline:
         if read_pid_file(pid_file) is not None:
-            out(
-                f"resight: stack started in the background (pid {proc.pid}); log {log_file}; "
-                f"stop with: resight down"
-            )
+            out(f"resight: stack started in the background (pid {proc.pid}); log {log_file}; stop with: resight down")
             return 0
         if proc.poll() is not None:
             err(f"resight up: the background launcher exited with code {proc.returncode}; see {log_file}")

@@ -178,15 +178,11 @@ def collect(node: Node, wait_s: float = 1.5, drone_id: str = "0", rover_id: str 
 def format_table(status: StackStatus) -> str:
     lines = [f"router {status.router} ({status.routers_reachable} reachable)"]
     w = max([5] + [len(s.instance) for s in status.services])  # a launcher's id is its host's name
-    header = (
-        f"{'service':<16} {'inst':<{w}} {'alive':<6} {'pid':>7} {'up_s':>8} {'cpu%':>6} {'rss_mb':>7}  rates"
-    )
+    header = f"{'service':<16} {'inst':<{w}} {'alive':<6} {'pid':>7} {'up_s':>8} {'cpu%':>6} {'rss_mb':>7}  rates"
     lines.append(header)
     for s in status.services:
         j = s.to_json()
-        rates = ", ".join(
-            f"{'>' if r['outgoing'] else '<'}{r['key']} {r['rate_hz']:.1f} Hz" for r in j["rates"]
-        )
+        rates = ", ".join(f"{'>' if r['outgoing'] else '<'}{r['key']} {r['rate_hz']:.1f} Hz" for r in j["rates"])
         lines.append(
             f"{s.service:<16} {s.instance:<{w}} {'yes' if s.alive else 'no':<6} {_n(j['pid']):>7} "
             f"{_n(j['uptime_s'], '.1f'):>8} {_n(j['cpu_pct'], '.1f'):>6} {_n(j['rss_mb'], '.0f'):>7}  {rates}"
