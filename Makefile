@@ -23,7 +23,7 @@ help:
 	@echo "make run      start the whole stack on the simulator (prints the dashboard URL, :8080, and Foxglove's, ws://127.0.0.1:8765)"
 	@echo "make test     run every test"
 	@echo "make install  system packages + .venv with the locked dependencies"
-	@echo "make lint     ruff + mypy --strict on libs and services"
+	@echo "make lint     ruff check, ruff format --check and mypy --strict on libs and services"
 	@echo "make proto    regenerate the protobuf code from proto/"
 	@echo "make bench    run the benchmarks (JSON on stdout)"
 	@echo "make compose-test  the Docker Compose stack from nothing: build, up, one mission, down"
@@ -55,6 +55,7 @@ test: install proto-check
 
 lint: install
 	$(BIN)/ruff check libs services dashboard evals tests
+	$(BIN)/ruff format --check libs services dashboard evals tests
 	$(BIN)/mypy libs/resight/src services/*/src dashboard/src evals/src
 
 PROTO_OUT := libs/resight/src
