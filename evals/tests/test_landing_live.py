@@ -1,5 +1,6 @@
 """`resight eval landing --live`: seeded missions on the real multi-process stack (`resight up --profile
-sim`), each from a world reset over the bus, scored from the simulator's truth. Inside a private
+sim`), each from a world reset over the bus, scored from the simulator's truth (one mission here: the
+chaos test flies three in a row on the same harness, each from a reset). Inside a private
 network namespace (`unshare -rn`), so the stack's fixed ports cannot collide with anything."""
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ def test_live_landing_eval(tmp_path: Path) -> None:
     resight = Path(sys.executable).parent / "resight"
     live = tmp_path / "live"  # the stack's run/data folders and its log, kept for a failure's diagnosis
     script = (
-        f'ip link set lo up; exec "{resight}" eval landing --live --runs 2 --seed {SEED} --timeout 150 '
+        f'ip link set lo up; exec "{resight}" eval landing --live --runs 1 --seed {SEED} --timeout 150 '
         f'--live-dir "{live}" --json'
     )
     env = dict(os.environ, TMPDIR=str(tmp_path))
@@ -37,10 +38,10 @@ def test_live_landing_eval(tmp_path: Path) -> None:
     assert len(lines) == 1, p.stdout  # exactly one JSON object on stdout
     out = json.loads(lines[0])
     assert LOCKSTEP_KEYS | {"durations_s", "mode"} <= set(out)
-    assert out["mode"] == "live" and out["runs"] == 2
+    assert out["mode"] == "live" and out["runs"] == 1
     rows = out["per_run"]
-    assert [r["seed"] for r in rows] == [SEED, SEED + 1]
-    assert len(out["durations_s"]) == 2 and all(d > 5.0 for d in out["durations_s"])
+    assert [r["seed"] for r in rows] == [SEED]
+    assert len(out["durations_s"]) == 1 and all(d > 5.0 for d in out["durations_s"])
     assert "landing (live)" in p.stderr  # the progress bar
     for r in rows:
         assert {"seed", "landed", "landing_error_m", "final_state", "states", "duration_s"} <= set(r)
@@ -55,7 +56,7 @@ def test_live_landing_eval(tmp_path: Path) -> None:
             assert earlier in states and later in states and states.index(earlier) < states.index(later), story
         assert r["landing_error_m"] is not None and r["landing_error_m"] >= 0.0  # scored from the truth
     landed = [r for r in rows if r["landed"]]
-    assert out["success_rate"] == len(landed) / 2
+    assert out["success_rate"] == len(landed) / 1
     assert out["errors_m"] == [r["landing_error_m"] for r in landed]
     # the stack was stopped cleanly: SIGINT to the launcher, every service down, exit code 0
     assert out["stack_exit_code"] == 0

@@ -246,7 +246,9 @@ def test_the_lockstep_simulation_takes_the_setting(monkeypatch: pytest.MonkeyPat
     monkeypatch.setenv("RESIGHT_SIM_RENDERER", "raycast")
     spec = load_scene(None)
     small = replace(spec, texel_m=0.05, clutter=replace(spec.clutter, count=0))
-    monkeypatch.setattr("resight_sim.lockstep.World.load", lambda scene, seed, renderer: World(small, seed, renderer))
+    monkeypatch.setattr(
+        "resight_sim.lockstep.World.load", lambda scene, seed, renderer, *changes: World(small, seed, renderer)
+    )
     assert Simulation(SimConfig(seed=0)).world.renderer == "raycast"
     assert Simulation(SimConfig(seed=0, renderer="gl")).world.renderer == "gl"
     with pytest.raises(ValueError, match="unknown renderer 'vulkan'"):

@@ -150,6 +150,8 @@ class DroneDetector:
             # the rover drives (or has just stopped): the background is re-learned from the first
             # still frames, nothing is detected meanwhile
             self.moving_frames += 1
+            if self.bg is not None:  # the background of the old view is gone: a rebase once still
+                self.rebases += 1
             self.bg, self.bg_depth, self.prev, self.bg_T = None, None, None, None
             return None
         if self.bg is None or self.bg_depth is None or self.prev is None:

@@ -15,10 +15,12 @@ other hosts' routers it is connected to.
 from __future__ import annotations
 
 import json
+import logging
 import os
+import threading
 
 from resight.bus.node import Node
-from resight.runtime import run_service
+from resight.runtime import install_stop_signals, run_service
 from resight.settings import BusSettings
 
 ENV = "RESIGHT_LAUNCHER_ROUTER"
@@ -58,9 +60,26 @@ class Router:
         return {"router.routers": float(len(list(self.node.session.info.routers_zid())))}
 
 
+CLOSE_S = 1.5  # the router keeps nothing: a close that takes longer (clients gone mid-handshake) is cut short
+
+
 def main() -> None:
     bus = settings_from_env()
-    run_service("router", Router, bus=bus, prepare=lambda: None)  # a standby router: imported, waiting
+    stop = install_stop_signals()
+    done = threading.Event()
+
+    def serve() -> None:
+        try:
+            run_service("router", Router, bus=bus, stop=stop, prepare=lambda: None)  # a standby: imported, waiting
+        finally:
+            done.set()
+
+    threading.Thread(target=serve, name="router", daemon=True).start()
+    while not done.wait(0.5):
+        if stop.is_set() and not done.wait(CLOSE_S):
+            logging.getLogger(__name__).warning("router: closing took over %.1f s; exiting", CLOSE_S)
+            logging.shutdown()
+            os._exit(0)
 
 
 if __name__ == "__main__":
