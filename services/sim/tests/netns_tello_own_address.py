@@ -102,6 +102,10 @@ def main() -> int:
             time.sleep(0.1)
         out["frame_shape"] = list(frame.shape) if frame is not None else None
         tello.land()
+        # the "ok" of land can come before the next state datagram (10 Hz) says so: wait for that one
+        deadline = time.monotonic() + 2.0
+        while tello.get_height() != 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
         out["height_after_land_cm"] = tello.get_height()
         tello.streamoff()
         reader.stop()
