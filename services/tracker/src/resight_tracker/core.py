@@ -95,7 +95,7 @@ class DroneTracker:
         # the last range finder reading while flying, levelled (m), and when: a lower bound on the height
         self.range_m = math.nan
         self.range_t_s = -math.inf
-        self.range_max_age_s = 0.5
+        self.range_max_age_s = 0.2  # two state periods: descending at 0.3 m/s an older one bounds too high
         self.range_margin_m = 0.3  # a detection this far below the bound is not the drone
         self.range_fixes = 0  # estimates pulled up to the range finder's bound
         self.detections_below_range = 0  # rover detections refused: below the range finder's bound
