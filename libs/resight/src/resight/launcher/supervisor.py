@@ -143,7 +143,8 @@ class Launcher:
             listen = listen.get("router", [])
         if not listen:
             raise ValueError("the launcher's router has no listen endpoint (RESIGHT_BUS_LISTEN)")
-        self.listen = str(listen[0])
+        self.listen_all = [str(e) for e in listen]
+        self.listen = self.listen_all[0]
         self.router_endpoint = client_endpoint(self.listen)
         self.run_dir, self.data_dir = run_dir, data_dir
         self.instance = instance  # the children's RESIGHT_INSTANCE
@@ -212,14 +213,8 @@ class Launcher:
     def _check_listen_free(self) -> None:
         """RuntimeError naming the endpoint when another process listens there already (the router
         child would fail, and the launcher's client session would join that other router)."""
-        try:
-            listen = json.loads(self.bus.zenoh_config().get_json("listen/endpoints") or "[]")
-        except zenoh.ZError:
-            return
-        if isinstance(listen, dict):
-            listen = listen.get("router", [])
-        for ep in listen:
-            proto, _, rest = str(ep).partition("/")
+        for ep in self.listen_all:
+            proto, _, rest = ep.partition("/")
             host, _, port = rest.split("#", 1)[0].rpartition(":")
             if proto != "tcp" or not port.isdigit():
                 continue
@@ -237,7 +232,7 @@ class Launcher:
     def _client_bus(self) -> BusSettings:
         return BusSettings(
             mode="client", connect=[self.router_endpoint], listen=[], key_prefix=self.bus.key_prefix,
-            connect_timeout_s=0.5, reconnect_s=self.bus.reconnect_s,
+            config_file=None, connect_timeout_s=0.5, reconnect_s=self.bus.reconnect_s,
         )  # fmt: skip
 
     def _join_router(self, child: Child, timeout_s: float = 15.0) -> zenoh.Session:
@@ -278,11 +273,6 @@ class Launcher:
         # A config file is the router's business; children only need the endpoint.
         env.pop("RESIGHT_BUS_CONFIG_FILE", None)
         return env
-
-    @property
-    def services(self) -> dict[str, Child]:
-        """The children but the router."""
-        return {n: c for n, c in self.children.items() if n != ROUTER}
 
     def health_counters(self) -> dict[str, float]:
         with self._lock:
