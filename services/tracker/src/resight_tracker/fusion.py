@@ -62,12 +62,12 @@ class FusionParams:
     lost_sigma_m: float = 1.0
     # gate: a measurement further than this many sigmas from the prediction is rejected
     gate_sigmas: float = 5.0
+    # the range finder (ToF, down), as a lower bound on the height: its noise
+    range_sigma_m: float = 0.03
     # VO fault: VO's frame-to-frame noise is small but its error is not white (a wrong anchor in a
     # repetitive texture is a bias it keeps). When this many rover detections in a row each lie
     # further than ``vo_fault_sigmas`` of the rover's own σ (and at least ``vo_fault_min_m``) from
     # the estimate, and agree with each other, the estimate is re-seated on the rover's detection.
-    # the range finder (ToF, down): the drone is at least this high, whatever is below it
-    range_sigma_m: float = 0.03
     vo_fault_detections: int = 3
     vo_fault_sigmas: float = 2.5
     vo_fault_min_m: float = 0.05
