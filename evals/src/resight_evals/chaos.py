@@ -63,6 +63,7 @@ from resight_evals.landing_live import (
     _workdir,
     blank_row,
     open_node,
+    recording,
     stack_env,
     wait_alive,
 )
@@ -85,6 +86,7 @@ class ChaosConfig:
     services: tuple[str, ...] = DEFAULT_SERVICES
     kill_after_s: float = 12.0  # after START accepted, and once the drone flies
     live: LiveConfig = field(default_factory=lambda: LiveConfig(runs=1, mission_timeout_s=240.0))
+    record: Path | None = None  # an MCAP of the truth, the estimate and the mission's decisions, all runs
 
 
 @dataclass
@@ -327,19 +329,20 @@ def run_chaos(cfg: ChaosConfig) -> dict[str, Any]:
             node = open_node(stack, cfg.live.startup_timeout_s)
             wait_alive(node, stack, sorted(known), cfg.live.startup_timeout_s)
             runner = ChaosRunner(node, cfg, stack)
-            for i, service in enumerate(cfg.services):
-                bar.set_postfix_str(service)
-                seed = cfg.live.seed + i
-                runner.wait_spares(len(spared))
-                try:
-                    rows.append(runner.one(service, seed))
-                except LiveError as exc:
-                    stack.check()
-                    log.warning("%s: %s", service, exc)
-                    rows.append(blank_row(seed, "NOT_RUN", service=service, error=str(exc)))
-                # every service back before the next kill
-                wait_alive(node, stack, sorted(known), cfg.live.startup_timeout_s)
-                bar.update(1)
+            with recording(cfg.record, stack.env):  # one file for every run
+                for i, service in enumerate(cfg.services):
+                    bar.set_postfix_str(service)
+                    seed = cfg.live.seed + i
+                    runner.wait_spares(len(spared))
+                    try:
+                        rows.append(runner.one(service, seed))
+                    except LiveError as exc:
+                        stack.check()
+                        log.warning("%s: %s", service, exc)
+                        rows.append(blank_row(seed, "NOT_RUN", service=service, error=str(exc)))
+                    # every service back before the next kill
+                    wait_alive(node, stack, sorted(known), cfg.live.startup_timeout_s)
+                    bar.update(1)
         finally:
             bar.close()
             if node is not None:
@@ -363,6 +366,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--kill-after", type=float, default=12.0, help="seconds after the start (once flying)")
     parser.add_argument("--timeout", type=float, default=240.0, help="seconds one mission may take")
     parser.add_argument("--live-dir", type=Path, default=None, help="keep the stack's folders and log here")
+    parser.add_argument(
+        "--record", type=Path, default=None, metavar="MCAP",
+        help="record the truth, the tracked pose, drone state and mission status of every run into one MCAP",
+    )  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
@@ -376,6 +383,8 @@ def _rerun_private(args: argparse.Namespace) -> int:
     argv += ["--profile", args.profile]
     if args.live_dir is not None:
         argv += ["--live-dir", str(args.live_dir.resolve())]
+    if args.record is not None:
+        argv += ["--record", str(args.record.resolve())]
     if args.json:
         argv.append("--json")
     # the loopback of the new network namespace is down until brought up
@@ -393,7 +402,7 @@ def run(args: argparse.Namespace) -> int:
         LiveConfig(runs=1), seed=args.seed, mission_timeout_s=args.timeout, workdir=args.live_dir, profile=args.profile
     )
     try:
-        out = run_chaos(ChaosConfig(services=services, kill_after_s=args.kill_after, live=live))
+        out = run_chaos(ChaosConfig(services=services, kill_after_s=args.kill_after, live=live, record=args.record))
     except (LiveError, ValueError) as exc:
         print(f"resight eval chaos: {exc}", file=sys.stderr)
         return 1

@@ -500,6 +500,35 @@ class LiveRunner:
         return row
 
 
+# recorded by ``--record``: enough to follow the estimate against the truth and the mission's decisions
+RECORDED = (
+    keys.SIM_TRUTH_ALL,
+    *(keys.vehicle_any("drone", t) for t in ("pose", "state", "cmd", "ack")),
+    *(keys.vehicle_any("rover", t) for t in ("pose", "odom", "detection")),
+    keys.MISSION_STATUS,
+)
+
+
+@contextlib.contextmanager
+def recording(path: Path | None, env: dict[str, str]) -> Iterator[None]:
+    """``resight record`` of :data:`RECORDED` into ``path`` (an MCAP file) while the block runs, on the
+    bus that ``env`` names; nothing when ``path`` is None."""
+    if path is None:
+        yield
+        return
+    argv = [sys.executable, "-m", "resight.cli", "record", "-o", str(path), "--no-foxglove", *RECORDED]
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        yield
+    finally:
+        proc.send_signal(signal.SIGINT)  # the recorder closes its file on SIGINT
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 @contextlib.contextmanager
 def _workdir(path: Path | None) -> Iterator[Path]:
     if path is not None:

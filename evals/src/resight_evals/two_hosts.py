@@ -34,7 +34,6 @@ import json
 import logging
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import threading
@@ -43,13 +42,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from resight.bus import keys
 from resight.bus.node import Node
 from resight.launcher.profiles import profile_services
 from resight.launcher.status import collect
 from resight.testing.proxy import Counters, LinkProxy
 
-from resight_evals.landing_live import LiveConfig, LiveError, Stack, _workdir, open_node, stack_env
+from resight_evals.landing_live import (
+    LiveConfig,
+    LiveError,
+    Stack,
+    _workdir,
+    open_node,
+    recording,
+    stack_env,
+)
 
 log = logging.getLogger(__name__)
 
@@ -169,15 +175,6 @@ class HostProcess(Stack):
     def check(self) -> None:
         if self.proc is not None and self.proc.poll() is not None:
             raise LiveError(f"{self.name} exited with code {self.proc.returncode}:\n{self.tail()}")
-
-
-# recorded by ``--record``: enough to follow the estimate against the truth and the mission's decisions
-RECORDED = (
-    keys.SIM_TRUTH_ALL,
-    *(keys.vehicle_any("drone", t) for t in ("pose", "state", "cmd", "ack")),
-    *(keys.vehicle_any("rover", t) for t in ("pose", "odom", "detection")),
-    keys.MISSION_STATUS,
-)
 
 
 def resight_argv(*args: str) -> list[str]:
@@ -426,32 +423,22 @@ def run_mission(
 ) -> dict[str, Any]:
     hosts = TwoHosts(workdir, latency_s=latency_s)
     cut: CutLater | None = None
-    recorder: subprocess.Popen[bytes] | None = None
     with hosts:
         startup_s = hosts.wait_alive()
         c0 = hosts.link.counters()
-        if record is not None:  # what a diagnosis needs beside the truth: the estimate, the drone, the mission
-            recorder = subprocess.Popen(
-                resight_argv("record", "-o", str(record), "--no-foxglove", *RECORDED),
-                env=hosts.rover.env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            )  # fmt: skip
-        if cut_after_s is not None:  # from the mission command (its pre-flight included), or from the log line
-            cut = CutLater(hosts.link, cut_after_s, cut_for_s, cut_when_logged, hosts.rover.log_path)
-            cut.arm()
-        try:
-            p = subprocess.run(
-                resight_argv("mission", "run", "--json", "--timeout", str(timeout_s), "--wait-ready", "90"),
-                env=hosts.rover.env, capture_output=True, text=True, timeout=timeout_s + 120,
-            )  # fmt: skip
-        finally:
-            if cut is not None:
-                cut.close()
-            if recorder is not None:
-                recorder.send_signal(signal.SIGINT)  # the recorder closes its file on SIGINT
-                try:
-                    recorder.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    recorder.kill()
+        # what a diagnosis needs beside the truth: the estimate, the drone, the mission (on the rover host)
+        with recording(record, hosts.rover.env):
+            if cut_after_s is not None:  # from the mission command (its pre-flight included), or from the log line
+                cut = CutLater(hosts.link, cut_after_s, cut_for_s, cut_when_logged, hosts.rover.log_path)
+                cut.arm()
+            try:
+                p = subprocess.run(
+                    resight_argv("mission", "run", "--json", "--timeout", str(timeout_s), "--wait-ready", "90"),
+                    env=hosts.rover.env, capture_output=True, text=True, timeout=timeout_s + 120,
+                )  # fmt: skip
+            finally:
+                if cut is not None:
+                    cut.close()
         c1 = hosts.link.counters()
         hosts.check()
         connections = c1.connections

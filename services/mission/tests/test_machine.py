@@ -35,10 +35,19 @@ class World:
         self.sent: list[drone_pb2.DroneCommand] = []
         self.preflight: bool | None = None
         self.scene: bool | None = None
+        self.takeoff_z: float | None = None  # the drone's height reading counts from here
+        self.reports_height = True
+        self.estimate_error = np.zeros(3)  # the tracker's estimate minus the truth
 
     def tof(self) -> float:
         over_deck = abs(self.pos[0] - DECK[0]) < 0.15 and abs(self.pos[1] - DECK[1]) < 0.15
         return float(self.pos[2] - (DECK[2] if over_deck else 0.0) - 0.0205)
+
+    def height(self) -> float:
+        """The Tello's ``h``: above its take-off point, whatever is below."""
+        if not self.reports_height or self.takeoff_z is None or not self.flying:
+            return math.nan
+        return float(self.pos[2] - self.takeoff_z)
 
     def obs(self) -> Observation:
         out, self.outcome = self.outcome, None
@@ -48,7 +57,7 @@ class World:
             tof_m=self.tof(),
             battery_pct=self.battery,
             state_silent_s=0.0 if self.link_cut_at is None else self.t - self.link_cut_at,
-            position_m=self.pos.copy(),
+            position_m=self.pos + self.estimate_error,
             yaw_rad=self.yaw,
             sigma_m=0.01,
             tracking_lost=self.lost,
@@ -60,12 +69,14 @@ class World:
             preflight_ok=self.preflight,
             preflight_reason="test seat",
             scene_sent=self.scene,
+            height_m=self.height(),
         )
 
     def apply(self, cmd: drone_pb2.DroneCommand) -> None:
         self.sent.append(cmd)
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         if cmd.kind == Kind.KIND_TAKEOFF:
+            self.takeoff_z = float(self.pos[2])
             self.flying, self.pos = True, self.pos + [0, 0, 0.8]
         elif cmd.kind == Kind.KIND_LAND:
             self.flying = False
@@ -448,6 +459,102 @@ def test_still_uncertain_after_the_retries_lands_anyway() -> None:
     w.run(steps=800)
     assert sum("too uncertain to land" in t.reason for t in m.history) == 2
     assert m.state == State.LANDED  # never hovering forever over the rover: it lands on its best guess
+
+
+class OffOverTheDeck(World):
+    """The estimate goes wrong on the way back (VO over the deck, a wrong anchor): 50 cm off in x and
+    20 cm high, with a small σ, until ``fixed_after`` returns to the rover have put it right."""
+
+    fixed_after = 10**6
+
+    def obs(self) -> Observation:
+        back = sum(t.to_state == State.APPROACH for t in self.m.history)
+        wrong = self.m.state in (State.APPROACH, State.OVER_DECK, State.DESCEND) and back <= self.fixed_after
+        self.estimate_error = np.array([0.5, 0.0, 0.2]) if wrong else np.zeros(3)
+        return super().obs()
+
+
+def test_a_wrong_estimate_over_the_floor_is_caught_by_the_tof_and_not_landed_on() -> None:
+    """The chaos run's 51 cm landing: the estimate said "over the deck, 0.2 cm off" with σ 1.6 cm
+    while the drone hung over the floor. The ToF reads the floor there; the drone's own height
+    reading says the surface below is 24 cm under the deck's, so it does not descend there; once the
+    rover's fix puts the estimate right it lands on the deck."""
+    m = machine()
+    w = OffOverTheDeck(m)
+    w.fixed_after = 2
+    assert m.request(MC.KIND_START, w.obs())[0]
+    w.run(steps=1200)
+    assert m.state == State.LANDED
+    assert np.hypot(*(w.pos[:2] - DECK[:2])) <= MissionConfig().land_tolerance_m + 1e-9
+    # never a descent over the floor; the way back to the rover came from the ToF's verdict
+    assert not any(t.to_state == State.DESCEND and "+0 cm" not in t.reason for t in m.history)
+    refixes = [t for t in m.history if "no ToF jump" in t.reason]
+    assert len(refixes) == 2 and all(t.to_state == State.HOVER_REACQUIRE for t in refixes)
+
+
+def test_without_the_height_reading_the_estimate_alone_decides_and_lands_on_the_floor() -> None:
+    """The same wrong estimate with no height reading: the fall-back (the estimate's height above
+    the floor) sees a 22 cm jump and lands 50 cm off — what the check above prevents."""
+    m = machine()
+    w = OffOverTheDeck(m)
+    w.reports_height = False
+    assert m.request(MC.KIND_START, w.obs())[0]
+    w.run(steps=1200)
+    assert m.state == State.LANDED
+    assert abs(w.pos[0] - DECK[0] + 0.5) < 0.03 and w.pos[2] < 0.05  # on the floor, 50 cm off
+
+
+def test_the_tof_seeing_the_floor_at_the_land_decision_goes_back_then_lands_where_it_is() -> None:
+    """Sliding off during the descent (the estimate drifts 40 cm once the descent began): each time
+    the ToF shows the floor the drone goes back in front of the rover; after deck_misses_max returns
+    it lands where it is rather than circling until the battery is gone."""
+
+    class Slides(World):
+        def obs(self) -> Observation:
+            self.estimate_error = np.array([0.4, 0.0, 0.0]) if self.m.state == State.DESCEND else np.zeros(3)
+            return super().obs()
+
+    m = machine(deck_misses_max=2)
+    w = Slides(m)
+    assert m.request(MC.KIND_START, w.obs())[0]
+    w.run(steps=1500)
+    misses = [t for t in m.history if "sees the floor" in t.reason]
+    assert [t.to_state for t in misses] == [State.APPROACH, State.APPROACH, State.LANDING]
+    assert "-24 cm from the deck's surface" in misses[0].reason and "miss 1 of 2" in misses[0].reason
+    assert "land where it is" in misses[-1].reason
+    assert m.state == State.LANDED
+
+
+def test_the_height_reading_drifting_does_not_fool_the_deck_check() -> None:
+    """A barometric height drifts: 15 cm by the time the drone is back. The deck's surface is taken
+    again from the floor at the approach point, so the check still sees the deck where it is."""
+
+    class Drifts(World):
+        def height(self) -> float:
+            h = super().height()
+            back = any(t.to_state == State.RETURN for t in self.m.history)
+            return h + 0.15 if back else h
+
+    m = machine()
+    w = Drifts(m)
+    assert m.request(MC.KIND_START, w.obs())[0]
+    w.run()
+    assert m.state == State.LANDED and not any("where the estimate puts the deck" in t.reason for t in m.history)
+    assert np.hypot(*(w.pos[:2] - DECK[:2])) <= MissionConfig().land_tolerance_m + 1e-9
+    assert m._surface_deck_m == pytest.approx(0.15, abs=1e-9)
+
+
+def test_the_deck_surface_survives_a_restart() -> None:
+    m = machine()
+    w = World(m)
+    assert m.request(MC.KIND_START, w.obs())[0]
+    w.run(hook=lambda world: None, steps=8)  # airborne, leaving the rover
+    assert m.state not in (State.PREFLIGHT, State.TAKEOFF)
+    snap = json.loads(json.dumps(m.snapshot()))
+    assert snap["surface_deck_m"] == pytest.approx(0.0, abs=1e-9)
+    m2 = machine()
+    m2.restore(snap, now_s=w.t)
+    assert m2._surface_deck_m == pytest.approx(0.0, abs=1e-9)
 
 
 def test_a_far_waypoint_is_flown_in_legs_no_longer_than_max_leg_m() -> None:

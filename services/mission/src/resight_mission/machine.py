@@ -115,6 +115,10 @@ class MissionConfig:
     settle_s: float = 1.2  # wait after each motion for the estimate to settle
     approach_settle_s: float = 2.5  # hover in front of the rover so its observation is fused
     deck_tof_jump_m: float = 0.12  # ToF change that means "deck below" vs "floor below"
+    # the land decision checks what is below independently of the estimate: the surface under the
+    # ToF (height − ToF) must be the deck's; when it is the floor the estimate is off, and the drone
+    # goes back in front of the rover this many times before it lands where it is
+    deck_misses_max: int = 3
     battery_return_pct: float = 25.0
     battery_min_takeoff_pct: float = 30.0
     link_silence_s: float = 2.0
@@ -163,6 +167,9 @@ class Observation:
     preflight_reason: str = ""
     scene_sent: bool | None = None  # result of the capture action, once done
     rover_moving: bool = False  # the rover is carrying out a drive of ours
+    # the drone's own height above its take-off point (the Tello's ``h``: its barometer and IMU, which
+    # do not follow the ground below as the ToF does); NaN when unknown
+    height_m: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -192,6 +199,9 @@ class MissionMachine:
     _ready_at_s: float = 0.0  # settle until
     _plan: list[Waypoint] = field(default_factory=list)
     _tof_deck_m: float | None = None
+    # the deck's surface below the take-off point's height reading (``height_m − tof_m`` over the deck)
+    _surface_deck_m: float | None = None
+    _deck_misses: int = 0
     _corrections: int = 0
     _lost_since_s: float | None = None
     _resume: State | None = None
@@ -219,6 +229,8 @@ class MissionMachine:
             "history": [[t.t_s, t.from_state.value, t.to_state.value, t.reason] for t in self.history],
             "plan": [[w.x_m, w.y_m, w.z_m, w.yaw_rad, w.capture] for w in self._plan],
             "tof_deck_m": self._tof_deck_m,
+            "surface_deck_m": self._surface_deck_m,
+            "deck_misses": self._deck_misses,
             "corrections": self._corrections,
             "lost_since_s": self._lost_since_s,
             "resume": self._resume.value if self._resume is not None else None,
@@ -254,11 +266,13 @@ class MissionMachine:
                 int(num("retries", 0) or 0),
             )
             entered = num("entered_s", now_s)
+            surface, misses = num("surface_deck_m", None), int(num("deck_misses", 0) or 0)
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"mission checkpoint does not fit this mission machine: {exc!r}") from None
         self.state, self.history, self._plan, self._resume = state, history, plan, resume
         self._tof_deck_m, self._lost_since_s, self._blind_since_s = tof, lost, blind
         self._corrections, self._retries = corrections, retries
+        self._surface_deck_m, self._deck_misses = surface, misses
         self._seq = seq + 1000  # never reuse a request id of the process before
         self._entered_s = now_s if entered is None else entered
         self._action_pending = bool(snap.get("action_pending", False))
@@ -418,7 +432,7 @@ class MissionMachine:
         if req == "start":
             self.history.clear()
             self._plan, self._corrections, self._tof_deck_m = [], 0, None
-            self._retries = 0
+            self._retries, self._deck_misses, self._surface_deck_m = 0, 0, None
             self._blind_since_s = None
             self._go_to(State.PREFLIGHT, obs, "operator started the mission")
             self._action_pending = True
@@ -519,6 +533,9 @@ class MissionMachine:
             return []
         self._unconfirmed_takeoff_s = None
         self._tof_deck_m = obs.tof_m
+        surface = _surface_m(obs)  # the deck's when the drone rose from it, the floor's otherwise
+        if math.isfinite(surface):
+            self._surface_deck_m = surface if self.config.start_on_deck else surface + float(obs.deck_m[2])
         if not self.config.start_on_deck:
             self._go_to(State.APPROACH, obs, f"airborne from the floor (ToF {obs.tof_m:.2f} m): head for the rover")
             return []
@@ -621,6 +638,9 @@ class MissionMachine:
             )
             return [self._cmd(Kind.KIND_HOVER, duration_s=0.5)]
         self._corrections = 0
+        surface = _surface_m(obs)  # the floor here: the deck's surface is its height above it, a reference
+        if math.isfinite(surface):  # seconds old at the land decision whatever the height reading drifted
+            self._surface_deck_m = surface + float(obs.deck_m[2])
         self._go_to(
             State.OVER_DECK,
             obs,
@@ -630,19 +650,36 @@ class MissionMachine:
         act = self._go_body(target - obs.position_m, obs.yaw_rad, "over the deck")
         return [act] if act is not None else []
 
+    def _below(self, obs: Observation) -> tuple[str, float] | None:
+        """What the ToF sees below, judged without the estimate: ("deck" | "floor" | "higher", the
+        surface's height relative to the deck's), from the drone's own height above its take-off
+        point minus the ToF; None when either is unknown."""
+        if self._surface_deck_m is None:
+            return None
+        surface = _surface_m(obs)
+        if not math.isfinite(surface):
+            return None
+        rel = surface - self._surface_deck_m
+        jump = self.config.deck_tof_jump_m
+        return ("floor" if rel < -jump else "higher" if rel > jump else "deck"), rel
+
     def _s_over_deck(self, obs: Observation) -> list[Action]:
         c = self.config
         assert obs.position_m is not None
-        # Over the floor the ToF reads the height above the floor (z = 0); over the deck it reads
-        # less by the deck's height: that jump says "deck below" (III.C).
+        # Over the floor the ToF reads the height above the floor; over the deck it reads less by the
+        # deck's height: that jump says "deck below" (III.C). The drone's own height reading (above
+        # its take-off point) gives the jump without the estimate; the estimate's height above the
+        # floor stands in when that reading is missing.
+        below = self._below(obs)
         floor_reading_m = float(obs.position_m[2])
-        if math.isfinite(obs.tof_m) and obs.tof_m < floor_reading_m - c.deck_tof_jump_m:
+        if below is not None:
+            over, why = below[0] == "deck", f"the surface below is {below[1] * 100:+.0f} cm from the deck's"
+        else:
+            over = math.isfinite(obs.tof_m) and obs.tof_m < floor_reading_m - c.deck_tof_jump_m
+            why = f"{floor_reading_m - obs.tof_m:.2f} m below the floor reading"
+        if over:
             self._corrections = 0
-            self._go_to(
-                State.DESCEND,
-                obs,
-                f"above the deck: ToF {obs.tof_m:.2f} m, {floor_reading_m - obs.tof_m:.2f} m below the floor reading",
-            )
+            self._go_to(State.DESCEND, obs, f"above the deck: ToF {obs.tof_m:.2f} m, {why}")
             return self._s_descend(obs)
         self._corrections += 1
         if self._corrections > 3 * c.max_corrections:
@@ -665,6 +702,20 @@ class MissionMachine:
         err = obs.deck_m[:2] - obs.position_m[:2]
         h = obs.tof_m if math.isfinite(obs.tof_m) and obs.tof_m < 1.5 else obs.position_m[2] - obs.deck_m[2]
         e = float(np.hypot(*err))
+        below = self._below(obs)
+        if below is not None and below[0] != "deck":  # the estimate says deck, the ToF says otherwise
+            what = "the floor" if below[0] == "floor" else "something higher than the deck"
+            seen = f"ToF {obs.tof_m:.2f} m sees {what} ({below[1] * 100:+.0f} cm from the deck's surface)"
+            self._deck_misses += 1
+            if self._deck_misses > c.deck_misses_max:
+                return self._land(obs, f"{seen} after {c.deck_misses_max} returns to the rover: land where it is")
+            self._go_to(
+                State.APPROACH,
+                obs,
+                f"{seen} where the estimate puts the deck, {e * 100:.1f} cm off: back in front of the rover "
+                f"(miss {self._deck_misses} of {c.deck_misses_max})",
+            )
+            return []
         if obs.sigma_m > c.land_max_sigma_m and self._retries < c.landing_retries:
             self._retries += 1
             self._go_to(
@@ -704,6 +755,13 @@ class MissionMachine:
             self._land_sent = True
             return [self._cmd(Kind.KIND_LAND)]
         return []
+
+
+def _surface_m(obs: Observation) -> float:
+    """The height of the surface under the ToF relative to the take-off point's (NaN when unknown)."""
+    if not (math.isfinite(obs.height_m) and math.isfinite(obs.tof_m)):
+        return math.nan
+    return obs.height_m - obs.tof_m
 
 
 def _mission_kinds() -> dict[str, int]:

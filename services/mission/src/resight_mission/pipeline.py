@@ -248,6 +248,7 @@ class MissionPipeline:
             t_s=now,
             flying=bool(st.flying) if st is not None else False,
             tof_m=float(st.tof_m) if st is not None else math.nan,
+            height_m=float(st.height_m) if st is not None else math.nan,
             battery_pct=float(st.battery_pct) if st is not None else 0.0,
             state_silent_s=self.state_silent_s(now, consume),
             position_m=pos,
