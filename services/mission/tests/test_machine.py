@@ -492,6 +492,17 @@ def test_a_wrong_estimate_over_the_floor_is_caught_by_the_tof_and_not_landed_on(
     assert len(refixes) == 2 and all(t.to_state == State.HOVER_REACQUIRE for t in refixes)
 
 
+def test_a_deck_never_found_ends_in_a_landing_after_the_misses_not_an_endless_circle() -> None:
+    m = machine(deck_misses_max=3)
+    w = OffOverTheDeck(m)  # never fixed
+    assert m.request(MC.KIND_START, w.obs())[0]
+    w.run(steps=3000)
+    misses = [t for t in m.history if "no ToF jump" in t.reason]
+    assert [t.to_state for t in misses] == [State.HOVER_REACQUIRE] * 3 + [State.LANDING]
+    assert "miss 3 of 3" in misses[2].reason and "after 3 returns: land" in misses[3].reason
+    assert m.state == State.LANDED
+
+
 def test_without_the_height_reading_the_estimate_alone_decides_and_lands_on_the_floor() -> None:
     """The same wrong estimate with no height reading: the fall-back (the estimate's height above
     the floor) sees a 22 cm jump and lands 50 cm off — what the check above prevents."""

@@ -683,7 +683,15 @@ class MissionMachine:
             return self._s_descend(obs)
         self._corrections += 1
         if self._corrections > 3 * c.max_corrections:
-            self._go_to(State.HOVER_REACQUIRE, obs, "no ToF jump where the deck should be: hover and re-acquire")
+            self._deck_misses += 1
+            if self._deck_misses > c.deck_misses_max:
+                return self._land(obs, f"no ToF jump where the deck should be after {c.deck_misses_max} returns: land")
+            self._go_to(
+                State.HOVER_REACQUIRE,
+                obs,
+                f"no ToF jump where the deck should be: hover and re-acquire (miss {self._deck_misses} of "
+                f"{c.deck_misses_max})",
+            )
             self._resume, self._lost_since_s = State.APPROACH, obs.t_s
             return []
         target = self._deck_frame(obs, 0.0, c.over_deck_height_m)
