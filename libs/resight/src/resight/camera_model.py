@@ -239,11 +239,9 @@ class Undistorter:
         out: F64 = np.asarray(cv2.undistortPoints(p, K, self.model.D, P=K), np.float64).reshape(-1, 2)
         return out
 
-    def image(self, img: U8) -> U8:
+    def _remap(self, img: npt.NDArray[Any], interpolation: int) -> npt.NDArray[Any]:
         import cv2
 
-        if not self.model.distorted:
-            return img
         h, w = img.shape[:2]
         if (w, h) != (self.model.width, self.model.height):
             raise ValueError(f"image is {w}x{h}, the camera {self.model.width}x{self.model.height}")
@@ -252,5 +250,23 @@ class Undistorter:
             m1, m2 = cv2.initUndistortRectifyMap(K, self.model.D, None, K, (w, h), cv2.CV_16SC2)
             self._maps = (np.asarray(m1, np.int16), np.asarray(m2, np.uint16))
         m1, m2 = self._maps
-        out: U8 = np.asarray(cv2.remap(img, m1, m2, cv2.INTER_LINEAR), np.uint8)
+        return np.asarray(cv2.remap(img, m1, m2, interpolation))
+
+    def image(self, img: U8) -> U8:
+        if not self.model.distorted:
+            return img
+        out: U8 = np.asarray(self._remap(img, 1), np.uint8)  # cv2.INTER_LINEAR
+        return out
+
+    def valid(self) -> npt.NDArray[np.bool_]:
+        """The pinhole's pixels whose ray the distorted image saw (the rest :meth:`image` paints black)."""
+        ones = np.ones((self.model.height, self.model.width), np.uint8)
+        return np.asarray(self._remap(ones, 0), np.uint8) > 0 if self.model.distorted else ones > 0
+
+    def depth(self, depth_m: F32) -> F32:
+        """A depth image of this camera on its pinhole: nearest neighbour (blending depths across an
+        edge makes surfaces that are not there); pixels seen outside the distorted image come out 0."""
+        if not self.model.distorted:
+            return depth_m
+        out: F32 = np.asarray(self._remap(np.asarray(depth_m, np.float32), 0), np.float32)  # cv2.INTER_NEAREST
         return out

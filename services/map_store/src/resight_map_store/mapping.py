@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from resight import camera_model
 from resight.geometry import check_intrinsics, image_array, pose_to_T
 from resight.render import PointMap, render
 from resight.render.pointmap import _check_pose
@@ -34,6 +35,8 @@ class Decoded:
     depth_m: npt.NDArray[np.float32] | None
     intr: common_pb2.CameraIntrinsics
     T_world_camera: F64
+    # the pixels that saw the world (None: all); a distorting lens's rectified image has none at its rim
+    valid: npt.NDArray[np.bool_] | None = None
 
 
 def decode_keyframe(kf: map_pb2.MapKeyframe) -> Decoded:
@@ -77,7 +80,20 @@ def decode_keyframe(kf: map_pb2.MapKeyframe) -> Decoded:
         depth = (raw.astype(np.float32) / np.float32(kf.depth_scale)).astype(np.float32)
     elif kf.source != map_pb2.MapKeyframe.SOURCE_DRONE:
         raise ValueError("a rover keyframe needs depth (only drone scenes may come without)")
-    return Decoded(kf.keyframe_id, int(kf.source), rgb, depth, kf.intrinsics, T)
+    intr = kf.intrinsics
+    if camera_model.is_distorted(intr):
+        # a distorting lens's image (a drone's scene, by default the Tello's plumb_bob) onto its pinhole:
+        # the surfels are coloured, and new ones placed, through the pinhole the map is rendered with
+        # (painted as it came, the published Tello lens put the scene's colours up to 8 px, 1.6 px in the
+        # median, from their surfels, with the drone's weight, and the VO anchored on that paint)
+        try:
+            u = camera_model.Undistorter(intr)
+        except ValueError as exc:
+            raise ValueError(f"intrinsics: {exc}") from None
+        rgb, intr, valid = u.image(rgb), u.pinhole, u.valid()
+        depth = None if depth is None else u.depth(depth)  # 0 (no depth) where the lens saw nothing
+        return Decoded(kf.keyframe_id, int(kf.source), rgb, depth, intr, T, valid)
+    return Decoded(kf.keyframe_id, int(kf.source), rgb, depth, intr, T)
 
 
 class MapBuilder:
@@ -118,11 +134,12 @@ class MapBuilder:
         if len(self.map) == 0:
             return 0
         v = render(self.map, d.T_world_camera, d.intr, want={"depth", "ids"}, hole_fill=self.drone_fill_px)
+        depth = v.depth_m if d.valid is None else np.where(d.valid, v.depth_m, np.float32(0.0))
         # colour the surfels the drone sees (their geometry untouched); pixels where the wider fill
         # found a surface but no surfel was drawn become new surfels with the drone's colour
         return self.map.integrate(
             d.rgb,
-            v.depth_m,
+            depth,
             d.intr,
             d.T_world_camera,
             max_depth_m=self.max_depth_m,
