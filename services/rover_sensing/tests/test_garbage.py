@@ -162,8 +162,19 @@ def test_any_rgbd_frame_becomes_a_sample_or_is_refused_by_name(msg: rover_pb2.Rg
     else:
         assert s.rgb.shape == (msg.intrinsics.height, msg.intrinsics.width, 3)
         assert np.all(np.isfinite(s.depth_m))
+        # republished as it came when it can be, and then what re-encoding the arrays would give
+        for img, arr, enc in ((s.color_msg(), s.rgb, "rgb8"), (s.depth_msg(), s.depth_raw, "16UC1")):
+            again = geometry.image_msg(arr, enc)
+            assert (img.width, img.height, img.encoding, img.step, img.data) == (
+                again.width,
+                again.height,
+                again.encoding,
+                again.step,
+                again.data,
+            )
     s = sample_from_frame(g.valid_rgbd_frame(depth_mm=1500))
     assert s.rgb.shape == (6, 8, 3) and float(s.depth_m[3, 4]) == pytest.approx(1.5)
+    assert s.color_image is not None and s.depth_image is not None  # a raw frame passes through
 
 
 # -- the service's queryables: drive commands and resets --------------------------------------------

@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from resight import geometry, vehicles
-from resight.geometry import T_to_pose, image_msg, make_T, rot_z, yaw_of
+from resight.geometry import T_to_pose, make_T, rot_z, yaw_of
 from resight.render import PointMap, View
 from resight.v1 import common_pb2, map_pb2, rover_pb2
 
@@ -166,8 +166,8 @@ class RoverSensingPipeline:
             rover_id=s.rover_id,
             seq=self._seq,
             intrinsics=sample.intrinsics,
-            color=image_msg(sample.rgb, "rgb8"),
-            depth=image_msg(sample.depth_raw, "16UC1"),
+            color=sample.color_msg(),
+            depth=sample.depth_msg(),
             depth_scale=sample.depth_scale,
             odom_T_world_camera=T_to_pose(T_est @ self.localizer.T_base_camera),
             is_keyframe=is_kf,
@@ -225,8 +225,8 @@ class RoverSensingPipeline:
             source=map_pb2.MapKeyframe.SOURCE_ROVER,
             T_world_camera=T_to_pose(dec.T_world_camera),
             intrinsics=sample.intrinsics,
-            color=image_msg(sample.rgb, "rgb8"),
-            depth=image_msg(sample.depth_raw, "16UC1"),
+            color=sample.color_msg(),
+            depth=sample.depth_msg(),
             depth_scale=sample.depth_scale,
         )
         return out

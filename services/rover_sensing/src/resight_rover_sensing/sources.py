@@ -53,7 +53,18 @@ def sample_from_frame(msg: rover_pb2.RgbdFrame) -> RgbdSample:
         intr,
         None,
         odom,
+        color_image=_as_sent(msg.color, "rgb8", 3),
+        depth_image=_as_sent(msg.depth, "16UC1", 2),
     )
+
+
+def _as_sent(img: common_pb2.Image, encoding: str, pixel_bytes: int) -> common_pb2.Image | None:
+    """``img`` itself when it is laid out as ``geometry.image_msg`` lays out the array read from it (raw
+    ``encoding``, rows unpadded; its size already checked), so the frame is republished without
+    re-encoding; None: re-encode from the array."""
+    if img.encoding != encoding or img.step != img.width * pixel_bytes:
+        return None
+    return img
 
 
 class SimCameraSource:

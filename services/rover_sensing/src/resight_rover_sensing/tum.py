@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import numpy.typing as npt
-from resight.geometry import check_intrinsics, intrinsics, make_T, quat_to_R
+from resight.geometry import check_intrinsics, image_msg, intrinsics, make_T, quat_to_R
 from resight.v1 import common_pb2
 
 
@@ -37,6 +37,18 @@ class RgbdSample:
     intrinsics: common_pb2.CameraIntrinsics
     T_world_camera_truth: npt.NDArray[np.float64] | None = None  # ground truth when the source has it
     T_world_camera_odom: npt.NDArray[np.float64] | None = None  # what odometry claims, when known
+    # the raw rgb8 / 16UC1 images ``rgb`` and ``depth_raw`` were read from, when they came as such over
+    # the bus: republished as they are (no re-encoding; what ``geometry.image_msg`` of the arrays gives)
+    color_image: common_pb2.Image | None = None
+    depth_image: common_pb2.Image | None = None
+
+    def color_msg(self) -> common_pb2.Image:
+        """``rgb`` as an rgb8 Image message."""
+        return self.color_image if self.color_image is not None else image_msg(self.rgb, "rgb8")
+
+    def depth_msg(self) -> common_pb2.Image:
+        """``depth_raw`` as a 16UC1 Image message."""
+        return self.depth_image if self.depth_image is not None else image_msg(self.depth_raw, "16UC1")
 
 
 def _lines(path: Path) -> Iterator[tuple[int, list[str]]]:
