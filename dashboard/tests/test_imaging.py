@@ -6,6 +6,7 @@ import math
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 import pytest
 from resight_dashboard import imaging
 
@@ -117,11 +118,11 @@ def test_16uc1_colour_table_equals_colorize_depth_of_the_metres(scale: float, ma
     depth = rng.integers(0, 65536, (37, 53), dtype=np.uint16)
     depth[::5] = 0  # holes
     depth[0, :3] = (1, 65535, round(max_m * scale))
-    bgr = imaging.colorize_depth_u16_bgr(depth, scale, max_m)
+    lut_rgb = imaging.colorize_depth_u16_rgb(depth, scale, max_m)
     rgb = imaging.colorize_depth(imaging.depth_to_m(depth, "16UC1", scale), max_m)
-    assert bgr.shape == (37, 53, 3) and bgr.dtype == np.uint8
-    assert np.array_equal(bgr[..., ::-1], rgb)
-    assert (bgr[5::5] == 0).all()
+    assert lut_rgb.shape == (37, 53, 3) and lut_rgb.dtype == np.uint8
+    assert np.array_equal(lut_rgb, rgb)
+    assert (lut_rgb[5::5] == 0).all()
 
 
 def test_16uc1_stats_equal_the_median_and_ratio_of_the_measured_metres() -> None:
@@ -150,10 +151,80 @@ def test_jpeg_scaled_scales_then_reorders_and_decode_reduces_only_down_to_the_ta
         assert back[:, :300, 2].mean() > 200 and back[:, :300, 0].mean() < 50  # red left
         assert back[:, 340:, 0].mean() > 200 and back[:, 340:, 2].mean() < 50  # blue right
     big = imaging.jpeg_rgb(rgb, 90)
-    assert imaging.decode_jpeg_bgr(big, 960, 720, 640).shape == (720, 960, 3)  # 1/2 would be below 640
-    assert imaging.decode_jpeg_bgr(big, 960, 720, 480).shape == (360, 480, 3)  # 1/2 is exactly enough
-    assert imaging.decode_jpeg_bgr(big, 960, 720, 200).shape == (180, 240, 3)  # 1/4 (1/8 would be 120)
-    assert imaging.decode_jpeg_bgr(big, 960, 720, 100).shape == (90, 120, 3)  # 1/8
-    assert imaging.decode_jpeg_bgr(big, 0, 0, 100).shape == (720, 960, 3)  # size unknown: full
+    assert imaging.decode_jpeg_rgb(big, 960, 720, 640).shape == (720, 960, 3)  # 1/2 would be below 640
+    assert imaging.decode_jpeg_rgb(big, 960, 720, 480).shape == (360, 480, 3)  # 1/2 is exactly enough
+    assert imaging.decode_jpeg_rgb(big, 960, 720, 200).shape == (180, 240, 3)  # 1/4 (1/8 would be 120)
+    assert imaging.decode_jpeg_rgb(big, 960, 720, 100).shape == (90, 120, 3)  # 1/8
+    assert imaging.decode_jpeg_rgb(big, 0, 0, 100).shape == (720, 960, 3)  # size unknown: full
+    left = imaging.decode_jpeg_rgb(big, 960, 720, 100)[:, :50].reshape(-1, 3).mean(axis=0)
+    assert left[0] > 200 and left[2] < 50  # red stays red: RGB order
     with pytest.raises(ValueError, match="undecodable"):
-        imaging.decode_jpeg_bgr(b"not a jpeg", 960, 720, 640)
+        imaging.decode_jpeg_rgb(b"not a jpeg", 960, 720, 640)
+    with pytest.raises(ValueError, match="undecodable"):
+        imaging.decode_jpeg_rgb(big[: len(big) // 2], 960, 720, 640)  # cut short
+    with pytest.raises(ValueError, match="undecodable"):
+        imaging.decode_png(big)  # a JPEG is not a PNG
+
+
+# --- the same results as OpenCV, which the dashboard used before (its image now holds no OpenCV) ---------
+
+
+def _photo(rng: np.random.Generator, h: int, w: int) -> npt.NDArray[np.uint8]:
+    """Smooth gradients, a hard edge and noise: what a camera frame has."""
+    yy, xx = np.mgrid[0:h, 0:w]
+    img = np.stack([xx * 255 / w, yy * 255 / h, np.where(xx > w // 3, 200, 30)], axis=-1)
+    return np.clip(img + rng.normal(0, 12, img.shape), 0, 255).astype(np.uint8)
+
+
+def test_turbo_table_is_opencvs() -> None:
+    ref = cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(1, -1), cv2.COLORMAP_TURBO)[0]
+    assert np.array_equal(imaging.TURBO_RGB, ref[:, ::-1])
+    assert imaging.TURBO_RGB[0].tolist() == [48, 18, 59] and imaging.TURBO_RGB[255].tolist() == [122, 4, 3]
+
+
+@pytest.mark.parametrize(
+    ("w", "h", "max_side"), [(960, 720, 640), (960, 720, 480), (848, 480, 640), (1280, 720, 640), (101, 77, 64)]
+)
+def test_downscales_equal_opencvs_area_and_nearest(w: int, h: int, max_side: int) -> None:
+    rng = np.random.default_rng(w * h)
+    for img in (_photo(rng, h, w), rng.integers(0, 256, (h, w), dtype=np.uint8)):
+        got = imaging.downscale(img, max_side)
+        ref = cv2.resize(img, got.shape[1::-1], interpolation=cv2.INTER_AREA)
+        diff = np.abs(got.astype(int) - ref)
+        assert got.dtype == np.uint8 and diff.max() <= 1 and diff.mean() < 0.01, (diff.max(), diff.mean())
+    for depth in (rng.integers(0, 65536, (h, w), dtype=np.uint16), rng.uniform(0, 9, (h, w)).astype(np.float32)):
+        got = imaging.downscale_nearest(depth, max_side)
+        ref = cv2.resize(depth, got.shape[1::-1], interpolation=cv2.INTER_NEAREST)
+        assert got.dtype == depth.dtype and np.array_equal(got, ref)
+
+
+def test_jpeg_bytes_and_decoded_pixels_equal_opencvs() -> None:
+    rng = np.random.default_rng(3)
+    rgb = _photo(rng, 720, 960)
+    for quality in (75, 90):
+        ok, ref = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality])
+        assert ok and imaging.jpeg_rgb(rgb, quality) == ref.tobytes()
+        assert imaging.jpeg_bgr(np.ascontiguousarray(rgb[..., ::-1]), quality) == ref.tobytes()
+    data = imaging.jpeg_rgb(rgb, 80)
+    buf = np.frombuffer(data, np.uint8)
+    for max_side, flag in (
+        (960, cv2.IMREAD_COLOR),
+        (480, cv2.IMREAD_REDUCED_COLOR_2),
+        (200, cv2.IMREAD_REDUCED_COLOR_4),
+        (100, cv2.IMREAD_REDUCED_COLOR_8),
+    ):
+        ref_rgb = cv2.imdecode(buf, flag)[..., ::-1]
+        assert np.array_equal(imaging.decode_jpeg_rgb(data, 960, 720, max_side), ref_rgb), max_side
+    grey = rgb[..., 1].copy()
+    back = imaging.decode_jpeg_rgb(imaging.jpeg_rgb(grey, 90), 960, 720, 960)
+    assert back.shape == (720, 960, 3) and np.array_equal(back[..., 0], back[..., 2])
+
+
+def test_png_depth_decodes_as_opencv_wrote_it() -> None:
+    rng = np.random.default_rng(4)
+    depth = rng.integers(0, 65536, (240, 320), dtype=np.uint16)
+    ok, png = cv2.imencode(".png", depth, [cv2.IMWRITE_PNG_COMPRESSION, 1])  # as rover_sensing's preview
+    got = imaging.decode_png(png.tobytes())
+    assert ok and got.dtype == np.uint16 and np.array_equal(got, depth)
+    ok, png8 = cv2.imencode(".png", depth.astype(np.uint8))
+    assert np.array_equal(imaging.decode_png(png8.tobytes()), depth.astype(np.uint8))

@@ -376,10 +376,10 @@ class Bridge:
             if msg.color.data:
                 color = msg.color
                 if color.encoding in ("jpeg", "png"):
-                    img = imaging.decode_jpeg_bgr(
+                    img = imaging.decode_jpeg_rgb(
                         color.data, color.width, color.height, self.settings.image_max_side_px
                     )
-                    order = "bgr"
+                    order = "rgb"
                 else:
                     img = np.asarray(geometry.image_array(color))  # a view of the message's bytes
                     order = "bgr" if color.encoding == "bgr8" else "rgb"
@@ -393,21 +393,23 @@ class Bridge:
 
     def _post_depth(self, stream: str, msg: rover_pb2.RgbdFrame, base: dict[str, Any]) -> None:
         """The colourised depth: scaled (nearest) first, then coloured; 16UC1 by one table look-up."""
-        depth = np.asarray(geometry.image_array(msg.depth))
+        if msg.depth.encoding == "png":  # the rover's preview: 16-bit grey PNG (Pillow's, not OpenCV's)
+            depth = imaging.decode_png(msg.depth.data)
+        else:
+            depth = np.asarray(geometry.image_array(msg.depth))
         max_side, max_m = self.settings.image_max_side_px, self.settings.depth_max_m
         if msg.depth.encoding == "16UC1" or (msg.depth.encoding == "png" and depth.dtype == np.uint16):
             small = imaging.downscale_nearest(depth, max_side)
-            bgr = imaging.colorize_depth_u16_bgr(small, msg.depth_scale, max_m)
+            rgb = imaging.colorize_depth_u16_rgb(small, msg.depth_scale, max_m)
             ratio, median = imaging.depth_stats_u16(small, msg.depth_scale)
         else:
             depth_m = imaging.downscale_depth(imaging.depth_to_m(depth, msg.depth.encoding, msg.depth_scale), max_side)
             rgb = imaging.colorize_depth(depth_m, max_m)
-            bgr = np.asarray(rgb[:, :, ::-1])
             valid = depth_m[np.isfinite(depth_m) & (depth_m > 0)]
             ratio = float(valid.size) / max(1, depth_m.size)
             median = float(np.median(valid)) if valid.size else None
         extra = {"valid_ratio": round(ratio, 4), "median_m": finite(median) if median is not None else None}
-        self._post_image(stream, np.ascontiguousarray(bgr), "bgr", {**base, **extra})
+        self._post_image(stream, rgb, "rgb", {**base, **extra})
 
     def _on_video(self, msg: drone_pb2.DroneVideoFrame, key: str) -> None:
         v = self._vehicle(key)
@@ -432,8 +434,8 @@ class Bridge:
                 if pic is None or not self._video_gate.ready(stream, time.monotonic()):
                     return
                 w, h = imaging.fit_size(pic.width, pic.height, max_side)
-                bgr = pic.frame.reformat(width=w, height=h, format="bgr24").to_ndarray()  # one swscale pass
-                self._post_image(stream, np.ascontiguousarray(bgr), "bgr", base)
+                rgb = pic.frame.reformat(width=w, height=h, format="rgb24").to_ndarray()  # one swscale pass
+                self._post_image(stream, np.ascontiguousarray(rgb), "rgb", base)
                 return
             if not self._video_gate.ready(stream, time.monotonic()):
                 return
@@ -442,7 +444,7 @@ class Bridge:
                 return
             if image.encoding in ("jpeg", "png"):
                 self._post_image(
-                    stream, imaging.decode_jpeg_bgr(image.data, image.width, image.height, max_side), "bgr", base
+                    stream, imaging.decode_jpeg_rgb(image.data, image.width, image.height, max_side), "rgb", base
                 )
                 return
             img = np.asarray(geometry.image_array(image))  # a view of the message's bytes
