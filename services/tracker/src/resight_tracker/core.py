@@ -99,6 +99,13 @@ class DroneTracker:
         self.range_margin_m = 0.3  # a detection this far below the bound is not the drone
         self.range_fixes = 0  # estimates pulled up to the range finder's bound
         self.detections_below_range = 0  # rover detections refused: below the range finder's bound
+        # the drone's height reading above its take-off point (m) and when; with the take-off point's
+        # height (the hand-over seat's, None for a track taken over in flight) a measurement of z
+        self.height_m = math.nan
+        self.height_t_s = -math.inf
+        self.height_ref_m: float | None = None
+        self._height_used_t_s = -math.inf
+        self.height_fixes = 0
         self.depth_provider: DepthProvider | None = None
         # the rover's map rendered at a camera pose: (colour, depth m); enables the map-anchored VO
         self.render_provider: RenderProvider | None = None
@@ -112,15 +119,18 @@ class DroneTracker:
         depth_m: npt.NDArray[np.float32],
         sigma_m: float = 0.02,
         yaw_sigma_rad: float = 0.01,
+        height_m: float = 0.0,
     ) -> int:
         """Pre-flight: the seat pose (σ of its position and yaw) and the rendered depth of the rover's
-        map at the drone camera."""
+        map at the drone camera. ``height_m``: the drone's height reading above its take-off point now
+        (0 on the seat; NaN when unknown, e.g. a track taken over in flight: no height measurement)."""
         T_wc = T_world_body @ self.T_body_camera
         n3d = self.vo.start(image, T_wc, depth_m)
         self.filter = DroneFilter(
             T_world_body[:3, 3], geometry.yaw_of(T_world_body), self.params.fusion, sigma_m, yaw_sigma_rad
         )
         self.t_s = t_s
+        self.height_ref_m = float(T_world_body[2, 3]) - height_m if math.isfinite(height_m) else None
         return n3d
 
     # -- asynchronous renders of the map (the renderer service) -----------------------------------
@@ -187,6 +197,29 @@ class DroneTracker:
         else:
             self.range_m = math.nan
 
+    def set_height(self, t_s: float, height_m: float) -> None:
+        """The drone's height reading above its take-off point while flying (DroneState.height_m)."""
+        if math.isfinite(height_m):
+            self.height_m, self.height_t_s = height_m, t_s
+
+    def _height_z(self) -> float | None:
+        """The body's world z the height reading gives now (a reading at most ``range_max_age_s`` old,
+        carried on by the filter's vertical speed), or None."""
+        if self.height_ref_m is None or not math.isfinite(self.height_m):
+            return None
+        age = self.t_s - self.height_t_s
+        if not 0.0 <= age <= self.range_max_age_s:
+            return None
+        return self.height_ref_m + self.height_m + float(self._f().velocity[2]) * age
+
+    def _apply_height(self) -> None:
+        """Each new height reading once into the filter, as a measurement of z."""
+        z = self._height_z()
+        if z is not None and self.height_t_s > self._height_used_t_s:
+            self._height_used_t_s = self.height_t_s
+            if self._f().update_height(z):
+                self.height_fixes += 1
+
     def _range_bound(self) -> float | None:
         if math.isfinite(self.range_m) and self.t_s - self.range_t_s <= self.range_max_age_s:
             return self.range_m
@@ -240,6 +273,7 @@ class DroneTracker:
         T_pred_wc = self.predicted_T_world_body() @ self.T_body_camera
         # the pure-rotation fallback's model is wrong while a translation is commanded
         translating = self.motion is not None and float(np.linalg.norm(self.motion.displacement_body_m)) > 0
+        z_body = self._height_z()
         res = self.vo.step(
             image,
             T_pred_wc,
@@ -249,6 +283,7 @@ class DroneTracker:
             sigma_pred_m=geometry.position_sigma_m(f.position_cov),
             tilt_known=self.attitude_known,
             t_s=t_s,
+            height_camera_m=None if z_body is None else z_body + float(T_pred_wc[2, 3] - f.position[2]),
         )
         vo_used = False
         if res.T_world_camera is not None:
@@ -259,6 +294,7 @@ class DroneTracker:
                 vo_used = f.update_vo(T_wb[:3, 3], geometry.yaw_of(T_wb), res.sigma_m)
         else:
             f.update_vo(None)
+        self._apply_height()
         self._apply_range()
         return self._estimate(res, vo_used, False)
 

@@ -64,6 +64,10 @@ class FusionParams:
     gate_sigmas: float = 5.0
     # the range finder (ToF, down), as a lower bound on the height: its noise
     range_sigma_m: float = 0.03
+    # the drone's height reading above its take-off point (Tello ``h``, whole cm) plus the take-off
+    # point's height, as a measurement of z: its noise (cm rounding, the seat estimate's z, a reading up to
+    # two state periods old)
+    height_sigma_m: float = 0.02
     # VO fault: VO's frame-to-frame noise is small but its error is not white (a wrong anchor in a
     # repetitive texture is a bias it keeps). When this many rover detections in a row each lie
     # further than ``vo_fault_sigmas`` of the rover's own σ (and at least ``vo_fault_min_m``) from
@@ -224,6 +228,20 @@ class DroneFilter:
         H = np.zeros((1, 6))
         H[0, 2] = 1.0
         self.kf.update(np.array([[z_min_m]]), R=np.array([[r * r]]), H=H)  # x = x̄ + K (z − H x̄)
+        return True
+
+    def update_height(self, z_m: float) -> bool:
+        """The drone's own height reading as a measurement of z (σ ``height_sigma_m``), gated like the
+        other measurements (on z alone). True when it was used."""
+        r = self.params.height_sigma_m
+        H = np.zeros((1, 6))
+        H[0, 2] = 1.0
+        y = z_m - float(self.kf.x[2, 0])
+        S = float(self.kf.P[2, 2]) + r * r
+        if y * y > self.params.gate_sigmas**2 * S:
+            self.rejected += 1
+            return False
+        self.kf.update(np.array([[z_m]]), R=np.array([[r * r]]), H=H)  # x = x̄ + K (z − H x̄)
         return True
 
     def reseat(self, position_world_m: npt.ArrayLike, sigma_m: float) -> None:

@@ -316,6 +316,7 @@ class DroneTrackPipeline:
             self.tracker.set_attitude(msg.roll_rad, msg.pitch_rad)
             if self.flying and self.tracker.filter is not None:
                 self.tracker.set_range(self.t_s(msg.header.stamp_ns), msg.tof_m)
+                self.tracker.set_height(self.t_s(msg.header.stamp_ns), msg.height_m)
 
     # -- the checkpoint: a track survives its process ----------------------------------------------
     def checkpoint(self) -> dict[str, object] | None:
@@ -456,6 +457,8 @@ class DroneTrackPipeline:
             view.depth_m,
             sigma_m=max(sigma, 1e-3),
             yaw_sigma_rad=max(yaw_sigma, 1e-3),
+            # on the seat the height reading is 0; a track taken over in flight has no take-off height
+            height_m=math.nan if self.flying else 0.0,
         )
         log.info("drone %s: hand-over %s with %d features on the rover's 3-D points", self.id, h.handover_id, n3d)
         self.tracker, self.handover_id = tr, h.handover_id

@@ -101,6 +101,11 @@ class VoParams:
     # mostly planar view leaves pitch and height nearly interchangeable, the ARS is not ambiguous
     tilt_sigma_rad: float = math.radians(1.0)
     tilt_sigma_px: float = 1.0  # the reprojection error's σ the prior is weighed against
+    # the drone's own height reading (Tello ``h`` above the take-off point, with the take-off point's
+    # height) as a gate on every PnP pose: a pose whose camera is further than this from the height the
+    # reading puts it at is refused. Over the deck, facing far walls over a plain floor, PnP has a second
+    # minimum ~10 cm forward and ~6 cm low that the anchors can lock onto (lock-step hover drift, seed 7)
+    height_gate_m: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -309,6 +314,10 @@ class DroneVO:
         # the world's down direction in the current camera frame from the attitude sensor (roll,
         # pitch), when known: the tilt prior of every PnP pose
         self.gravity_camera: F64 | None = None
+        # the camera centre's world height from the drone's height reading, when known: the gate of
+        # every PnP pose (``height_gate_m``); poses it refused
+        self.height_camera_m: float | None = None
+        self.height_refusals = 0
         # asynchronous anchors (no render provider): the pose a render is wanted at, the one asked
         # for and not answered yet, and an answer delivered for the next step
         self.asynchronous = False
@@ -424,6 +433,7 @@ class DroneVO:
         sigma_pred_m: float | None = None,
         tilt_known: bool = False,
         t_s: float | None = None,
+        height_camera_m: float | None = None,
     ) -> VoResult:
         """Track into ``image``; ``T_world_camera_pred`` is the pose the commanded motion predicts.
 
@@ -439,8 +449,12 @@ class DroneVO:
         position σ) gates the anchor: it may move the pose at most 5σ + 8 cm. ``tilt_known``: the
         predicted pose's roll and pitch come from the attitude sensor; every PnP pose is refined with
         them as a prior (σ ``tilt_sigma_rad``). ``t_s``: the frame's time; with it anchors are
-        ``anchor_period_s`` apart, without it ``anchor_every`` frames."""
+        ``anchor_period_s`` apart, without it ``anchor_every`` frames. ``height_camera_m``: the camera
+        centre's world height from the drone's own height reading; every PnP pose further than
+        ``height_gate_m`` from it is refused."""
         p = self.params
+        known = height_camera_m is not None and math.isfinite(height_camera_m)
+        self.height_camera_m = height_camera_m if known else None
         if t_s is not None:
             if self._frame_t_s is not None:
                 self._frame_dt_s = max(0.0, t_s - self._frame_t_s)
@@ -770,6 +784,10 @@ class DroneVO:
                 p.tilt_sigma_rad,
             )
         if np.linalg.norm(T[:3, 3] - T_pred[:3, 3]) > p.max_jump_m:
+            return None, 0, math.nan, np.zeros(len(X), bool)
+        if self.height_camera_m is not None and abs(float(T[2, 3]) - self.height_camera_m) > p.height_gate_m:
+            self.height_refusals += 1
+            log.debug("PnP pose refused: camera at %.3f m, its height reading %.3f m", T[2, 3], self.height_camera_m)
             return None, 0, math.nan, np.zeros(len(X), bool)
         proj, _ = project(X[mask], self.K, T)
         rms = float(np.sqrt(np.mean(np.sum((proj - uv[mask]) ** 2, axis=1))))
