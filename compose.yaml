@@ -16,6 +16,10 @@ x-build: &build
   dockerfile: deploy/Dockerfile
   # the build reaches PyPI the way the host does (there is no container network)
   network: host
+  args:
+    # the services' base (deploy/Dockerfile): python:3.11-slim-bookworm itself unless a base with the same
+    # Python and no pip is given (make compose-test's stand-in sets it)
+    RUNTIME_IMAGE: ${RESIGHT_RUNTIME_IMAGE:-python:3.11-slim-bookworm}
 
 x-resight-service: &resight-service
   restart: unless-stopped

@@ -6,7 +6,11 @@
 # `runtime` (the base, the non-root user, the settings every service shares) → one image per service: the
 # runtime plus its own venv and, for the simulator alone, the system libraries of its GL cameras and Open3D.
 # The base is Debian bookworm (python:3.11-slim-bookworm) so that the pinned apt versions below exist.
+# RUNTIME_IMAGE: the services' base, by default the same image; one with the same interpreter and no
+# pip, venv or setuptools where there is one (make compose-test's stand-in, deploy/stand-in/base.sh
+# runtime: its python3 is the build image's /usr/bin/python3, which the venvs' interpreter links to).
 ARG PYTHON_IMAGE=python:3.11-slim-bookworm
+ARG RUNTIME_IMAGE=${PYTHON_IMAGE}
 
 # ---------------------------------------------------------------------------------------------------------
 FROM ${PYTHON_IMAGE} AS builder
@@ -16,6 +20,10 @@ SHELL ["/bin/bash", "-o", "pipefail", "-c"]
 # the registry as the host does. Only this stage has them; no image a service runs carries them.
 COPY deploy/ca/ /usr/local/share/ca-certificates/
 RUN update-ca-certificates >/dev/null
+# binutils: slim-venv's strip (no image a service runs carries it)
+RUN apt-get update \
+ && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends binutils=2.40-2 \
+ && rm -rf /var/lib/apt/lists/* /var/cache/apt/*
 ENV SSL_CERT_FILE=/etc/ssl/certs/ca-certificates.crt \
     PIP_CERT=/etc/ssl/certs/ca-certificates.crt \
     UV_SYSTEM_CERTS=1 \
@@ -35,8 +43,8 @@ COPY libs libs
 COPY services services
 COPY dashboard dashboard
 COPY evals/pyproject.toml evals/pyproject.toml
-# what no running service loads (tests, stubs, Open3D's GUI and ML parts, Dash's JavaScript), taken out of
-# each venv before it is copied into its image
+# what no running service loads (tests, stubs, Open3D's GUI and ML parts, Dash's JavaScript) and the
+# symbol tables of the extension modules that ship them, taken out of each venv before it is copied
 COPY deploy/slim-venv.sh /usr/local/bin/slim-venv
 
 # ---------------------------------------------------------------------------------------------------------
@@ -99,7 +107,7 @@ RUN --mount=type=cache,target=/root/.cache/uv uv sync --frozen --no-dev --no-edi
  && slim-venv /app/.venv
 
 # ---------------------------------------------------------------------------------------------------------
-FROM ${PYTHON_IMAGE} AS runtime
+FROM ${RUNTIME_IMAGE} AS runtime
 # a numeric user (hadolint DL3066: a name cannot be checked for being non-root)
 RUN useradd --uid 10001 --gid 0 --home-dir /app --no-create-home --shell /usr/sbin/nologin resight \
  && mkdir -p /app /run/resight /data /var/cache/resight/numba \

@@ -4,7 +4,8 @@
 #   2. starts a Docker daemon when none answers (and stops it at the end): no bridge, no iptables rules —
 #      every container shares the host's network and listens on 127.0.0.1 (compose.yaml)
 #   3. the base images: used when present, pulled with RESIGHT_COMPOSE_PULL=1, otherwise built locally
-#      (deploy/stand-in/images.sh: a Debian bookworm python:3.11-slim-bookworm, a Zenoh router eclipse/zenoh)
+#      (deploy/stand-in/images.sh: a Debian bookworm python:3.11-slim-bookworm, a Zenoh router eclipse/zenoh,
+#      and on the stand-in the services' base resight/python-runtime:3.11-bookworm: the same Python, no pip)
 #   4. docker compose build (every image once), up -d with RESIGHT_ENV=prod and a generated dashboard token
 #   5. waits for the router's healthcheck and every service's liveliness (resight status --json, run inside
 #      the dashboard's container), resight doctor --profile ground in the map store's (every check passes),
@@ -116,6 +117,13 @@ if [ ${#need[@]} -gt 0 ]; then
   say "building local stand-ins for ${need[*]}"
   deploy/stand-in/images.sh "$ZENOH_VERSION" "${need[@]}"
 fi
+# the services' base: on the local stand-in, its twin with the same Python and no pip, venv or setuptools
+# (the official image is used as it is: compose.yaml's RESIGHT_RUNTIME_IMAGE defaults to it)
+if [[ "$(docker image inspect -f '{{.Comment}}' python:3.11-slim-bookworm)" == "resight stand-in"* ]]; then
+  export RESIGHT_RUNTIME_IMAGE=resight/python-runtime:3.11-bookworm
+  docker image inspect "$RESIGHT_RUNTIME_IMAGE" >/dev/null 2>&1 \
+    || deploy/stand-in/images.sh "$ZENOH_VERSION" "$RESIGHT_RUNTIME_IMAGE"
+fi
 stage "base images"
 
 # --- 4. build and up -----------------------------------------------------------------------------------
@@ -219,7 +227,7 @@ stage dashboard
 
 # --- 6. report, down -----------------------------------------------------------------------------------
 say "images:"
-docker images --format '{{.Repository}}:{{.Tag}} {{.Size}}' | grep -E '^(resight-|eclipse/zenoh|python:3.11-slim)' | sort >&2
+docker images --format '{{.Repository}}:{{.Tag}} {{.Size}}' | grep -E '^(resight-|resight/python-runtime|eclipse/zenoh|python:3.11-slim)' | sort >&2
 compose down -v --remove-orphans >/dev/null 2>&1
 stage down
 say "stage times (cumulative): $(IFS=';'; echo "${TIMES[*]}")"

@@ -5,7 +5,11 @@
 # - Open3D's GUI resources (fonts, materials, IBL maps), its TensorFlow / PyTorch ops, its ML and
 #   examples folders: the simulator uses its ray caster (open3d.t.geometry.RaycastingScene) only;
 # - the JavaScript (and source maps) of Dash and plotly.js and plotly's sample datasets: Open3D's
-#   import loads their Python modules (its draw_plotly), nothing ever serves or writes a page.
+#   import loads their Python modules (its draw_plotly), nothing ever serves or writes a page;
+# - the symbol tables (.symtab, debugging sections) of the shared objects that still have them: llvmlite's
+#   LLVM, zenoh's and the Foxglove SDK's Rust libraries, PyAV's, Pillow's and NumPy's extension modules.
+#   `strip --strip-unneeded` keeps every dynamic symbol the loader resolves; the libraries auditwheel
+#   bundled (the *.libs folders, their paths patched by patchelf) are left as they are, already stripped.
 set -eu
 venv=${1:?usage: slim-venv.sh VENV}
 sp=$(echo "$venv"/lib/python3.*/site-packages)
@@ -19,4 +23,9 @@ if [ -d "$sp/open3d" ]; then
 fi
 [ -d "$sp/dash" ] && find "$sp/dash" \( -name '*.js' -o -name '*.map' \) -delete
 rm -rf "$sp/plotly/package_data/datasets" "$sp/plotly/package_data/plotly.min.js"
+if command -v strip >/dev/null; then
+  find "$sp" -path '*.libs' -prune -o \( -name '*.so' -o -name '*.so.*' \) -type f -print | while read -r so; do
+    if readelf -S "$so" 2>/dev/null | grep -q '\.symtab'; then strip --strip-unneeded "$so"; fi
+  done
+fi
 echo "slim-venv: $venv $before MB -> $(du -sm "$venv" | cut -f1) MB" >&2

@@ -164,6 +164,27 @@ def test_apt_versions_pinned_and_caches_writable() -> None:
     assert "chown -R 10001:0 /run/resight /data /var/cache/resight" in runtime
 
 
+def test_services_start_from_the_runtime_base_and_build_tools_stay_in_the_builder(
+    compose: dict[str, dict[str, dict[str, object]]],
+) -> None:
+    # the services' base is its own build argument, the build image by default (the official image has
+    # pip); compose passes it on, and make compose-test sets it to the stand-in's pip-less twin
+    assert "ARG PYTHON_IMAGE=python:3.11-slim-bookworm\nARG RUNTIME_IMAGE=${PYTHON_IMAGE}\n" in DOCKERFILE
+    assert re.findall(r"^FROM (\S+) AS runtime$", DOCKERFILE, re.M) == ["${RUNTIME_IMAGE}"]
+    assert re.findall(r"^FROM \$\{PYTHON_IMAGE\} AS (\S+)$", DOCKERFILE, re.M) == ["builder"]
+    for name in SERVICES:
+        build = compose["services"][name]["build"]
+        assert isinstance(build, dict)
+        assert build["args"] == {"RUNTIME_IMAGE": "${RESIGHT_RUNTIME_IMAGE:-python:3.11-slim-bookworm}"}, name
+    script = (DEPLOY / "compose-test.sh").read_text()
+    assert "export RESIGHT_RUNTIME_IMAGE=resight/python-runtime:3.11-bookworm" in script
+    stand_in = (DEPLOY / "stand-in/base.sh").read_text()
+    runtime = re.search(r"^  runtime\)\n    include=(\S+)", stand_in, re.M)
+    assert runtime and "pip" not in runtime.group(1) and "venv" not in runtime.group(1)
+    # slim-venv's strip comes from binutils, installed in the builder alone
+    assert "binutils=" in _stage("builder") and DOCKERFILE.count("binutils=") == 1
+
+
 def test_everything_on_loopback(compose: dict[str, dict[str, dict[str, object]]]) -> None:
     for name, svc in compose["services"].items():
         assert svc["network_mode"] == "host", name
