@@ -279,3 +279,82 @@ def test_video_frames_are_the_pictures_yuv(gl_world: World) -> None:
         for pkt in dec.parse(enc.encode(yuv)):
             frames += [f.to_ndarray(format="rgb24") for f in dec.decode(pkt)]
     assert frames and np.abs(frames[-1].astype(int) - rgb).mean() < 6
+
+
+def _full_draw(
+    world: World, T: F64, intr: common_pb2.CameraIntrinsics, ex: tuple[str, ...], poses: dict[str, F64 | None]
+) -> tuple[U8, F32]:
+    """The frame drawn in full, the bodies then the room (what a moving camera gets): past the room cache."""
+    renderer = world._gl
+    assert renderer is not None
+
+    def full(sid: int, P: F64, draws: list[gl.Draw], w: int, h: int, mode: str = "rgbd") -> tuple[U8, F32 | None]:
+        return renderer._call(lambda c: c._draw(c.scenes[sid], P, draws, w, h, mode))
+
+    real = renderer.render
+    renderer.render = full  # type: ignore[method-assign]
+    try:
+        return world.render_gl(T, intr, ex, poses)
+    finally:
+        renderer.render = real  # type: ignore[method-assign]
+
+
+def test_a_camera_standing_still_draws_the_room_once_and_the_same_frames(gl_world: World) -> None:
+    """The parked rover's camera keeps the room's picture and draws only the bodies over it: every frame is
+    the full draw's, bit for bit, while the drone flies through the view — in front of the room, partly
+    hidden behind the furniture, half out of the picture, at the camera's lens (the whole window), out of
+    sight and gone; and a camera that moves draws in full again."""
+    rover = body_pose(0.0, 0.0, 0.0, 0.0)
+    T = camera_from_body(rover, bodies.ROVER_CAMERA_IN_BASE_M)
+    intr = rover_intrinsics()
+    cam = T[:3, 3]
+    rng = np.random.default_rng(12)
+    drones: list[F64 | None] = [
+        make_T(rot_z(0.3), (1.2, 0.0, 0.4)),  # ahead, in front of the room
+        make_T(rot_z(-0.8) @ _rot_x(0.2), (2.6, 0.4, 0.3)),  # further, near the furniture
+        make_T(np.eye(3), (1.0, 0.55, 0.35)),  # at the picture's edge
+        make_T(np.eye(3), (cam[0] + 0.05, cam[1], cam[2])),  # in the lens: reaches the near plane
+        make_T(np.eye(3), (-1.5, 0.0, 0.5)),  # behind the camera: out of sight
+        None,  # gone (hidden)
+    ]
+    for _ in range(6):  # and random poses in the view
+        x, y, z = rng.uniform(0.5, 4.0), rng.uniform(-1.2, 1.2), rng.uniform(0.05, 1.5)
+        drones.append(make_T(rot_z(rng.uniform(-3, 3)) @ _rot_x(rng.uniform(-0.3, 0.3)), (x, y, z)))
+    g = gl_world._gl
+    assert g is not None
+    frames = 0
+    for Td in drones:
+        poses: dict[str, F64 | None] = {"rover/0": rover, "drone/0": Td}
+        want = _full_draw(gl_world, T, intr, ("rover/0",), poses)
+        for _ in range(2):  # the first frame of a view may be drawn in full; the second is the room's
+            got = gl_world.render_gl(T, intr, ("rover/0",), poses)
+            assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+            frames += 1
+    seen = g._call(lambda gl_: [r.key for r in gl_.rooms.values()])
+    assert len(seen) >= 1  # the still camera's room was kept
+    assert frames == 2 * len(drones)
+    # the drone was in the picture in some of the frames (else the test shows nothing)
+    visible = [
+        Td
+        for Td in drones
+        if Td is not None and _full_draw(gl_world, T, intr, ("rover/0",), {"rover/0": rover, "drone/0": Td})[1].any()
+    ]
+    assert len(visible) >= 6
+    moved = _look_at((0.2, 0.1, 0.5), (3.0, 0.5, 0.4))
+    poses = {"rover/0": rover, "drone/0": drones[0]}
+    got = gl_world.render_gl(moved, intr, ("rover/0",), poses)
+    want = _full_draw(gl_world, moved, intr, ("rover/0",), poses)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
+def test_screen_rect_holds_what_a_box_draws() -> None:
+    intr = rover_intrinsics()
+    P = gl.projection(intr)
+    lo, hi = np.array([-0.1, -0.1, -0.1], np.float32), np.array([0.1, 0.1, 0.1], np.float32)
+    M = make_T(np.eye(3), (0.0, 0.0, 2.0))  # 2 m ahead on the axis: fx * 0.1 / 1.9 px either side of cx
+    x, y, w, h = gl.screen_rect([((lo, hi), M)], P, intr.width, intr.height) or (0, 0, 0, 0)
+    half = intr.fx * 0.1 / 1.9
+    assert x == math.floor(intr.cx + 0.5 - half) - 1 and x + w == math.ceil(intr.cx + 0.5 + half) + 1
+    assert y == math.floor(intr.cy + 0.5 - intr.fy * 0.1 / 1.9) - 1
+    assert gl.screen_rect([((lo, hi), make_T(np.eye(3), (0.0, 0.0, 0.05)))], P, 640, 480) == (0, 0, 640, 480)
+    assert gl.screen_rect([((lo, hi), make_T(np.eye(3), (50.0, 0.0, 2.0)))], P, 640, 480) is None

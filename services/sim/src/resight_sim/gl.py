@@ -40,6 +40,7 @@ import ctypes
 import ctypes.util
 import itertools
 import logging
+import math
 import os
 import queue
 import threading
@@ -79,6 +80,7 @@ _GL_UNSIGNED_BYTE = 0x1401
 _GL_FLOAT = 0x1406
 _GL_COLOR_ATTACHMENT0 = 0x8CE0
 _GL_PACK_ALIGNMENT = 0x0D05
+_GL_DEPTH_COMPONENT = 0x1902
 
 _VERTEX = """
 #version 430
@@ -216,6 +218,42 @@ def packed_texels(texels: U8) -> npt.NDArray[np.uint32]:
     return out.view("<u4").reshape(-1)
 
 
+@dataclass(frozen=True)
+class RoomCache:
+    """The room alone from one view (``key``: the projection and the room's model matrix): colour, camera
+    z and the depth buffer (window depth) as the full draw leaves them where no body is in front."""
+
+    key: bytes
+    rgb: U8
+    z: F32
+    d: F32
+
+
+def screen_rect(boxes: list[tuple[tuple[F32, F32], F64]], P: F64, w: int, h: int) -> tuple[int, int, int, int] | None:
+    """The window rectangle (x, y, width, height; y = image row) that holds every pixel the boxes (each
+    (lo, hi) in its model frame, with its model -> camera matrix) can draw, a pixel of margin round it;
+    the whole window when a box reaches the near plane; None when none can draw a pixel."""
+    x0 = y0 = math.inf
+    x1 = y1 = -math.inf
+    for (lo, hi), M in boxes:
+        corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        pc = corners @ M.T
+        if np.any(pc[:, 2] <= NEAR_M):
+            return 0, 0, w, h
+        clip = pc @ P.T
+        u = (clip[:, 0] / clip[:, 3] + 1.0) * (w / 2.0)
+        v = (clip[:, 1] / clip[:, 3] + 1.0) * (h / 2.0)
+        x0, x1 = min(x0, float(u.min())), max(x1, float(u.max()))
+        y0, y1 = min(y0, float(v.min())), max(y1, float(v.max()))
+    if not boxes or x0 >= w + 1 or y0 >= h + 1 or x1 <= -1 or y1 <= -1:
+        return None
+    ix0, iy0 = max(0, math.floor(x0) - 1), max(0, math.floor(y0) - 1)
+    ix1, iy1 = min(w, math.ceil(x1) + 1), min(h, math.ceil(y1) + 1)
+    if ix1 <= ix0 or iy1 <= iy0:
+        return None
+    return ix0, iy0, ix1 - ix0, iy1 - iy0
+
+
 class _Scene:
     """GL-thread objects of one world: the texel buffer, the vertices, the draw ranges."""
 
@@ -240,6 +278,8 @@ class _Scene:
         # shading what the depth test already hides: ~15 % of a frame's cost here)
         room = next(p for p in parts if not p.name)
         self.room_first = self.ranges[""][0]
+        # each body's box in its own frame: where on the screen it can draw (RoomCache)
+        self.boxes = {p.name: (p.positions.min(axis=0), p.positions.max(axis=0)) for p in parts if p.name}
         self.centres = room.positions.reshape(-1, 3, 3).mean(axis=1)
         self.vbo = ctx.buffer(rec.tobytes())
         self.shade = ctx.buffer(shade.tobytes())
@@ -294,6 +334,9 @@ class _Gl:
         }
         self.uniforms = {m: (_uniform(p, "P"), _uniform(p, "M")) for m, p in self.progs.items()}
         self.scenes: dict[int, _Scene] = {}
+        # a camera standing still (the parked rover's): its room picture, kept per (scene, width, height)
+        self.rooms: dict[tuple[int, int, int], RoomCache] = {}
+        self.room_seen: dict[tuple[int, int, int], bytes] = {}  # the last view drawn in full
         self.fbos: dict[tuple[int, int, str], tuple[moderngl.Framebuffer, ...]] = {}
         lib = ctypes.CDLL(ctypes.util.find_library("GL") or "libGL.so.1")
         # ctypes releases the GIL for the call: llvmpipe rasterises the frame inside glReadPixels
@@ -339,12 +382,72 @@ class _Gl:
             self.fbos[key] = fbos
         return fbos
 
-    def _read(self, attachment: int, w: int, h: int, fmt: int, typ: int, out: npt.NDArray[Any]) -> None:
+    def _read(self, attachment: int, x: int, y: int, w: int, h: int, fmt: int, typ: int, out: npt.NDArray[Any]) -> None:
         self.read_buffer(_GL_COLOR_ATTACHMENT0 + attachment)
-        self.read_pixels(0, 0, w, h, fmt, typ, out.ctypes.data)
+        self.read_pixels(x, y, w, h, fmt, typ, out.ctypes.data)
 
     def render(self, scene_id: int, P: F64, draws: list[Draw], w: int, h: int, mode: str) -> tuple[U8, F32 | None]:
         scene = self.scenes[scene_id]
+        if mode == "rgbd" and draws and not draws[-1].name and draws[-1].shade is None:
+            slot = (scene_id, w, h)
+            key = P.tobytes() + draws[-1].M.tobytes()
+            room = self.rooms.get(slot)
+            if room is None or room.key != key:
+                if self.room_seen.get(slot) != key:  # the camera moved: draw it all
+                    self.room_seen[slot] = key
+                    return self._draw(scene, P, draws, w, h, mode)
+                # the same view as the last frame: keep the room's picture, draw only the bodies over it
+                if len(self.rooms) >= 4:
+                    self.rooms.pop(next(iter(self.rooms)))
+                room = self.rooms[slot] = self._room(scene, P, draws[-1], w, h, key)
+            return self._over_room(scene, room, P, draws[:-1], w, h)
+        return self._draw(scene, P, draws, w, h, mode)
+
+    def _room(self, scene: _Scene, P: F64, draw: Draw, w: int, h: int, key: bytes) -> RoomCache:
+        rgb, z = self._draw(scene, P, [draw], w, h, "rgbd")
+        assert z is not None
+        d = np.empty((h, w), np.float32)
+        self.read_pixels(0, 0, w, h, _GL_DEPTH_COMPONENT, _GL_FLOAT, d.ctypes.data)
+        return RoomCache(key, rgb, z, d)
+
+    def _over_room(
+        self, scene: _Scene, room: RoomCache, P: F64, bodies: list[Draw], w: int, h: int
+    ) -> tuple[U8, F32 | None]:
+        """The frame of ``room`` with ``bodies`` drawn in it: each pixel a body's where one is drawn and the
+        room's depth buffer is not strictly nearer, as when the bodies are drawn first and the room after."""
+        rgb, z = room.rgb.copy(), room.z.copy()
+        rect = screen_rect([(scene.boxes[b.name], b.M) for b in bodies], P, w, h)
+        if rect is None:
+            return rgb, z
+        x0, y0, rw, rh = rect
+        fbos = self.fbo(w, h, "rgbd")
+        fbos[0].scissor = rect  # clears and draws stay inside the bodies' rectangle
+        try:
+            b_rgb, b_z = self._draw(scene, P, bodies, w, h, "rgbd", rect)
+        finally:
+            fbos[0].scissor = None
+        assert b_z is not None
+        b_d = np.empty((rh, rw), np.float32)
+        self.read_pixels(x0, y0, rw, rh, _GL_DEPTH_COMPONENT, _GL_FLOAT, b_d.ctypes.data)
+        sub = np.s_[y0 : y0 + rh, x0 : x0 + rw]
+        # a body's fragment passed the clear (1.0); the room's wins only when strictly nearer (drawn after)
+        mask = (b_d < 1.0) & (b_d <= room.d[sub])
+        rgb[sub][mask] = b_rgb[mask]
+        z[sub][mask] = b_z[mask]
+        return rgb, z
+
+    def _draw(
+        self,
+        scene: _Scene,
+        P: F64,
+        draws: list[Draw],
+        w: int,
+        h: int,
+        mode: str,
+        rect: tuple[int, int, int, int] | None = None,
+    ) -> tuple[U8, F32 | None]:
+        """Draw ``draws`` in the framebuffer of (w, h, mode) and read back the frame (or ``rect`` of it:
+        x, y, width, height)."""
         fbos = self.fbo(w, h, mode)
         fbos[0].use()
         self.ctx.enable_only(moderngl.DEPTH_TEST)  # no culling, no blending
@@ -368,16 +471,17 @@ class _Gl:
         self.pixel_store(_GL_PACK_ALIGNMENT, 1)
         if mode == "i420":
             yuva = np.empty((h, w, 4), np.uint8)
-            self._read(0, w, h, _GL_RGBA_INTEGER, _GL_UNSIGNED_BYTE, yuva)  # a plain copy, no conversion
+            self._read(0, 0, 0, w, h, _GL_RGBA_INTEGER, _GL_UNSIGNED_BYTE, yuva)  # a plain copy, no conversion
             out = np.empty((h * 3 // 2, w), np.uint8)
             kernels.i420_planes(yuva, out)
             return out, None
-        rgb = np.empty((h, w, 3), np.uint8)
-        self._read(0, w, h, _GL_RGB_INTEGER, _GL_UNSIGNED_BYTE, rgb)
+        x0, y0, rw, rh = rect or (0, 0, w, h)
+        rgb = np.empty((rh, rw, 3), np.uint8)
+        self._read(0, x0, y0, rw, rh, _GL_RGB_INTEGER, _GL_UNSIGNED_BYTE, rgb)
         z: F32 | None = None
         if mode == "rgbd":
-            z = np.empty((h, w), np.float32)
-            self._read(1, w, h, _GL_RED, _GL_FLOAT, z)
+            z = np.empty((rh, rw), np.float32)
+            self._read(1, x0, y0, rw, rh, _GL_RED, _GL_FLOAT, z)
         return rgb, z
 
     def release(self) -> None:
@@ -443,6 +547,9 @@ class GlRenderer:
             s = gl.scenes.pop(scene_id, None)
             if s is not None:
                 s.release()
+            for slot in [k for k in (*gl.rooms, *gl.room_seen) if k[0] == scene_id]:
+                gl.rooms.pop(slot, None)
+                gl.room_seen.pop(slot, None)
 
         if not self._closed:
             self._post(drop)
