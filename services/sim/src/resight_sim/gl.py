@@ -425,7 +425,7 @@ class _Gl:
         try:
             b_rgb, b_z = self._draw(scene, P, bodies, w, h, "rgbd", rect)
         finally:
-            fbos[0].scissor = None
+            fbos[0].scissor = None  # type: ignore[assignment]  # None: no scissor test (the stub says a tuple)
         assert b_z is not None
         b_d = np.empty((rh, rw), np.float32)
         self.read_pixels(x0, y0, rw, rh, _GL_DEPTH_COMPONENT, _GL_FLOAT, b_d.ctypes.data)
