@@ -67,3 +67,27 @@ def test_the_tracker_takes_its_height_from_the_seat_plus_the_reading() -> None:
     tr2.set_height(0.05, 0.30)
     tr2.t_s = 0.1
     assert tr2.height_ref_m is None and tr2._height_z() is None
+
+
+def test_a_wrong_take_off_height_is_dropped_after_refusing_every_pose_for_two_seconds() -> None:
+    scene = PlaneScene(seed=2)
+    Tb = geometry.body_pose(0.0, 0.0, 1.0, 0.0)
+    Tc = geometry.camera_from_body(Tb)
+    img, depth = scene.render(Tc, K, W, H)
+    tr = DroneTracker(K)
+    tr.handover(0.0, img, Tb, depth, height_m=-0.12)  # a reading 12 cm off: every VO pose is refused
+    assert tr.height_ref_m is not None and abs(tr.height_ref_m - 1.12) < 1e-9
+    t = 0.0
+    while t < 2.5 and tr.height_ref_m is not None:
+        t += 1 / 15
+        tr.set_height(t, 0.0)
+        est = tr.on_drone_frame(t, img)
+        assert not est.vo_used or tr.height_ref_m is None
+    assert tr.height_dropped == 1 and tr.height_ref_m is None and 1.9 < t < 2.2
+    est = tr.on_drone_frame(t + 1 / 15, img)  # without the reference VO measures the position again
+    assert est.vo_used and abs(est.position_m[2] - 1.0) < 0.05
+    # a landing forgets the take-off height (the next take-off is from somewhere else)
+    tr2 = DroneTracker(K)
+    tr2.handover(0.0, img, Tb, depth)
+    tr2.landed()
+    assert tr2.height_ref_m is None

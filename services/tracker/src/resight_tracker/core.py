@@ -9,6 +9,7 @@ detection, when there is one, updates the same filter (eq. 5). Yaw comes from VO
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field
 
@@ -18,6 +19,8 @@ from resight import geometry
 
 from resight_tracker.fusion import DroneFilter, FusionParams
 from resight_tracker.vo import DepthProvider, DroneVO, RenderedView, RenderProvider, VoParams, VoResult
+
+log = logging.getLogger(__name__)
 
 F64 = npt.NDArray[np.float64]
 
@@ -106,6 +109,12 @@ class DroneTracker:
         self.height_ref_m: float | None = None
         self._height_used_t_s = -math.inf
         self.height_fixes = 0
+        # the reference is dropped when the height gate has refused every VO position this long: the
+        # take-off height or the reading is wrong (a reading that drifts), not every pose the VO finds
+        self.height_distrust_s = 2.0
+        self._height_refusing_since_t_s: float | None = None
+        self.height_dropped = 0
+        self._height_refusals_seen = 0
         self.depth_provider: DepthProvider | None = None
         # the rover's map rendered at a camera pose: (colour, depth m); enables the map-anchored VO
         self.render_provider: RenderProvider | None = None
@@ -212,6 +221,27 @@ class DroneTracker:
             return None
         return self.height_ref_m + self.height_m + float(self._f().velocity[2]) * age
 
+    def _height_check(self, t_s: float, res: VoResult) -> None:
+        """Drop the take-off height when the gate has refused every VO position for ``height_distrust_s``."""
+        if res.T_world_camera is not None and not res.rotation_only:
+            self._height_refusing_since_t_s = None
+        elif self.vo.height_camera_m is not None and self.vo.height_refusals > self._height_refusals_seen:
+            if self._height_refusing_since_t_s is None:
+                self._height_refusing_since_t_s = t_s
+            elif t_s - self._height_refusing_since_t_s >= self.height_distrust_s:
+                log.warning(
+                    "the height gate refused every VO pose for %.1f s: the take-off height is dropped",
+                    t_s - self._height_refusing_since_t_s,
+                )
+                self.height_ref_m, self._height_refusing_since_t_s = None, None
+                self.height_dropped += 1
+        self._height_refusals_seen = self.vo.height_refusals
+
+    def landed(self) -> None:
+        """The drone is on the ground again: its next take-off point is not known (a new hand-over sets it)."""
+        self.height_ref_m = None
+        self.height_m = math.nan
+
     def _apply_height(self) -> None:
         """Each new height reading once into the filter, as a measurement of z."""
         z = self._height_z()
@@ -285,6 +315,7 @@ class DroneTracker:
             t_s=t_s,
             height_camera_m=None if z_body is None else z_body + float(T_pred_wc[2, 3] - f.position[2]),
         )
+        self._height_check(t_s, res)
         vo_used = False
         if res.T_world_camera is not None:
             T_wb = res.T_world_camera @ self.T_camera_body

@@ -310,8 +310,11 @@ class DroneTrackPipeline:
         if not msg.stale and not all(math.isfinite(a) and abs(a) <= math.pi for a in (msg.roll_rad, msg.pitch_rad)):
             # a NaN or 1e300 tilt prior poisoned every later frame's predicted pose (math domain errors)
             raise ValueError(f"drone state roll {msg.roll_rad:g} / pitch {msg.pitch_rad:g} rad is no attitude")
+        was_flying = self.flying
         if not msg.stale:
             self.flying = bool(msg.flying)
+        if self.tracker is not None and was_flying and not self.flying:
+            self.tracker.landed()
         if self.tracker is not None and not msg.stale:
             self.tracker.set_attitude(msg.roll_rad, msg.pitch_rad)
             if self.flying and self.tracker.filter is not None:
