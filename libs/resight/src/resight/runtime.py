@@ -23,7 +23,7 @@ from typing import Protocol, cast
 
 import psutil
 
-from resight import logs
+from resight import logs, malloc
 from resight.bus import keys
 from resight.bus.node import Node
 from resight.settings import BusSettings
@@ -160,6 +160,7 @@ def run_service(
     libraries). A standby process (``RESIGHT_STANDBY=1``, started by the launcher) runs it, then waits
     for ``go`` on its stdin before it opens its session; any other line or end of file ends it quietly."""
     die_with_launcher()
+    malloc.keep_frames_in_heap()  # frames of a few MB reuse the heap's pages (resight.malloc)
     logs.configure(name)
     # `kill -USR1 <pid>` prints every thread's stack to stderr (the launcher prefixes it): a stuck
     # service can be diagnosed in place
