@@ -24,6 +24,7 @@ import sys
 import time
 
 import numpy as np
+from resight import malloc
 from resight.geometry import T_to_pose, image_msg
 from resight.v1 import common_pb2, rover_pb2, sim_pb2
 
@@ -142,6 +143,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    malloc.keep_frames_in_heap()  # as the service's process runs (resight.runtime)
     world = World.load(None, args.seed, args.renderer or SimSettings().renderer)
     sim = Simulation(SimConfig(seed=args.seed), world=world)
     sim.drone_run("0", "command")
