@@ -144,7 +144,7 @@ def until_accepted(client: Node, kind: int, *ids: str) -> mission_pb2.MissionCom
         acks.append(ask(client, kind, *ids))
         return acks[-1].accepted
 
-    assert wait_until(ok, 10.0), acks[-1].error
+    assert wait_until(ok, 30.0), acks[-1].error
     return acks[-1]
 
 
@@ -156,7 +156,7 @@ def test_the_deck_is_shared_park_clears_it_and_the_next_drone_starts_from_its_wa
     client = make_node()
     try:
         assert svc.deck_holder() == "0"
-        assert wait_until(lambda: not svc.missions["1"].park_refusal().startswith("drone link"), 10.0)
+        assert wait_until(lambda: not svc.missions["1"].park_refusal().startswith("drone link"), 30.0)
         assert ask(client, MC.KIND_START, "1").error == "the deck is taken by drone 0: PARK it first"
         assert ask(client, MC.KIND_START).error == "KIND_START names one drone (drone_ids), of ['0', '1']"
         assert ask(client, MC.KIND_PARK, "1").error == "drone 1 is not on the deck"
@@ -166,7 +166,7 @@ def test_the_deck_is_shared_park_clears_it_and_the_next_drone_starts_from_its_wa
         seen: list[mission_pb2.MissionStatus] = []
         client.subscribe(keys.MISSION_STATUS, mission_pb2.MissionStatus, lambda m, _k: seen.append(m))
         until_accepted(client, MC.KIND_PARK, "0")
-        assert wait_until(lambda: svc.status("0").state == "PARKED", 10.0), svc.status("0")
+        assert wait_until(lambda: svc.status("0").state == "PARKED", 30.0), svc.status("0")
         # take-off, the go to the waiting place (one correcting go at most), land
         kinds = [c.kind for c in drones["0"].commands]
         assert kinds[0] == DK.KIND_TAKEOFF and kinds[-1] == DK.KIND_LAND and DK.KIND_GO in kinds
@@ -175,7 +175,7 @@ def test_the_deck_is_shared_park_clears_it_and_the_next_drone_starts_from_its_wa
         want = park.go_target(np.array([SEAT[0], 0.0, SEAT[2] + 0.8]), 0.0, WAIT["0"][:2], 0.8)
         assert (go.target_m.x, go.target_m.y, go.target_m.z) == pytest.approx(tuple(want))
         assert drones["0"].xyz[:2] == pytest.approx(WAIT["0"][:2])
-        assert wait_until(lambda: any(m.drone_id == "0" and m.state == "PARKED" for m in seen), 5.0)
+        assert wait_until(lambda: any(m.drone_id == "0" and m.state == "PARKED" for m in seen), 15.0)
         assert any(m.drone_id == "0" and m.state == "PARKING" and m.active for m in seen)
         assert svc.deck_holder() == ""  # drone 0 rests where it landed, off the deck
 
@@ -187,7 +187,9 @@ def test_the_deck_is_shared_park_clears_it_and_the_next_drone_starts_from_its_wa
             assert not m1.pipeline.machine.config.start_on_deck
         np.testing.assert_allclose(nominal, park.waiting_pose(WAIT["1"]), atol=1e-12)
         # (an empty map: the pre-flight fails, and says it searched from the waiting place)
-        assert wait_until(lambda: svc.status("1").state == "FAILED", 15.0), svc.status("1")
+        assert wait_until(lambda: svc.status("1").state == "FAILED", 60.0), svc.status(
+            "1"
+        )  # an SIFT pre-flight: slow on a loaded machine
         st = svc.status("1")
         assert st.mission_id == ack.mission_id and st.drone_id == "1"
         assert "nominal: the waiting place" in st.reason

@@ -533,7 +533,7 @@ def test_the_tof_seeing_the_floor_at_the_land_decision_goes_back_then_lands_wher
     assert [t.to_state for t in misses] == [State.APPROACH, State.APPROACH, State.LANDING]
     assert "-24 cm from the deck's surface" in misses[0].reason and "miss 1 of 2" in misses[0].reason
     assert "land where it is" in misses[-1].reason
-    assert m.state == State.LANDED
+    assert m.state == State.LANDED and m.landed_over == "floor"  # the service then knows the deck is free
 
 
 def test_the_height_reading_drifting_does_not_fool_the_deck_check() -> None:
@@ -551,6 +551,7 @@ def test_the_height_reading_drifting_does_not_fool_the_deck_check() -> None:
     assert m.request(MC.KIND_START, w.obs())[0]
     w.run()
     assert m.state == State.LANDED and not any("where the estimate puts the deck" in t.reason for t in m.history)
+    assert m.landed_over == "deck"
     assert np.hypot(*(w.pos[:2] - DECK[:2])) <= MissionConfig().land_tolerance_m + 1e-9
     assert m._surface_deck_m == pytest.approx(0.15, abs=1e-9)
 

@@ -213,6 +213,9 @@ class MissionMachine:
     _retries: int = 0  # landings given up for an uncertain position (back to the approach)
     _blind_since_s: float | None = None  # flying home on the locomotion model since
     last_land_error: str = ""
+    # what the ToF saw below on the way down to the last touchdown (judged without the estimate, see
+    # _below): "deck", "floor", "higher", or "" when it could not tell
+    landed_over: str = ""
     # what the state waits for at the last step, "<what>: <detail>" ("" when it is not waiting): in
     # the status for the operator, logged by the service when <what> changes
     holding: str = ""
@@ -231,6 +234,7 @@ class MissionMachine:
             "tof_deck_m": self._tof_deck_m,
             "surface_deck_m": self._surface_deck_m,
             "deck_misses": self._deck_misses,
+            "landed_over": self.landed_over,
             "corrections": self._corrections,
             "lost_since_s": self._lost_since_s,
             "resume": self._resume.value if self._resume is not None else None,
@@ -273,6 +277,7 @@ class MissionMachine:
         self._tof_deck_m, self._lost_since_s, self._blind_since_s = tof, lost, blind
         self._corrections, self._retries = corrections, retries
         self._surface_deck_m, self._deck_misses = surface, misses
+        self.landed_over = str(snap.get("landed_over", ""))
         self._seq = seq + 1000  # never reuse a request id of the process before
         self._entered_s = now_s if entered is None else entered
         self._action_pending = bool(snap.get("action_pending", False))
@@ -433,6 +438,7 @@ class MissionMachine:
             self.history.clear()
             self._plan, self._corrections, self._tof_deck_m = [], 0, None
             self._retries, self._deck_misses, self._surface_deck_m = 0, 0, None
+            self.landed_over = ""
             self._blind_since_s = None
             self._go_to(State.PREFLIGHT, obs, "operator started the mission")
             self._action_pending = True
@@ -749,13 +755,22 @@ class MissionMachine:
     def _land(self, obs: Observation, reason: str) -> list[Action]:
         """Go to LANDING; the land command goes out as soon as no other command is in flight."""
         self._go_to(State.LANDING, obs, reason)
+        self._note_below(obs)
         self._land_sent = False
         if self._waiting or obs.command_busy:
             return []
         self._land_sent = True
         return [self._cmd(Kind.KIND_LAND)]
 
+    def _note_below(self, obs: Observation) -> None:
+        """Keep what the ToF sees below on the way down (above the firmware's 0.1 m floor of it)."""
+        below = self._below(obs)
+        if below is not None and obs.tof_m > 0.15:
+            self.landed_over = below[0]
+
     def _s_landing(self, obs: Observation) -> list[Action]:
+        if obs.flying:
+            self._note_below(obs)
         if not obs.flying:
             self._go_to(State.LANDED, obs, "on the ground")
             return []

@@ -137,15 +137,20 @@ class DroneMission:
         )
 
     def _after_landing(self) -> None:
-        """A mission that ended LANDED: the drone is on the deck when its tracked pose says it came down
-        at the deck's height (a mission from the deck, or from the floor to it), else where it came down."""
+        """A mission that ended LANDED: the drone is on the deck when the ToF saw the deck below on its way
+        down (judged without the estimate), where it came down when it saw the floor; without that
+        verdict, on the deck when its tracked pose says it came down at the deck's height."""
         P = self.pipeline
+        over = P.machine.landed_over
         pose = P.latest.pose
+        if over == "deck":
+            self._place_rest(None)
+            return
         if pose is None or pose.lost or not pose.HasField("T_world_body"):
             return  # no better knowledge: where it was
         T = geometry.pose_to_T(pose.T_world_body)
         deck, _ = P.deck()
-        if float(T[2, 3]) > 0.5 * float(deck[2]):
+        if over != "floor" and float(T[2, 3]) > 0.5 * float(deck[2]):
             self._place_rest(None)
         else:
             self._place_rest(park.resting_pose(T[:3, 3], geometry.yaw_of(T)))
