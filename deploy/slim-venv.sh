@@ -23,9 +23,25 @@ if [ -d "$sp/open3d" ]; then
 fi
 [ -d "$sp/dash" ] && find "$sp/dash" \( -name '*.js' -o -name '*.map' \) -delete
 rm -rf "$sp/plotly/package_data/datasets" "$sp/plotly/package_data/plotly.min.js"
+# A library patchelf rewrote (numba's omppool and tbbpool: LOAD segments appended) can come out of strip
+# with a segment whose file offset and address disagree modulo the page, which the loader refuses ("ELF
+# load command address/offset not page-aligned": numba then finds no threading layer): such a result is
+# thrown away and the library kept as it was.
+aligned() {
+  readelf -lW "$1" | awk '$1 == "LOAD" {print $2, $3}' | while read -r off addr; do
+    [ $(( (addr - off) % 4096 )) -eq 0 ] || return 1
+  done
+}
 if command -v strip >/dev/null; then
   find "$sp" -path '*.libs' -prune -o \( -name '*.so' -o -name '*.so.*' \) -type f -print | while read -r so; do
-    if readelf -S "$so" 2>/dev/null | grep -q '\.symtab'; then strip --strip-unneeded "$so"; fi
+    readelf -S "$so" 2>/dev/null | grep -q '\.symtab' || continue
+    strip --strip-unneeded -o "$so.stripped" "$so"
+    if aligned "$so.stripped"; then
+      chmod --reference="$so" "$so.stripped" && mv "$so.stripped" "$so"
+    else
+      echo "slim-venv: kept $so unstripped (strip misaligns its segments)" >&2
+      rm -f "$so.stripped"
+    fi
   done
 fi
 echo "slim-venv: $venv $before MB -> $(du -sm "$venv" | cut -f1) MB" >&2
