@@ -145,7 +145,15 @@ def test_service_publishes_frames_and_stores_keyframes(make_node: Callable[..., 
             five.set()
 
     client.subscribe(keys.rover_rgbd("0"), rover_pb2.RgbdFrame, on_frame)
-    time.sleep(0.3)
+    # the folder holds five frames, played once: the subscription must have reached the service's
+    # session before the first goes out (a 0.3 s sleep lost frame 0 on a loaded machine: 4 of 5); a
+    # probe publisher of the service's own session says when it has
+    probe = svc.node.publisher(keys.rover_rgbd("0"), rover_pb2.RgbdFrame)
+    deadline = time.monotonic() + 30.0
+    while not probe.matched() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert probe.matched(), "the client's subscription never reached rover_sensing's session"
+    probe.undeclare()
     svc.start()
     try:
         assert svc.wait_keyframes_stored(3, 30.0), svc.keyframes_sent
