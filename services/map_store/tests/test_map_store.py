@@ -125,7 +125,7 @@ def test_correction_reintegrates_and_region_query(store: MapStoreService, make_n
     corr = map_pb2.PoseCorrection(
         vehicle_id="rover/0", keyframe_ids=["a"], T_world_camera=[T_to_pose(make_T(np.eye(3), (0, 0, 0.5)))]
     )
-    time.sleep(0.3)
+    _wait(pub.matched)  # the map store's subscription has reached this publisher: the put is not lost
     pub.put(corr)
     _wait(lambda: _stats(client).map_version > v0 + 1)
     after = client.request(keys.MAP_QUERY, q, map_pb2.MapAnswer)
