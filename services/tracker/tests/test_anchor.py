@@ -23,3 +23,19 @@ def test_ncc_match_recovers_subpixel_shift_under_gain_change() -> None:
     err = uv[ok] - (pts[ok] + shift)
     assert np.median(np.abs(err)) < 0.2
     assert np.max(np.abs(err)) < 0.6
+
+
+def test_few_inliers_triggers_below_the_threshold_and_below_a_share_of_the_last_anchor() -> None:
+    """Before any anchor the rule is ``anchor_below_inliers`` (60); after an anchor that left 40, PnP must
+    fall under 0.75 · 40 = 30 before it asks for another (the 0.2 s period still does)."""
+    from resight_tracker.vo import DroneVO, VoParams
+
+    vo = DroneVO(np.diag([500.0, 500.0, 1.0]), VoParams())
+    assert vo._few_inliers(59) and not vo._few_inliers(60)
+    vo._anchor_inliers = 40
+    assert not vo._few_inliers(30) and vo._few_inliers(29)
+    vo._anchor_inliers = 200  # a rich anchor: the absolute threshold rules
+    assert vo._few_inliers(59) and not vo._few_inliers(60)
+    vo = DroneVO(np.diag([500.0, 500.0, 1.0]), VoParams(anchor_inlier_drop=1.0))
+    vo._anchor_inliers = 40
+    assert vo._few_inliers(39) and not vo._few_inliers(40)

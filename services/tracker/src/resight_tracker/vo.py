@@ -84,6 +84,11 @@ class VoParams:
     # and the anchors' matching for the same drift)
     anchor_period_s: float = 0.2
     anchor_below_inliers: int = 60
+    # ... and, below it, once they fall under this share of the last anchor's inliers: an anchor that left
+    # fewer than anchor_below_inliers is not tried again on every frame (lock-step seed 0: 62 of 224
+    # anchors were inlier-triggered, 23 of them refused; with the share 6.9 -> 5.6 anchors per simulated
+    # second; seeds 0-9 land 10/10 either way, mean 3.0 -> 2.6 cm, max 5.7 -> 5.2 cm)
+    anchor_inlier_drop: float = 0.75
     anchor_max_features: int = 300
     anchor_quality: float = 0.005
     anchor_min_dist_px: int = 7
@@ -302,6 +307,7 @@ class DroneVO:
         self.K = self._scaled_K(self.scale)
         self._since_anchor = 0
         self._anchor_t_s = -math.inf  # frame time of the last anchor
+        self._anchor_inliers = math.inf  # inliers the last anchor left
         self._frame_t_s: float | None = None  # of the last frame (None: frames carry no time)
         self._frame_dt_s = 0.0  # the last interval between frames
         self.n_anchored = 0
@@ -397,6 +403,7 @@ class DroneVO:
         self.T_world_camera = T_world_camera.copy()
         self._since_anchor = 10**6  # anchor on the first step
         self._anchor_t_s = -math.inf
+        self._anchor_inliers = math.inf
         self.render_wanted, self.render_outstanding, self._delivered = None, False, None
         return int(np.isfinite(self.X[:, 0]).sum())
 
@@ -479,6 +486,7 @@ class DroneVO:
                     self.long = np.ones(len(pts_a), bool)
                     self.T_world_camera = T_a
                     self._since_anchor, self._anchor_t_s = 0, t_s if t_s is not None else -math.inf
+                    self._anchor_inliers = n_a
                     self.n_anchored += 1
                     return VoResult(T_a, False, len(self.pts), n_a, rms_a, sigma_a, True)
             self._replenish(g, None if self._map_anchored(render_provider) else depth_provider)
@@ -537,9 +545,7 @@ class DroneVO:
                 )
         anchored = False
         self._since_anchor += 1
-        if self._map_anchored(render_provider) and (
-            self._anchor_due(0.0) or T_est is None or n_inl < p.anchor_below_inliers
-        ):
+        if self._map_anchored(render_provider) and (self._anchor_due(0.0) or T_est is None or self._few_inliers(n_inl)):
             T_ref = T_est if T_est is not None else T_world_camera_pred
             view = self._view(T_ref, render_provider)
             a = None if view is None else self._anchor(g, view, T_ref, self._anchor_jump(sigma_pred_m))
@@ -547,6 +553,7 @@ class DroneVO:
                 T_est, pts_a, X_a, n_inl, rms, sigma = a
                 anchored = True
                 self._since_anchor, self._anchor_t_s = 0, t_s if t_s is not None else -math.inf
+                self._anchor_inliers = n_inl
                 self.n_anchored += 1
                 # the anchor's inliers are the new 3-D tracks; 2-D-only tracks stay for rotation
                 keep = ~np.isfinite(self.X[:, 0])
@@ -578,7 +585,7 @@ class DroneVO:
             self.T_world_camera = T_world_camera_pred.copy()
         if len(self.pts) < p.redetect_below:
             self._replenish(g, None if self._map_anchored(render_provider) else depth_provider)
-        due_next = self._anchor_due(1.0) or T_est is None or n_inl < p.anchor_below_inliers
+        due_next = self._anchor_due(1.0) or T_est is None or self._few_inliers(n_inl)
         self._prefetch(due_next)
         return VoResult(T_est, rotation_only, len(self.pts), n_inl, rms, sigma, anchored)
 
@@ -605,6 +612,12 @@ class DroneVO:
             return self._since_anchor + frames_ahead >= p.anchor_every
         t = self._frame_t_s + frames_ahead * self._frame_dt_s
         return t - self._anchor_t_s >= p.anchor_period_s - 0.1 * self._frame_dt_s
+
+    def _few_inliers(self, n_inl: int) -> bool:
+        """PnP kept too few inliers: under ``anchor_below_inliers`` and under ``anchor_inlier_drop`` of
+        what the last anchor left (an anchor at ``anchor_period_s`` still comes)."""
+        p = self.params
+        return n_inl < min(p.anchor_below_inliers, p.anchor_inlier_drop * self._anchor_inliers)
 
     def _map_anchored(self, render_provider: RenderProvider | None) -> bool:
         """The pose is anchored on renders of the map (synchronous provider or asynchronous)."""
