@@ -30,7 +30,7 @@ def test_few_inliers_triggers_below_the_threshold_and_below_a_share_of_the_last_
     fall under 0.75 · 40 = 30 before it asks for another (the 0.2 s period still does)."""
     from resight_tracker.vo import DroneVO, VoParams
 
-    vo = DroneVO(np.diag([500.0, 500.0, 1.0]), VoParams())
+    vo = DroneVO(np.diag([500.0, 500.0, 1.0]), VoParams(anchor_inlier_drop=0.75))  # off by default
     assert vo._few_inliers(59) and not vo._few_inliers(60)
     vo._anchor_inliers = 40
     assert not vo._few_inliers(30) and vo._few_inliers(29)
@@ -39,3 +39,6 @@ def test_few_inliers_triggers_below_the_threshold_and_below_a_share_of_the_last_
     vo = DroneVO(np.diag([500.0, 500.0, 1.0]), VoParams(anchor_inlier_drop=1.0))
     vo._anchor_inliers = 40
     assert vo._few_inliers(39) and not vo._few_inliers(40)
+    vo = DroneVO(np.diag([500.0, 500.0, 1.0]), VoParams())  # the default: below 60, whatever the last anchor left
+    vo._anchor_inliers = 40
+    assert vo._few_inliers(59) and not vo._few_inliers(60)

@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 from resight import geometry
-from resight_tracker.core import DroneTracker
+from resight_tracker.core import DroneTracker, TrackerParams
 from resight_tracker.fusion import DroneFilter
 from resight_tracker.synthetic import PlaneScene
-from resight_tracker.vo import DroneVO
+from resight_tracker.vo import DroneVO, VoParams
 
 W, H = 480, 360
 K = geometry.K_of(geometry.intrinsics_from_hfov(W, H, math.radians(82.6)))
@@ -36,7 +36,7 @@ def test_a_pnp_pose_at_the_wrong_height_is_refused() -> None:
     img1, _ = scene.render(T1, K, W, H)
     results = {}
     for name, height in (("none", None), ("right", float(T1[2, 3]) + 0.01), ("wrong", float(T1[2, 3]) - 0.08)):
-        vo = DroneVO(K, seed=0)
+        vo = DroneVO(K, VoParams(height_gate_m=0.05), seed=0)  # the gate is off by default (live timing)
         vo.start(img0, T0, d0)
         res = vo.step(img1, T0, height_camera_m=height)
         results[name] = (res, vo.height_refusals)
@@ -74,7 +74,7 @@ def test_a_wrong_take_off_height_is_dropped_after_refusing_every_pose_for_two_se
     Tb = geometry.body_pose(0.0, 0.0, 1.0, 0.0)
     Tc = geometry.camera_from_body(Tb)
     img, depth = scene.render(Tc, K, W, H)
-    tr = DroneTracker(K)
+    tr = DroneTracker(K, params=TrackerParams(vo=VoParams(height_gate_m=0.05)))  # the gate is off by default
     tr.handover(0.0, img, Tb, depth, height_m=-0.12)  # a reading 12 cm off: every VO pose is refused
     assert tr.height_ref_m is not None and abs(tr.height_ref_m - 1.12) < 1e-9
     t = 0.0

@@ -87,8 +87,11 @@ class VoParams:
     # ... and, below it, once they fall under this share of the last anchor's inliers: an anchor that left
     # fewer than anchor_below_inliers is not tried again on every frame (lock-step seed 0: 62 of 224
     # anchors were inlier-triggered, 23 of them refused; with the share 6.9 -> 5.6 anchors per simulated
-    # second; seeds 0-9 land 10/10 either way, mean 3.0 -> 2.6 cm, max 5.7 -> 5.2 cm)
-    anchor_inlier_drop: float = 0.75
+    # second; seeds 0-9 land 10/10 either way, mean 3.0 -> 2.6 cm, max 5.7 -> 5.2 cm). Off by default
+    # (math.inf: the old rule) until it holds live: with it and the height gate, the quiet live bench
+    # (seed 0) missed the deck by 25 cm after 191 s, and chaos landed 6 of 9; without both, 3 of 3 in
+    # 35 s each, 0.6-2.1 cm (reports/2026-12-25)
+    anchor_inlier_drop: float = math.inf
     anchor_max_features: int = 300
     anchor_quality: float = 0.005
     anchor_min_dist_px: int = 7
@@ -109,8 +112,11 @@ class VoParams:
     # the drone's own height reading (Tello ``h`` above the take-off point, with the take-off point's
     # height) as a gate on every PnP pose: a pose whose camera is further than this from the height the
     # reading puts it at is refused. Over the deck, facing far walls over a plain floor, PnP has a second
-    # minimum ~10 cm forward and ~6 cm low that the anchors can lock onto (lock-step hover drift, seed 7)
-    height_gate_m: float = 0.05
+    # minimum ~10 cm forward and ~6 cm low that the anchors can lock onto (lock-step hover drift, seed 7).
+    # 0.05 m did that in lock-step; live, where the state and the video frames arrive with different
+    # latencies (0.1 s at 0.5 m/s of climb is 5 cm), it refused every VO pose for 2-4 s at a time and cost
+    # missions (see anchor_inlier_drop): off (math.inf) by default until it allows for the reading's age
+    height_gate_m: float = math.inf
 
 
 @dataclass(frozen=True)
