@@ -42,3 +42,40 @@ def test_few_inliers_triggers_below_the_threshold_and_below_a_share_of_the_last_
     vo = DroneVO(np.diag([500.0, 500.0, 1.0]), VoParams())  # the default: below 60, whatever the last anchor left
     vo._anchor_inliers = 40
     assert vo._few_inliers(59) and not vo._few_inliers(60)
+
+
+def test_anchors_that_agree_against_a_confident_estimate_re_anchor_it() -> None:
+    """The estimate is 15 cm off but its σ says half a centimetre: each anchor alone is refused for its
+    jump (5σ + 8 cm = 10.5 cm); the third that agrees on the same correction is taken, marked
+    ``reanchored``, and the pose is the true one."""
+    import math
+
+    from resight import geometry
+    from resight_tracker.synthetic import PlaneScene
+    from resight_tracker.vo import DroneVO
+
+    W, H = 480, 360
+    K = geometry.K_of(geometry.intrinsics_from_hfov(W, H, math.radians(82.6)))
+    scene = PlaneScene(seed=6)
+    T_true = geometry.camera_from_body(geometry.body_pose(0.0, 0.0, 1.0, 0.0))
+    T_wrong = geometry.camera_from_body(geometry.body_pose(0.0, 0.15, 1.0, 0.0))
+    img, depth = scene.render(T_true, K, W, H)
+
+    def rendered(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return scene.render(T, K, W, H)
+
+    vo = DroneVO(K, seed=1)
+    _, wrong_depth = scene.render(T_wrong, K, W, H)
+    vo.start(img, T_wrong, wrong_depth)  # the hand-over itself was wrong: the tracks carry it
+    vo.forget_3d()
+    results = []
+    for i in range(4):
+        res = vo.step(img, T_wrong, render_provider=rendered, sigma_pred_m=0.005, t_s=0.25 * i)
+        results.append(res)
+        if res.reanchored:
+            break
+    assert [r.reanchored for r in results] == [False, False, True], [(r.anchored, r.reanchored) for r in results]
+    got = results[-1]
+    assert got.anchored and got.T_world_camera is not None
+    assert float(np.linalg.norm(got.T_world_camera[:3, 3] - T_true[:3, 3])) < 0.01
+    assert vo.n_reanchored == 1

@@ -122,6 +122,43 @@ def test_tilt_prior_removes_the_pitch_height_ambiguity_of_a_planar_view() -> Non
     assert np.mean(free_dz) > 3 * np.mean(tilt_dz), (free_dz, tilt_dz)
 
 
+def test_heading_prior_removes_the_yaw_sideways_ambiguity_of_far_walls() -> None:
+    """Far features at about one depth (the walls seen from over the deck) leave a sideways shift
+    and a turn nearly interchangeable for PnP (25 cm at 3 m is 5°); the attitude sensor's yaw as a
+    prior pins the sideways position, and the pose still explains the pixels."""
+    from resight_tracker.vo import DOWN_WORLD, camera_heading, refine_with_tilt
+
+    Ks = geometry.K_of(geometry.intrinsics_from_hfov(480, 360, math.radians(82.6)))
+    free_dy, head_dy, free_dyaw = [], [], []
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        Tc = geometry.camera_from_body(geometry.body_pose(0.0, 0.0, 0.8, 0.0, math.radians(2.0), 0.0))
+        # a band of wall 3 m ahead, 0.5 m wide: the view over the deck, few features and far
+        X = np.c_[3.0 + rng.uniform(-0.1, 0.1, 20), rng.uniform(-0.25, 0.25, 20), 0.8 + rng.uniform(-0.3, 0.3, 20)]
+        uv, _ = project(X, Ks, Tc)
+        uv = uv + rng.normal(0.0, 0.8, uv.shape)
+        T_cw = geometry.inv_T(Tc)
+        r0, _ = cv2.Rodrigues(T_cw[:3, :3])
+        ok, rv, tv = cv2.solvePnP(X, uv, Ks, None, r0.copy(), T_cw[:3, 3].reshape(3, 1).copy(), useExtrinsicGuess=True)
+        assert ok
+        R, _ = cv2.Rodrigues(rv)
+        T_free = geometry.inv_T(geometry.make_T(R, tv.ravel()))
+        g_prior = Tc[:3, :3].T @ DOWN_WORLD
+        T_tilt = refine_with_tilt(X, uv, Ks, T_free, g_prior, 1.0, math.radians(1.0))
+        # the yaw sensor: the true heading with 0.4° of error, σ 0.5°
+        psi = camera_heading(Tc) + math.radians(float(rng.normal(0.0, 0.4)))
+        T_head = refine_with_tilt(X, uv, Ks, T_free, g_prior, 1.0, math.radians(1.0), (psi, math.radians(0.5)))
+        free_dy.append(abs(T_tilt[1, 3] - Tc[1, 3]))
+        head_dy.append(abs(T_head[1, 3] - Tc[1, 3]))
+        free_dyaw.append(abs(math.degrees(camera_heading(T_tilt) - camera_heading(Tc))))
+        assert abs(math.degrees(camera_heading(T_head) - psi)) < 0.5
+        proj, _ = project(X, Ks, T_head)
+        assert float(np.sqrt(np.mean(np.sum((proj - uv) ** 2, axis=1)))) < 1.5
+    # without the prior the valley shows: centimetres sideways and a fraction of a degree or more
+    assert np.mean(free_dy) > 0.03 and np.mean(free_dyaw) > 0.5, (free_dy, free_dyaw)
+    assert max(head_dy) < 0.05 and np.mean(head_dy) < np.mean(free_dy) / 2.5, (free_dy, head_dy)
+
+
 def test_vo_recovers_after_every_track_was_lost() -> None:
     """A blinded stretch (black frames) loses every track; the next real frame is anchored on the
     rendered map at the prediction instead of staying lost forever."""

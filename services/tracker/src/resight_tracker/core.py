@@ -18,7 +18,15 @@ import numpy.typing as npt
 from resight import geometry
 
 from resight_tracker.fusion import DroneFilter, FusionParams
-from resight_tracker.vo import DepthProvider, DroneVO, RenderedView, RenderProvider, VoParams, VoResult
+from resight_tracker.vo import (
+    DepthProvider,
+    DroneVO,
+    RenderedView,
+    RenderProvider,
+    VoParams,
+    VoResult,
+    camera_heading,
+)
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +76,21 @@ class TrackerParams:
     nominal_speed_mps: float = 0.5
     nominal_rate_radps: float = math.radians(45.0)
     motion_overhead_s: float = 1.0
+    # the attitude sensor's yaw as a heading prior on every VO pose (Tello: integer degrees, 0.3° of
+    # noise, gyro drift). Its offset to the world is taken at the hand-over (the seat's yaw, from the
+    # rover's map), then kept by a Kalman filter of its own: a random walk of heading_walk_rad_sqrt_s
+    # (an assumption: 0.05°/√s, 2.5 times the simulator's gyro) measured by what each VO pose's pixels
+    # alone say of the heading, weighed by how well they say it (facing far walls: hardly at all).
+    # It is re-taken when the two part by more than heading_rebase_rad (a reference reset). The prior's
+    # σ adds the yaw rate over the reading's age and the video's lag; above heading_max_sigma_rad it is
+    # not used
+    heading_prior: bool = True
+    heading_sigma_rad: float = math.radians(0.5)
+    heading_walk_rad_sqrt_s: float = math.radians(0.05)
+    heading_lag_s: float = 0.15
+    heading_max_sigma_rad: float = math.radians(3.0)
+    heading_rebase_rad: float = math.radians(10.0)
+    heading_max_age_s: float = 0.5
     fusion: FusionParams = field(default_factory=FusionParams)
     vo: VoParams = field(default_factory=VoParams)
 
@@ -95,6 +118,7 @@ class DroneTracker:
         self.attitude_known = False  # set_attitude() was called: roll/pitch are the ARS's, not 0
         self._disagree: list[F64] = []  # consecutive rover detections far from the estimate
         self.reseats = 0
+        self.reanchors = 0  # re-seated on anchors that agreed against the estimate's σ
         # the last range finder reading while flying, levelled (m), and when: a lower bound on the height
         self.range_m = math.nan
         self.range_t_s = -math.inf
@@ -115,6 +139,17 @@ class DroneTracker:
         self._height_refusing_since_t_s: float | None = None
         self.height_dropped = 0
         self._height_refusals_seen = 0
+        # the attitude sensor's yaw (rad, ccw) and when, its rate from the last two readings, and its
+        # offset to the world yaw (with the variance of that offset, and when it was taken)
+        self.heading_imu_rad = math.nan
+        self.heading_t_s = -math.inf
+        self.heading_rate_radps = 0.0
+        self._heading_hist: list[tuple[float, float]] = []  # (t, yaw) of the last second
+        self.heading_offset_rad: float | None = None
+        self.heading_offset_fixes = 0
+        self.heading_offset_var = 0.0
+        self.heading_offset_t_s = 0.0
+        self.heading_rebases = 0
         self.depth_provider: DepthProvider | None = None
         # the rover's map rendered at a camera pose: (colour, depth m); enables the map-anchored VO
         self.render_provider: RenderProvider | None = None
@@ -140,6 +175,9 @@ class DroneTracker:
         )
         self.t_s = t_s
         self.height_ref_m = float(T_world_body[2, 3]) - height_m if math.isfinite(height_m) else None
+        self.heading_offset_rad = None  # taken from the next heading reading, against the seat's yaw
+        if math.isfinite(self.heading_imu_rad):
+            self._take_heading_offset(t_s)
         return n3d
 
     # -- asynchronous renders of the map (the renderer service) -----------------------------------
@@ -195,6 +233,87 @@ class DroneTracker:
         (x forward, y left, z up) has pitch positive nose down, so the pitch changes sign here."""
         self.roll_rad, self.pitch_rad = roll_rad, -pitch_rad
         self.attitude_known = True
+
+    def set_heading(self, t_s: float, yaw_rad: float) -> None:
+        """The attitude sensor's yaw (DroneState.yaw_rad: ccw, from its own reference)."""
+        if not math.isfinite(yaw_rad) or t_s <= self.heading_t_s:
+            return
+        # the rate over at least 0.3 s: integer degrees 0.1 s apart would make 10°/s of one step
+        self._heading_hist = [(t, y) for t, y in self._heading_hist if t_s - t <= 1.0]
+        old = [(t, y) for t, y in self._heading_hist if t_s - t >= 0.3]
+        if old:
+            t_o, y_o = old[-1]
+            self.heading_rate_radps = geometry.wrap_angle(yaw_rad - y_o) / (t_s - t_o)
+        elif self._heading_hist:
+            t_o, y_o = self._heading_hist[0]
+            step = abs(geometry.wrap_angle(yaw_rad - y_o))
+            self.heading_rate_radps = 0.0 if step <= math.radians(1.5) else step / (t_s - t_o)
+        else:
+            self.heading_rate_radps = 0.0
+        self._heading_hist.append((t_s, yaw_rad))
+        self.heading_imu_rad, self.heading_t_s = yaw_rad, t_s
+        if self.filter is not None and self.heading_offset_rad is None:
+            self._take_heading_offset(t_s)
+
+    def _take_heading_offset(self, t_s: float) -> None:
+        f = self._f()
+        self.heading_offset_rad = geometry.wrap_angle(f.yaw - self.heading_imu_rad)
+        self.heading_offset_var = f.yaw_var + self.params.heading_sigma_rad**2
+        self.heading_offset_t_s = t_s
+
+    def _heading_body(self, t_s: float) -> tuple[float, float] | None:
+        """(world yaw of the body, σ) from the attitude sensor now, or None when not known well enough."""
+        p = self.params
+        if not p.heading_prior or self.heading_offset_rad is None:
+            return None
+        age = t_s - self.heading_t_s
+        if not -p.heading_lag_s <= age <= p.heading_max_age_s:
+            return None
+        yaw = geometry.wrap_angle(self.heading_imu_rad + self.heading_offset_rad)
+        if abs(geometry.wrap_angle(yaw - self._f().yaw)) > p.heading_rebase_rad:
+            # the sensor's reference moved (a reset at take-off, a bump): take it again from the estimate
+            log.info(
+                "heading: the attitude sensor's yaw is %.1f° from the estimate: re-based",
+                math.degrees(geometry.wrap_angle(yaw - self._f().yaw)),
+            )
+            self._take_heading_offset(t_s)
+            self.heading_rebases += 1
+            yaw = geometry.wrap_angle(self.heading_imu_rad + self.heading_offset_rad)
+        var = (
+            self._offset_var(t_s)
+            + p.heading_sigma_rad**2
+            + (self.heading_rate_radps * (abs(age) + p.heading_lag_s)) ** 2
+        )
+        sigma = math.sqrt(var)
+        return None if sigma > p.heading_max_sigma_rad else (yaw, sigma)
+
+    def _offset_var(self, t_s: float) -> float:
+        """The variance of the sensor-to-world yaw offset at ``t_s`` (its random walk since it was fixed)."""
+        return self.heading_offset_var + self.params.heading_walk_rad_sqrt_s**2 * max(
+            0.0, t_s - self.heading_offset_t_s
+        )
+
+    def _fix_heading_offset(self, t_s: float, prior_rad: float, res: VoResult) -> None:
+        """A VO pose's own heading (its pixels and tilt, the prior taken out) measures the offset."""
+        if (
+            res.heading_img is None
+            or res.T_world_camera is None
+            or res.rotation_only
+            or self.heading_offset_rad is None
+        ):
+            return
+        psi_img, var_img = res.heading_img
+        if not math.isfinite(var_img):
+            return
+        innovation = geometry.wrap_angle(psi_img - prior_rad)
+        P = self._offset_var(t_s)
+        S = P + var_img + self.params.heading_sigma_rad**2
+        if innovation * innovation > 9.0 * S:
+            return
+        k = P / S
+        self.heading_offset_rad = geometry.wrap_angle(self.heading_offset_rad + k * innovation)
+        self.heading_offset_var, self.heading_offset_t_s = (1.0 - k) * P, t_s
+        self.heading_offset_fixes += 1
 
     def set_range(self, t_s: float, tof_m: float) -> None:
         """The downward range finder while flying (DroneState.tof_m), levelled by the attitude: the
@@ -304,6 +423,12 @@ class DroneTracker:
         # the pure-rotation fallback's model is wrong while a translation is commanded
         translating = self.motion is not None and float(np.linalg.norm(self.motion.displacement_body_m)) > 0
         z_body = self._height_z()
+        heading = self._heading_body(t_s)
+        heading_camera = None
+        if heading is not None:
+            p = f.position
+            T_h = geometry.body_pose(float(p[0]), float(p[1]), float(p[2]), heading[0], self.pitch_rad, self.roll_rad)
+            heading_camera = (camera_heading(T_h @ self.T_body_camera), heading[1])
         res = self.vo.step(
             image,
             T_pred_wc,
@@ -314,13 +439,22 @@ class DroneTracker:
             tilt_known=self.attitude_known,
             t_s=t_s,
             height_camera_m=None if z_body is None else z_body + float(T_pred_wc[2, 3] - f.position[2]),
+            heading_camera=heading_camera,
         )
         self._height_check(t_s, res)
+        if heading_camera is not None:
+            self._fix_heading_offset(t_s, heading_camera[0], res)
         vo_used = False
         if res.T_world_camera is not None:
             T_wb = res.T_world_camera @ self.T_camera_body
             if res.rotation_only:
                 f.update_vo(None, geometry.yaw_of(T_wb))
+            elif res.reanchored:
+                # anchors on the map agreed on a correction the estimate's σ refused: it was wrong
+                f.reseat(T_wb[:3, 3], max(res.sigma_m, 0.01))
+                f.update_vo(None, geometry.yaw_of(T_wb))
+                self.reanchors += 1
+                vo_used = True
             else:
                 vo_used = f.update_vo(T_wb[:3, 3], geometry.yaw_of(T_wb), res.sigma_m)
         else:

@@ -317,6 +317,7 @@ class DroneTrackPipeline:
             self.tracker.landed()
         if self.tracker is not None and not msg.stale:
             self.tracker.set_attitude(msg.roll_rad, msg.pitch_rad)
+            self.tracker.set_heading(self.t_s(msg.header.stamp_ns), msg.yaw_rad)
             if self.flying and self.tracker.filter is not None:
                 self.tracker.set_range(self.t_s(msg.header.stamp_ns), msg.tof_m)
                 self.tracker.set_height(self.t_s(msg.header.stamp_ns), msg.height_m)

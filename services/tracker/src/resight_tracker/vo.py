@@ -105,6 +105,14 @@ class VoParams:
     anchor_max_rms_px: float = 1.2
     anchor_max_jump_m: float = 0.3
     anchor_max_jump_rad: float = 0.15
+    # anchors refused only for their jump, that agree with each other (the same correction, within
+    # anchor_agree_m, anchor_agree_n of them in anchor_agree_window_s): the estimate is what is wrong
+    # (its σ says centimetres, the map says 18 cm — lock-step hover drift seed 7, over the deck, 29
+    # anchors in a row refused at 0.16-0.21 m). The last one is taken and the filter re-seated on it
+    anchor_agree_n: int = 3
+    anchor_agree_m: float = 0.03
+    anchor_agree_window_s: float = 1.0
+    anchor_agree_min_inliers: int = 40
     # the attitude sensor's roll and pitch as a prior on every PnP pose (σ of the tilt, rad): a
     # mostly planar view leaves pitch and height nearly interchangeable, the ARS is not ambiguous
     tilt_sigma_rad: float = math.radians(1.0)
@@ -128,6 +136,10 @@ class VoResult:
     rms_px: float
     sigma_m: float  # position standard deviation estimated from the residual
     anchored: bool = False  # the pose is the map-anchored one (absolute, no accumulated drift)
+    # the anchor was taken against the estimate's σ, on anchors that agreed: re-seat the filter on it
+    reanchored: bool = False
+    # the camera heading the pose's pixels (with the tilt) alone give, and its variance (rad, rad²)
+    heading_img: tuple[float, float] | None = None
 
 
 def to_gray(image: npt.NDArray[np.uint8]) -> U8:
@@ -162,19 +174,55 @@ def project(X_world: F64, K: F64, T_world_camera: F64) -> tuple[F64, F64]:
 DOWN_WORLD: F64 = np.array([0.0, 0.0, -1.0])
 
 
+def camera_heading(T_world_camera: F64) -> float:
+    """The world heading (rad, ccw from +x) of the camera's optical axis."""
+    f = T_world_camera[:3, 2]
+    return math.atan2(float(f[1]), float(f[0]))
+
+
 def refine_with_tilt(
-    X: F64, uv: F64, K: F64, T_world_camera: F64, gravity_camera: F64, sigma_px: float, sigma_tilt_rad: float
+    X: F64,
+    uv: F64,
+    K: F64,
+    T_world_camera: F64,
+    gravity_camera: F64 | None,
+    sigma_px: float,
+    sigma_tilt_rad: float,
+    heading: tuple[float, float] | None = None,
 ) -> F64:
     """MAP refinement of a PnP pose: reprojection residuals (σ_px) plus the attitude sensor's tilt,
-    the world's down direction seen in the camera (``gravity_camera``, unit) with σ_tilt.
+    the world's down direction seen in the camera (``gravity_camera``, unit) with σ_tilt, and, when
+    given, its heading: ``(heading of the optical axis, σ)`` (rad), the attitude sensor's yaw."""
+    return refine_pose(X, uv, K, T_world_camera, gravity_camera, sigma_px, sigma_tilt_rad, heading)[0]
+
+
+def refine_pose(
+    X: F64,
+    uv: F64,
+    K: F64,
+    T_world_camera: F64,
+    gravity_camera: F64 | None,
+    sigma_px: float,
+    sigma_tilt_rad: float,
+    heading: tuple[float, float] | None = None,
+) -> tuple[F64, float, float]:
+    """:func:`refine_with_tilt`, and what the image (with the tilt) alone says of the heading: (pose,
+    that heading, its variance rad²) — the heading prior taken back out of the posterior. Facing
+    far walls its variance is large (a turn and a sideways shift look alike), near texture small.
 
     Gauss–Newton on a left perturbation of ``T_camera_world`` (δθ, δt), analytic Jacobians; a few
     iterations from the PnP pose converge (it is already close)."""
     T_cw = geometry.inv_T(T_world_camera)
     R, t = T_cw[:3, :3].copy(), T_cw[:3, 3].copy()
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    g_prior = np.asarray(gravity_camera, dtype=np.float64) / np.linalg.norm(gravity_camera)
+    g_prior = None
+    if gravity_camera is not None:
+        g_prior = np.asarray(gravity_camera, np.float64) / np.linalg.norm(gravity_camera)
     n = len(X)
+    n_tilt = 0 if g_prior is None else 3
+    n_prior = n_tilt + (0 if heading is None else 1)
+    z_cam = np.array([0.0, 0.0, 1.0])
+    J = np.zeros((0, 6))
     for _ in range(6):
         Xc = X @ R.T + t
         z = Xc[:, 2]
@@ -183,27 +231,52 @@ def refine_with_tilt(
         iz = 1.0 / z
         u = fx * Xc[:, 0] * iz + cx
         v = fy * Xc[:, 1] * iz + cy
-        r = np.empty(2 * n + 3)
+        r = np.empty(2 * n + n_prior)
         r[0 : 2 * n : 2] = (u - uv[:, 0]) / sigma_px
         r[1 : 2 * n : 2] = (v - uv[:, 1]) / sigma_px
-        g = R @ DOWN_WORLD
-        r[2 * n :] = (g - g_prior) / sigma_tilt_rad
+        J = np.zeros((2 * n + n_prior, 6))
+        if g_prior is not None:
+            g = R @ DOWN_WORLD
+            r[2 * n : 2 * n + 3] = (g - g_prior) / sigma_tilt_rad
+            J[2 * n : 2 * n + 3, :3] = -geometry.skew(g) / sigma_tilt_rad  # g' = (I + [δθ]×) g
+        if heading is not None:
+            # the optical axis in the world f = Rᵀ z; R' = (I + [δθ]×) R  ⇒  f' = f + Rᵀ [z]× δθ
+            f = R.T @ z_cam
+            nxy = max(1e-9, float(f[0] ** 2 + f[1] ** 2))
+            psi = math.atan2(float(f[1]), float(f[0]))
+            r[-1] = geometry.wrap_angle(psi - heading[0]) / heading[1]
+            dpsi_df = np.array([-f[1], f[0], 0.0]) / nxy
+            J[-1, :3] = dpsi_df @ R.T @ geometry.skew(z_cam) / heading[1]
         # d(proj)/d(Xc), Xc' = (I + [δθ]×) Xc + δt  ⇒  dXc/dδθ = −[Xc]×, dXc/dδt = I
-        J = np.zeros((2 * n + 3, 6))
         du = np.stack([fx * iz, np.zeros(n), -fx * Xc[:, 0] * iz * iz], axis=1)
         dv = np.stack([np.zeros(n), fy * iz, -fy * Xc[:, 1] * iz * iz], axis=1)
         for row, dp in ((0, du), (1, dv)):
             # dp · (−[Xc]× δθ) = (Xc × dp) · δθ
             J[row : 2 * n : 2, :3] = np.cross(Xc, dp) / sigma_px
             J[row : 2 * n : 2, 3:] = dp / sigma_px
-        J[2 * n :, :3] = -geometry.skew(g) / sigma_tilt_rad  # g' = (I + [δθ]×) g
         delta = np.linalg.lstsq(J, -r, rcond=None)[0]
         dR, _ = cv2.Rodrigues(delta[:3].reshape(3, 1))
         R = np.asarray(dR, dtype=np.float64) @ R
         t = np.asarray(dR, dtype=np.float64) @ t + delta[3:]
         if float(np.linalg.norm(delta)) < 1e-7:
             break
-    return geometry.inv_T(geometry.make_T(R, t))
+    T_out = geometry.inv_T(geometry.make_T(R, t))
+    # the heading's variance from the pixels and the tilt: (J_imgᵀ J_img)⁻¹ through ∂ψ/∂δθ
+    f = R.T @ z_cam
+    nxy = max(1e-9, float(f[0] ** 2 + f[1] ** 2))
+    a_psi = np.r_[np.array([-f[1], f[0], 0.0]) / nxy @ R.T @ geometry.skew(z_cam), np.zeros(3)]
+    J_img = J[: 2 * n + n_tilt] if len(J) else J
+    try:
+        cov = np.linalg.inv(J_img.T @ J_img)
+        var_img = float(a_psi @ cov @ a_psi)
+    except np.linalg.LinAlgError:
+        var_img = math.inf
+    psi = math.atan2(float(f[1]), float(f[0]))
+    if heading is None or not math.isfinite(var_img) or var_img <= 0:
+        return T_out, psi, var_img if var_img > 0 else math.inf
+    # posterior ψ = (ψ_img / v_img + ψ_prior / v_prior) v_post  ⇒  ψ_img = ψ + v_img / v_prior (ψ − ψ_prior)
+    psi_img = psi + var_img / heading[1] ** 2 * geometry.wrap_angle(psi - heading[0])
+    return T_out, geometry.wrap_angle(psi_img), var_img
 
 
 def _kabsch(a: F64, b: F64) -> F64:
@@ -317,6 +390,11 @@ class DroneVO:
         self._frame_t_s: float | None = None  # of the last frame (None: frames carry no time)
         self._frame_dt_s = 0.0  # the last interval between frames
         self.n_anchored = 0
+        self.n_reanchored = 0
+        # anchors refused for their jump alone: (frame time or count, correction vector)
+        self._refused: list[tuple[float, F64]] = []
+        self._reanchored = False
+        self._frames = 0
         self.rng = np.random.default_rng(seed)
         self.prev: U8 | None = None
         self.pts: F32 = np.zeros((0, 2), np.float32)
@@ -326,6 +404,11 @@ class DroneVO:
         # the world's down direction in the current camera frame from the attitude sensor (roll,
         # pitch), when known: the tilt prior of every PnP pose
         self.gravity_camera: F64 | None = None
+        # the heading of the camera's optical axis from the attitude sensor's yaw, with its σ (rad),
+        # when known: the heading prior of every PnP pose
+        self.heading_camera: tuple[float, float] | None = None
+        # what the last accepted PnP pose's pixels (and tilt) alone say of the heading: (rad, var rad²)
+        self.heading_img: tuple[float, float] | None = None
         # the camera centre's world height from the drone's height reading, when known: the gate of
         # every PnP pose (``height_gate_m``); poses it refused
         self.height_camera_m: float | None = None
@@ -447,6 +530,7 @@ class DroneVO:
         tilt_known: bool = False,
         t_s: float | None = None,
         height_camera_m: float | None = None,
+        heading_camera: tuple[float, float] | None = None,
     ) -> VoResult:
         """Track into ``image``; ``T_world_camera_pred`` is the pose the commanded motion predicts.
 
@@ -464,8 +548,13 @@ class DroneVO:
         them as a prior (σ ``tilt_sigma_rad``). ``t_s``: the frame's time; with it anchors are
         ``anchor_period_s`` apart, without it ``anchor_every`` frames. ``height_camera_m``: the camera
         centre's world height from the drone's own height reading; every PnP pose further than
-        ``height_gate_m`` from it is refused."""
+        ``height_gate_m`` from it is refused. ``heading_camera``: (heading of the optical axis, σ) in
+        rad from the attitude sensor's yaw; every PnP pose is refined with it as a prior. Facing far
+        walls, a sideways shift and a turn look alike to PnP (25 cm at 3 m is 5°); the yaw sensor is
+        not fooled."""
         p = self.params
+        self._frames += 1
+        self._reanchored = False
         known = height_camera_m is not None and math.isfinite(height_camera_m)
         self.height_camera_m = height_camera_m if known else None
         if t_s is not None:
@@ -473,6 +562,7 @@ class DroneVO:
                 self._frame_dt_s = max(0.0, t_s - self._frame_t_s)
             self._frame_t_s = t_s
         self.gravity_camera = T_world_camera_pred[:3, :3].T @ DOWN_WORLD if tilt_known else None
+        self.heading_camera = heading_camera
         g = self._prep(image)
         if self.prev is None or self.T_world_camera is None:
             raise RuntimeError("DroneVO.step before start()")
@@ -494,7 +584,17 @@ class DroneVO:
                     self._since_anchor, self._anchor_t_s = 0, t_s if t_s is not None else -math.inf
                     self._anchor_inliers = n_a
                     self.n_anchored += 1
-                    return VoResult(T_a, False, len(self.pts), n_a, rms_a, sigma_a, True)
+                    return VoResult(
+                        T_a,
+                        False,
+                        len(self.pts),
+                        n_a,
+                        rms_a,
+                        sigma_a,
+                        True,
+                        reanchored=self._reanchored,
+                        heading_img=self.heading_img,
+                    )
             self._replenish(g, None if self._map_anchored(render_provider) else depth_provider)
             self._prefetch(True)
             return VoResult(None, False, len(self.pts), 0, math.nan, math.inf)
@@ -538,9 +638,11 @@ class DroneVO:
         T_est: F64 | None = None
         rotation_only = False
         n_inl, rms, sigma = 0, math.nan, math.inf
+        heading_img: tuple[float, float] | None = None
         if has3d.sum() >= p.min_pnp:
             T_est, n_inl, rms, inl = self._pnp(self.X[has3d], self.pts[has3d], T_world_camera_pred)
             if T_est is not None:
+                heading_img = self.heading_img
                 # drop 3-D outliers so they do not come back
                 bad = np.flatnonzero(has3d)[~inl]
                 self.X[bad] = np.nan
@@ -557,6 +659,7 @@ class DroneVO:
             a = None if view is None else self._anchor(g, view, T_ref, self._anchor_jump(sigma_pred_m))
             if a is not None:
                 T_est, pts_a, X_a, n_inl, rms, sigma = a
+                heading_img = self.heading_img  # of the anchor's last PnP, the pose it returned
                 anchored = True
                 self._since_anchor, self._anchor_t_s = 0, t_s if t_s is not None else -math.inf
                 self._anchor_inliers = n_inl
@@ -593,7 +696,17 @@ class DroneVO:
             self._replenish(g, None if self._map_anchored(render_provider) else depth_provider)
         due_next = self._anchor_due(1.0) or T_est is None or self._few_inliers(n_inl)
         self._prefetch(due_next)
-        return VoResult(T_est, rotation_only, len(self.pts), n_inl, rms, sigma, anchored)
+        return VoResult(
+            T_est,
+            rotation_only,
+            len(self.pts),
+            n_inl,
+            rms,
+            sigma,
+            anchored,
+            reanchored=anchored and self._reanchored,
+            heading_img=None if rotation_only else heading_img,
+        )
 
     def _prefetch(self, due_next: bool) -> None:
         """Asynchronous anchors: when the next frame will want an anchor, ask for its render now (at
@@ -748,21 +861,40 @@ class DroneVO:
         ratio = n_inl / len(X)
         ang = geometry.rotation_angle(T[:3, :3].T @ T_ref[:3, :3])
         jump = float(np.linalg.norm(T[:3, 3] - T_ref[:3, 3]))
-        if (
-            n_inl < p.anchor_min_inliers
-            or ratio < p.anchor_min_inlier_ratio
-            or not rms <= p.anchor_max_rms_px
-            or jump > (p.anchor_max_jump_m if max_jump_m is None else max_jump_m)
-            or ang > p.anchor_max_jump_rad
-        ):
+        passes = n_inl >= p.anchor_min_inliers and ratio >= p.anchor_min_inlier_ratio and rms <= p.anchor_max_rms_px
+        limit = p.anchor_max_jump_m if max_jump_m is None else max_jump_m
+        if not passes or jump > limit or ang > p.anchor_max_jump_rad:
             log.debug(
                 "anchor refused: %d inliers (%.2f), rms %.2f px, jump %.3f m %.3f rad", n_inl, ratio, rms, jump, ang
             )
-            return None
+            if not (passes and ang <= p.anchor_max_jump_rad and jump <= p.anchor_max_jump_m):
+                return None
+            if not (n_inl >= p.anchor_agree_min_inliers and self._agreeing(T[:3, 3] - T_ref[:3, 3])):
+                return None
+            log.info(
+                "anchor taken against the estimate: %d anchors agree on a %.3f m correction", p.anchor_agree_n, jump
+            )
+            self._refused.clear()
+            self._reanchored = True
+            self.n_reanchored += 1
+        if not self._reanchored:
+            self._refused.clear()  # an anchor within the estimate's reach: it was not wrong
         depth = np.linalg.norm(X[inl] - T[:3, 3], axis=1)
         zmed = float(np.median(depth))
         sigma = max(0.004 * max(1.0, 80.0 / n_inl), rms / self.K[0, 0] * zmed / math.sqrt(max(1, n_inl)) * 3.0)
         return T, uv[inl], X[inl], n_inl, rms, sigma
+
+    def _agreeing(self, correction_m: F64) -> bool:
+        """Record an anchor refused for its jump alone; True when the last ``anchor_agree_n`` of them
+        (within ``anchor_agree_window_s``, or as many frames at 15 fps without frame times) agree."""
+        p = self.params
+        now = self._frame_t_s if self._frame_t_s is not None else self._frames / 15.0
+        self._refused = [(t, c) for t, c in self._refused if now - t <= p.anchor_agree_window_s]
+        self._refused.append((now, correction_m.copy()))
+        if len(self._refused) < p.anchor_agree_n:
+            return False
+        last = np.array([c for _t, c in self._refused[-p.anchor_agree_n :]])
+        return bool(np.all(np.linalg.norm(last - last.mean(axis=0), axis=1) <= p.anchor_agree_m))
 
     def _pnp(
         self, X: F64, uv: F32, T_pred: F64, ransac_px: float | None = None
@@ -792,8 +924,9 @@ class DroneVO:
         R, _ = cv2.Rodrigues(rvec)
         T_cw_est = geometry.make_T(np.asarray(R, dtype=np.float64), np.asarray(tvec).ravel())
         T = geometry.inv_T(T_cw_est)
-        if self.gravity_camera is not None:
-            T = refine_with_tilt(
+        heading_img: tuple[float, float] | None = None
+        if self.gravity_camera is not None or self.heading_camera is not None:
+            T, psi_img, var_img = refine_pose(
                 X[mask].astype(np.float64),
                 uv[mask].astype(np.float64),
                 self.K,
@@ -801,7 +934,9 @@ class DroneVO:
                 self.gravity_camera,
                 p.tilt_sigma_px,
                 p.tilt_sigma_rad,
+                self.heading_camera,
             )
+            heading_img = (psi_img, var_img)
         if np.linalg.norm(T[:3, 3] - T_pred[:3, 3]) > p.max_jump_m:
             return None, 0, math.nan, np.zeros(len(X), bool)
         if self.height_camera_m is not None and abs(float(T[2, 3]) - self.height_camera_m) > p.height_gate_m:
@@ -810,6 +945,7 @@ class DroneVO:
             return None, 0, math.nan, np.zeros(len(X), bool)
         proj, _ = project(X[mask], self.K, T)
         rms = float(np.sqrt(np.mean(np.sum((proj - uv[mask]) ** 2, axis=1))))
+        self.heading_img = heading_img
         return T, int(mask.sum()), rms, mask
 
     def _replenish(self, g: U8, depth_provider: DepthProvider | None) -> None:
