@@ -21,8 +21,8 @@ from typing import Any
 import cv2
 import numpy as np
 from resight.geometry import make_T
+from resight.relocalize import F64, Relocalizer, pose_delta
 from resight.render import PointMap, View, render
-from resight_rover_sensing.relocalize import F64, Relocalizer, pose_delta
 from resight_rover_sensing.tum import TumFolder
 
 log = logging.getLogger(__name__)

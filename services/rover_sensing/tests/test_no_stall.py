@@ -16,8 +16,8 @@ import pytest
 from resight.bus import keys
 from resight.bus.channels import FifoChannel
 from resight.bus.node import Node
+from resight.relocalize import Relocalizer, RelocResult
 from resight.v1 import map_pb2, rover_pb2
-from resight_rover_sensing.relocalize import Relocalizer, RelocResult
 from resight_rover_sensing.service import RoverSensingService
 from resight_rover_sensing.settings import RoverSensingSettings
 

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 from resight.geometry import body_pose, camera_from_body, intrinsics, make_T, rot_z
+from resight.relocalize import Relocalizer, pose_delta
 from resight.render import PointMap, View, render
 from resight_rover_sensing.localize import RoverLocalizer, keyframe_due, planar
-from resight_rover_sensing.relocalize import Relocalizer, pose_delta
 from resight_sim.rover import DepthParams, rgbd_noise
 from resight_sim.world import World
 

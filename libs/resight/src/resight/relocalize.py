@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import numpy.typing as npt
+
 from resight.geometry import K_of, inv_T, make_T, rotation_angle
 from resight.render import View, lift
 from resight.v1 import common_pb2

@@ -5,23 +5,35 @@ estimated pose: its depth is rendered from the map at that pose (with a wider ho
 gaps between the rover's surfels get geometry too); colour then updates the surfels it lands on
 with ``drone_color_weight`` (the drone's higher, closer view replaces the rover's colour) and the
 pixels where the map had no surfel but the fill found a surface become new surfels — what the
-rover never saw (paper Fig. 14).
+rover never saw (paper Fig. 14). First the scene's pose is registered against the map
+(:class:`resight.relocalize.Relocalizer`, SIFT between the image and the map rendered at the pose
+the drone claims, PnP): a drone's estimate a few centimetres off would otherwise paint the scene's
+colours beside their surfels, under the very texture the drone's map anchors match on the way
+back. A scene that cannot be registered is fused at its claimed pose, as before.
 """
 
 from __future__ import annotations
 
+import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 from resight import camera_model
 from resight.geometry import check_intrinsics, image_array, pose_to_T
+from resight.relocalize import Relocalizer, RelocConfig, RelocResult
 from resight.render import PointMap, render
 from resight.render.pointmap import _check_pose
 from resight.render.wire import map_answer
 from resight.v1 import common_pb2, map_pb2
 
 F64 = npt.NDArray[np.float64]
+log = logging.getLogger(__name__)
+
+# a drone scene's registration: no live depth (no ICP); a claimed pose more than 30 cm / 10° off is
+# not the drone's estimate being off, it is the wrong place
+DRONE_RELOC = RelocConfig(icp_iters=0, min_inliers=20, max_jump_m=0.3, max_jump_rad=math.radians(10.0))
 
 
 MAX_QUERY_PIXELS = 16_000_000  # a visible-points query's view: 52 views of 640 x 480 (the renderer's budget)
@@ -105,11 +117,17 @@ class MapBuilder:
         max_depth_m: float = 6.0,
         drone_color_weight: float = 64.0,
         drone_fill_px: int = 4,
+        register_drone: bool = True,
     ) -> None:
         self.voxel_m = voxel_m
         self.max_depth_m = max_depth_m
         self.drone_color_weight = drone_color_weight
         self.drone_fill_px = drone_fill_px
+        self.register_drone = register_drone
+        self._reloc: Relocalizer | None = None
+        self.drone_registered = 0  # drone scenes fused at their registered pose ...
+        self.drone_unregistered = 0  # ... and at the pose they claimed (registration refused)
+        self.last_registration: RelocResult | None = None
         self.map = PointMap(voxel_m=voxel_m)
         self.rover_keyframes = 0
         self.drone_keyframes = 0
@@ -133,7 +151,8 @@ class MapBuilder:
         self.drone_keyframes += 1
         if len(self.map) == 0:
             return 0
-        v = render(self.map, d.T_world_camera, d.intr, want={"depth", "ids"}, hole_fill=self.drone_fill_px)
+        T = self._registered(d)
+        v = render(self.map, T, d.intr, want={"depth", "ids"}, hole_fill=self.drone_fill_px)
         depth = v.depth_m if d.valid is None else np.where(d.valid, v.depth_m, np.float32(0.0))
         # colour the surfels the drone sees (their geometry untouched); pixels where the wider fill
         # found a surface but no surfel was drawn become new surfels with the drone's colour
@@ -141,10 +160,33 @@ class MapBuilder:
             d.rgb,
             depth,
             d.intr,
-            d.T_world_camera,
+            T,
             max_depth_m=self.max_depth_m,
             color_only_weight=self.drone_color_weight,
         )
+
+    def _registered(self, d: Decoded) -> F64:
+        """The drone scene's pose registered against the map, or the pose it claims when that fails."""
+        if not self.register_drone:
+            return d.T_world_camera
+        if self._reloc is None:
+            self._reloc = Relocalizer(DRONE_RELOC)
+        res = self._reloc.relocalize(lambda T: render(self.map, T, d.intr), d.rgb, d.intr, d.T_world_camera)
+        self.last_registration = res
+        if res.accepted:
+            self.drone_registered += 1
+            log.info(
+                "drone scene %s registered: moved %.1f cm / %.2f° (%d inliers, %.2f px)",
+                d.keyframe_id,
+                100 * res.jump_m,
+                math.degrees(res.jump_rad),
+                res.inliers,
+                res.rms_px,
+            )
+            return res.T_world_camera
+        self.drone_unregistered += 1
+        log.warning("drone scene %s fused at the pose it claims: not registered (%s)", d.keyframe_id, res.reason)
+        return d.T_world_camera
 
     def stats(self) -> map_pb2.MapStats:
         lo, hi = self.map.bounds()

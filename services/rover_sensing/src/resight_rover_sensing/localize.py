@@ -24,10 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 from resight.geometry import inv_T, make_T, rot_z, yaw_of
+from resight.relocalize import F64, Relocalizer, RelocResult, pose_delta
 from resight.render import View
 from resight.v1 import common_pb2
-
-from resight_rover_sensing.relocalize import F64, Relocalizer, RelocResult, pose_delta
 
 
 def keyframe_due(T_last: F64 | None, T_now: F64, min_distance_m: float, min_angle_rad: float) -> bool:

@@ -22,13 +22,13 @@ from dataclasses import dataclass, field
 
 from resight import geometry, vehicles
 from resight.geometry import T_to_pose, make_T, rot_z, yaw_of
+from resight.relocalize import F64, RelocResult
 from resight.render import PointMap, View
 from resight.v1 import common_pb2, map_pb2, rover_pb2
 
 from resight_rover_sensing.base import BaseFeedback
 from resight_rover_sensing.localize import KeyframeDecision, RoverLocalizer, keyframe_due, planar
 from resight_rover_sensing.odometry import WheelOdometer
-from resight_rover_sensing.relocalize import F64, RelocResult
 from resight_rover_sensing.tum import RgbdSample
 
 RenderFn = Callable[[F64], View]

@@ -26,6 +26,7 @@ from resight.bus.channels import Closed, RingChannel
 from resight.bus.node import Node, RequestError
 from resight.geometry import pose_to_T, yaw_of
 from resight.paths import rover_serial_link
+from resight.relocalize import F64
 from resight.render import PointMap, View
 from resight.render.client import render_remote_or_local
 from resight.v1 import common_pb2, map_pb2, rover_pb2
@@ -35,7 +36,6 @@ from resight_rover_sensing.localize import RoverLocalizer
 from resight_rover_sensing.odometry import twist_to_wheels
 from resight_rover_sensing.pipeline import KeyframeJob, RoverSensingPipeline, RoverSetup
 from resight_rover_sensing.preview import PreviewPublisher
-from resight_rover_sensing.relocalize import F64
 from resight_rover_sensing.settings import RoverSensingSettings
 from resight_rover_sensing.sources import RealSenseSource, RgbdSample, RgbdSource, SimCameraSource, TumFolder
 
