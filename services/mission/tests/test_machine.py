@@ -38,6 +38,7 @@ class World:
         self.takeoff_z: float | None = None  # the drone's height reading counts from here
         self.reports_height = True
         self.estimate_error = np.zeros(3)  # the tracker's estimate minus the truth
+        self.sigma = 0.01  # the tracker's position σ
 
     def tof(self) -> float:
         over_deck = abs(self.pos[0] - DECK[0]) < 0.15 and abs(self.pos[1] - DECK[1]) < 0.15
@@ -59,7 +60,7 @@ class World:
             state_silent_s=0.0 if self.link_cut_at is None else self.t - self.link_cut_at,
             position_m=self.pos + self.estimate_error,
             yaw_rad=self.yaw,
-            sigma_m=0.01,
+            sigma_m=self.sigma,
             tracking_lost=self.lost,
             deck_m=DECK,
             deck_yaw_rad=0.0,
@@ -657,3 +658,39 @@ def test_a_checkpoint_of_another_machine_is_refused_by_name() -> None:
     m = machine()
     with pytest.raises(ValueError, match="does not fit"):
         m.restore({"state": "SOARING", "history": [], "plan": [], "resume": None}, 0.0)
+
+
+def _at_capture_point(w: World) -> bool:
+    return bool(w.m.state == State.EXPLORE and np.linalg.norm(w.pos[:2] - [1.2, 0.0]) < 0.05 and w.pos[2] > 1.3)
+
+
+def test_the_scene_waits_for_a_good_position_and_is_then_taken() -> None:
+    """At the capture point with σ 3 cm the drone hovers; σ falls to 1 cm after 2 s: the scene goes."""
+    w = started()
+    arrived: list[float] = []
+
+    def hook(w: World) -> None:
+        if not arrived and _at_capture_point(w):
+            arrived.append(w.t)
+        w.sigma = 0.03 if not arrived or w.t < arrived[0] + 2.0 else 0.01
+
+    w.run(hook=hook)
+    reasons = [(t.to_state, t.reason) for t in w.m.history]
+    cap = [t for t in w.m.history if t.to_state == State.CAPTURE]
+    assert len(cap) == 1 and cap[0].t_s >= arrived[0] + 2.0, reasons
+    assert (State.RETURN, "scene sent to the map store") in reasons
+    hovers = [c for c in w.sent if c.kind == Kind.KIND_HOVER]
+    assert hovers  # it held there while it waited
+    assert w.m.state == State.LANDED and w.scene is True
+
+
+def test_the_scene_is_not_taken_from_a_poor_position_and_the_mission_goes_on() -> None:
+    w = started()
+    w.sigma = 0.03
+    w.run()
+    after = [t for t in w.m.history if t.from_state == State.CAPTURE]
+    assert len(after) == 1 and after[0].to_state == State.RETURN
+    assert after[0].reason.startswith("scene not taken: position σ 3.0 cm after 6 s"), after[0].reason
+    assert w.scene is None  # no capture was asked
+    assert w.m.state == State.LANDED
+    assert float(np.hypot(*(w.pos[:2] - DECK[:2]))) < 0.05

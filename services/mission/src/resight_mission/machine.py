@@ -131,6 +131,12 @@ class MissionConfig:
     # camera fixes its position again, at most ``landing_retries`` times
     land_max_sigma_m: float = 0.05
     landing_retries: int = 2
+    # the scene is taken at a fused position σ of at most this (it paints the map's surfels from that
+    # pose: taken 9 cm off at σ 4.6 cm, its colours moved the map's texture under the anchors that
+    # later guided the landing, which then missed by 25 cm — lock-step hover drift seed 7); the drone
+    # hovers up to ``capture_wait_s`` for it, then goes on without the scene
+    capture_max_sigma_m: float = 0.015
+    capture_wait_s: float = 6.0
     explore_enabled: bool = True
     # False: the drone starts on the floor beside the rover and flies to the deck (a second drone
     # taking its turn: it lands on the rover first, then flies its own mission from the deck)
@@ -201,6 +207,7 @@ class MissionMachine:
     _tof_deck_m: float | None = None
     # the deck's surface below the take-off point's height reading (``height_m − tof_m`` over the deck)
     _surface_deck_m: float | None = None
+    _capture_wait_s: float | None = None  # when the drone started hovering for a σ good enough for the scene
     _deck_misses: int = 0
     _corrections: int = 0
     _lost_since_s: float | None = None
@@ -438,6 +445,7 @@ class MissionMachine:
             self.history.clear()
             self._plan, self._corrections, self._tof_deck_m = [], 0, None
             self._retries, self._deck_misses, self._surface_deck_m = 0, 0, None
+            self._capture_wait_s = None
             self.landed_over = ""
             self._blind_since_s = None
             self._go_to(State.PREFLIGHT, obs, "operator started the mission")
@@ -590,11 +598,32 @@ class MissionMachine:
             act, arrived = self._fly_to(wp, obs)
             if not arrived:
                 return [act] if act is not None else []
-            self._plan.pop(0)
             if wp.capture and self.state == State.EXPLORE:
+                c = self.config
+                if self._capture_wait_s is None:
+                    self._capture_wait_s = obs.t_s
+                if obs.sigma_m > c.capture_max_sigma_m and obs.t_s - self._capture_wait_s < c.capture_wait_s:
+                    self.holding = (
+                        f"the scene: position σ {obs.sigma_m * 100:.1f} cm, needs ≤ {c.capture_max_sigma_m * 100:.1f}"
+                    )
+                    return [self._cmd(Kind.KIND_HOVER, duration_s=0.5)]
+                self._capture_wait_s = None
+                self._plan.pop(0)
                 self._go_to(State.CAPTURE, obs, f"at ({wp.x_m:.1f}, {wp.y_m:.1f}, {wp.z_m:.1f}): take the scene")
+                if obs.sigma_m > c.capture_max_sigma_m:
+                    why = (
+                        f"scene not taken: position σ {obs.sigma_m * 100:.1f} cm after {c.capture_wait_s:.0f} s, "
+                        f"at most {c.capture_max_sigma_m * 100:.1f} cm (it would paint the map off its surfels)"
+                    )
+                    nxt = State.EXPLORE if self._plan else State.RETURN
+                    self._go_to(nxt, obs, why)
+                    if nxt == State.RETURN:
+                        self._plan = list(self.config.return_path)
+                        return self._follow(obs, State.APPROACH, "path flown: head for the rover")
+                    continue
                 self._action_pending = True
                 return [Action("capture", reason="drone image + fused pose → map store")]
+            self._plan.pop(0)
         self._go_to(done, obs, reason)
         return []
 
