@@ -63,16 +63,31 @@ def test_the_prior_grows_with_time_and_with_the_turn_rate() -> None:
     assert tr._heading_body(61.1) is None
 
 
-def test_a_reset_of_the_sensor_reference_is_re_based_on_the_estimate() -> None:
+def test_a_step_of_the_sensor_reference_keeps_the_world_yaw() -> None:
     tr = _tracker(math.radians(5.0))
     tr.set_heading(0.1, math.radians(-37.0))
-    tr.set_heading(1.0, 0.0)  # the firmware zeroed its yaw at take-off: 37° jump, not a turn
-    assert tr._heading_body(1.0) is None  # it looks like a fast turn: no prior from it ...
-    assert tr.heading_rebases == 1  # ... and the reference is taken again
-    tr.set_heading(1.4, 0.0)
-    got = tr._heading_body(1.4)
-    assert got is not None and tr.heading_rebases == 1
-    assert abs(math.degrees(got[0]) - 5.0) < 1e-6  # the estimate's yaw, now tied to the new reference
+    before = tr._heading_body(0.1)
+    assert before is not None
+    tr.set_heading(0.2, 0.0)  # 37° in 0.1 s: no Tello turns that fast, the firmware zeroed its yaw
+    assert tr.heading_rebases == 1
+    got = tr._heading_body(0.2)
+    assert got is not None  # not taken for a turn either: the rate is the drone's, not the step's
+    assert abs(math.degrees(got[0] - before[0])) < 1e-9
+
+
+def test_a_real_turn_the_estimate_missed_is_not_re_based_away() -> None:
+    """The drone drifts round 13° while VO is lost; the sensor's yaw stays the truth and pulls the
+    filter's yaw with it (it was re-based onto the wrong estimate before: 10° off for good)."""
+    tr = _tracker(0.0)
+    for i in range(1, 60):  # 6 s: 13° of slow turn, 2°/s
+        t = 0.1 * i
+        tr.set_heading(t, math.radians(-37.0 - 13.0 * min(1.0, t / 6.0)))
+        tr._predict(t)  # a frame: the filter's prediction (no motion commanded)
+        head = tr._heading_body(t)
+        assert head is not None
+        tr._apply_heading(head)
+    assert tr.heading_rebases == 0
+    assert abs(math.degrees(tr._f().yaw) + 12.8) < 0.5, math.degrees(tr._f().yaw)
 
 
 def test_the_prior_reaches_the_vo() -> None:

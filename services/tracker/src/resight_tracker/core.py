@@ -81,15 +81,17 @@ class TrackerParams:
     # rover's map), then kept by a Kalman filter of its own: a random walk of heading_walk_rad_sqrt_s
     # (an assumption: 0.05°/√s, 2.5 times the simulator's gyro) measured by what each VO pose's pixels
     # alone say of the heading, weighed by how well they say it (facing far walls: hardly at all).
-    # It is re-taken when the two part by more than heading_rebase_rad (a reference reset). The prior's
-    # σ adds the yaw rate over the reading's age and the video's lag; above heading_max_sigma_rad it is
-    # not used
+    # A step between two readings faster than heading_jump_radps (no Tello turns that fast) is its
+    # reference moving (a reset, a bump): the offset takes the step up, the world yaw goes on. The
+    # prior's σ adds the yaw rate over the reading's age and the video's lag; above heading_max_sigma_rad
+    # it is not used. Each reading also measures the filter's yaw (VO lost at altitude, the drone
+    # drifting round: lock-step hover drift seed 15 turned 13° while its estimate said 2°)
     heading_prior: bool = True
     heading_sigma_rad: float = math.radians(0.5)
     heading_walk_rad_sqrt_s: float = math.radians(0.05)
     heading_lag_s: float = 0.15
     heading_max_sigma_rad: float = math.radians(3.0)
-    heading_rebase_rad: float = math.radians(10.0)
+    heading_jump_radps: float = math.radians(200.0)
     heading_max_age_s: float = 0.5
     fusion: FusionParams = field(default_factory=FusionParams)
     vo: VoParams = field(default_factory=VoParams)
@@ -147,6 +149,7 @@ class DroneTracker:
         self._heading_hist: list[tuple[float, float]] = []  # (t, yaw) of the last second
         self.heading_offset_rad: float | None = None
         self.heading_offset_fixes = 0
+        self._heading_used_t_s = -math.inf
         self.heading_offset_var = 0.0
         self.heading_offset_t_s = 0.0
         self.heading_rebases = 0
@@ -238,6 +241,15 @@ class DroneTracker:
         """The attitude sensor's yaw (DroneState.yaw_rad: ccw, from its own reference)."""
         if not math.isfinite(yaw_rad) or t_s <= self.heading_t_s:
             return
+        if math.isfinite(self.heading_imu_rad) and t_s - self.heading_t_s <= 0.5:
+            step = geometry.wrap_angle(yaw_rad - self.heading_imu_rad)
+            if abs(step) > self.params.heading_jump_radps * (t_s - self.heading_t_s) + math.radians(2.0):
+                # the sensor's reference moved, the drone did not turn that fast: keep the world yaw
+                log.info("heading: the attitude sensor's yaw stepped %.0f°: its reference moved", math.degrees(step))
+                if self.heading_offset_rad is not None:
+                    self.heading_offset_rad = geometry.wrap_angle(self.heading_offset_rad - step)
+                self.heading_rebases += 1
+                self._heading_hist = [(t, geometry.wrap_angle(y + step)) for t, y in self._heading_hist]
         # the rate over at least 0.3 s: integer degrees 0.1 s apart would make 10°/s of one step
         self._heading_hist = [(t, y) for t, y in self._heading_hist if t_s - t <= 1.0]
         old = [(t, y) for t, y in self._heading_hist if t_s - t >= 0.3]
@@ -270,15 +282,6 @@ class DroneTracker:
         if not -p.heading_lag_s <= age <= p.heading_max_age_s:
             return None
         yaw = geometry.wrap_angle(self.heading_imu_rad + self.heading_offset_rad)
-        if abs(geometry.wrap_angle(yaw - self._f().yaw)) > p.heading_rebase_rad:
-            # the sensor's reference moved (a reset at take-off, a bump): take it again from the estimate
-            log.info(
-                "heading: the attitude sensor's yaw is %.1f° from the estimate: re-based",
-                math.degrees(geometry.wrap_angle(yaw - self._f().yaw)),
-            )
-            self._take_heading_offset(t_s)
-            self.heading_rebases += 1
-            yaw = geometry.wrap_angle(self.heading_imu_rad + self.heading_offset_rad)
         var = (
             self._offset_var(t_s)
             + p.heading_sigma_rad**2
@@ -286,6 +289,12 @@ class DroneTracker:
         )
         sigma = math.sqrt(var)
         return None if sigma > p.heading_max_sigma_rad else (yaw, sigma)
+
+    def _apply_heading(self, heading: tuple[float, float] | None) -> None:
+        """Each new heading reading once into the filter's yaw."""
+        if heading is not None and self.heading_t_s > self._heading_used_t_s:
+            self._heading_used_t_s = self.heading_t_s
+            self._f().update_yaw(heading[0], heading[1])
 
     def _offset_var(self, t_s: float) -> float:
         """The variance of the sensor-to-world yaw offset at ``t_s`` (its random walk since it was fixed)."""
@@ -460,6 +469,7 @@ class DroneTracker:
         else:
             f.update_vo(None)
         self._apply_height()
+        self._apply_heading(heading)
         self._apply_range()
         return self._estimate(res, vo_used, False)
 

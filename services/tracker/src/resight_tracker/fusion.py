@@ -253,6 +253,12 @@ class DroneFilter:
         self.kf.P[:3, :3] = np.eye(3) * sigma_m**2
         self.dead_reckoned_m = 0.0
 
+    def update_yaw(self, yaw_rad: float, sigma_rad: float) -> None:
+        """The attitude sensor's yaw (tied to the world, with its σ) as a measurement of the yaw."""
+        x = self.yaw
+        z = x + math.remainder(yaw_rad - x, 2 * math.pi)
+        self.yf.update(np.array([[z]]), R=np.array([[sigma_rad**2]]))
+
     def update_vo(
         self,
         position_world_m: npt.ArrayLike | None,
