@@ -22,14 +22,9 @@ ip link set lo up
 export RESIGHT_RUN_DIR="$WORK/run" RESIGHT_DATA_DIR="$WORK/data" RESIGHT_MISSION_PROFILE=none
 "$BIN/resight" up --profile sim > "$WORK/up.log" 2>&1 &
 UP=$!
-# wait until the mission service and the map have something (status lists live services)
-i=0
-while [ $i -lt 120 ]; do
-  if "$BIN/resight" status --json 2>/dev/null | grep -q '"service": "mission"'; then break; fi
-  sleep 1; i=$((i+1))
-done
-sleep 15   # the rover's first keyframes reach the map store
-"$BIN/resight" mission run --json --timeout 240 > "$WORK/mission.json" 2> "$WORK/mission.err"
+# the command itself waits for the stack: asked again while the mission service is not up or refuses
+# (no map yet, no drone video yet), each reason said once on stderr
+"$BIN/resight" mission run --json --timeout 240 --wait-ready 150 > "$WORK/mission.json" 2> "$WORK/mission.err"
 RC=$?
 kill -INT $UP; wait $UP
 exit $RC
@@ -42,7 +37,8 @@ def test_live_mission_across_processes(tmp_path: Path) -> None:
     p = subprocess.run(["unshare", "-rn", "sh", "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600)
     up_log = (tmp_path / "up.log").read_text() if (tmp_path / "up.log").exists() else ""
     text = (tmp_path / "mission.json").read_text() if (tmp_path / "mission.json").exists() else ""
-    assert text.strip(), f"no mission output (rc {p.returncode}); stack log tail:\n{up_log[-3000:]}"
+    err = (tmp_path / "mission.err").read_text() if (tmp_path / "mission.err").exists() else ""
+    assert text.strip(), f"no mission output (rc {p.returncode}): {err[-1500:]}\nstack log tail:\n{up_log[-3000:]}"
     out = json.loads(text)
     states = [s["to"] for s in out["states"]]
     # the paper's procedure, in order, ending with the drone on the ground
