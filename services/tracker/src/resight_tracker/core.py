@@ -141,8 +141,8 @@ class DroneTracker:
         self._height_refusing_since_t_s: float | None = None
         self.height_dropped = 0
         self._height_refusals_seen = 0
-        # the attitude sensor's yaw (rad, ccw) and when, its rate from the last two readings, and its
-        # offset to the world yaw (with the variance of that offset, and when it was taken)
+        # the attitude sensor's yaw (rad, ccw) and when, its rate over the readings of the last second,
+        # and its offset to the world yaw (with the variance of that offset, and when it was last fixed)
         self.heading_imu_rad = math.nan
         self.heading_t_s = -math.inf
         self.heading_rate_radps = 0.0
