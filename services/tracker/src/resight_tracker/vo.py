@@ -221,7 +221,6 @@ def refine_pose(
     n = len(X)
     n_tilt = 0 if g_prior is None else 3
     n_prior = n_tilt + (0 if heading is None else 1)
-    z_cam = np.array([0.0, 0.0, 1.0])
     J = np.zeros((0, 6))
     for _ in range(6):
         Xc = X @ R.T + t
@@ -240,13 +239,9 @@ def refine_pose(
             r[2 * n : 2 * n + 3] = (g - g_prior) / sigma_tilt_rad
             J[2 * n : 2 * n + 3, :3] = -geometry.skew(g) / sigma_tilt_rad  # g' = (I + [δθ]×) g
         if heading is not None:
-            # the optical axis in the world f = Rᵀ z; R' = (I + [δθ]×) R  ⇒  f' = f + Rᵀ [z]× δθ
-            f = R.T @ z_cam
-            nxy = max(1e-9, float(f[0] ** 2 + f[1] ** 2))
-            psi = math.atan2(float(f[1]), float(f[0]))
+            psi, dpsi = _heading_and_gradient(R)
             r[-1] = geometry.wrap_angle(psi - heading[0]) / heading[1]
-            dpsi_df = np.array([-f[1], f[0], 0.0]) / nxy
-            J[-1, :3] = dpsi_df @ R.T @ geometry.skew(z_cam) / heading[1]
+            J[-1, :3] = dpsi / heading[1]
         # d(proj)/d(Xc), Xc' = (I + [δθ]×) Xc + δt  ⇒  dXc/dδθ = −[Xc]×, dXc/dδt = I
         du = np.stack([fx * iz, np.zeros(n), -fx * Xc[:, 0] * iz * iz], axis=1)
         dv = np.stack([np.zeros(n), fy * iz, -fy * Xc[:, 1] * iz * iz], axis=1)
@@ -262,21 +257,29 @@ def refine_pose(
             break
     T_out = geometry.inv_T(geometry.make_T(R, t))
     # the heading's variance from the pixels and the tilt: (J_imgᵀ J_img)⁻¹ through ∂ψ/∂δθ
-    f = R.T @ z_cam
-    nxy = max(1e-9, float(f[0] ** 2 + f[1] ** 2))
-    a_psi = np.r_[np.array([-f[1], f[0], 0.0]) / nxy @ R.T @ geometry.skew(z_cam), np.zeros(3)]
+    psi, dpsi = _heading_and_gradient(R)
+    a_psi = np.r_[dpsi, np.zeros(3)]
     J_img = J[: 2 * n + n_tilt] if len(J) else J
     try:
         cov = np.linalg.inv(J_img.T @ J_img)
         var_img = float(a_psi @ cov @ a_psi)
     except np.linalg.LinAlgError:
         var_img = math.inf
-    psi = math.atan2(float(f[1]), float(f[0]))
     if heading is None or not math.isfinite(var_img) or var_img <= 0:
         return T_out, psi, var_img if var_img > 0 else math.inf
     # posterior ψ = (ψ_img / v_img + ψ_prior / v_prior) v_post  ⇒  ψ_img = ψ + v_img / v_prior (ψ − ψ_prior)
     psi_img = psi + var_img / heading[1] ** 2 * geometry.wrap_angle(psi - heading[0])
     return T_out, geometry.wrap_angle(psi_img), var_img
+
+
+def _heading_and_gradient(R_camera_world: F64) -> tuple[float, F64]:
+    """The optical axis' world heading ψ and ∂ψ/∂δθ for a left perturbation of ``R_camera_world``:
+    the axis in the world f = Rᵀ z; R' = (I + [δθ]×) R  ⇒  f' = f + Rᵀ [z]× δθ."""
+    z_cam = np.array([0.0, 0.0, 1.0])
+    f = R_camera_world.T @ z_cam
+    nxy = max(1e-9, float(f[0] ** 2 + f[1] ** 2))
+    dpsi_df = np.array([-f[1], f[0], 0.0]) / nxy
+    return math.atan2(float(f[1]), float(f[0])), np.asarray(dpsi_df @ R_camera_world.T @ geometry.skew(z_cam))
 
 
 def _kabsch(a: F64, b: F64) -> F64:
